@@ -2,3 +2,13 @@
 //! command-line tools.
 
 pub mod cli;
+pub mod config;
+pub mod control_plane;
+pub mod daemon;
+pub mod plotting;
+pub mod recorder;
+pub mod rt;
+pub mod sdnotify;
+pub mod status;
+pub mod supervisor;
+pub mod telemetry;

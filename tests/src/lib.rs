@@ -1,0 +1,1 @@
+//! Helpers shared by the loopback hardware-in-the-loop tests.
