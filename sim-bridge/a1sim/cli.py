@@ -11,7 +11,7 @@ from pathlib import Path
 from . import truth as truth_file
 from .leg import LegSim
 from .model import FRICTION_MODELS, LEGS, ModelError
-from .server import OTHER_LEGS_POSE, LegServer, parse_listen, serve
+from .server import STANDING_POSE, LegServer, parse_listen, serve
 
 DEFAULT_TRUTH = Path(__file__).resolve().parents[2] / "assets" / "truth" / "a1-2022.toml"
 
@@ -37,16 +37,6 @@ def _positive(text: str) -> float:
     return v
 
 
-def _non_negative(text: str) -> float:
-    try:
-        v = float(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"{text!r} is not a number") from None
-    if not (math.isfinite(v) and v >= 0):
-        raise argparse.ArgumentTypeError(f"{text!r}: expected a finite number >= 0")
-    return v
-
-
 def parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(prog="python -m a1sim", description=__doc__)
     p.add_argument("--listen", default="127.0.0.1:8007", help="HOST:PORT to serve on (port 0: any free port)")
@@ -62,9 +52,9 @@ def parser() -> argparse.ArgumentParser:
     p.add_argument("--no-noise", action="store_true", help="velocity noise off")
     p.add_argument("--duration", type=_positive, default=None, help="exit after S wall-clock seconds")
     p.add_argument("--period-ms", type=_positive, default=1.0, help="control period, ms (lockstep: per command)")
-    p.add_argument("--watchdog-ms", type=_non_negative, default=100.0,
-                   help="realtime: brake after this long without a valid command (0: off)")
-    p.add_argument("--q0", type=_triple, default=OTHER_LEGS_POSE, help="initial joint position HIP,THIGH,CALF, rad")
+    p.add_argument("--watchdog-ms", type=_positive, default=None,
+                   help="realtime: brake after this long without a valid command (default off)")
+    p.add_argument("--q0", type=_triple, default=STANDING_POSE, help="initial joint position HIP,THIGH,CALF, rad")
     p.add_argument("--friction-model", choices=FRICTION_MODELS, default="frictionloss",
                    help="dry friction: MuJoCo's frictionloss constraint, or mock-motor's tanh law")
     p.add_argument("--implicit-damping", action="store_true",
@@ -89,7 +79,7 @@ def main(argv: list[str] | None = None) -> int:
         sim = LegSim(truth, args.leg, args.q0, args.seed, args.friction_model, args.implicit_damping)
         server = LegServer(
             sim, args.robot, args.leg, args.clock, args.period_ms / 1000.0,
-            args.watchdog_ms / 1000.0 if args.watchdog_ms > 0 else None,
+            None if args.watchdog_ms is None else args.watchdog_ms / 1000.0,
         )
         serve(server, listen, args.duration, args.stats_json, ready=lambda m: print(m, flush=True))
     except (truth_file.TruthError, ModelError, ValueError, OSError) as e:

@@ -77,7 +77,13 @@ LAYOUTS = {
 
 
 class DecodeError(ValueError):
-    """A datagram that is not a valid LowCmd / LowState; the message says what was wrong."""
+    """A datagram that is not a valid LowCmd / LowState; the message says what was wrong.
+
+    `kind` is one of wrong_length, bad_head, bad_level_flag, bad_crc."""
+
+    def __init__(self, kind: str, message: str) -> None:
+        super().__init__(message)
+        self.kind = kind
 
 
 @dataclass
@@ -198,20 +204,21 @@ def _check_crc(data: bytes, n_crc_words: int, what: str) -> None:
     stored = _U32.unpack_from(data, len(data) - 4)[0]
     computed = crc32_words(data, n_crc_words)
     if stored != computed:
-        raise DecodeError(f"{what}: CRC mismatch, stored 0x{stored:08X}, computed 0x{computed:08X}")
+        raise DecodeError("bad_crc", f"{what}: CRC mismatch, stored 0x{stored:08X}, computed 0x{computed:08X}")
 
 
 def _check_frame(data: bytes, robot: str, expected_len: int, what: str) -> None:
+    """Length, Go1 head and levelFlag, in the order the robot would reject them."""
     if len(data) != expected_len:
-        raise DecodeError(f"{what}: {len(data)} bytes, expected {expected_len}")
+        raise DecodeError("wrong_length", f"{what}: {len(data)} bytes, expected {expected_len}")
     if robot == "a1":
         level = data[0]
     else:
         if data[0:2] != GO1_HEAD:
-            raise DecodeError(f"{what}: head {data[0:2].hex(' ')}, expected fe ef")
+            raise DecodeError("bad_head", f"{what}: head {data[0:2].hex(' ')}, expected fe ef")
         level = data[2]
     if level != LOW_LEVEL:
-        raise DecodeError(f"{what}: levelFlag 0x{level:02X}, expected 0xFF (low level)")
+        raise DecodeError("bad_level_flag", f"{what}: levelFlag 0x{level:02X}, expected 0xFF (low level)")
 
 
 def encode_low_cmd(cmd: LowCmd, robot: str = "a1") -> bytes:
@@ -337,3 +344,40 @@ def decode_low_state(data: bytes, robot: str = "a1") -> LowState:
     st.wireless_remote = data[lay.state_remote : lay.state_remote + 40]
     st.reserve = _U32.unpack_from(data, lay.state_reserve)[0]
     return st
+
+
+def decode_leg_commands(data: bytes, robot: str, first_motor: int) -> tuple[list[MotorCmd], bytes]:
+    """The server's fast path: validates a LowCmd like `decode_low_cmd` and returns only the
+    three records from `first_motor` on and the mode bytes of the twelve leg motors."""
+    lay = _layout(robot)
+    what = f"{robot.upper()} LowCmd"
+    _check_frame(data, robot, lay.cmd_len, what)
+    _check_crc(data, lay.cmd_crc_words, what)
+    leg = []
+    for i in range(first_motor, first_motor + 3):
+        mode, q, dq, tau, kp, kd, r0, r1, r2 = _MOTOR_CMD.unpack_from(data, lay.cmd_motors + 27 * i)
+        leg.append(MotorCmd(mode, q, dq, tau / TAU_SCALE, kp / KP_SCALE, kd / KD_SCALE, (r0, r1, r2)))
+    modes = bytes(data[lay.cmd_motors + 27 * i] for i in range(12))
+    return leg, modes
+
+
+class StateWriter:
+    """Encodes a sequence of LowStates that differ only in motor records and the tick: the
+    rest of the datagram is laid out once (the server's fast path)."""
+
+    def __init__(self, template: LowState, robot: str = "a1") -> None:
+        self.layout = _layout(robot)
+        self.buf = bytearray(encode_low_state(template, robot))
+
+    def motor(self, i: int, m: MotorState) -> None:
+        _MOTOR_STATE.pack_into(
+            self.buf, self.layout.state_motors + 32 * i, m.mode, m.q, m.dq, m.ddq,
+            to_fixed(m.tau_est, TAU_SCALE)[0], m.q_raw, m.dq_raw, m.ddq_raw, m.temperature, *m.reserve,
+        )
+
+    def mode(self, i: int, mode: int) -> None:
+        self.buf[self.layout.state_motors + 32 * i] = mode
+
+    def finish(self, tick: int) -> bytes:
+        _U32.pack_into(self.buf, self.layout.state_tick, tick & 0xFFFFFFFF)
+        return _finish(self.buf, self.layout.state_crc_words)

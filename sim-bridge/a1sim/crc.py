@@ -6,10 +6,10 @@ hardware CRC convention). Only whole words are fed; the caller chooses how many.
 
 from __future__ import annotations
 
+import array
 import struct
+import sys
 import zlib
-
-import numpy as np
 
 POLY = 0x04C11DB7
 INIT = 0xFFFFFFFF
@@ -17,6 +17,10 @@ INIT = 0xFFFFFFFF
 # Reverses the bits of every byte; used to drive zlib's reflected CRC-32 with the
 # non-reflected MPEG-2 convention.
 _BIT_REVERSE = bytes(int(f"{b:08b}"[::-1], 2) for b in range(256))
+
+
+# The array type code of a 4-byte unsigned integer on this platform.
+_U32_CODE = next(code for code in ("I", "L") if array.array(code).itemsize == 4)
 
 
 def crc32_words_reference(words: list[int] | tuple[int, ...]) -> int:
@@ -32,7 +36,8 @@ def crc32_words_reference(words: list[int] | tuple[int, ...]) -> int:
 
 
 def _bit_reverse32(x: int) -> int:
-    return int(f"{x:032b}"[::-1], 2)
+    r = _BIT_REVERSE
+    return (r[x & 0xFF] << 24) | (r[(x >> 8) & 0xFF] << 16) | (r[(x >> 16) & 0xFF] << 8) | r[x >> 24]
 
 
 def crc32_words(data: bytes | bytearray | memoryview, n_words: int) -> int:
@@ -48,7 +53,11 @@ def crc32_words(data: bytes | bytearray | memoryview, n_words: int) -> int:
         raise ValueError(f"CRC over {n_words} words needs {n_bytes} bytes, datagram has {len(data)}")
     if n_words == 0:
         return INIT
-    swapped = np.frombuffer(bytes(data[:n_bytes]), dtype="<u4").byteswap().tobytes()
+    words = array.array(_U32_CODE)
+    words.frombytes(bytes(data[:n_bytes]))
+    if sys.byteorder == "little":
+        words.byteswap()
+    swapped = words.tobytes()
     reflected = zlib.crc32(swapped.translate(_BIT_REVERSE)) ^ 0xFFFFFFFF
     return _bit_reverse32(reflected)
 

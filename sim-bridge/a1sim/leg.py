@@ -39,6 +39,16 @@ def motor_law(cmd: MotorCmd, q: float, dq: float, brake_damping: float) -> float
     return cmd.tau + position + velocity
 
 
+def _compile_law(cmd: MotorCmd) -> tuple[float, float, float, float, float] | None:
+    """`motor_law` with its branches taken once per command: (tau_ff, Kp, q_des, Kd, dq_des)
+    with a switched-off term's gain zero, or None for the brake."""
+    if cmd.mode != MODE_SERVO:
+        return None
+    kp, q_des = (0.0, 0.0) if abs(cmd.q) >= POS_STOP_F else (cmd.kp, cmd.q)
+    kd, dq_des = (0.0, 0.0) if abs(cmd.dq) >= VEL_STOP_F else (cmd.kd, cmd.dq)
+    return cmd.tau, kp, q_des, kd, dq_des
+
+
 def limit_torque(tau: float, dq: float, torque_limit: float, velocity_limit: float) -> float:
     """Peak-torque clamp; torque that would drive the joint faster fades to zero over the last
     VELOCITY_LIMIT_BAND rad/s below the no-load speed (braking stays available)."""
@@ -106,18 +116,26 @@ class LegSim:
             self._dt = h
         m, d = self.model, self.data
         smooth = self.friction_model == "smooth" and any(t.coulomb)
+        laws = [_compile_law(c) for c in commands[:3]]
+        b, tau_max, v_max = t.brake_damping, t.torque_limit, t.velocity_limit
+        stops = t.limits_enabled
         for _ in range(substeps):
             q = d.qpos.tolist()
             dq = d.qvel.tolist()
             motor = [0.0, 0.0, 0.0]
             extra = [0.0, 0.0, 0.0]
             for i in range(3):
-                tau = motor_law(commands[i], q[i], dq[i], t.brake_damping)
-                if not math.isfinite(tau):
-                    # A driver fed NaN or infinite set points refuses to servo: brake.
-                    tau = -t.brake_damping * dq[i]
-                motor[i] = limit_torque(tau, dq[i], t.torque_limit, t.velocity_limit)
-                if t.limits_enabled:
+                law = laws[i]
+                if law is None:
+                    tau = -b * dq[i]
+                else:
+                    ff, kp, q_des, kd, dq_des = law
+                    tau = ff + kp * (q_des - q[i]) + kd * (dq_des - dq[i])
+                    if not math.isfinite(tau):
+                        # A driver fed NaN or infinite set points refuses to servo: brake.
+                        tau = -b * dq[i]
+                motor[i] = limit_torque(tau, dq[i], tau_max, v_max)
+                if stops:
                     extra[i] = self._hard_stop(i, q[i], dq[i])
                 if smooth:
                     extra[i] -= t.coulomb[i] * math.tanh(dq[i] / t.coulomb_smoothing)

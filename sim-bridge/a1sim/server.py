@@ -9,8 +9,11 @@ Clocks:
 - realtime: the physics advances one period per period of wall time under the newest
   command; each command is answered at once with the newest state.
 
-Watchdog (realtime only; in lockstep simulated time only moves with commands): no valid
-command for `watchdog` seconds puts the leg's motors in mode 0x00 (brake) until the next one.
+Watchdog (realtime only; in lockstep simulated time only moves with commands; off unless
+set): no valid command for `watchdog` seconds puts the leg's motors in mode 0x00 (brake) until
+the next one. Before the first command the leg's motors brake.
+
+The behaviour, state contents and counters mirror crates/mock-motor (without its faults).
 """
 
 from __future__ import annotations
@@ -26,51 +29,52 @@ from pathlib import Path
 
 from . import codec
 from .codec import MODE_BRAKE, N_MOTORS, Imu, LowState, MotorState
-from .leg import AMBIENT_TEMPERATURE, BRAKE, IDLE, LegSim
+from .leg import AMBIENT_TEMPERATURE, BRAKE, LegSim
 
 LEG_INDEX = {"FR": 0, "FL": 1, "RR": 2, "RL": 3}
-# The pose the other nine motors hold and report (hip, thigh, calf), rad: the A1's
-# standing pose.
-OTHER_LEGS_POSE = (0.0, 0.9, -1.8)
+# The pose the nine other motors hold and report, and the simulated leg's default start
+# (hip, thigh, calf), rad: mock-motor's STANDING_POSE.
+STANDING_POSE = (0.0, 0.8, -1.5)
 GRAVITY = 9.81
-# Realtime: if the loop falls further behind than this, it drops the lost time instead of
-# running the physics in a burst.
-MAX_CATCH_UP = 0.1
+# A realtime server this many periods behind skips ahead instead of catching up.
+MAX_LAG_PERIODS = 100
+# The fault counters of mock-motor's stats; sim-bridge injects no faults, so they stay zero.
+_FAULT_COUNTERS = ("dropped_by_fault", "blacked_out", "duplicated", "delayed", "reordered",
+                   "corrupted", "truncated")
 
 
 @dataclass
 class Stats:
+    """mock-motor's counters, written as the same JSON."""
+
     commands_received: int = 0
     states_sent: int = 0
-    malformed: int = 0
-    malformed_by_reason: dict[str, int] = field(default_factory=dict)
+    malformed: dict[str, int] = field(default_factory=lambda: dict.fromkeys(
+        ("total", "wrong_length", "bad_head", "bad_crc", "bad_level_flag"), 0))
+    time_simulated_s: float = 0.0
     watchdog_trips: int = 0
-    late_periods_dropped: int = 0
-    simulated_seconds: float = 0.0
+    overruns: int = 0
+    send_errors: int = 0
 
-    def count_malformed(self, reason: str) -> None:
-        self.malformed += 1
-        self.malformed_by_reason[reason] = self.malformed_by_reason.get(reason, 0) + 1
+    def count_malformed(self, kind: str) -> None:
+        self.malformed["total"] += 1
+        self.malformed[kind] += 1
 
     def to_json(self) -> dict:
-        return {
+        out = {
             "commands_received": self.commands_received,
             "states_sent": self.states_sent,
-            "malformed": self.malformed,
-            "malformed_by_reason": dict(sorted(self.malformed_by_reason.items())),
-            "dropped_by_fault": 0,
-            "watchdog_trips": self.watchdog_trips,
-            "late_periods_dropped": self.late_periods_dropped,
-            "simulated_seconds": self.simulated_seconds,
+            "malformed": dict(self.malformed),
         }
-
-
-def _reason(err: codec.DecodeError) -> str:
-    text = str(err)
-    for key in ("bytes, expected", "head", "levelFlag", "CRC"):
-        if key in text:
-            return {"bytes, expected": "length", "head": "head", "levelFlag": "level_flag", "CRC": "crc"}[key]
-    return "other"
+        out.update(dict.fromkeys(_FAULT_COUNTERS, 0))
+        out.update({
+            "time_simulated_s": self.time_simulated_s,
+            "watchdog_trips": self.watchdog_trips,
+            "overruns": self.overruns,
+            "send_errors": self.send_errors,
+            "exited_by_fault": False,
+        })
+        return out
 
 
 class LegServer:
@@ -81,7 +85,7 @@ class LegServer:
         leg: str = "FR",
         clock: str = "lockstep",
         period: float = 0.001,
-        watchdog: float | None = 0.1,
+        watchdog: float | None = None,
     ) -> None:
         if robot not in codec.ROBOTS:
             raise ValueError(f"unknown robot {robot!r}, expected one of {', '.join(codec.ROBOTS)}")
@@ -98,27 +102,31 @@ class LegServer:
         self.period = period
         self.watchdog = watchdog
         self.stats = Stats()
-        self.commands = [IDLE, IDLE, IDLE]
-        self.modes = [codec.MODE_SERVO] * 3
+        self.commands = [BRAKE, BRAKE, BRAKE]
+        # Modes echoed for the twelve leg motor slots (the other legs' echo their command).
+        self.modes = [MODE_BRAKE] * 12
         self.braking = False
-        self.tick = 0
+        self.periods = 0
         self._last_valid: float | None = None
+        self._period_ns = round(period * 1e9)
+        self._writer = _template(robot)
         self._state = self._compose()
 
     # One datagram in, at most one datagram out.
     def handle(self, data: bytes, now: float | None = None) -> bytes | None:
         try:
-            cmd = codec.decode_low_cmd(data, self.robot)
+            self.commands, modes = codec.decode_leg_commands(data, self.robot, self.first_motor)
         except codec.DecodeError as e:
-            self.stats.count_malformed(_reason(e))
+            self.stats.count_malformed(e.kind)
             return None
         self.stats.commands_received += 1
-        self.commands = cmd.motors[self.first_motor : self.first_motor + 3]
-        self.modes = [m.mode for m in self.commands]
+        self.modes = list(modes)
         self._last_valid = time.monotonic() if now is None else now
         self.braking = False
         if self.clock == "lockstep":
             self.advance()
+        else:
+            self._state = self._compose()
         self.stats.states_sent += 1
         return self._state
 
@@ -126,8 +134,8 @@ class LegServer:
         """One period of physics under the current commands (brake while the watchdog holds)."""
         cmds = [BRAKE, BRAKE, BRAKE] if self.braking else self.commands
         self.sim.step(cmds, self.period)
-        self.tick = (self.tick + round(self.period * 1000)) & 0xFFFFFFFF
-        self.stats.simulated_seconds = self.sim.time
+        self.periods += 1
+        self.stats.time_simulated_s = self.sim.time
         self._state = self._compose()
 
     def check_watchdog(self, now: float) -> None:
@@ -140,27 +148,32 @@ class LegServer:
 
     def _compose(self) -> bytes:
         s = self.sim.sensors()
-        motors = [MotorState(mode=0, temperature=0) for _ in range(N_MOTORS)]
+        w = self._writer
         for slot in range(12):
-            j = slot % 3
             if self.first_motor <= slot < self.first_motor + 3:
                 i = slot - self.first_motor
-                mode = MODE_BRAKE if self.braking else self.modes[i]
-                motors[slot] = MotorState(
+                mode = MODE_BRAKE if self.braking else self.modes[slot]
+                w.motor(slot, MotorState(
                     mode=mode, q=s.q[i], dq=s.dq[i], tau_est=s.tau_est[i],
                     q_raw=s.q[i], dq_raw=s.dq[i], temperature=s.temperature[i],
-                )
+                ))
             else:
-                q = OTHER_LEGS_POSE[j]
-                motors[slot] = MotorState(
-                    mode=codec.MODE_SERVO, q=q, q_raw=q, temperature=int(AMBIENT_TEMPERATURE)
-                )
-        state = LowState(
-            imu=Imu(accelerometer=(0.0, 0.0, GRAVITY), temperature=int(AMBIENT_TEMPERATURE)),
-            motors=motors,
-            tick=self.tick,
-        )
-        return codec.encode_low_state(state, self.robot)
+                w.mode(slot, self.modes[slot])
+        # The robot's tick counts milliseconds of its own clock.
+        return w.finish(self.periods * self._period_ns // 1_000_000)
+
+
+def _template(robot: str) -> codec.StateWriter:
+    """The parts of the state that do not change: static IMU, the other legs' pose."""
+    motors = [MotorState(mode=0, temperature=0) for _ in range(N_MOTORS)]
+    for slot in range(12):
+        q = STANDING_POSE[slot % 3]
+        motors[slot] = MotorState(mode=MODE_BRAKE, q=q, q_raw=q, temperature=int(AMBIENT_TEMPERATURE))
+    state = LowState(
+        imu=Imu(accelerometer=(0.0, 0.0, GRAVITY), temperature=int(AMBIENT_TEMPERATURE)),
+        motors=motors,
+    )
+    return codec.StateWriter(state, robot)
 
 
 def parse_listen(text: str) -> tuple[str, int]:
@@ -205,21 +218,22 @@ def serve(
             if duration is not None and now - start >= duration:
                 break
             if server.clock == "realtime":
-                timeout = max(0.0, next_tick - now)
-            else:
-                timeout = 0.05 if duration is None else min(0.05, max(0.0, start + duration - now))
-            if sel.select(timeout):
-                _drain(sock, server)
-            if server.clock == "realtime":
-                now = time.monotonic()
-                if now - next_tick > MAX_CATCH_UP:
-                    lost = int((now - next_tick) / server.period)
-                    server.stats.late_periods_dropped += lost
-                    next_tick += lost * server.period
+                # Every period that is due runs before the next command is answered.
+                behind = int((now - next_tick) / server.period) if now > next_tick else 0
+                if behind > MAX_LAG_PERIODS:
+                    server.stats.overruns += behind
+                    next_tick += behind * server.period
                 while now >= next_tick:
-                    server.check_watchdog(now)
+                    server.check_watchdog(next_tick)
                     server.advance()
                     next_tick += server.period
+                timeout = max(0.0, next_tick - time.monotonic())
+            else:
+                timeout = 0.05
+            if duration is not None:
+                timeout = min(timeout, max(0.0, start + duration - now))
+            if sel.select(timeout):
+                _drain(sock, server)
     finally:
         for s, handler in previous.items():
             signal.signal(s, handler)
@@ -245,4 +259,5 @@ def _drain(sock: socket.socket, server: LegServer) -> None:
                 sock.sendto(reply, addr)
             except OSError:
                 # The peer vanished; the robot does not care either.
-                pass
+                server.stats.send_errors += 1
+                server.stats.states_sent -= 1

@@ -1,0 +1,149 @@
+"""The motor law, the actuator limits, the hard stops and the sensors of the simulated leg."""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+
+import numpy as np
+import pytest
+from conftest import TRUTH
+
+from a1sim import truth as truth_file
+from a1sim.codec import MODE_BRAKE, POS_STOP_F, VEL_STOP_F, MotorCmd
+from a1sim.leg import BRAKE, LegSim, _compile_law, limit_torque, motor_law
+
+
+def truth(urdf, **changes):
+    return dataclasses.replace(truth_file.load(TRUTH), urdf=urdf, **changes)
+
+
+def test_stop_markers_switch_their_terms_off():
+    pd = MotorCmd(q=1.0, dq=2.0, kp=10.0, kd=3.0, tau=0.5)
+    assert motor_law(pd, 0.0, 0.0, 1.0) == 0.5 + 10.0 + 6.0
+    assert motor_law(dataclasses.replace(pd, q=POS_STOP_F), 0.0, 0.0, 1.0) == 0.5 + 6.0
+    assert motor_law(dataclasses.replace(pd, dq=-VEL_STOP_F), 0.0, 0.0, 1.0) == 0.5 + 10.0
+    assert motor_law(MotorCmd(), 0.3, 4.0, 1.0) == 0.0
+
+
+def test_brake_and_unknown_modes_damp():
+    assert motor_law(BRAKE, 0.1, 2.0, 1.5) == -3.0
+    assert motor_law(MotorCmd(mode=0x07, tau=5.0), 0.1, -2.0, 1.5) == 3.0
+
+
+def test_compiled_law_equals_the_law():
+    rng = np.random.default_rng(3)
+    for _ in range(200):
+        cmd = MotorCmd(
+            mode=int(rng.choice([0x0A, 0x00])),
+            q=float(rng.choice([POS_STOP_F, rng.uniform(-2, 2)])),
+            dq=float(rng.choice([VEL_STOP_F, rng.uniform(-5, 5)])),
+            tau=float(rng.uniform(-5, 5)), kp=float(rng.uniform(0, 50)), kd=float(rng.uniform(0, 3)),
+        )
+        q, dq = rng.uniform(-2, 2), rng.uniform(-5, 5)
+        law = _compile_law(cmd)
+        expected = motor_law(cmd, q, dq, 1.0)
+        got = -1.0 * dq if law is None else law[0] + law[1] * (law[2] - q) + law[3] * (law[4] - dq)
+        assert got == pytest.approx(expected, abs=1e-12)
+
+
+def test_torque_is_clamped_and_cannot_drive_past_the_speed_limit():
+    assert limit_torque(100.0, 0.0, 33.5, 21.0) == 33.5
+    assert limit_torque(-100.0, 0.0, 33.5, 21.0) == -33.5
+    assert limit_torque(10.0, 21.0, 33.5, 21.0) == 0.0
+    assert limit_torque(10.0, 20.5, 33.5, 21.0) == 5.0
+    assert limit_torque(-10.0, 25.0, 33.5, 21.0) == -10.0
+
+
+def test_torque_step_accelerates_the_joint_in_its_direction(urdf):
+    t = truth(urdf, velocity_noise_std=0.0)
+    sim = LegSim(t, "FR", (0.0, 0.8, -1.5))
+    free = LegSim(t, "FR", (0.0, 0.8, -1.5))
+    for _ in range(20):
+        sim.step([MotorCmd(), MotorCmd(), MotorCmd(tau=3.0)], 0.001)
+        free.step([MotorCmd()] * 3, 0.001)
+    assert sim.true_state()[1][2] > free.true_state()[1][2] + 1.0
+    assert sim.sensors().tau_est[2] == 3.0
+
+
+def test_pd_command_holds_the_leg_at_the_set_point(urdf):
+    sim = LegSim(truth(urdf, velocity_noise_std=0.0), "FR", (0.0, 0.8, -1.5))
+    target = (0.1, 0.6, -1.2)
+    cmd = [MotorCmd(q=q, dq=0.0, kp=60.0, kd=2.0) for q in target]
+    for _ in range(2000):
+        sim.step(cmd, 0.001)
+    q, dq = sim.true_state()
+    # The steady-state error is gravity / Kp: well under 0.05 rad at Kp 60.
+    assert np.abs(q - target).max() < 0.05
+    assert np.abs(dq).max() < 1e-3
+
+
+def test_an_out_of_range_torque_is_limited_to_the_peak(urdf):
+    sim = LegSim(truth(urdf), "FR", (0.0, 0.8, -1.5))
+    sim.step([MotorCmd(tau=-100.0), MotorCmd(), MotorCmd()], 0.001)
+    assert sim.applied[0] == -33.5
+    assert sim.sensors().tau_est[0] == -33.5
+
+
+def test_nan_set_point_brakes(urdf):
+    t = truth(urdf, velocity_noise_std=0.0)
+    nan = LegSim(t, "FR", (0.0, 0.8, -1.5))
+    brake = LegSim(t, "FR", (0.0, 0.8, -1.5))
+    for _ in range(50):
+        nan.step([MotorCmd(q=math.nan, kp=10.0)] + [MotorCmd()] * 2, 0.001)
+        brake.step([BRAKE] + [MotorCmd()] * 2, 0.001)
+    assert nan.applied[0] != 0.0
+    assert nan.applied == brake.applied
+    np.testing.assert_array_equal(nan.true_state()[0], brake.true_state()[0])
+
+
+def test_brake_mode_damps_the_fall(urdf):
+    t = truth(urdf, velocity_noise_std=0.0)
+    braked = LegSim(t, "FR", (0.0, 0.8, -1.5))
+    free = LegSim(t, "FR", (0.0, 0.8, -1.5))
+    for _ in range(100):
+        braked.step([MotorCmd(mode=MODE_BRAKE)] * 3, 0.001)
+        free.step([MotorCmd()] * 3, 0.001)
+    assert abs(braked.true_state()[1][1]) < abs(free.true_state()[1][1])
+
+
+def test_hard_stop_holds_the_joint_near_its_limit(urdf):
+    t = truth(urdf, velocity_noise_std=0.0)
+    sim = LegSim(t, "FR", (0.0, 0.8, -1.5))
+    # Push the calf into its upper stop (-0.916 rad) with 5 N m.
+    for _ in range(1000):
+        sim.step([MotorCmd(), MotorCmd(), MotorCmd(tau=5.0)], 0.001)
+    upper = sim.leg_model.upper[2]
+    q = sim.true_state()[0][2]
+    # Equilibrium penetration about tau / stiffness = 5 / 2000 rad (plus gravity).
+    assert upper < q < upper + 0.01
+    off = LegSim(t.without_limits(), "FR", (0.0, 0.8, -1.5))
+    for _ in range(1000):
+        off.step([MotorCmd(), MotorCmd(), MotorCmd(tau=5.0)], 0.001)
+    assert off.true_state()[0][2] > upper + 0.5
+
+
+def test_sensors_quantize_q_and_add_seeded_noise(urdf):
+    t = truth(urdf)
+    a = LegSim(t, "FR", (0.0, 0.8, -1.5), seed=5)
+    b = LegSim(t, "FR", (0.0, 0.8, -1.5), seed=5)
+    c = LegSim(t, "FR", (0.0, 0.8, -1.5), seed=6)
+    for sim in (a, b, c):
+        sim.step([MotorCmd()] * 3, 0.001)
+    assert a.sensors() == b.sensors()
+    assert a.sensors().dq != c.sensors().dq
+    res = t.encoder_resolution
+    for v in a.sensors().q:
+        assert abs(v / res - round(v / res)) < 1e-6
+    true_q, true_dq = a.true_state()
+    assert np.abs(np.array(a.sensors().q) - true_q).max() <= res / 2 + 1e-12
+    noise = np.array(a.sensors().dq) - true_dq
+    assert 0 < np.abs(noise).max() < 6 * t.velocity_noise_std
+
+
+def test_substeps_follow_the_truth_dt(urdf):
+    sim = LegSim(truth(urdf, integrator_dt=0.0003), "FR", (0.0, 0.8, -1.5))
+    sim.step([MotorCmd()] * 3, 0.001)
+    # ceil(1 / 0.3) = 4 equal substeps of 0.25 ms.
+    assert sim.model.opt.timestep == pytest.approx(0.00025)
+    assert sim.time == pytest.approx(0.001)
