@@ -206,10 +206,11 @@ def test_realtime_process_advances_with_the_wall_clock(tmp_path, client):
         second = codec.decode_low_state(client.recvfrom(2048)[0]).tick
     finally:
         assert proc.stop() == 0
-    # At least 0.5 s passed between the two states (the tick counts ms); a loaded machine
+    # At least 0.5 s passed between the two states (the tick counts whole ms, so 499 of them
+    # at least); a loaded machine
     # may drop periods (counted as overruns), so only a lower bound on progress is firm.
     counters = json.loads(stats.read_text())
-    assert second - first >= 500 - counters["overruns"]
+    assert second - first >= 499 - counters["overruns"]
     assert second > first
     assert counters["commands_received"] == 2 and counters["states_sent"] == 2
     # 0.5 s without a command with a 50 ms watchdog.
