@@ -1,1 +1,593 @@
-//! telemetry.
+//! Telemetry handed from the real-time loop to the rest of the daemon.
+//!
+//! The RT loop pushes one [`Sample`] per tick and occasional [`Event`]s into wait-free SPSC
+//! rings (rtrb); when a ring is full the item is dropped and counted, the loop never waits.
+//! Non-RT threads (control plane) send their events through a crossbeam channel. The recorder
+//! owns a [`TelemetryConsumer`] and drains both. The status socket serves a
+//! [`StatusSnapshot`] built on demand by a provider the daemon passes to it.
+
+use serde::{Deserialize, Serialize};
+use std::sync::Arc;
+use std::sync::atomic::{AtomicU64, Ordering};
+
+/// Joints of one leg (hip, thigh, calf).
+pub const JOINTS: usize = 3;
+/// Leading estimates carried in every sample (parameter vectors longer than this are cut;
+/// 32 is also the largest fixed array serde serializes).
+pub const ESTIMATES_IN_SAMPLE: usize = 32;
+/// Bytes of text an [`Event`] carries (longer messages are cut at a char boundary).
+pub const EVENT_MESSAGE_BYTES: usize = 160;
+
+/// State of the safety supervisor.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Hash, Serialize, Deserialize, Default)]
+#[serde(rename_all = "snake_case")]
+pub enum SupervisorState {
+    /// No valid state received yet: zero-torque commands only.
+    #[default]
+    Connecting,
+    /// Smooth, velocity-bounded move from the measured pose to the trajectory start.
+    Ramp,
+    /// The configured controller tracks the trajectory.
+    Run,
+    /// Latched damping after a safety trip, until the operator re-arms.
+    Fault,
+    /// Shutting down: damping for the configured time, then stop commands.
+    Stopping,
+    /// Stop commands sent; the loop is about to end.
+    Stopped,
+}
+
+impl SupervisorState {
+    pub fn as_str(self) -> &'static str {
+        match self {
+            Self::Connecting => "connecting",
+            Self::Ramp => "ramp",
+            Self::Run => "run",
+            Self::Fault => "fault",
+            Self::Stopping => "stopping",
+            Self::Stopped => "stopped",
+        }
+    }
+}
+
+/// Why the supervisor latched a fault.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Hash, Serialize, Deserialize, Default)]
+#[serde(rename_all = "snake_case")]
+pub enum FaultReason {
+    #[default]
+    None,
+    /// No valid state for longer than the configured state timeout.
+    StateTimeout,
+    /// A measured joint position left the protection band.
+    PositionBand,
+    /// A measured joint velocity exceeded the limit.
+    Velocity,
+    /// Measured mechanical power sum |tau_est * dq| exceeded the limit.
+    Power,
+    /// A non-finite value in the state or the controller output.
+    NonFinite,
+    /// The controller returned an error.
+    Controller,
+    /// E-stop button on the wireless remote.
+    RemoteEstop,
+    /// E-stop commanded by the operator (status socket).
+    OperatorEstop,
+}
+
+impl FaultReason {
+    pub fn as_str(self) -> &'static str {
+        match self {
+            Self::None => "none",
+            Self::StateTimeout => "state_timeout",
+            Self::PositionBand => "position_band",
+            Self::Velocity => "velocity",
+            Self::Power => "power",
+            Self::NonFinite => "non_finite",
+            Self::Controller => "controller",
+            Self::RemoteEstop => "remote_estop",
+            Self::OperatorEstop => "operator_estop",
+        }
+    }
+}
+
+/// Controller selected by the configuration.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Hash, Serialize, Deserialize, Default)]
+#[serde(rename_all = "snake_case")]
+pub enum ControllerMode {
+    /// Pure joint damping (no tracking).
+    Damping,
+    /// PD hold at the trajectory start.
+    Hold,
+    /// Slotine-Li passivity-based adaptive law.
+    Conventional,
+    /// Composite law with the momentum extension.
+    Composite,
+    /// The paper's proposed law.
+    #[default]
+    Proposed,
+}
+
+impl ControllerMode {
+    pub fn as_str(self) -> &'static str {
+        match self {
+            Self::Damping => "damping",
+            Self::Hold => "hold",
+            Self::Conventional => "conventional",
+            Self::Composite => "composite",
+            Self::Proposed => "proposed",
+        }
+    }
+}
+
+/// One tick of the RT loop. Fixed size, `Copy`: pushing it never allocates.
+#[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
+pub struct Sample {
+    /// Tick index since the loop started.
+    pub tick: u64,
+    /// CLOCK_MONOTONIC at the tick's deadline, ns.
+    pub time_ns: u64,
+    /// Generation of the configuration the tick ran with.
+    pub config_generation: u64,
+    pub state: SupervisorState,
+    pub mode: ControllerMode,
+    /// Whether a new valid state datagram arrived during this tick.
+    pub fresh_state: bool,
+    /// Measured joint positions (rad) and velocities (rad/s).
+    pub q: [f64; JOINTS],
+    pub dq: [f64; JOINTS],
+    /// Desired (reference-model output) positions and velocities.
+    pub q_d: [f64; JOINTS],
+    pub dq_d: [f64; JOINTS],
+    /// Raw reference trajectory positions.
+    pub q_r: [f64; JOINTS],
+    /// Torque the controller asked for, N m.
+    pub tau_raw: [f64; JOINTS],
+    /// Torque commanded on the wire after the limits, N m (feed-forward part).
+    pub tau_cmd: [f64; JOINTS],
+    /// PD gains commanded on the wire (nonzero only in ramp, hold and damping).
+    pub kp_cmd: [f64; JOINTS],
+    pub kd_cmd: [f64; JOINTS],
+    /// Torque estimated by the motors, N m.
+    pub tau_est: [f64; JOINTS],
+    /// Joints whose torque the limiter clipped this tick.
+    pub limited: [bool; JOINTS],
+    pub fault: FaultReason,
+    /// Time woken past the deadline, ns.
+    pub wake_latency_ns: u64,
+    /// Time from wake-up to command sent, ns.
+    pub compute_ns: u64,
+    /// Leading parameter estimates; `estimates_len` of them are meaningful.
+    #[serde(with = "estimates_serde")]
+    pub estimates: [f64; ESTIMATES_IN_SAMPLE],
+    pub estimates_len: u8,
+    /// Norm of the momentum-filter prediction error (0 when the mode has none).
+    pub prediction_error_norm: f64,
+    /// Smallest singular value of the extended regressor (0 when not computed).
+    pub sigma_min: f64,
+}
+
+impl Default for Sample {
+    fn default() -> Self {
+        Self {
+            tick: 0,
+            time_ns: 0,
+            config_generation: 0,
+            state: SupervisorState::Connecting,
+            mode: ControllerMode::Damping,
+            fresh_state: false,
+            q: [0.0; JOINTS],
+            dq: [0.0; JOINTS],
+            q_d: [0.0; JOINTS],
+            dq_d: [0.0; JOINTS],
+            q_r: [0.0; JOINTS],
+            tau_raw: [0.0; JOINTS],
+            tau_cmd: [0.0; JOINTS],
+            kp_cmd: [0.0; JOINTS],
+            kd_cmd: [0.0; JOINTS],
+            tau_est: [0.0; JOINTS],
+            limited: [false; JOINTS],
+            fault: FaultReason::None,
+            wake_latency_ns: 0,
+            compute_ns: 0,
+            estimates: [0.0; ESTIMATES_IN_SAMPLE],
+            estimates_len: 0,
+            prediction_error_norm: 0.0,
+            sigma_min: 0.0,
+        }
+    }
+}
+
+impl Sample {
+    /// The meaningful estimates.
+    pub fn estimates(&self) -> &[f64] {
+        &self.estimates[..usize::from(self.estimates_len).min(ESTIMATES_IN_SAMPLE)]
+    }
+}
+
+/// Serializes the estimate array as a plain JSON array of numbers (serde's built-in array
+/// support would also work; this keeps the representation explicit and independent of it).
+mod estimates_serde {
+    use super::ESTIMATES_IN_SAMPLE;
+    use serde::{Deserialize, Deserializer, Serializer};
+
+    pub fn serialize<S: Serializer>(
+        v: &[f64; ESTIMATES_IN_SAMPLE],
+        s: S,
+    ) -> Result<S::Ok, S::Error> {
+        s.collect_seq(v.iter())
+    }
+
+    pub fn deserialize<'de, D: Deserializer<'de>>(
+        d: D,
+    ) -> Result<[f64; ESTIMATES_IN_SAMPLE], D::Error> {
+        let v: Vec<f64> = Vec::deserialize(d)?;
+        let mut out = [0.0; ESTIMATES_IN_SAMPLE];
+        for (o, x) in out.iter_mut().zip(v) {
+            *o = x;
+        }
+        Ok(out)
+    }
+}
+
+/// Short text carried by an event, inline (no heap).
+#[derive(Clone, Copy, PartialEq, Eq)]
+pub struct EventMessage {
+    len: u8,
+    bytes: [u8; EVENT_MESSAGE_BYTES],
+}
+
+impl EventMessage {
+    pub const EMPTY: Self = Self {
+        len: 0,
+        bytes: [0; EVENT_MESSAGE_BYTES],
+    };
+
+    /// Copies `text`, cut at a char boundary to fit.
+    pub fn new(text: &str) -> Self {
+        let mut end = text.len().min(EVENT_MESSAGE_BYTES);
+        while !text.is_char_boundary(end) {
+            end -= 1;
+        }
+        let mut bytes = [0; EVENT_MESSAGE_BYTES];
+        bytes[..end].copy_from_slice(&text.as_bytes()[..end]);
+        Self {
+            len: end as u8,
+            bytes,
+        }
+    }
+
+    pub fn as_str(&self) -> &str {
+        // Only ever filled from a &str cut at a char boundary.
+        std::str::from_utf8(&self.bytes[..usize::from(self.len)]).unwrap_or("")
+    }
+}
+
+impl Default for EventMessage {
+    fn default() -> Self {
+        Self::EMPTY
+    }
+}
+
+impl std::fmt::Debug for EventMessage {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        std::fmt::Debug::fmt(self.as_str(), f)
+    }
+}
+
+impl std::fmt::Display for EventMessage {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.write_str(self.as_str())
+    }
+}
+
+impl Serialize for EventMessage {
+    fn serialize<S: serde::Serializer>(&self, s: S) -> Result<S::Ok, S::Error> {
+        s.serialize_str(self.as_str())
+    }
+}
+
+impl<'de> Deserialize<'de> for EventMessage {
+    fn deserialize<D: serde::Deserializer<'de>>(d: D) -> Result<Self, D::Error> {
+        let s = String::deserialize(d)?;
+        Ok(Self::new(&s))
+    }
+}
+
+/// What happened.
+#[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(tag = "kind", rename_all = "snake_case")]
+pub enum EventKind {
+    /// The loop started (RT status in the message).
+    Started,
+    /// A new configuration was validated and handed to the loop.
+    ConfigReloaded { generation: u64 },
+    /// The loop switched to the configuration of this generation (tick of the switch in the
+    /// event's `tick`).
+    ConfigApplied {
+        generation: u64,
+        mode: ControllerMode,
+    },
+    /// A configuration file was refused; the running one stays (reason in the message).
+    ConfigRefused,
+    /// The supervisor changed state.
+    StateChange {
+        from: SupervisorState,
+        to: SupervisorState,
+    },
+    /// A safety trip latched a fault.
+    Fault { reason: FaultReason },
+    /// The operator re-armed after a fault.
+    Rearm,
+    /// An e-stop was requested (operator or remote button).
+    Estop { reason: FaultReason },
+    /// Shutdown began (signal or end of a bounded run).
+    Stopping,
+}
+
+/// An event with its time and text.
+#[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
+pub struct Event {
+    /// Tick of the RT loop when it happened (last tick seen, for non-RT events).
+    pub tick: u64,
+    /// CLOCK_MONOTONIC, ns.
+    pub time_ns: u64,
+    #[serde(flatten)]
+    pub kind: EventKind,
+    pub message: EventMessage,
+}
+
+impl Event {
+    pub fn new(tick: u64, time_ns: u64, kind: EventKind, message: &str) -> Self {
+        Self {
+            tick,
+            time_ns,
+            kind,
+            message: EventMessage::new(message),
+        }
+    }
+}
+
+/// Counters of items dropped because a ring was full.
+#[derive(Debug, Default)]
+pub struct DropCounters {
+    pub samples: AtomicU64,
+    pub events: AtomicU64,
+}
+
+/// The RT loop's side: wait-free pushes, drops counted.
+pub struct RtTelemetry {
+    samples: rtrb::Producer<Sample>,
+    events: rtrb::Producer<Event>,
+    dropped: Arc<DropCounters>,
+}
+
+impl RtTelemetry {
+    /// Pushes one sample; returns false (and counts it) when the ring is full.
+    pub fn push_sample(&mut self, sample: Sample) -> bool {
+        match self.samples.push(sample) {
+            Ok(()) => true,
+            Err(_) => {
+                self.dropped.samples.fetch_add(1, Ordering::Relaxed);
+                false
+            }
+        }
+    }
+
+    /// Pushes one event; returns false (and counts it) when the ring is full.
+    pub fn push_event(&mut self, event: Event) -> bool {
+        match self.events.push(event) {
+            Ok(()) => true,
+            Err(_) => {
+                self.dropped.events.fetch_add(1, Ordering::Relaxed);
+                false
+            }
+        }
+    }
+}
+
+/// Events from non-RT threads (control plane).
+pub type EventSender = crossbeam_channel::Sender<Event>;
+
+/// The recorder's side.
+pub struct TelemetryConsumer {
+    /// One sample per RT tick, in order.
+    pub samples: rtrb::Consumer<Sample>,
+    /// Events raised by the RT loop (state changes, faults, applied configs).
+    pub rt_events: rtrb::Consumer<Event>,
+    /// Events raised by other threads (config reloads and refusals, commands, stopping).
+    pub events: crossbeam_channel::Receiver<Event>,
+    /// Items the RT loop dropped because the rings were full.
+    pub dropped: Arc<DropCounters>,
+}
+
+/// Telemetry plumbing: the RT producer, the recorder's consumer and a sender for non-RT
+/// events. `sample_capacity` samples fit in the ring (4096 = 4 s at 1 kHz).
+pub fn channel(
+    sample_capacity: usize,
+    event_capacity: usize,
+) -> (RtTelemetry, TelemetryConsumer, EventSender) {
+    let (sp, sc) = rtrb::RingBuffer::new(sample_capacity.max(1));
+    let (ep, ec) = rtrb::RingBuffer::new(event_capacity.max(1));
+    let (tx, rx) = crossbeam_channel::bounded(event_capacity.max(1));
+    let dropped = Arc::new(DropCounters::default());
+    (
+        RtTelemetry {
+            samples: sp,
+            events: ep,
+            dropped: dropped.clone(),
+        },
+        TelemetryConsumer {
+            samples: sc,
+            rt_events: ec,
+            events: rx,
+            dropped,
+        },
+        tx,
+    )
+}
+
+/// Latency percentiles from a histogram, ns.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Serialize, Deserialize)]
+pub struct Percentiles {
+    pub count: u64,
+    pub p50_ns: u64,
+    pub p99_ns: u64,
+    pub p999_ns: u64,
+    pub max_ns: u64,
+}
+
+/// Loop timing as seen from outside the RT thread.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Serialize, Deserialize)]
+pub struct TimingSummary {
+    /// How late the loop woke after each deadline.
+    pub wake_latency: Percentiles,
+    /// Wake-up to command sent.
+    pub compute: Percentiles,
+    /// Deadlines passed without a tick (never caught up in a burst).
+    pub skipped_deadlines: u64,
+    /// Ticks whose work ended after the next deadline.
+    pub deadline_misses: u64,
+}
+
+/// Real-time status of the loop thread.
+#[derive(Clone, Debug, Default, PartialEq, Serialize, Deserialize)]
+pub struct RtStatus {
+    /// SCHED_FIFO, pinned and memory locked as configured.
+    pub realtime: bool,
+    pub sched_fifo: bool,
+    pub priority: i32,
+    pub cpu: Option<usize>,
+    pub pinned: bool,
+    pub memory_locked: bool,
+    /// Timer slack set to 1 ns (the fallback when SCHED_FIFO is refused).
+    pub timer_slack_1ns: bool,
+    /// Human-readable reasons for each missing piece ("" when fully real-time).
+    pub degraded_reasons: Vec<String>,
+}
+
+/// UDP protocol counters.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Serialize, Deserialize)]
+pub struct ProtocolCounters {
+    pub sent: u64,
+    pub send_errors: u64,
+    pub received_valid: u64,
+    /// Datagrams refused (bad length, head, CRC, source).
+    pub received_invalid: u64,
+    /// Valid states superseded by a newer one in the same tick.
+    pub superseded: u64,
+}
+
+/// Loop counters.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Serialize, Deserialize)]
+pub struct LoopCounters {
+    pub ticks: u64,
+    /// Ticks without a fresh state.
+    pub stale_ticks: u64,
+    pub samples_dropped: u64,
+    pub events_dropped: u64,
+    /// Ticks whose torque the limiter clipped on at least one joint.
+    pub limited_ticks: u64,
+}
+
+/// Parameter estimates, summarized.
+#[derive(Clone, Debug, Default, PartialEq, Serialize, Deserialize)]
+pub struct EstimatesSummary {
+    /// Number of estimated parameters.
+    pub count: usize,
+    /// Leading estimates (at most [`ESTIMATES_IN_SAMPLE`]).
+    pub leading: Vec<f64>,
+    pub prediction_error_norm: f64,
+    pub sigma_min: f64,
+}
+
+/// What the status socket answers. Built on demand (never on the RT thread).
+#[derive(Clone, Debug, Default, PartialEq, Serialize, Deserialize)]
+pub struct StatusSnapshot {
+    pub state: SupervisorState,
+    pub fault_reason: FaultReason,
+    /// Text for the fault (e.g. which joint, which value).
+    pub fault_detail: String,
+    pub controller_mode: ControllerMode,
+    /// Generation of the configuration the loop runs with (1 = the one loaded at start).
+    pub config_generation: u64,
+    /// Path of the configuration file.
+    pub config_path: String,
+    /// Error of the last refused reload, if the last reload attempt failed.
+    pub config_error: Option<String>,
+    pub protocol: ProtocolCounters,
+    pub loop_counters: LoopCounters,
+    pub timing: TimingSummary,
+    pub rt: RtStatus,
+    pub estimates: EstimatesSummary,
+    /// Latest joint positions, desired positions and commanded torques.
+    pub q: [f64; JOINTS],
+    pub q_d: [f64; JOINTS],
+    pub tau_cmd: [f64; JOINTS],
+    /// Seconds since the daemon started.
+    pub uptime_s: f64,
+    /// Whether a valid state has ever been received (systemd READY).
+    pub connected: bool,
+    /// RT loop heartbeat: increments every tick (systemd WATCHDOG only while it advances).
+    pub heartbeat: u64,
+}
+
+/// Builds a status snapshot on demand (called from the status server's thread).
+pub type StatusProvider = Arc<dyn Fn() -> StatusSnapshot + Send + Sync>;
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn full_sample_ring_drops_and_counts_without_blocking() {
+        let (mut rt, consumer, _tx) = channel(2, 2);
+        assert!(rt.push_sample(Sample::default()));
+        assert!(rt.push_sample(Sample::default()));
+        assert!(!rt.push_sample(Sample::default()));
+        assert_eq!(consumer.dropped.samples.load(Ordering::Relaxed), 1);
+        assert_eq!(consumer.samples.slots(), 2);
+    }
+
+    #[test]
+    fn event_message_is_cut_at_a_char_boundary() {
+        let long = "é".repeat(EVENT_MESSAGE_BYTES);
+        let m = EventMessage::new(&long);
+        assert!(m.as_str().len() <= EVENT_MESSAGE_BYTES);
+        assert!(m.as_str().chars().all(|c| c == 'é'));
+        assert_eq!(EventMessage::new("fault: calf").as_str(), "fault: calf");
+    }
+
+    #[test]
+    fn sample_round_trips_through_json() {
+        let mut s = Sample {
+            tick: 7,
+            state: SupervisorState::Run,
+            mode: ControllerMode::Composite,
+            estimates_len: 2,
+            ..Sample::default()
+        };
+        s.estimates[0] = 1.5;
+        s.estimates[1] = -0.25;
+        let text = serde_json::to_string(&s).unwrap();
+        assert!(text.contains("\"state\":\"run\""));
+        let back: Sample = serde_json::from_str(&text).unwrap();
+        assert_eq!(back, s);
+        assert_eq!(back.estimates(), &[1.5, -0.25]);
+    }
+
+    #[test]
+    fn event_serializes_kind_inline() {
+        let e = Event::new(
+            3,
+            4,
+            EventKind::Fault {
+                reason: FaultReason::StateTimeout,
+            },
+            "no state for 25 ms",
+        );
+        let v: serde_json::Value = serde_json::to_value(e).unwrap();
+        assert_eq!(v["kind"], "fault");
+        assert_eq!(v["reason"], "state_timeout");
+        assert_eq!(v["message"], "no state for 25 ms");
+    }
+}
