@@ -134,3 +134,19 @@ def test_smooth_friction_model_matches_pinocchio_with_tanh_friction(urdf):
     swing = np.ptp(got, axis=0)
     assert swing[0] > 0.05 and swing[2] < 0.01
     assert np.abs(got - ref).max() < 1e-11
+
+
+def test_implicit_damping_differs_from_explicit_by_the_derived_amount(urdf):
+    """MuJoCo's default Euler solves (M + h D) a = f: the explicit acceleration changed by
+    -M^-1 h D a, i.e. relative h D / M_ii <= 0.25e-3 * 0.05 / 0.01 = 1.25e-3 (armature alone
+    bounds M_ii from below). Integrated, q moves by that fraction of its own excursion at
+    most: |q_implicit - q_explicit| <= 1.25e-3 * max |q - q0| (+ margin 2x)."""
+    truth = truth_for(urdf, velocity_noise_std=0.0, viscous=(0.05, 0.05, 0.05)).without_limits()
+    period, n = 0.001, 1000
+    explicit = simulated_trajectory(LegSim(truth, "FR", Q0), period, n)
+    implicit = simulated_trajectory(LegSim(truth, "FR", Q0, implicit_damping=True), period, n)
+    diff = np.abs(implicit - explicit).max()
+    excursion = np.abs(explicit - np.array(Q0)).max()
+    h = truth.integrator_dt
+    assert diff > 1e-9  # the flag does change the scheme
+    assert diff <= 2 * h * 0.05 / min(truth.armature) * excursion

@@ -1,0 +1,166 @@
+"""sim-bridge against mock-motor: the same commands over UDP, in lockstep, to both emulators.
+
+Both read the same truth file (friction 0, hard stops off, no velocity noise, encoder
+resolution 0 so q leaves the robot unquantized) and integrate with the same semi-implicit
+Euler substeps, evaluating the same motor law at every substep. Only the rigid-body
+algorithms differ (MuJoCo's CRB/RNE against leg-dynamics'), and those agree to round-off.
+
+Bound. The physics: a per-substep relative discrepancy of a few 1e-16 in the acceleration
+(|ddq| < 200 rad/s^2) changes dq by < 1e-16 rad/s per 0.25 ms substep; over 8000 substeps
+that is < 1e-12 rad/s in dq and < 2e-12 rad in q, growing at most by e^(lambda T) with the
+leg's (small) divergence rate over T = 2 s; the same scheme against Pinocchio measures 6e-15
+rad (test_dynamics_vs_pinocchio). PHYSICS_BOUND = 1e-9 rad leaves three orders for that
+growth. The wire: q and dq travel as f32, so each side's value is the f64 one rounded to the
+nearest f32 (error <= half a unit in the last place). Two f64 values within PHYSICS_BOUND
+therefore arrive within PHYSICS_BOUND + one f32 spacing at their magnitude (1.2e-7 rad near
+1 rad): that is the asserted bound, sample by sample, for 2000 periods.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import signal
+import socket
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+from conftest import ROOT, SIM_BRIDGE, write_truth
+
+from a1sim import codec
+from a1sim.codec import LowCmd, MotorCmd
+
+PHYSICS_BOUND = 1e-9
+PERIODS = 2000  # 2 s at 1 ms
+REPLY_TIMEOUT = 10.0
+
+
+def mock_motor_binary() -> Path:
+    env = os.environ.get("MOCK_MOTOR_BIN")
+    if env:
+        path = Path(env)
+        if not path.is_file():
+            raise FileNotFoundError(f"MOCK_MOTOR_BIN={env} does not exist")
+        return path
+    dirs = [ROOT / "target"]
+    if os.environ.get("CARGO_TARGET_DIR"):
+        dirs.insert(0, Path(os.environ["CARGO_TARGET_DIR"]))
+    candidates = [d / profile / "mock-motor" for d in dirs for profile in ("debug", "release")]
+    found = [c for c in candidates if c.is_file()]
+    if not found:
+        raise FileNotFoundError(
+            "mock-motor binary not found (looked for "
+            + ", ".join(str(c) for c in candidates)
+            + "); build it with `cargo build -p mock-motor` or set MOCK_MOTOR_BIN"
+        )
+    # The newest build is the one that matches the source.
+    return max(found, key=lambda p: p.stat().st_mtime)
+
+
+class Emulator:
+    """A lockstep emulator process on a free loopback port, announced on its output."""
+
+    def __init__(self, argv: list[str], announce: str, stream: str, cwd: Path | None = None):
+        self.proc = subprocess.Popen(argv, cwd=cwd, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+        pipe = self.proc.stdout if stream == "stdout" else self.proc.stderr
+        line = pipe.readline()
+        if announce not in line:
+            self.proc.kill()
+            out, err = self.proc.communicate(timeout=10)
+            raise AssertionError(f"{argv[0]} did not start: {line!r} {out} {err}")
+        self.port = int(line.strip().rsplit(":", 1)[1].split()[0].rstrip(")"))
+        self.sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+        self.sock.bind(("127.0.0.1", 0))
+        self.sock.settimeout(REPLY_TIMEOUT)
+
+    def exchange(self, datagram: bytes) -> codec.LowState:
+        self.sock.sendto(datagram, ("127.0.0.1", self.port))
+        data, _ = self.sock.recvfrom(2048)
+        return codec.decode_low_state(data)
+
+    def stop(self) -> int:
+        self.sock.close()
+        self.proc.send_signal(signal.SIGTERM)
+        return self.proc.wait(timeout=30)
+
+
+def open_loop(k: int) -> list[MotorCmd]:
+    """Pure torque (Kp = Kd = 0): the leg falls from the standing pose and swings."""
+    t = k * 0.001
+    tau = (0.3 * np.sin(2.7 * t), 0.2 * np.sin(2.3 * t + 0.3), 0.04 * np.sin(1.9 * t))
+    return [MotorCmd(tau=float(x)) for x in tau]
+
+
+def servo(k: int) -> list[MotorCmd]:
+    """The full servo law: moving set points, Kp, Kd and feed-forward."""
+    t = k * 0.001
+    q_des = (0.2 * np.sin(3.0 * t), 0.8 + 0.4 * np.sin(2.0 * t), -1.5 + 0.3 * np.cos(4.0 * t))
+    dq_des = (0.6 * np.cos(3.0 * t), 0.8 * np.cos(2.0 * t), -1.2 * np.sin(4.0 * t))
+    return [MotorCmd(q=float(q_des[j]), dq=float(dq_des[j]), kp=40.0, kd=1.5, tau=0.5 if j == 1 else 0.0)
+            for j in range(3)]
+
+
+def f32_spacing(x: np.ndarray) -> np.ndarray:
+    return np.spacing(np.abs(x).astype(np.float32)).astype(np.float64)
+
+
+def run_both(tmp_path: Path, sequence) -> tuple[dict, dict, dict, dict]:
+    truth = write_truth(tmp_path, friction=False, limits=False, noise=False, encoder_resolution=0.0)
+    mm_stats, sim_stats = tmp_path / "mock-motor.json", tmp_path / "sim.json"
+    mock = Emulator(
+        [str(mock_motor_binary()), "--listen", "127.0.0.1:0", "--robot", "a1", "--clock", "lockstep",
+         "--leg", "FR", "--truth", str(truth), "--stats-json", str(mm_stats)],
+        "serving", "stderr",
+    )
+    try:
+        sim = Emulator(
+            [sys.executable, "-m", "a1sim", "--listen", "127.0.0.1:0", "--robot", "a1", "--clock", "lockstep",
+             "--leg", "FR", "--truth", str(truth), "--stats-json", str(sim_stats)],
+            "listening on", "stdout", cwd=SIM_BRIDGE,
+        )
+    except BaseException:
+        mock.stop()
+        raise
+    traces = {"mock": {"q": [], "dq": [], "tau": []}, "sim": {"q": [], "dq": [], "tau": []}}
+    try:
+        for k in range(PERIODS):
+            cmd = LowCmd()
+            cmd.motors[0:3] = sequence(k)
+            raw = codec.encode_low_cmd(cmd)
+            for name, emu in (("mock", mock), ("sim", sim)):
+                st = emu.exchange(raw)
+                traces[name]["q"].append([m.q for m in st.motors[:3]])
+                traces[name]["dq"].append([m.dq for m in st.motors[:3]])
+                traces[name]["tau"].append([m.tau_est for m in st.motors[:3]])
+    finally:
+        rc_mock, rc_sim = mock.stop(), sim.stop()
+    assert (rc_mock, rc_sim) == (0, 0)
+    mock_trace = {k: np.array(v) for k, v in traces["mock"].items()}
+    sim_trace = {k: np.array(v) for k, v in traces["sim"].items()}
+    return mock_trace, sim_trace, json.loads(mm_stats.read_text()), json.loads(sim_stats.read_text())
+
+
+@pytest.mark.parametrize("sequence", [open_loop, servo], ids=["open-loop-torque", "servo-law"])
+def test_trajectories_agree_with_mock_motor(tmp_path, sequence):
+    mock, sim, mm_stats, sim_stats = run_both(tmp_path, sequence)
+    # The motion is large, so agreement is not trivial.
+    assert np.ptp(sim["q"], axis=0).min() > 0.2
+    for key in ("q", "dq"):
+        bound = PHYSICS_BOUND + f32_spacing(np.maximum(np.abs(mock[key]), np.abs(sim[key])))
+        excess = np.abs(mock[key] - sim[key]) - bound
+        worst = np.unravel_index(np.argmax(excess), excess.shape)
+        assert excess.max() <= 0, (
+            f"{key} differs by {abs(mock[key] - sim[key])[worst]:.3e} at period {worst[0]}, joint {worst[1]} "
+            f"(bound {bound[worst]:.3e})"
+        )
+    # tauEst is the applied torque truncated to 1/256 N m: equal unless a truncation boundary
+    # falls between two applied torques that differ by round-off.
+    assert np.abs(mock["tau"] - sim["tau"]).max() <= 1 / 256
+    assert np.mean(mock["tau"] != sim["tau"]) < 0.01
+    for stats in (mm_stats, sim_stats):
+        assert stats["commands_received"] == PERIODS and stats["states_sent"] == PERIODS
+        assert stats["malformed"]["total"] == 0
+        assert stats["time_simulated_s"] == pytest.approx(PERIODS * 0.001)
