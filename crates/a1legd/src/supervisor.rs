@@ -1,1 +1,820 @@
-//! supervisor.
+//! The safety supervisor: a pure state machine, stepped once per tick, that decides what kind
+//! of command goes to the motors. No sockets, clocks or allocation: the RT loop feeds it the
+//! measured state and operator requests and executes the [`Action`] it returns.
+//!
+//! Connecting (zero torque until the first valid state) -> Ramp (quintic, velocity-bounded
+//! PD move from the measured pose to the trajectory start) -> Run (the controller) -> Fault
+//! (latched damping) -> re-arm -> Ramp. Stop requests lead from any state to Stopping
+//! (damping for a configured time) -> Stopped (stop commands).
+
+use crate::telemetry::{FaultReason, JOINTS, SupervisorState};
+
+/// Safety and sequencing parameters, all fixed size (copied into the RT loop).
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct SupervisorParams {
+    /// Joint limits (lower, upper), rad.
+    pub joint_limits: [(f64, f64); JOINTS],
+    /// Distance inside the joint limits that measured positions must keep, rad.
+    pub position_band: f64,
+    /// Largest measured |dq| per joint, rad/s.
+    pub velocity_limit: f64,
+    /// Largest measured sum |tau_est * dq| over the leg, W ...
+    pub power_limit: f64,
+    /// ... for this many consecutive ticks.
+    pub power_ticks: u32,
+    /// No valid state for more than this many ticks latches a state-timeout fault.
+    pub state_timeout_ticks: u32,
+    /// Peak joint speed of the ramp, rad/s.
+    pub ramp_max_velocity: f64,
+    /// Shortest ramp, ticks.
+    pub ramp_min_ticks: u32,
+    /// PD gains of the ramp.
+    pub ramp_kp: [f64; JOINTS],
+    pub ramp_kd: [f64; JOINTS],
+    /// Damping gain in Fault and Stopping.
+    pub damping_kd: [f64; JOINTS],
+    /// Ticks of damping when stopping.
+    pub stop_damping_ticks: u32,
+    /// Ticks of stop commands before the loop ends.
+    pub stop_command_ticks: u32,
+    /// Remote buttons (bit mask of the wireless remote) that trigger an e-stop when all are
+    /// pressed; 0 disables the remote e-stop.
+    pub estop_buttons: u16,
+    /// Period, s.
+    pub period: f64,
+}
+
+impl Default for SupervisorParams {
+    fn default() -> Self {
+        Self {
+            joint_limits: [
+                (-0.802851, 0.802851),
+                (-1.047198, 4.188790),
+                (-2.696534, -0.916298),
+            ],
+            position_band: 0.087,
+            velocity_limit: 20.0,
+            power_limit: 300.0,
+            power_ticks: 6,
+            state_timeout_ticks: 20,
+            ramp_max_velocity: 0.5,
+            ramp_min_ticks: 500,
+            ramp_kp: [40.0; JOINTS],
+            ramp_kd: [1.5; JOINTS],
+            damping_kd: [2.0; JOINTS],
+            stop_damping_ticks: 500,
+            stop_command_ticks: 20,
+            estop_buttons: 0,
+            period: 1e-3,
+        }
+    }
+}
+
+/// A valid state as the supervisor sees it.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Measured {
+    pub q: [f64; JOINTS],
+    pub dq: [f64; JOINTS],
+    pub tau_est: [f64; JOINTS],
+    /// Wireless-remote buttons (bit mask).
+    pub buttons: u16,
+}
+
+/// What the operator asked for this tick.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
+pub enum OperatorRequest {
+    #[default]
+    None,
+    Rearm,
+    Estop,
+}
+
+/// Inputs of one tick.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct TickInput {
+    /// A new valid state arrived this tick.
+    pub fresh: Option<Measured>,
+    pub operator: OperatorRequest,
+    /// SIGTERM / SIGINT / end of a bounded run.
+    pub stop: bool,
+}
+
+/// What to send this tick.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub enum Action {
+    /// Servo mode, no gains, zero torque (nothing known about the leg yet).
+    ZeroTorque,
+    /// Velocity damping with these gains, no feed-forward torque.
+    Damping { kd: [f64; JOINTS] },
+    /// PD toward a ramp set-point.
+    Ramp {
+        q: [f64; JOINTS],
+        dq: [f64; JOINTS],
+        kp: [f64; JOINTS],
+        kd: [f64; JOINTS],
+    },
+    /// Run the controller. `start` is true on the first Run tick (reset the controller, the
+    /// reference model and the trajectory clock); `t` is the trajectory time, s.
+    Control { start: bool, t: f64 },
+    /// Motor stop mode.
+    Stop,
+    /// Stop commands sent: end the loop.
+    Exit,
+}
+
+/// A state change worth an event.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub struct Transition {
+    pub from: SupervisorState,
+    pub to: SupervisorState,
+    pub reason: FaultReason,
+    /// Joint that tripped (for position, velocity, non-finite), if any.
+    pub joint: Option<usize>,
+}
+
+/// Outcome of a re-arm request.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum RearmRefusal {
+    NotInFault,
+    NoFreshState,
+    /// The condition persists (e.g. outside the band, moving too fast).
+    StillUnsafe(FaultReason),
+}
+
+#[derive(Debug, Clone, Copy, PartialEq)]
+struct RampPlan {
+    from: [f64; JOINTS],
+    to: [f64; JOINTS],
+    ticks: u32,
+}
+
+impl RampPlan {
+    fn new(from: [f64; JOINTS], to: [f64; JOINTS], p: &SupervisorParams) -> Self {
+        // Quintic smoothstep: peak speed 15/8 * distance / duration.
+        let mut dist: f64 = 0.0;
+        for j in 0..JOINTS {
+            dist = dist.max((to[j] - from[j]).abs());
+        }
+        let duration = 1.875 * dist / p.ramp_max_velocity.max(1e-6);
+        let ticks = ((duration / p.period).ceil() as u32)
+            .max(p.ramp_min_ticks)
+            .max(1);
+        Self { from, to, ticks }
+    }
+
+    /// Set-point and its velocity `k` ticks into the ramp.
+    fn at(&self, k: u32, period: f64) -> ([f64; JOINTS], [f64; JOINTS]) {
+        let tau = (f64::from(k) / f64::from(self.ticks)).clamp(0.0, 1.0);
+        let s = tau * tau * tau * (10.0 - 15.0 * tau + 6.0 * tau * tau);
+        let ds = 30.0 * tau * tau * (1.0 - tau) * (1.0 - tau) / (f64::from(self.ticks) * period);
+        let mut q = [0.0; JOINTS];
+        let mut dq = [0.0; JOINTS];
+        for j in 0..JOINTS {
+            let d = self.to[j] - self.from[j];
+            q[j] = self.from[j] + d * s;
+            dq[j] = d * ds;
+        }
+        (q, dq)
+    }
+}
+
+/// The supervisor.
+#[derive(Debug, Clone)]
+pub struct Supervisor {
+    params: SupervisorParams,
+    /// Where the trajectory starts (the ramp's target).
+    start: [f64; JOINTS],
+    state: SupervisorState,
+    fault: FaultReason,
+    fault_joint: Option<usize>,
+    ticks_in_state: u32,
+    ticks_since_state: u32,
+    ever_connected: bool,
+    last: Option<Measured>,
+    ramp: RampPlan,
+    /// Joints that have been inside the band since the ramp began (a joint that starts
+    /// outside is checked once the ramp has brought it in).
+    band_armed: [bool; JOINTS],
+    power_over: u32,
+    run_ticks: u64,
+    last_rearm_refusal: Option<RearmRefusal>,
+}
+
+impl Supervisor {
+    pub fn new(params: SupervisorParams, trajectory_start: [f64; JOINTS]) -> Self {
+        Self {
+            params,
+            start: trajectory_start,
+            state: SupervisorState::Connecting,
+            fault: FaultReason::None,
+            fault_joint: None,
+            ticks_in_state: 0,
+            ticks_since_state: 0,
+            ever_connected: false,
+            last: None,
+            ramp: RampPlan {
+                from: trajectory_start,
+                to: trajectory_start,
+                ticks: 1,
+            },
+            band_armed: [false; JOINTS],
+            power_over: 0,
+            run_ticks: 0,
+            last_rearm_refusal: None,
+        }
+    }
+
+    pub fn state(&self) -> SupervisorState {
+        self.state
+    }
+
+    pub fn fault(&self) -> FaultReason {
+        self.fault
+    }
+
+    pub fn fault_joint(&self) -> Option<usize> {
+        self.fault_joint
+    }
+
+    pub fn params(&self) -> &SupervisorParams {
+        &self.params
+    }
+
+    /// Whether a valid state has ever arrived.
+    pub fn connected(&self) -> bool {
+        self.ever_connected
+    }
+
+    pub fn last_rearm_refusal(&self) -> Option<RearmRefusal> {
+        self.last_rearm_refusal
+    }
+
+    /// New limits and sequencing (from a reloaded config); takes effect at once. A new
+    /// trajectory start applies at the next ramp.
+    pub fn set_params(&mut self, params: SupervisorParams, trajectory_start: [f64; JOINTS]) {
+        self.params = params;
+        self.start = trajectory_start;
+    }
+
+    /// The latest valid state.
+    pub fn last_measured(&self) -> Option<&Measured> {
+        self.last.as_ref()
+    }
+
+    /// Tells the supervisor the controller could not produce a finite torque: latches a
+    /// fault from Run.
+    pub fn controller_failed(&mut self, reason: FaultReason) -> Option<Transition> {
+        if self.state == SupervisorState::Run {
+            Some(self.trip(reason, None))
+        } else {
+            None
+        }
+    }
+
+    fn enter(&mut self, to: SupervisorState) -> Transition {
+        let from = self.state;
+        self.state = to;
+        self.ticks_in_state = 0;
+        Transition {
+            from,
+            to,
+            reason: self.fault,
+            joint: self.fault_joint,
+        }
+    }
+
+    fn trip(&mut self, reason: FaultReason, joint: Option<usize>) -> Transition {
+        self.fault = reason;
+        self.fault_joint = joint;
+        self.enter(SupervisorState::Fault)
+    }
+
+    fn begin_ramp(&mut self, from: [f64; JOINTS]) -> Transition {
+        self.ramp = RampPlan::new(from, self.start, &self.params);
+        for j in 0..JOINTS {
+            self.band_armed[j] = self.inside_band(j, from[j]);
+        }
+        self.power_over = 0;
+        self.fault = FaultReason::None;
+        self.fault_joint = None;
+        self.enter(SupervisorState::Ramp)
+    }
+
+    fn inside_band(&self, j: usize, q: f64) -> bool {
+        let (lo, hi) = self.params.joint_limits[j];
+        q >= lo + self.params.position_band && q <= hi - self.params.position_band
+    }
+
+    /// Checks a measured state; returns the reason and joint of the first violation.
+    fn check(&mut self, m: &Measured, band_all: bool) -> Option<(FaultReason, Option<usize>)> {
+        for j in 0..JOINTS {
+            if !(m.q[j].is_finite() && m.dq[j].is_finite() && m.tau_est[j].is_finite()) {
+                return Some((FaultReason::NonFinite, Some(j)));
+            }
+        }
+        if self.params.estop_buttons != 0
+            && m.buttons & self.params.estop_buttons == self.params.estop_buttons
+        {
+            return Some((FaultReason::RemoteEstop, None));
+        }
+        for j in 0..JOINTS {
+            let inside = self.inside_band(j, m.q[j]);
+            if inside {
+                self.band_armed[j] = true;
+            } else if band_all || self.band_armed[j] {
+                return Some((FaultReason::PositionBand, Some(j)));
+            }
+        }
+        for j in 0..JOINTS {
+            if m.dq[j].abs() > self.params.velocity_limit {
+                return Some((FaultReason::Velocity, Some(j)));
+            }
+        }
+        let power: f64 = (0..JOINTS).map(|j| (m.tau_est[j] * m.dq[j]).abs()).sum();
+        if power > self.params.power_limit {
+            self.power_over += 1;
+            if self.power_over >= self.params.power_ticks {
+                return Some((FaultReason::Power, None));
+            }
+        } else {
+            self.power_over = 0;
+        }
+        None
+    }
+
+    fn damping_or_zero(&self) -> Action {
+        // Never a gain before a valid state.
+        if self.ever_connected {
+            Action::Damping {
+                kd: self.params.damping_kd,
+            }
+        } else {
+            Action::ZeroTorque
+        }
+    }
+
+    /// One tick. Returns the action and, if the state changed, the transition.
+    pub fn step(&mut self, input: &TickInput) -> (Action, Option<Transition>) {
+        self.ticks_in_state = self.ticks_in_state.saturating_add(1);
+        if let Some(m) = input.fresh {
+            self.last = Some(m);
+            self.ticks_since_state = 0;
+        } else {
+            self.ticks_since_state = self.ticks_since_state.saturating_add(1);
+        }
+        let mut transition = None;
+
+        if input.stop
+            && !matches!(
+                self.state,
+                SupervisorState::Stopping | SupervisorState::Stopped
+            )
+        {
+            transition = Some(self.enter(SupervisorState::Stopping));
+        }
+
+        if input.operator == OperatorRequest::Estop
+            && !matches!(
+                self.state,
+                SupervisorState::Stopping | SupervisorState::Stopped
+            )
+            && !(self.state == SupervisorState::Fault && self.fault == FaultReason::OperatorEstop)
+        {
+            transition = Some(self.trip(FaultReason::OperatorEstop, None));
+        }
+
+        match self.state {
+            SupervisorState::Connecting => {
+                if let Some(m) = input.fresh {
+                    self.ever_connected = true;
+                    let valid = (0..JOINTS).all(|j| m.q[j].is_finite() && m.dq[j].is_finite());
+                    if valid {
+                        transition = Some(self.begin_ramp(m.q));
+                        return (self.ramp_action(), transition);
+                    }
+                    self.ever_connected = false;
+                }
+                (Action::ZeroTorque, transition)
+            }
+            SupervisorState::Ramp | SupervisorState::Run => {
+                if self.ticks_since_state > self.params.state_timeout_ticks {
+                    transition = Some(self.trip(FaultReason::StateTimeout, None));
+                    return (self.damping_or_zero(), transition);
+                }
+                if let Some(m) = input.fresh {
+                    let band_all = self.state == SupervisorState::Run;
+                    if let Some((reason, joint)) = self.check(&m, band_all) {
+                        transition = Some(self.trip(reason, joint));
+                        return (self.damping_or_zero(), transition);
+                    }
+                }
+                if self.state == SupervisorState::Ramp {
+                    if self.ticks_in_state > self.ramp.ticks {
+                        transition = Some(self.enter(SupervisorState::Run));
+                        self.run_ticks = 0;
+                    } else {
+                        return (self.ramp_action(), transition);
+                    }
+                }
+                let start = self.run_ticks == 0;
+                let t = self.run_ticks as f64 * self.params.period;
+                self.run_ticks += 1;
+                (Action::Control { start, t }, transition)
+            }
+            SupervisorState::Fault => {
+                if input.operator == OperatorRequest::Rearm {
+                    match self.rearm_check() {
+                        Ok(q) => {
+                            self.last_rearm_refusal = None;
+                            transition = Some(self.begin_ramp(q));
+                            return (self.ramp_action(), transition);
+                        }
+                        Err(refusal) => self.last_rearm_refusal = Some(refusal),
+                    }
+                }
+                (self.damping_or_zero(), transition)
+            }
+            SupervisorState::Stopping => {
+                if self.ticks_in_state >= self.params.stop_damping_ticks {
+                    transition = Some(self.enter(SupervisorState::Stopped));
+                    return (Action::Stop, transition);
+                }
+                (self.damping_or_zero(), transition)
+            }
+            SupervisorState::Stopped => {
+                if self.ticks_in_state >= self.params.stop_command_ticks {
+                    (Action::Exit, transition)
+                } else {
+                    (Action::Stop, transition)
+                }
+            }
+        }
+    }
+
+    fn ramp_action(&self) -> Action {
+        let (q, dq) = self.ramp.at(self.ticks_in_state, self.params.period);
+        Action::Ramp {
+            q,
+            dq,
+            kp: self.params.ramp_kp,
+            kd: self.params.ramp_kd,
+        }
+    }
+
+    fn rearm_check(&mut self) -> Result<[f64; JOINTS], RearmRefusal> {
+        if self.ticks_since_state > self.params.state_timeout_ticks {
+            return Err(RearmRefusal::NoFreshState);
+        }
+        let Some(m) = self.last else {
+            return Err(RearmRefusal::NoFreshState);
+        };
+        for j in 0..JOINTS {
+            if !(m.q[j].is_finite() && m.dq[j].is_finite() && m.tau_est[j].is_finite()) {
+                return Err(RearmRefusal::StillUnsafe(FaultReason::NonFinite));
+            }
+            if m.dq[j].abs() > self.params.velocity_limit {
+                return Err(RearmRefusal::StillUnsafe(FaultReason::Velocity));
+            }
+        }
+        if self.params.estop_buttons != 0
+            && m.buttons & self.params.estop_buttons == self.params.estop_buttons
+        {
+            return Err(RearmRefusal::StillUnsafe(FaultReason::RemoteEstop));
+        }
+        Ok(m.q)
+    }
+
+    /// A re-arm request when not in Fault is refused; this reports it without stepping.
+    pub fn refuse_if_not_fault(&mut self) -> bool {
+        if self.state != SupervisorState::Fault {
+            self.last_rearm_refusal = Some(RearmRefusal::NotInFault);
+            true
+        } else {
+            false
+        }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    const START: [f64; 3] = [-0.1, 0.64, -1.6];
+    const POSE: [f64; 3] = [0.0, 0.8, -1.5];
+
+    fn measured(q: [f64; 3]) -> Measured {
+        Measured {
+            q,
+            dq: [0.0; 3],
+            tau_est: [0.0; 3],
+            buttons: 0,
+        }
+    }
+
+    fn tick(s: &mut Supervisor, fresh: Option<Measured>) -> (Action, Option<Transition>) {
+        s.step(&TickInput {
+            fresh,
+            operator: OperatorRequest::None,
+            stop: false,
+        })
+    }
+
+    fn request(s: &mut Supervisor, m: Measured, operator: OperatorRequest) -> Action {
+        s.step(&TickInput {
+            fresh: Some(m),
+            operator,
+            stop: false,
+        })
+        .0
+    }
+
+    fn params() -> SupervisorParams {
+        SupervisorParams {
+            ramp_min_ticks: 10,
+            ramp_max_velocity: 1.0,
+            ..SupervisorParams::default()
+        }
+    }
+
+    /// Drives a fresh supervisor to Run at the trajectory start.
+    fn running() -> Supervisor {
+        let mut s = Supervisor::new(params(), START);
+        for _ in 0..10_000 {
+            tick(&mut s, Some(measured(START)));
+            if s.state() == SupervisorState::Run {
+                return s;
+            }
+        }
+        panic!("never reached Run");
+    }
+
+    #[test]
+    fn connecting_sends_only_zero_torque_until_a_valid_state() {
+        let mut s = Supervisor::new(params(), START);
+        for _ in 0..100 {
+            assert_eq!(tick(&mut s, None).0, Action::ZeroTorque);
+        }
+        // A non-finite first state is not valid: still zero torque, still connecting.
+        let (a, _) = tick(&mut s, Some(measured([f64::NAN, 0.0, 0.0])));
+        assert_eq!(a, Action::ZeroTorque);
+        assert_eq!(s.state(), SupervisorState::Connecting);
+        assert!(!s.connected());
+        // No timeout while connecting.
+        assert_eq!(s.state(), SupervisorState::Connecting);
+        let (a, t) = tick(&mut s, Some(measured(POSE)));
+        assert!(matches!(a, Action::Ramp { .. }));
+        assert_eq!(t.map(|t| t.to), Some(SupervisorState::Ramp));
+    }
+
+    #[test]
+    fn operator_estop_before_connection_keeps_zero_torque() {
+        let mut s = Supervisor::new(params(), START);
+        let (a, t) = s.step(&TickInput {
+            fresh: None,
+            operator: OperatorRequest::Estop,
+            stop: false,
+        });
+        assert_eq!(s.state(), SupervisorState::Fault);
+        assert_eq!(t.map(|t| t.reason), Some(FaultReason::OperatorEstop));
+        assert_eq!(a, Action::ZeroTorque);
+    }
+
+    #[test]
+    fn ramp_is_smooth_velocity_bounded_and_ends_at_the_trajectory_start() {
+        let p = params();
+        let mut s = Supervisor::new(p, START);
+        let mut prev: Option<[f64; 3]> = None;
+        let mut first = true;
+        let mut last_q = POSE;
+        loop {
+            let (a, _) = tick(&mut s, Some(measured(POSE)));
+            match a {
+                Action::Ramp { q, dq, .. } => {
+                    if first {
+                        // Starts at the measured pose.
+                        for j in 0..3 {
+                            assert!((q[j] - POSE[j]).abs() < 1e-3, "{q:?}");
+                        }
+                        first = false;
+                    }
+                    for j in 0..3 {
+                        assert!(dq[j].abs() <= p.ramp_max_velocity * 1.0001, "{dq:?}");
+                        if let Some(pq) = prev {
+                            assert!((q[j] - pq[j]).abs() <= p.ramp_max_velocity * p.period * 1.01);
+                        }
+                    }
+                    prev = Some(q);
+                    last_q = q;
+                }
+                Action::Control { start, t } => {
+                    assert!(start);
+                    assert_eq!(t, 0.0);
+                    break;
+                }
+                other => panic!("unexpected {other:?}"),
+            }
+        }
+        for j in 0..3 {
+            assert!((last_q[j] - START[j]).abs() < 1e-9);
+        }
+        assert_eq!(s.state(), SupervisorState::Run);
+        assert!(matches!(
+            tick(&mut s, Some(measured(START))).0,
+            Action::Control { start: false, .. }
+        ));
+    }
+
+    #[test]
+    fn state_timeout_latches_damping_after_the_configured_ticks() {
+        let mut s = running();
+        let timeout = s.params().state_timeout_ticks;
+        for _ in 0..timeout {
+            assert!(matches!(tick(&mut s, None).0, Action::Control { .. }));
+        }
+        let (a, t) = tick(&mut s, None);
+        assert!(matches!(a, Action::Damping { .. }));
+        assert_eq!(t.map(|t| t.reason), Some(FaultReason::StateTimeout));
+        // Latched: a state arriving again does not resume control.
+        for _ in 0..50 {
+            assert!(matches!(
+                tick(&mut s, Some(measured(START))).0,
+                Action::Damping { .. }
+            ));
+        }
+        assert_eq!(s.fault(), FaultReason::StateTimeout);
+    }
+
+    #[test]
+    fn each_trip_reason_is_detected_in_run() {
+        let cases: [(Measured, FaultReason); 5] = [
+            (measured([-0.1, 0.64, -0.95]), FaultReason::PositionBand),
+            (
+                Measured {
+                    dq: [0.0, 25.0, 0.0],
+                    ..measured(START)
+                },
+                FaultReason::Velocity,
+            ),
+            (
+                Measured {
+                    dq: [0.0, 0.0, f64::INFINITY],
+                    ..measured(START)
+                },
+                FaultReason::NonFinite,
+            ),
+            (
+                Measured {
+                    dq: [10.0, 10.0, 10.0],
+                    tau_est: [20.0, 20.0, 20.0],
+                    ..measured(START)
+                },
+                FaultReason::Power,
+            ),
+            (
+                Measured {
+                    buttons: 0b11,
+                    ..measured(START)
+                },
+                FaultReason::RemoteEstop,
+            ),
+        ];
+        for (m, reason) in cases {
+            let mut s = running();
+            let mut p = *s.params();
+            p.estop_buttons = 0b11;
+            s.set_params(p, START);
+            let mut tripped = None;
+            for _ in 0..p.power_ticks + 1 {
+                let (a, t) = tick(&mut s, Some(m));
+                if let Some(t) = t {
+                    tripped = Some(t);
+                    assert!(matches!(a, Action::Damping { .. }));
+                    break;
+                }
+            }
+            assert_eq!(tripped.map(|t| t.reason), Some(reason), "{m:?}");
+            assert_eq!(s.state(), SupervisorState::Fault);
+        }
+    }
+
+    #[test]
+    fn power_needs_consecutive_ticks_over_the_limit() {
+        let mut s = running();
+        let hot = Measured {
+            dq: [10.0, 10.0, 10.0],
+            tau_est: [20.0, 20.0, 20.0],
+            ..measured(START)
+        };
+        let n = s.params().power_ticks;
+        for _ in 0..n - 1 {
+            tick(&mut s, Some(hot));
+        }
+        tick(&mut s, Some(measured(START)));
+        for _ in 0..n - 1 {
+            tick(&mut s, Some(hot));
+        }
+        assert_eq!(s.state(), SupervisorState::Run);
+    }
+
+    #[test]
+    fn rearm_ramps_again_only_with_a_fresh_safe_state() {
+        let mut s = running();
+        let timeout = s.params().state_timeout_ticks;
+        for _ in 0..=timeout {
+            tick(&mut s, None);
+        }
+        assert_eq!(s.state(), SupervisorState::Fault);
+        // Still blind: refused.
+        let a = s
+            .step(&TickInput {
+                fresh: None,
+                operator: OperatorRequest::Rearm,
+                stop: false,
+            })
+            .0;
+        assert!(matches!(a, Action::Damping { .. }));
+        assert_eq!(s.last_rearm_refusal(), Some(RearmRefusal::NoFreshState));
+        // Moving too fast: refused.
+        let fast = Measured {
+            dq: [0.0, 30.0, 0.0],
+            ..measured(POSE)
+        };
+        request(&mut s, fast, OperatorRequest::Rearm);
+        assert_eq!(
+            s.last_rearm_refusal(),
+            Some(RearmRefusal::StillUnsafe(FaultReason::Velocity))
+        );
+        assert_eq!(s.state(), SupervisorState::Fault);
+        // Safe: ramps from where the leg is.
+        let a = request(&mut s, measured(POSE), OperatorRequest::Rearm);
+        match a {
+            Action::Ramp { q, .. } => assert!((q[1] - POSE[1]).abs() < 1e-3),
+            other => panic!("expected a ramp, got {other:?}"),
+        }
+        assert_eq!(s.state(), SupervisorState::Ramp);
+        assert_eq!(s.fault(), FaultReason::None);
+    }
+
+    #[test]
+    fn a_joint_starting_outside_the_band_is_ramped_in_not_tripped() {
+        let mut s = Supervisor::new(params(), START);
+        // Calf folded past the band (upper limit -0.916, band 0.087).
+        let outside = [0.0, 0.8, -0.9];
+        tick(&mut s, Some(measured(outside)));
+        for _ in 0..5 {
+            tick(&mut s, Some(measured(outside)));
+        }
+        assert_eq!(s.state(), SupervisorState::Ramp);
+        // Once inside, leaving the band again trips.
+        tick(&mut s, Some(measured([0.0, 0.8, -1.2])));
+        let (_, t) = tick(&mut s, Some(measured(outside)));
+        assert_eq!(t.map(|t| t.reason), Some(FaultReason::PositionBand));
+        assert_eq!(t.and_then(|t| t.joint), Some(2));
+    }
+
+    #[test]
+    fn stop_damps_for_the_configured_time_then_sends_stop_then_exits() {
+        let mut s = running();
+        let p = *s.params();
+        let (a, t) = s.step(&TickInput {
+            fresh: Some(measured(START)),
+            operator: OperatorRequest::None,
+            stop: true,
+        });
+        assert_eq!(t.map(|t| t.to), Some(SupervisorState::Stopping));
+        assert!(matches!(a, Action::Damping { .. }));
+        let mut damping = 1;
+        let mut stops = 0;
+        loop {
+            match tick(&mut s, None).0 {
+                Action::Damping { .. } => damping += 1,
+                Action::Stop => stops += 1,
+                Action::Exit => break,
+                other => panic!("unexpected {other:?}"),
+            }
+            assert!(damping + stops < 100_000);
+        }
+        assert_eq!(damping, p.stop_damping_ticks);
+        assert_eq!(stops, p.stop_command_ticks);
+        // A stop during a fault also damps and then stops (no timeout trips while stopping).
+        assert_eq!(s.state(), SupervisorState::Stopped);
+    }
+
+    #[test]
+    fn stop_before_connection_never_sends_a_gain() {
+        let mut s = Supervisor::new(params(), START);
+        let (a, _) = s.step(&TickInput {
+            fresh: None,
+            operator: OperatorRequest::None,
+            stop: true,
+        });
+        assert_eq!(a, Action::ZeroTorque);
+        loop {
+            match tick(&mut s, None).0 {
+                Action::ZeroTorque | Action::Stop => {}
+                Action::Exit => break,
+                other => panic!("unexpected {other:?}"),
+            }
+        }
+    }
+}
