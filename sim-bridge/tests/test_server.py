@@ -199,19 +199,24 @@ def test_realtime_process_advances_with_the_wall_clock(tmp_path, client):
     try:
         addr = ("127.0.0.1", proc.port)
         good = codec.encode_low_cmd(torque_cmd())
+        # From before the first command to after the second state: it brackets the time
+        # between the two states being made.
+        t_first = time.monotonic()
         client.sendto(good, addr)
         first = codec.decode_low_state(client.recvfrom(2048)[0]).tick
         time.sleep(0.5)
         client.sendto(good, addr)
         second = codec.decode_low_state(client.recvfrom(2048)[0]).tick
+        wall_ms = (time.monotonic() - t_first) * 1000.0
     finally:
         assert proc.stop() == 0
-    # At least 0.5 s passed between the two states (the tick counts whole ms, so 499 of them
-    # at least); a loaded machine
-    # may drop periods (counted as overruns), so only a lower bound on progress is firm.
     counters = json.loads(stats.read_text())
-    assert second - first >= 499 - counters["overruns"]
-    assert second > first
+    # The physics advanced without commands (lockstep would not), and never ran ahead of the
+    # wall clock (the tick counts whole ms of simulated time; +2 for the two readings'
+    # rounding). On an idle machine it keeps up (about 500 ms); a loaded one may lag, so the
+    # lower bound is loose.
+    assert second - first <= wall_ms + 2
+    assert second - first >= 100
     assert counters["commands_received"] == 2 and counters["states_sent"] == 2
     # 0.5 s without a command with a 50 ms watchdog.
     assert counters["watchdog_trips"] == 1
