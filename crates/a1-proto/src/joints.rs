@@ -1,0 +1,150 @@
+//! Leg and joint names and their motor slot: motor = 3 leg + joint.
+
+use serde::{Deserialize, Serialize};
+use std::fmt;
+use std::str::FromStr;
+
+/// A leg, in the SDK's order (FR = 0, FL = 1, RR = 2, RL = 3).
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Hash, Serialize, Deserialize)]
+pub enum Leg {
+    FR = 0,
+    FL = 1,
+    RR = 2,
+    RL = 3,
+}
+
+/// A joint of a leg: hip (abduction) = 0, thigh = 1, calf = 2.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Hash, Serialize, Deserialize)]
+#[serde(rename_all = "lowercase")]
+pub enum Joint {
+    Hip = 0,
+    Thigh = 1,
+    Calf = 2,
+}
+
+/// The motor record index of `joint` on `leg` (0..12).
+pub const fn motor_index(leg: Leg, joint: Joint) -> usize {
+    3 * leg as usize + joint as usize
+}
+
+impl Leg {
+    pub const ALL: [Leg; 4] = [Leg::FR, Leg::FL, Leg::RR, Leg::RL];
+
+    pub const fn index(self) -> usize {
+        self as usize
+    }
+
+    /// Motor index of `joint` on this leg.
+    pub const fn motor(self, joint: Joint) -> usize {
+        motor_index(self, joint)
+    }
+
+    /// The three motor indices of this leg: hip, thigh, calf.
+    pub const fn motors(self) -> [usize; 3] {
+        [
+            motor_index(self, Joint::Hip),
+            motor_index(self, Joint::Thigh),
+            motor_index(self, Joint::Calf),
+        ]
+    }
+
+    pub const fn name(self) -> &'static str {
+        match self {
+            Leg::FR => "FR",
+            Leg::FL => "FL",
+            Leg::RR => "RR",
+            Leg::RL => "RL",
+        }
+    }
+}
+
+impl Joint {
+    pub const ALL: [Joint; 3] = [Joint::Hip, Joint::Thigh, Joint::Calf];
+
+    pub const fn index(self) -> usize {
+        self as usize
+    }
+
+    pub const fn name(self) -> &'static str {
+        match self {
+            Joint::Hip => "hip",
+            Joint::Thigh => "thigh",
+            Joint::Calf => "calf",
+        }
+    }
+}
+
+impl fmt::Display for Leg {
+    fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
+        f.write_str(self.name())
+    }
+}
+
+impl fmt::Display for Joint {
+    fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
+        f.write_str(self.name())
+    }
+}
+
+#[derive(Debug, Clone, PartialEq, Eq, thiserror::Error)]
+#[error("unknown leg {found:?}, expected one of FR, FL, RR, RL")]
+pub struct ParseLegError {
+    pub found: String,
+}
+
+#[derive(Debug, Clone, PartialEq, Eq, thiserror::Error)]
+#[error("unknown joint {found:?}, expected one of hip, thigh, calf")]
+pub struct ParseJointError {
+    pub found: String,
+}
+
+/// Case-insensitive: "FR", "fr", ...
+impl FromStr for Leg {
+    type Err = ParseLegError;
+    fn from_str(s: &str) -> Result<Self, Self::Err> {
+        Leg::ALL
+            .into_iter()
+            .find(|l| l.name().eq_ignore_ascii_case(s))
+            .ok_or_else(|| ParseLegError {
+                found: s.to_owned(),
+            })
+    }
+}
+
+/// Case-insensitive: "hip", "thigh", "calf".
+impl FromStr for Joint {
+    type Err = ParseJointError;
+    fn from_str(s: &str) -> Result<Self, Self::Err> {
+        Joint::ALL
+            .into_iter()
+            .find(|j| j.name().eq_ignore_ascii_case(s))
+            .ok_or_else(|| ParseJointError {
+                found: s.to_owned(),
+            })
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn indices_follow_the_sdk() {
+        assert_eq!(motor_index(Leg::FR, Joint::Hip), 0);
+        assert_eq!(motor_index(Leg::FR, Joint::Calf), 2);
+        assert_eq!(motor_index(Leg::FL, Joint::Thigh), 4);
+        assert_eq!(motor_index(Leg::RR, Joint::Hip), 6);
+        assert_eq!(motor_index(Leg::RL, Joint::Calf), 11);
+        assert_eq!(Leg::RL.motors(), [9, 10, 11]);
+    }
+
+    #[test]
+    fn parse_names() {
+        assert_eq!("fl".parse::<Leg>(), Ok(Leg::FL));
+        assert_eq!("RR".parse::<Leg>(), Ok(Leg::RR));
+        assert_eq!("Calf".parse::<Joint>(), Ok(Joint::Calf));
+        let e = "FX".parse::<Leg>().unwrap_err();
+        assert!(e.to_string().contains("\"FX\""));
+        assert!("knee".parse::<Joint>().is_err());
+    }
+}

@@ -1,0 +1,335 @@
+//! UDP endpoints for both sides of the link, on socket2.
+//!
+//! Both sockets are non-blocking and deliberately not `connect()`ed: a connected UDP socket
+//! silently filters other sources in the kernel, while here every foreign datagram is seen
+//! and counted before it is dropped. `SO_REUSEADDR` stays off, so a second process cannot
+//! bind the same port. Send and receive use fixed buffers inside the endpoint and do not
+//! allocate.
+
+use crate::{
+    DecodeError, EncodeError, EncodeReport, LowCmd, LowState, MAX_DATAGRAM_LEN, Robot, decode_cmd,
+    decode_state, encode_cmd, encode_state,
+};
+use serde::Serialize;
+use socket2::{Domain, Protocol, Socket, Type};
+use std::io;
+use std::net::{SocketAddr, UdpSocket};
+use std::time::{Duration, Instant};
+
+/// Receive buffer: longer than any valid datagram, so an oversized one shows up as a wrong
+/// length instead of being truncated to a valid one.
+const RX_BUF_LEN: usize = 2048;
+
+/// Traffic counters of one endpoint (monotonic since bind).
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Serialize)]
+pub struct Counters {
+    /// Datagrams sent successfully.
+    pub sent: u64,
+    /// Valid datagrams received from the expected peer.
+    pub received: u64,
+    /// Datagrams of the wrong length for the expected kind.
+    pub wrong_length: u64,
+    pub bad_crc: u64,
+    pub bad_flag: u64,
+    /// Go1 datagrams not starting with FE EF.
+    pub bad_head: u64,
+    /// Datagrams from another address than the expected peer (dropped unread).
+    pub foreign_source: u64,
+    /// Failed or short sends.
+    pub send_errors: u64,
+    /// PC side: `recv_latest` calls that found no new valid state.
+    pub missed_states: u64,
+    /// Receive errors other than "nothing queued".
+    pub recv_errors: u64,
+    /// Sends in which at least one value was limited.
+    pub limited_sends: u64,
+}
+
+impl Counters {
+    fn count_decode_error(&mut self, e: &DecodeError) {
+        match e {
+            DecodeError::WrongLength { .. } => self.wrong_length += 1,
+            DecodeError::BadCrc { .. } => self.bad_crc += 1,
+            DecodeError::BadLevelFlag { .. } => self.bad_flag += 1,
+            DecodeError::BadHead { .. } => self.bad_head += 1,
+        }
+    }
+}
+
+/// A send that did not happen.
+#[derive(Debug, thiserror::Error)]
+pub enum SendError {
+    #[error("cannot encode: {0}")]
+    Encode(#[from] EncodeError),
+    #[error("send failed: {0}")]
+    Io(#[from] io::Error),
+    #[error("short send: {sent} of {len} bytes")]
+    Short { sent: usize, len: usize },
+}
+
+fn bind_socket(local: SocketAddr) -> io::Result<UdpSocket> {
+    let socket = Socket::new(Domain::for_address(local), Type::DGRAM, Some(Protocol::UDP))?;
+    socket.set_reuse_address(false)?;
+    socket.set_nonblocking(true)?;
+    socket.bind(&local.into())?;
+    Ok(socket.into())
+}
+
+fn is_nothing_queued(e: &io::Error) -> bool {
+    matches!(
+        e.kind(),
+        io::ErrorKind::WouldBlock | io::ErrorKind::TimedOut | io::ErrorKind::Interrupted
+    )
+}
+
+fn send_datagram(
+    socket: &UdpSocket,
+    bytes: &[u8],
+    to: SocketAddr,
+    counters: &mut Counters,
+) -> Result<(), SendError> {
+    match socket.send_to(bytes, to) {
+        Ok(n) if n == bytes.len() => {
+            counters.sent += 1;
+            Ok(())
+        }
+        Ok(n) => {
+            counters.send_errors += 1;
+            Err(SendError::Short {
+                sent: n,
+                len: bytes.len(),
+            })
+        }
+        Err(e) => {
+            counters.send_errors += 1;
+            Err(SendError::Io(e))
+        }
+    }
+}
+
+/// The PC side: sends commands to one robot address and keeps the newest valid state.
+#[derive(Debug)]
+pub struct PcEndpoint {
+    socket: UdpSocket,
+    robot: SocketAddr,
+    robot_kind: Robot,
+    counters: Counters,
+    tx: [u8; MAX_DATAGRAM_LEN],
+    rx: [u8; RX_BUF_LEN],
+}
+
+impl PcEndpoint {
+    /// Binds `local` (e.g. 0.0.0.0:8080 or 127.0.0.1:0) to talk to `robot` (e.g.
+    /// 192.168.123.10:8007). Only datagrams whose source is exactly `robot` are accepted.
+    pub fn bind(local: SocketAddr, robot: SocketAddr, robot_kind: Robot) -> io::Result<Self> {
+        Ok(PcEndpoint {
+            socket: bind_socket(local)?,
+            robot,
+            robot_kind,
+            counters: Counters::default(),
+            tx: [0; MAX_DATAGRAM_LEN],
+            rx: [0; RX_BUF_LEN],
+        })
+    }
+
+    /// Encodes and sends one command. Limited values are in the report (and counted in
+    /// `limited_sends`); encode errors send nothing.
+    pub fn send(&mut self, cmd: &LowCmd) -> Result<EncodeReport, SendError> {
+        let report = match encode_cmd(cmd, self.robot_kind, &mut self.tx) {
+            Ok(r) => r,
+            Err(e) => {
+                self.counters.send_errors += 1;
+                return Err(e.into());
+            }
+        };
+        let len = self.robot_kind.cmd_len();
+        send_datagram(
+            &self.socket,
+            &self.tx[..len],
+            self.robot,
+            &mut self.counters,
+        )?;
+        if report.any_limited() {
+            self.counters.limited_sends += 1;
+        }
+        Ok(report)
+    }
+
+    /// Drains every queued datagram and returns the newest valid state from the robot, or
+    /// `None` (counted in `missed_states`) if none arrived since the last call. Invalid and
+    /// foreign datagrams are counted and dropped.
+    pub fn recv_latest(&mut self) -> Option<LowState> {
+        let mut newest = None;
+        loop {
+            match self.socket.recv_from(&mut self.rx) {
+                Ok((n, from)) => {
+                    if from != self.robot {
+                        self.counters.foreign_source += 1;
+                        continue;
+                    }
+                    match decode_state(self.robot_kind, &self.rx[..n]) {
+                        Ok(s) => {
+                            self.counters.received += 1;
+                            newest = Some(s);
+                        }
+                        Err(e) => self.counters.count_decode_error(&e),
+                    }
+                }
+                Err(e) if is_nothing_queued(&e) => break,
+                Err(_) => {
+                    self.counters.recv_errors += 1;
+                    break;
+                }
+            }
+        }
+        if newest.is_none() {
+            self.counters.missed_states += 1;
+        }
+        newest
+    }
+
+    pub fn counters(&self) -> Counters {
+        self.counters
+    }
+
+    pub fn local_addr(&self) -> io::Result<SocketAddr> {
+        self.socket.local_addr()
+    }
+
+    pub fn robot_addr(&self) -> SocketAddr {
+        self.robot
+    }
+
+    pub fn robot_kind(&self) -> Robot {
+        self.robot_kind
+    }
+}
+
+/// The robot side (emulators, simulators, tests): receives commands and answers with states.
+#[derive(Debug)]
+pub struct RobotEndpoint {
+    socket: UdpSocket,
+    robot_kind: Robot,
+    peer_filter: Option<SocketAddr>,
+    blocking: bool,
+    counters: Counters,
+    tx: [u8; MAX_DATAGRAM_LEN],
+    rx: [u8; RX_BUF_LEN],
+}
+
+impl RobotEndpoint {
+    /// Binds `listen` (e.g. 127.0.0.1:8007) and accepts commands from any source until
+    /// [`RobotEndpoint::set_peer_filter`] restricts it.
+    pub fn bind(listen: SocketAddr, robot_kind: Robot) -> io::Result<Self> {
+        Ok(RobotEndpoint {
+            socket: bind_socket(listen)?,
+            robot_kind,
+            peer_filter: None,
+            blocking: false,
+            counters: Counters::default(),
+            tx: [0; MAX_DATAGRAM_LEN],
+            rx: [0; RX_BUF_LEN],
+        })
+    }
+
+    /// Accept commands only from `peer` (others count as `foreign_source`), or from anyone.
+    pub fn set_peer_filter(&mut self, peer: Option<SocketAddr>) {
+        self.peer_filter = peer;
+    }
+
+    fn set_blocking(&mut self, blocking: bool) -> io::Result<()> {
+        if self.blocking != blocking {
+            self.socket.set_nonblocking(!blocking)?;
+            self.blocking = blocking;
+        }
+        Ok(())
+    }
+
+    /// Returns the next valid command and its source. Invalid and foreign datagrams are
+    /// counted and skipped. `None` for the timeout: returns `Ok(None)` at once if nothing is
+    /// queued; `Some(t)`: waits up to `t`, then `Ok(None)`.
+    pub fn recv_cmd(
+        &mut self,
+        timeout: Option<Duration>,
+    ) -> io::Result<Option<(LowCmd, SocketAddr)>> {
+        let deadline = timeout.map(|t| Instant::now() + t);
+        loop {
+            match deadline {
+                None => self.set_blocking(false)?,
+                Some(d) => {
+                    let left = d.saturating_duration_since(Instant::now());
+                    if left.is_zero() {
+                        self.set_blocking(false)?;
+                    } else {
+                        self.set_blocking(true)?;
+                        self.socket.set_read_timeout(Some(left))?;
+                    }
+                }
+            }
+            match self.socket.recv_from(&mut self.rx) {
+                Ok((n, from)) => {
+                    if self.peer_filter.is_some_and(|p| p != from) {
+                        self.counters.foreign_source += 1;
+                        continue;
+                    }
+                    match decode_cmd(self.robot_kind, &self.rx[..n]) {
+                        Ok(cmd) => {
+                            self.counters.received += 1;
+                            return Ok(Some((cmd, from)));
+                        }
+                        Err(e) => self.counters.count_decode_error(&e),
+                    }
+                }
+                Err(e) if is_nothing_queued(&e) => {
+                    let expired = deadline.is_none_or(|d| Instant::now() >= d);
+                    if expired {
+                        return Ok(None);
+                    }
+                }
+                Err(e) => {
+                    self.counters.recv_errors += 1;
+                    return Err(e);
+                }
+            }
+        }
+    }
+
+    /// Encodes and sends one state to `to`; `tau_est` values out of range are limited and
+    /// reported.
+    pub fn send_state(
+        &mut self,
+        state: &LowState,
+        to: SocketAddr,
+    ) -> Result<EncodeReport, SendError> {
+        let report = match encode_state(state, self.robot_kind, &mut self.tx) {
+            Ok(r) => r,
+            Err(e) => {
+                self.counters.send_errors += 1;
+                return Err(e.into());
+            }
+        };
+        let len = self.robot_kind.state_len();
+        send_datagram(&self.socket, &self.tx[..len], to, &mut self.counters)?;
+        if report.any_limited() {
+            self.counters.limited_sends += 1;
+        }
+        Ok(report)
+    }
+
+    /// Sends arbitrary bytes (fault injection: corrupt, short, foreign-format datagrams).
+    pub fn send_raw(&mut self, bytes: &[u8], to: SocketAddr) -> Result<(), SendError> {
+        send_datagram(&self.socket, bytes, to, &mut self.counters)
+    }
+
+    pub fn counters(&self) -> Counters {
+        self.counters
+    }
+
+    pub fn local_addr(&self) -> io::Result<SocketAddr> {
+        self.socket.local_addr()
+    }
+
+    pub fn robot_kind(&self) -> Robot {
+        self.robot_kind
+    }
+}
