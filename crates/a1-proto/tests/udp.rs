@@ -1,0 +1,219 @@
+//! The UDP endpoints on loopback: lockstep exchanges, newest-state draining, filtering and
+//! counting of foreign and invalid datagrams.
+
+use a1_proto::udp::{Counters, PcEndpoint, RobotEndpoint};
+use a1_proto::{LowCmd, LowState, MotorCmd, Robot, encode_state};
+use std::net::{SocketAddr, UdpSocket};
+use std::time::{Duration, Instant};
+
+const WAIT: Duration = Duration::from_secs(10);
+
+fn any_port() -> SocketAddr {
+    "127.0.0.1:0".parse().expect("literal address")
+}
+
+fn pair(robot: Robot) -> (PcEndpoint, RobotEndpoint) {
+    let r = RobotEndpoint::bind(any_port(), robot).expect("bind robot side");
+    let pc = PcEndpoint::bind(any_port(), r.local_addr().expect("robot addr"), robot)
+        .expect("bind PC side");
+    (pc, r)
+}
+
+/// Polls `recv_latest` until `received` reaches `want` or the generous deadline passes;
+/// returns the ticks of the states returned, in order.
+fn poll_until_received(pc: &mut PcEndpoint, want: u64) -> Vec<u32> {
+    let start = Instant::now();
+    let mut ticks = Vec::new();
+    while pc.counters().received < want && start.elapsed() < WAIT {
+        if let Some(s) = pc.recv_latest() {
+            ticks.push(s.tick);
+        } else {
+            std::thread::sleep(Duration::from_millis(1));
+        }
+    }
+    ticks
+}
+
+fn state_with_tick(robot: Robot, tick: u32) -> LowState {
+    let mut s = LowState::default_for(robot);
+    s.tick = tick;
+    s.motor_state[0].q = tick as f32 * 0.5;
+    s
+}
+
+#[test]
+fn command_and_state_travel_both_ways() {
+    for robot in Robot::ALL {
+        let (mut pc, mut r) = pair(robot);
+        let mut cmd = LowCmd::init(robot);
+        cmd.motor_cmd[2] = MotorCmd::pd(0.25, -0.5, 30.0, 1.5, 2.0);
+        let report = pc.send(&cmd).expect("send");
+        assert!(report.is_clean());
+
+        let (got, from) = r.recv_cmd(Some(WAIT)).expect("recv").expect("a command");
+        assert_eq!(from, pc.local_addr().expect("pc addr"));
+        assert_eq!(got.motor_cmd[2], cmd.motor_cmd[2]);
+
+        r.send_state(&state_with_tick(robot, 7), from)
+            .expect("send state");
+        let ticks = poll_until_received(&mut pc, 1);
+        assert_eq!(ticks, [7], "{robot}");
+        let c = pc.counters();
+        assert_eq!((c.sent, c.received), (1, 1));
+        assert_eq!(r.counters().received, 1);
+        assert_eq!(r.counters().sent, 1);
+    }
+}
+
+#[test]
+fn recv_latest_never_goes_back_in_time_and_counts_misses() {
+    let robot = Robot::A1;
+    let (mut pc, mut r) = pair(robot);
+    let pc_addr = pc.local_addr().expect("pc addr");
+    for tick in 1..=5 {
+        r.send_state(&state_with_tick(robot, tick), pc_addr)
+            .expect("send");
+    }
+    // Give loopback time to queue all five, so one drain normally sees them all.
+    std::thread::sleep(Duration::from_millis(100));
+    let ticks = poll_until_received(&mut pc, 5);
+    assert_eq!(ticks.last(), Some(&5), "{ticks:?}");
+    assert!(ticks.windows(2).all(|w| w[0] < w[1]), "{ticks:?}");
+    assert_eq!(pc.counters().received, 5);
+    let missed = pc.counters().missed_states;
+    assert!(pc.recv_latest().is_none());
+    assert_eq!(pc.counters().missed_states, missed + 1);
+}
+
+#[test]
+fn foreign_and_invalid_datagrams_are_counted_and_dropped() {
+    let robot = Robot::Go1;
+    let (mut pc, mut r) = pair(robot);
+    let pc_addr = pc.local_addr().expect("pc addr");
+    let mut valid = vec![0u8; robot.state_len()];
+    encode_state(&state_with_tick(robot, 99), robot, &mut valid).expect("encode");
+
+    // A valid state from another address than the robot's.
+    let stranger = UdpSocket::bind(any_port()).expect("bind stranger");
+    stranger.send_to(&valid, pc_addr).expect("stranger send");
+
+    let mut bad_crc = valid.clone();
+    bad_crc[100] ^= 0xFF;
+    let mut bad_head = valid.clone();
+    bad_head[0] = 0x00;
+    r.send_raw(&bad_crc, pc_addr).expect("send");
+    r.send_raw(&bad_head, pc_addr).expect("send");
+    r.send_raw(&valid[..500], pc_addr).expect("send");
+    r.send_raw(&[0u8; 1500], pc_addr).expect("send");
+    let mut high = state_with_tick(robot, 1);
+    high.level_flag = 0xEE;
+    let mut high_bytes = vec![0u8; robot.state_len()];
+    encode_state(&high, robot, &mut high_bytes).expect("encode");
+    r.send_raw(&high_bytes, pc_addr).expect("send");
+    // The one valid state, last.
+    r.send_raw(&valid, pc_addr).expect("send");
+
+    let ticks = poll_until_received(&mut pc, 1);
+    assert_eq!(ticks, [99]);
+    // Everything was sent before the valid one; wait until the stranger's has been seen too.
+    let start = Instant::now();
+    while pc.counters().foreign_source < 1 && start.elapsed() < WAIT {
+        let _ = pc.recv_latest();
+        std::thread::sleep(Duration::from_millis(1));
+    }
+    let c = pc.counters();
+    assert_eq!(
+        (
+            c.foreign_source,
+            c.bad_crc,
+            c.bad_head,
+            c.wrong_length,
+            c.bad_flag,
+            c.received
+        ),
+        (1, 1, 1, 2, 1, 1),
+        "{c:?}"
+    );
+}
+
+#[test]
+fn robot_side_skips_invalid_commands_and_can_filter_its_peer() {
+    let robot = Robot::A1;
+    let (mut pc, mut r) = pair(robot);
+    let r_addr = r.local_addr().expect("robot addr");
+    let stranger = UdpSocket::bind(any_port()).expect("bind stranger");
+    stranger.send_to(&[1, 2, 3], r_addr).expect("send junk");
+    pc.send(&LowCmd::init(robot)).expect("send");
+    let (_, from) = r
+        .recv_cmd(Some(WAIT))
+        .expect("recv")
+        .expect("the valid command");
+    assert_eq!(from, pc.local_addr().expect("pc addr"));
+    assert_eq!(r.counters().wrong_length, 1);
+
+    r.set_peer_filter(Some(from));
+    let mut valid = vec![0u8; robot.cmd_len()];
+    a1_proto::encode_cmd(&LowCmd::init(robot), robot, &mut valid).expect("encode");
+    stranger.send_to(&valid, r_addr).expect("stranger send");
+    pc.send(&LowCmd::init(robot)).expect("send");
+    let (_, from2) = r
+        .recv_cmd(Some(WAIT))
+        .expect("recv")
+        .expect("the peer's command");
+    assert_eq!(from2, from);
+    assert_eq!(r.counters().foreign_source, 1);
+}
+
+#[test]
+fn recv_cmd_times_out_and_polls() {
+    let (_pc, mut r) = pair(Robot::A1);
+    assert!(r.recv_cmd(None).expect("poll").is_none());
+    let start = Instant::now();
+    assert!(
+        r.recv_cmd(Some(Duration::from_millis(50)))
+            .expect("wait")
+            .is_none()
+    );
+    assert!(start.elapsed() >= Duration::from_millis(50));
+    assert_eq!(r.counters(), Counters::default());
+}
+
+#[test]
+fn limited_sends_are_reported_and_counted() {
+    let (mut pc, mut r) = pair(Robot::A1);
+    let mut cmd = LowCmd::init(Robot::A1);
+    cmd.motor_cmd[0] = MotorCmd::torque(500.0);
+    let report = pc.send(&cmd).expect("send");
+    assert_eq!(report.count(), 1);
+    assert_eq!(pc.counters().limited_sends, 1);
+    let (got, _) = r.recv_cmd(Some(WAIT)).expect("recv").expect("command");
+    assert_eq!(got.motor_cmd[0].tau, a1_proto::fixed::TAU_MAX);
+}
+
+#[test]
+fn port_is_not_shared() {
+    let r = RobotEndpoint::bind(any_port(), Robot::A1).expect("bind");
+    let taken = r.local_addr().expect("addr");
+    let err = RobotEndpoint::bind(taken, Robot::A1).expect_err("second bind must fail");
+    assert_eq!(err.kind(), std::io::ErrorKind::AddrInUse);
+}
+
+#[test]
+fn counters_serialize_with_their_names() {
+    let (mut pc, _r) = pair(Robot::A1);
+    pc.send(&LowCmd::init(Robot::A1)).expect("send");
+    let json = serde_json::to_value(pc.counters()).expect("serialize");
+    assert_eq!(json["sent"], 1);
+    for key in [
+        "received",
+        "wrong_length",
+        "bad_crc",
+        "bad_flag",
+        "bad_head",
+        "foreign_source",
+        "send_errors",
+        "missed_states",
+    ] {
+        assert_eq!(json[key], 0, "{key}");
+    }
+}
