@@ -1,0 +1,528 @@
+//! The control laws for a parameter vector of fixed size `L`: one step is allocation-free.
+
+use leg_dynamics::{LegModel, Mat3, Vec3};
+use nalgebra::{SMatrix, SVector};
+
+use crate::config::{ConfigError, ControllerConfig, FeedbackGain, GainRule, Mode, Update, invalid};
+use crate::filters::MomentumFilters;
+use crate::identifiable::{IdentifiableSubspace, identifiable_subspace};
+use crate::layout::{Layout, smooth_sign};
+use crate::reference::{Tracking, TrajectoryPoint};
+use crate::{ControlError, ControlInput, ControlOutput, Diagnostics};
+
+/// Number of generic states stacked to find the identifiable subspace.
+const IDENTIFIABILITY_SAMPLES: usize = 400;
+
+/// Gains and settings derived from a config (everything a switch may change).
+#[derive(Debug, Clone)]
+struct Law {
+    mode: Mode,
+    period: f64,
+    lambda: f64,
+    gamma_c: f64,
+    gamma_p: f64,
+    k: Mat3,
+    update: Update,
+    box_halfwidth: Option<f64>,
+    physical: bool,
+    ff_viscous: Vec3,
+    ff_coulomb: Vec3,
+    hold_kp: Vec3,
+    hold_kd: Vec3,
+    damping_kd: Vec3,
+    ramp_ticks: u32,
+    max_step: f64,
+    sigma_every: u32,
+}
+
+#[derive(Debug, Clone)]
+pub(crate) struct Engine<const L: usize> {
+    model: LegModel,
+    layout: Layout<L>,
+    law: Law,
+    config: ControllerConfig,
+    filters: MomentumFilters<L>,
+    subspace: IdentifiableSubspace<L>,
+    lower: SVector<f64, L>,
+    upper: SVector<f64, L>,
+    rho0: SVector<f64, L>,
+    rho: SVector<f64, L>,
+    /// The first step after a reset initialises the filters at its own sample.
+    needs_init: bool,
+    last_q: Vec3,
+    last_dq: Vec3,
+    q_hold: Vec3,
+    last_tau: Vec3,
+    /// Blend after a switch: output of the previous law, ticks done, and whether the rate
+    /// limit is still catching up.
+    ramp_from: Vec3,
+    ramp_done: u32,
+    ramp_active: bool,
+    ticks: u64,
+    sigma_min: f64,
+    sigma_age: u32,
+    sigma_work: SMatrix<f64, L, L>,
+    sigma_sweeps: u32,
+}
+
+/// Jacobi sweeps after which the eigenvalue estimate is taken in any case.
+const MAX_JACOBI_SWEEPS: u32 = 12;
+
+/// One cyclic Jacobi sweep on a symmetric matrix; returns the off-diagonal Frobenius norm
+/// after the sweep.
+fn jacobi_sweep<const L: usize>(a: &mut SMatrix<f64, L, L>) -> f64 {
+    for p in 0..L {
+        for q in (p + 1)..L {
+            let apq = a[(p, q)];
+            if apq.abs() < 1e-300 {
+                continue;
+            }
+            let theta = (a[(q, q)] - a[(p, p)]) / (2.0 * apq);
+            let t = theta.signum() / (theta.abs() + (theta * theta + 1.0).sqrt());
+            let t = if theta == 0.0 { 1.0 } else { t };
+            let c = 1.0 / (t * t + 1.0).sqrt();
+            let s = t * c;
+            for k in 0..L {
+                let (akp, akq) = (a[(k, p)], a[(k, q)]);
+                a[(k, p)] = c * akp - s * akq;
+                a[(k, q)] = s * akp + c * akq;
+            }
+            for k in 0..L {
+                let (apk, aqk) = (a[(p, k)], a[(q, k)]);
+                a[(p, k)] = c * apk - s * aqk;
+                a[(q, k)] = s * apk + c * aqk;
+            }
+        }
+    }
+    let mut off = 0.0;
+    for p in 0..L {
+        for q in 0..L {
+            if p != q {
+                off += a[(p, q)] * a[(p, q)];
+            }
+        }
+    }
+    off.sqrt()
+}
+
+fn law_of(config: &ControllerConfig, model: &LegModel) -> Result<Law, ConfigError> {
+    let g = &config.gains;
+    let k = match &g.k {
+        FeedbackGain::Diagonal(d) => Mat3::from_diagonal(&Vec3::from(*d)),
+        FeedbackGain::Matrix(m) => Mat3::from_fn(|i, j| m[i][j]),
+        FeedbackGain::Rule(GainRule::LambdaMeanInertia) => {
+            // K = lambda * mean nominal M along the reference path (10 s at 100 Hz), with the
+            // initial armature guess when actuator parameters are modelled.
+            let n = 1000;
+            let mut sum = Mat3::zeros();
+            for i in 0..n {
+                let p = config.reference.at(i as f64 * 0.01);
+                sum += model.mass_matrix(&p.q);
+            }
+            let mut mean = sum / n as f64;
+            if config.parameters.actuator {
+                for j in 0..3 {
+                    mean[(j, j)] += config.parameters.initial_armature[j];
+                }
+            }
+            g.lambda * mean
+        }
+    };
+    let (box_halfwidth, physical) = (config.bounds.relative_box, config.bounds.physical);
+    Ok(Law {
+        mode: config.mode,
+        period: config.period,
+        lambda: g.lambda,
+        gamma_c: g.gamma_c,
+        gamma_p: if config.mode == Mode::Conventional {
+            0.0
+        } else {
+            g.gamma_p
+        },
+        k,
+        update: config.update,
+        box_halfwidth,
+        physical,
+        ff_viscous: Vec3::from(config.friction.viscous),
+        ff_coulomb: Vec3::from(config.friction.coulomb),
+        hold_kp: Vec3::from(config.hold.kp),
+        hold_kd: Vec3::from(config.hold.kd),
+        damping_kd: Vec3::from(config.damping_kd),
+        ramp_ticks: config.switching.ramp_ticks,
+        max_step: config.switching.max_torque_step,
+        sigma_every: config.diagnostics.sigma_min_every,
+    })
+}
+
+fn check3(v: &Vec3, what: &'static str) -> Result<(), ControlError> {
+    if v.iter().all(|x| x.is_finite()) {
+        Ok(())
+    } else {
+        Err(ControlError::NonFinite { what })
+    }
+}
+
+impl<const L: usize> Engine<L> {
+    pub(crate) fn new(config: &ControllerConfig, nominal: &LegModel) -> Result<Self, ConfigError> {
+        config.validate()?;
+        let layout = Layout::<L>::new(config, nominal)?;
+        let law = law_of(config, nominal)?;
+        let filters = MomentumFilters::new(&config.filters, config.period)?;
+        let subspace = identifiable_subspace(&layout, nominal, IDENTIFIABILITY_SAMPLES);
+        let rho0 = layout.to_relative(&layout.nominal);
+        let (lower, upper) = bounds_of(&layout, &law, &rho0);
+        if rho0.iter().zip(lower.iter()).any(|(r, l)| r < l) {
+            return Err(invalid(
+                "bounds.physical",
+                "the nominal parameters violate the physical bounds",
+            ));
+        }
+        Ok(Engine {
+            model: nominal.clone(),
+            layout,
+            law,
+            config: config.clone(),
+            filters,
+            subspace,
+            lower,
+            upper,
+            rho0,
+            rho: rho0,
+            needs_init: true,
+            last_q: Vec3::zeros(),
+            last_dq: Vec3::zeros(),
+            q_hold: Vec3::zeros(),
+            last_tau: Vec3::zeros(),
+            ramp_from: Vec3::zeros(),
+            ramp_done: 0,
+            ramp_active: false,
+            ticks: 0,
+            sigma_min: f64::NAN,
+            sigma_age: u32::MAX,
+            sigma_work: SMatrix::zeros(),
+            sigma_sweeps: MAX_JACOBI_SWEEPS,
+        })
+    }
+
+    pub(crate) fn config(&self) -> &ControllerConfig {
+        &self.config
+    }
+
+    pub(crate) fn layout(&self) -> &Layout<L> {
+        &self.layout
+    }
+
+    pub(crate) fn subspace(&self) -> &IdentifiableSubspace<L> {
+        &self.subspace
+    }
+
+    pub(crate) fn rho(&self) -> &SVector<f64, L> {
+        &self.rho
+    }
+
+    pub(crate) fn rho0(&self) -> &SVector<f64, L> {
+        &self.rho0
+    }
+
+    pub(crate) fn set_rho(&mut self, rho: &SVector<f64, L>) {
+        self.rho = rho.sup(&self.lower).inf(&self.upper);
+    }
+
+    pub(crate) fn reset(&mut self, q: &Vec3, dq: &Vec3) {
+        self.last_q = *q;
+        self.last_dq = *dq;
+        self.q_hold = *q;
+        self.last_tau = Vec3::zeros();
+        self.ramp_active = false;
+        self.needs_init = true;
+    }
+
+    /// The friction the feed-forward expects at velocity v (zero when friction is adapted).
+    fn friction_model(&self, v: &Vec3) -> Vec3 {
+        if self.layout.actuator {
+            return Vec3::zeros();
+        }
+        Vec3::from_fn(|j, _| {
+            self.law.ff_viscous[j] * v[j]
+                + self.law.ff_coulomb[j] * smooth_sign(v[j], self.layout.smoothing)
+        })
+    }
+
+    pub(crate) fn switch_to(&mut self, config: &ControllerConfig) -> Result<(), ConfigError> {
+        config.validate()?;
+        let (a, b) = (&self.config.parameters, &config.parameters);
+        if a.rigid != b.rigid {
+            return Err(ConfigError::Incompatible {
+                key: "parameters.rigid",
+                reason: format!("{:?} -> {:?}", a.rigid, b.rigid),
+            });
+        }
+        if a.actuator != b.actuator {
+            return Err(ConfigError::Incompatible {
+                key: "parameters.actuator",
+                reason: format!("{} -> {}", a.actuator, b.actuator),
+            });
+        }
+        if a.scaling != b.scaling {
+            return Err(ConfigError::Incompatible {
+                key: "parameters.scaling",
+                reason: format!("{:?} -> {:?}", a.scaling, b.scaling),
+            });
+        }
+        let law = law_of(config, &self.model)?;
+        let refilter = config.filters != self.config.filters || config.period != self.config.period;
+        if refilter {
+            self.filters = MomentumFilters::new(&config.filters, config.period)?;
+            // Re-initialised at the next sample.
+            self.needs_init = true;
+        }
+        let (lower, upper) = bounds_of(&self.layout, &law, &self.rho0);
+        if law.mode == Mode::Hold && self.law.mode != Mode::Hold {
+            self.q_hold = self.last_q;
+        }
+        self.ramp_from = self.last_tau;
+        self.ramp_done = 0;
+        self.ramp_active = self.ticks > 0;
+        self.law = law;
+        self.lower = lower;
+        self.upper = upper;
+        self.rho = self.rho.sup(&self.lower).inf(&self.upper);
+        self.config = config.clone();
+        Ok(())
+    }
+
+    pub(crate) fn step(&mut self, input: &ControlInput) -> Result<ControlOutput, ControlError> {
+        check3(&input.q, "q")?;
+        check3(&input.dq, "dq")?;
+        check3(&input.q_d, "q_d")?;
+        check3(&input.dq_d, "dq_d")?;
+        check3(&input.ddq_d, "ddq_d")?;
+        check3(&input.applied_tau, "applied_tau")?;
+        let (q, dq) = (&input.q, &input.dq);
+        let law = &self.law;
+        let lay = &self.layout;
+
+        let desired = TrajectoryPoint {
+            q: input.q_d,
+            dq: input.dq_d,
+            ddq: input.ddq_d,
+        };
+        let tr = Tracking::new(q, dq, &desired, law.lambda);
+        let tick = if law.mode.adapts() {
+            lay.tick(&self.model, q, dq, &tr.s, &tr.dq_s, &tr.ddq_s)
+        } else {
+            // Hold needs the gravity term only: Y_c(q, dq, 0, 0) theta = g(q).
+            let zero = Vec3::zeros();
+            lay.tick(&self.model, q, dq, &zero, &zero, &zero)
+        };
+        let phi_p = tick.phi_p;
+
+        // Momentum filter bank, advanced over the period that just ended.
+        let known = -self.friction_model(dq);
+        if self.needs_init || !self.filters.is_initialized() {
+            self.filters.reset(&phi_p, &tick.phi_h, &known);
+            self.needs_init = false;
+        } else {
+            self.filters
+                .advance(&input.applied_tau, &phi_p, &tick.phi_h, &known);
+        }
+
+        // Prediction errors, their gradient and (when needed) the Gram matrix of the
+        // extended regressor.
+        let need_gram =
+            (law.mode.adapts() && law.gamma_p > 0.0 && law.update == Update::SemiImplicit)
+                || (law.sigma_every > 0 && self.sigma_age >= law.sigma_every);
+        let mut grad_p = SVector::<f64, L>::zeros();
+        let mut b_p = SVector::<f64, L>::zeros();
+        let mut gram = SMatrix::<f64, L, L>::zeros();
+        let mut err_sq = 0.0;
+        let mut out_sq = 0.0;
+        for i in 0..self.filters.order() {
+            let yi = self.filters.regressor(i, &phi_p);
+            let out = self.filters.output(i);
+            let pred_err = yi * self.rho - out;
+            err_sq += pred_err.norm_squared();
+            out_sq += out.norm_squared();
+            grad_p += yi.tr_mul(&pred_err);
+            if need_gram {
+                b_p += yi.tr_mul(&out);
+                gram += yi.tr_mul(&yi);
+            }
+        }
+
+        // Control law.
+        let mut adapt_regressor = SMatrix::<f64, 3, L>::zeros();
+        let tau_law = match law.mode {
+            Mode::Damping => -law.damping_kd.component_mul(dq),
+            Mode::Hold => {
+                let gravity = tick.y_c * self.rho;
+                law.hold_kp.component_mul(&(self.q_hold - q)) - law.hold_kd.component_mul(dq)
+                    + gravity
+            }
+            Mode::Conventional | Mode::Composite => {
+                adapt_regressor = tick.y_c;
+                tick.y_c * self.rho - law.k * tr.s + self.friction_model(&tr.dq_s)
+            }
+            Mode::Proposed => {
+                let y = tick.y_c - law.lambda * tick.phi_p_s;
+                adapt_regressor = y;
+                y * self.rho + self.friction_model(&tr.dq_s)
+            }
+        };
+        check3(&tau_law, "torque")?;
+
+        // Parameter update.
+        if law.mode.adapts() {
+            let t = law.period;
+            let grad_c = adapt_regressor.tr_mul(&tr.s);
+            let next = match law.update {
+                Update::Explicit => self.rho - t * (law.gamma_c * grad_c + law.gamma_p * grad_p),
+                Update::SemiImplicit if law.gamma_p > 0.0 => {
+                    let a = SMatrix::<f64, L, L>::identity() + (t * law.gamma_p) * gram;
+                    let rhs = self.rho + t * (-law.gamma_c * grad_c + law.gamma_p * b_p);
+                    match a.cholesky() {
+                        Some(ch) => ch.solve(&rhs),
+                        None => {
+                            return Err(ControlError::NonFinite {
+                                what: "parameter update",
+                            });
+                        }
+                    }
+                }
+                Update::SemiImplicit => self.rho - (t * law.gamma_c) * grad_c,
+            };
+            if !next.iter().all(|v| v.is_finite()) {
+                return Err(ControlError::NonFinite {
+                    what: "parameter estimate",
+                });
+            }
+            self.rho = next.sup(&self.lower).inf(&self.upper);
+        }
+
+        // sigma_min of the extended regressor on the identifiable subspace: every N ticks
+        // P G P is captured and then diagonalized by one cyclic Jacobi sweep per tick, so the
+        // cost is spread over several ticks.
+        if law.sigma_every > 0 && self.sigma_age >= law.sigma_every {
+            let p = &self.subspace.projector;
+            self.sigma_work = p * gram * p;
+            self.sigma_sweeps = 0;
+            self.sigma_age = 0;
+        } else {
+            self.sigma_age = self.sigma_age.saturating_add(1);
+        }
+        if self.sigma_sweeps < MAX_JACOBI_SWEEPS {
+            let off = jacobi_sweep(&mut self.sigma_work);
+            self.sigma_sweeps += 1;
+            let scale = self.sigma_work.diagonal().amax().max(f64::MIN_POSITIVE);
+            if off <= 1e-12 * scale || self.sigma_sweeps == MAX_JACOBI_SWEEPS {
+                let mut values = [0.0f64; L];
+                for (i, v) in values.iter_mut().enumerate() {
+                    *v = self.sigma_work[(i, i)];
+                }
+                values.sort_unstable_by(|a, b| a.total_cmp(b));
+                let k = self.subspace.rank.max(1);
+                self.sigma_min = values[L - k].max(0.0).sqrt();
+                self.sigma_sweeps = MAX_JACOBI_SWEEPS;
+            }
+        }
+
+        // Bounded torque step after a switch.
+        let mut tau = tau_law;
+        let mut ramp_remaining = 0;
+        if self.ramp_active {
+            self.ramp_done += 1;
+            let w = if law.ramp_ticks == 0 {
+                1.0
+            } else {
+                (self.ramp_done as f64 / law.ramp_ticks as f64).min(1.0)
+            };
+            let target = (1.0 - w) * self.ramp_from + w * tau_law;
+            let step = (target - self.last_tau).map(|d| d.clamp(-law.max_step, law.max_step));
+            tau = self.last_tau + step;
+            let caught_up = w >= 1.0 && (tau - tau_law).amax() <= 1e-12;
+            self.ramp_active = !caught_up;
+            ramp_remaining = law
+                .ramp_ticks
+                .saturating_sub(self.ramp_done)
+                .max(u32::from(!caught_up));
+        }
+        check3(&tau, "torque")?;
+
+        self.last_q = *q;
+        self.last_dq = *dq;
+        self.last_tau = tau;
+        self.ticks += 1;
+
+        let masses = lay.mass_indices().map(|i| self.rho[i] * lay.scale[i]);
+        let diagnostics = Diagnostics {
+            mode: law.mode,
+            s: tr.s,
+            q_err: tr.q_err,
+            prediction_error_norm: err_sq.sqrt(),
+            prediction_norm: out_sq.sqrt(),
+            sigma_min: self.sigma_min,
+            sigma_min_age_ticks: self.sigma_age,
+            masses,
+            estimate_change_norm: (self.rho - self.rho0).norm(),
+            ramp_remaining_ticks: ramp_remaining,
+            tau_law,
+        };
+        Ok(ControlOutput { tau, diagnostics })
+    }
+
+    /// The current physical estimates.
+    pub(crate) fn theta(&self) -> SVector<f64, L> {
+        self.layout.to_physical(&self.rho)
+    }
+
+    /// Lyapunov function of eq. 2.8 in relative coordinates for a known true vector:
+    /// V = 1/2 (s^T M s + rho~^T rho~ / gamma_c), M from the true model.
+    pub(crate) fn lyapunov(&self, m_true: &Mat3, s: &Vec3, rho_true: &SVector<f64, L>) -> f64 {
+        let e = self.rho - rho_true;
+        0.5 * ((s.transpose() * m_true * s)[0] + e.norm_squared() / self.law.gamma_c)
+    }
+}
+
+fn bounds_of<const L: usize>(
+    layout: &Layout<L>,
+    law: &Law,
+    rho0: &SVector<f64, L>,
+) -> (SVector<f64, L>, SVector<f64, L>) {
+    let mut lower = SVector::<f64, L>::repeat(f64::NEG_INFINITY);
+    let mut upper = SVector::<f64, L>::repeat(f64::INFINITY);
+    if let Some(w) = law.box_halfwidth {
+        lower = rho0.add_scalar(-w);
+        upper = rho0.add_scalar(w);
+    }
+    if law.physical {
+        lower = lower.sup(&layout.physical_lower_bounds());
+    }
+    (lower, upper)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use nalgebra::Matrix6;
+
+    #[test]
+    fn jacobi_sweeps_find_the_eigenvalues() {
+        let b = Matrix6::from_fn(|i, j| {
+            ((i * 7 + j * 3) % 5) as f64 - 1.7 + if i == j { 2.0 } else { 0.0 }
+        });
+        let mut a = b.transpose() * b;
+        let mut expected: Vec<f64> = a.symmetric_eigenvalues().iter().copied().collect();
+        expected.sort_by(f64::total_cmp);
+        for _ in 0..MAX_JACOBI_SWEEPS {
+            jacobi_sweep(&mut a);
+        }
+        let mut got: Vec<f64> = (0..6).map(|i| a[(i, i)]).collect();
+        got.sort_by(f64::total_cmp);
+        for (g, e) in got.iter().zip(&expected) {
+            assert!(
+                (g - e).abs() < 1e-9 * expected[5],
+                "{got:?} vs {expected:?}"
+            );
+        }
+    }
+}

@@ -1,0 +1,378 @@
+//! Parameter vector layout: rigid-body set (paper 7 or full 10 per body), optional actuator
+//! parameters per joint (armature, viscous, dry friction), the scale of every column, and
+//! the regressors in relative (scaled) coordinates.
+
+use leg_dynamics::{LegModel, Regressor, Vec3};
+use nalgebra::{SMatrix, SVector};
+
+use crate::config::{ConfigError, ControllerConfig, RigidSet, Scaling, invalid};
+
+const ACTUATOR_NAMES: [&str; 9] = [
+    "hip.armature",
+    "thigh.armature",
+    "calf.armature",
+    "hip.viscous",
+    "thigh.viscous",
+    "calf.viscous",
+    "hip.coulomb",
+    "thigh.coulomb",
+    "calf.coulomb",
+];
+
+/// Characteristic length of each body for physical scaling, m: the hip's offset to the thigh
+/// joint, the thigh and calf lengths.
+const BODY_LENGTH: [f64; 3] = [0.0838, 0.2, 0.2];
+/// Expected magnitudes of the actuator parameters (scales, not estimates): armature
+/// kg m^2, viscous N m s / rad, dry friction N m.
+const ARMATURE_SCALE: f64 = 0.01;
+const VISCOUS_SCALE: f64 = 0.1;
+const COULOMB_SCALE: f64 = 0.2;
+
+/// Smooth sign used by the friction model.
+pub fn smooth_sign(v: f64, smoothing: f64) -> f64 {
+    (v / smoothing).tanh()
+}
+
+/// Which columns exist and how they are scaled.
+#[derive(Debug, Clone)]
+pub struct Layout<const L: usize> {
+    pub rigid: RigidSet,
+    pub actuator: bool,
+    /// theta = scale .* rho.
+    pub scale: SVector<f64, L>,
+    /// Nominal (initial) physical parameters.
+    pub nominal: SVector<f64, L>,
+    pub smoothing: f64,
+}
+
+impl<const L: usize> Layout<L> {
+    pub fn rigid_len(rigid: RigidSet) -> usize {
+        match rigid {
+            RigidSet::Paper7 => leg_dynamics::N_PAPER7,
+            RigidSet::Full10 => leg_dynamics::N_FULL10,
+        }
+    }
+
+    pub fn new(config: &ControllerConfig, model: &LegModel) -> Result<Self, ConfigError> {
+        let p = &config.parameters;
+        let n_rigid = Self::rigid_len(p.rigid);
+        let expected = n_rigid + if p.actuator { 9 } else { 0 };
+        if expected != L {
+            return Err(invalid(
+                "parameters",
+                format!("layout of {expected} parameters built with storage for {L}"),
+            ));
+        }
+        let mut nominal = SVector::<f64, L>::zeros();
+        let mut physical = SVector::<f64, L>::zeros();
+        let full = model.params_full10();
+        let per_body = n_rigid / 3;
+        for body in 0..3 {
+            let m = full[body * 10];
+            let l = BODY_LENGTH[body];
+            for k in 0..per_body {
+                let idx = body * per_body + k;
+                // Kind of entry: 0 mass, 1 first moment, 2 inertia.
+                let kind = match p.rigid {
+                    RigidSet::Paper7 => [1, 1, 1, 0, 2, 2, 2][k],
+                    RigidSet::Full10 => [0, 1, 1, 1, 2, 2, 2, 2, 2, 2][k],
+                };
+                physical[idx] = match kind {
+                    0 => m,
+                    1 => m * l,
+                    _ => m * l * l,
+                };
+            }
+        }
+        match p.rigid {
+            RigidSet::Paper7 => nominal
+                .fixed_rows_mut::<{ leg_dynamics::N_PAPER7 }>(0)
+                .copy_from(&model.params_paper7()),
+            RigidSet::Full10 => nominal
+                .fixed_rows_mut::<{ leg_dynamics::N_FULL10 }>(0)
+                .copy_from(&full),
+        }
+        if p.actuator {
+            for j in 0..3 {
+                nominal[n_rigid + j] = p.initial_armature[j];
+                nominal[n_rigid + 3 + j] = config.friction.viscous[j];
+                nominal[n_rigid + 6 + j] = config.friction.coulomb[j];
+                physical[n_rigid + j] = ARMATURE_SCALE;
+                physical[n_rigid + 3 + j] = VISCOUS_SCALE;
+                physical[n_rigid + 6 + j] = COULOMB_SCALE;
+            }
+        }
+        let scale = match p.scaling {
+            Scaling::Physical => physical,
+            // |nominal|, falling back to the physical magnitude where the nominal entry is
+            // zero (there the relative parameter would be undefined).
+            Scaling::Nominal => SVector::from_fn(|i, _| {
+                if nominal[i].abs() > 1e-12 {
+                    nominal[i].abs()
+                } else {
+                    physical[i]
+                }
+            }),
+        };
+        Ok(Layout {
+            rigid: p.rigid,
+            actuator: p.actuator,
+            scale,
+            nominal,
+            smoothing: config.friction.smoothing,
+        })
+    }
+
+    pub fn n_rigid(&self) -> usize {
+        Self::rigid_len(self.rigid)
+    }
+
+    /// Name of parameter `i`.
+    pub fn name(&self, i: usize) -> &'static str {
+        let n = self.n_rigid();
+        if i < n {
+            match self.rigid {
+                RigidSet::Paper7 => LegModel::paper7_names()[i],
+                RigidSet::Full10 => LegModel::full10_names()[i],
+            }
+        } else {
+            ACTUATOR_NAMES[i - n]
+        }
+    }
+
+    /// Index of each body's mass.
+    pub fn mass_indices(&self) -> [usize; 3] {
+        match self.rigid {
+            RigidSet::Paper7 => [3, 10, 17],
+            RigidSet::Full10 => [0, 10, 20],
+        }
+    }
+
+    fn scale_columns(&self, y: &mut SMatrix<f64, 3, L>) {
+        for c in 0..L {
+            let s = self.scale[c];
+            for r in 0..3 {
+                y[(r, c)] *= s;
+            }
+        }
+    }
+
+    /// Momentum regressor Phi_p(q, w) in relative coordinates: Phi_p theta = M(q) w.
+    pub fn phi_p(&self, model: &LegModel, q: &Vec3, w: &Vec3) -> SMatrix<f64, 3, L> {
+        let mut y = SMatrix::<f64, 3, L>::zeros();
+        self.put_rigid(&mut y, |set| match set {
+            RigidSet::Paper7 => Rigid::P7(model.phi_p_paper7(q, w)),
+            RigidSet::Full10 => Rigid::F10(model.phi_p_full10(q, w)),
+        });
+        if self.actuator {
+            let n = self.n_rigid();
+            for j in 0..3 {
+                y[(j, n + j)] = w[j];
+            }
+        }
+        self.scale_columns(&mut y);
+        y
+    }
+
+    /// Phi_h(q, dq) in relative coordinates: Phi_h theta = dL/dq minus the friction torques
+    /// (friction enters the momentum balance as a non-conservative force).
+    pub fn phi_h(&self, model: &LegModel, q: &Vec3, dq: &Vec3) -> SMatrix<f64, 3, L> {
+        let mut y = SMatrix::<f64, 3, L>::zeros();
+        self.put_rigid(&mut y, |set| match set {
+            RigidSet::Paper7 => Rigid::P7(model.phi_h_paper7(q, dq)),
+            RigidSet::Full10 => Rigid::F10(model.phi_h_full10(q, dq)),
+        });
+        if self.actuator {
+            let n = self.n_rigid();
+            for j in 0..3 {
+                y[(j, n + 3 + j)] = -dq[j];
+                y[(j, n + 6 + j)] = -smooth_sign(dq[j], self.smoothing);
+            }
+        }
+        self.scale_columns(&mut y);
+        y
+    }
+
+    /// Controller regressor Y_c(q, dq, v, a) in relative coordinates:
+    /// Y_c theta = M a + C(q, dq) v + g (+ armature a + viscous v + dry sgn(v)).
+    pub fn y_c(
+        &self,
+        model: &LegModel,
+        q: &Vec3,
+        dq: &Vec3,
+        v: &Vec3,
+        a: &Vec3,
+    ) -> SMatrix<f64, 3, L> {
+        let mut y = SMatrix::<f64, 3, L>::zeros();
+        self.put_rigid(&mut y, |set| match set {
+            RigidSet::Paper7 => Rigid::P7(model.y_c_paper7(q, dq, v, a)),
+            RigidSet::Full10 => Rigid::F10(model.y_c_full10(q, dq, v, a)),
+        });
+        if self.actuator {
+            let n = self.n_rigid();
+            for j in 0..3 {
+                y[(j, n + j)] = a[j];
+                y[(j, n + 3 + j)] = v[j];
+                y[(j, n + 6 + j)] = smooth_sign(v[j], self.smoothing);
+            }
+        }
+        self.scale_columns(&mut y);
+        y
+    }
+
+    /// The four regressors of one tick from one kinematics pass: Phi_p(q, dq), Phi_p(q, s),
+    /// Phi_h(q, dq), Y_c(q, dq, v, a), all in relative coordinates with actuator columns.
+    pub fn tick(
+        &self,
+        model: &LegModel,
+        q: &Vec3,
+        dq: &Vec3,
+        s: &Vec3,
+        v: &Vec3,
+        a: &Vec3,
+    ) -> Tick<L> {
+        let mut t: Tick<L> = Tick {
+            phi_p: SMatrix::zeros(),
+            phi_p_s: SMatrix::zeros(),
+            phi_h: SMatrix::zeros(),
+            y_c: SMatrix::zeros(),
+        };
+        macro_rules! fill {
+            ($n:expr, $r:expr) => {{
+                let r = $r;
+                t.phi_p
+                    .fixed_view_mut::<3, { $n }>(0, 0)
+                    .copy_from(&r.phi_p_dq);
+                t.phi_p_s
+                    .fixed_view_mut::<3, { $n }>(0, 0)
+                    .copy_from(&r.phi_p_s);
+                t.phi_h
+                    .fixed_view_mut::<3, { $n }>(0, 0)
+                    .copy_from(&r.phi_h);
+                t.y_c.fixed_view_mut::<3, { $n }>(0, 0).copy_from(&r.y_c);
+            }};
+        }
+        match self.rigid {
+            RigidSet::Paper7 => fill!(
+                leg_dynamics::N_PAPER7,
+                model.tick_regressors_paper7(q, dq, s, v, a)
+            ),
+            RigidSet::Full10 => fill!(
+                leg_dynamics::N_FULL10,
+                model.tick_regressors_full10(q, dq, s, v, a)
+            ),
+        }
+        if self.actuator {
+            let n = self.n_rigid();
+            for j in 0..3 {
+                t.phi_p[(j, n + j)] = dq[j];
+                t.phi_p_s[(j, n + j)] = s[j];
+                t.phi_h[(j, n + 3 + j)] = -dq[j];
+                t.phi_h[(j, n + 6 + j)] = -smooth_sign(dq[j], self.smoothing);
+                t.y_c[(j, n + j)] = a[j];
+                t.y_c[(j, n + 3 + j)] = v[j];
+                t.y_c[(j, n + 6 + j)] = smooth_sign(v[j], self.smoothing);
+            }
+        }
+        self.scale_columns(&mut t.phi_p);
+        self.scale_columns(&mut t.phi_p_s);
+        self.scale_columns(&mut t.phi_h);
+        self.scale_columns(&mut t.y_c);
+        t
+    }
+
+    /// Torque regressor Phi(q, dq, ddq) = Y_c(q, dq, dq, ddq) in relative coordinates.
+    pub fn torque(&self, model: &LegModel, q: &Vec3, dq: &Vec3, ddq: &Vec3) -> SMatrix<f64, 3, L> {
+        self.y_c(model, q, dq, dq, ddq)
+    }
+
+    fn put_rigid(&self, y: &mut SMatrix<f64, 3, L>, eval: impl FnOnce(RigidSet) -> Rigid) {
+        match eval(self.rigid) {
+            Rigid::P7(r) => y
+                .fixed_view_mut::<3, { leg_dynamics::N_PAPER7 }>(0, 0)
+                .copy_from(&r),
+            Rigid::F10(r) => y
+                .fixed_view_mut::<3, { leg_dynamics::N_FULL10 }>(0, 0)
+                .copy_from(&r),
+        }
+    }
+
+    /// Relative parameters of a physical vector.
+    pub fn to_relative(&self, theta: &SVector<f64, L>) -> SVector<f64, L> {
+        theta.component_div(&self.scale)
+    }
+
+    /// Physical parameters of a relative vector.
+    pub fn to_physical(&self, rho: &SVector<f64, L>) -> SVector<f64, L> {
+        rho.component_mul(&self.scale)
+    }
+
+    /// The physical parameter vector of a model in this layout (actuator entries given).
+    pub fn physical_of(
+        &self,
+        model: &LegModel,
+        armature: &[f64; 3],
+        viscous: &[f64; 3],
+        coulomb: &[f64; 3],
+    ) -> SVector<f64, L> {
+        let mut out = SVector::<f64, L>::zeros();
+        match self.rigid {
+            RigidSet::Paper7 => out
+                .fixed_rows_mut::<{ leg_dynamics::N_PAPER7 }>(0)
+                .copy_from(&model.params_paper7()),
+            RigidSet::Full10 => out
+                .fixed_rows_mut::<{ leg_dynamics::N_FULL10 }>(0)
+                .copy_from(&model.params_full10()),
+        }
+        if self.actuator {
+            let n = self.n_rigid();
+            for j in 0..3 {
+                out[n + j] = armature[j];
+                out[n + 3 + j] = viscous[j];
+                out[n + 6 + j] = coulomb[j];
+            }
+        }
+        out
+    }
+
+    /// Lower bounds of the physically meaningful entries (masses, diagonal inertias,
+    /// actuator parameters), in relative units; -inf elsewhere.
+    pub fn physical_lower_bounds(&self) -> SVector<f64, L> {
+        let mut lo = SVector::<f64, L>::repeat(f64::NEG_INFINITY);
+        let per_body = self.n_rigid() / 3;
+        for body in 0..3 {
+            let (mass, diag): (usize, &[usize]) = match self.rigid {
+                RigidSet::Paper7 => (3, &[4, 5, 6]),
+                RigidSet::Full10 => (0, &[4, 6, 9]),
+            };
+            let base = body * per_body;
+            // A body keeps at least 5 % of its nominal mass.
+            lo[base + mass] = 0.05 * self.nominal[base + mass] / self.scale[base + mass];
+            for &d in diag {
+                lo[base + d] = 0.0;
+            }
+        }
+        if self.actuator {
+            for i in self.n_rigid()..L {
+                lo[i] = 0.0;
+            }
+        }
+        lo
+    }
+}
+
+/// Regressors of one tick (relative coordinates).
+#[derive(Debug, Clone, Copy)]
+pub struct Tick<const L: usize> {
+    pub phi_p: SMatrix<f64, 3, L>,
+    pub phi_p_s: SMatrix<f64, 3, L>,
+    pub phi_h: SMatrix<f64, 3, L>,
+    pub y_c: SMatrix<f64, 3, L>,
+}
+
+// A transient stack value: the size difference does not matter.
+#[allow(clippy::large_enum_variant)]
+enum Rigid {
+    P7(Regressor<{ leg_dynamics::N_PAPER7 }>),
+    F10(Regressor<{ leg_dynamics::N_FULL10 }>),
+}
