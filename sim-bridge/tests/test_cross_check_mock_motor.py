@@ -14,6 +14,10 @@ growth. The wire: q and dq travel as f32, so each side's value is the f64 one ro
 nearest f32 (error <= half a unit in the last place). Two f64 values within PHYSICS_BOUND
 therefore arrive within PHYSICS_BOUND + one f32 spacing at their magnitude (1.2e-7 rad near
 1 rad): that is the asserted bound, sample by sample, for 2000 periods.
+
+Measured: the f32 q, dq and tauEst of the two emulators are identical at every sample of both
+sequences. The last test shows the bound can fail: a 1 % armature change in sim-bridge alone
+exceeds it.
 """
 
 from __future__ import annotations
@@ -107,8 +111,16 @@ def f32_spacing(x: np.ndarray) -> np.ndarray:
     return np.spacing(np.abs(x).astype(np.float32)).astype(np.float64)
 
 
-def run_both(tmp_path: Path, sequence) -> tuple[dict, dict, dict, dict]:
+def run_both(tmp_path: Path, sequence, sim_armature: float | None = None) -> tuple[dict, dict, dict, dict]:
+    """Runs both emulators on the same commands; `sim_armature` gives sim-bridge a different
+    armature (to show the comparison can fail)."""
     truth = write_truth(tmp_path, friction=False, limits=False, noise=False, encoder_resolution=0.0)
+    sim_truth = truth
+    if sim_armature is not None:
+        sim_truth = tmp_path / "sim-truth.toml"
+        a = sim_armature
+        sim_truth.write_text(truth.read_text().replace("armature = [0.01, 0.01, 0.01]", f"armature = [{a}, {a}, {a}]"))
+        assert sim_truth.read_text() != truth.read_text()
     mm_stats, sim_stats = tmp_path / "mock-motor.json", tmp_path / "sim.json"
     mock = Emulator(
         [str(mock_motor_binary()), "--listen", "127.0.0.1:0", "--robot", "a1", "--clock", "lockstep",
@@ -118,7 +130,7 @@ def run_both(tmp_path: Path, sequence) -> tuple[dict, dict, dict, dict]:
     try:
         sim = Emulator(
             [sys.executable, "-m", "a1sim", "--listen", "127.0.0.1:0", "--robot", "a1", "--clock", "lockstep",
-             "--leg", "FR", "--truth", str(truth), "--stats-json", str(sim_stats)],
+             "--leg", "FR", "--truth", str(sim_truth), "--stats-json", str(sim_stats)],
             "listening on", "stdout", cwd=SIM_BRIDGE,
         )
     except BaseException:
@@ -143,6 +155,11 @@ def run_both(tmp_path: Path, sequence) -> tuple[dict, dict, dict, dict]:
     return mock_trace, sim_trace, json.loads(mm_stats.read_text()), json.loads(sim_stats.read_text())
 
 
+def excess_over_bound(mock: np.ndarray, sim: np.ndarray) -> np.ndarray:
+    bound = PHYSICS_BOUND + f32_spacing(np.maximum(np.abs(mock), np.abs(sim)))
+    return np.abs(mock - sim) - bound
+
+
 @pytest.mark.parametrize("sequence", [open_loop, servo], ids=["open-loop-torque", "servo-law"])
 def test_trajectories_agree_with_mock_motor(tmp_path, sequence):
     mock, sim, mm_stats, sim_stats = run_both(tmp_path, sequence)
@@ -150,7 +167,7 @@ def test_trajectories_agree_with_mock_motor(tmp_path, sequence):
     assert np.ptp(sim["q"], axis=0).min() > 0.2
     for key in ("q", "dq"):
         bound = PHYSICS_BOUND + f32_spacing(np.maximum(np.abs(mock[key]), np.abs(sim[key])))
-        excess = np.abs(mock[key] - sim[key]) - bound
+        excess = excess_over_bound(mock[key], sim[key])
         worst = np.unravel_index(np.argmax(excess), excess.shape)
         assert excess.max() <= 0, (
             f"{key} differs by {abs(mock[key] - sim[key])[worst]:.3e} at period {worst[0]}, joint {worst[1]} "
@@ -164,3 +181,8 @@ def test_trajectories_agree_with_mock_motor(tmp_path, sequence):
         assert stats["commands_received"] == PERIODS and stats["states_sent"] == PERIODS
         assert stats["malformed"]["total"] == 0
         assert stats["time_simulated_s"] == pytest.approx(PERIODS * 0.001)
+
+
+def test_the_bound_catches_a_one_percent_armature_difference(tmp_path):
+    mock, sim, _, _ = run_both(tmp_path, open_loop, sim_armature=0.0101)
+    assert excess_over_bound(mock["q"], sim["q"]).max() > 0
