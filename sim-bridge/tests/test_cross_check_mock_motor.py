@@ -111,10 +111,11 @@ def f32_spacing(x: np.ndarray) -> np.ndarray:
     return np.spacing(np.abs(x).astype(np.float32)).astype(np.float64)
 
 
-def run_both(tmp_path: Path, sequence, sim_armature: float | None = None) -> tuple[dict, dict, dict, dict]:
+def run_both(tmp_path: Path, sequence, sim_armature: float | None = None, effects: bool = False,
+             sim_args: tuple[str, ...] = ()) -> tuple[dict, dict, dict, dict]:
     """Runs both emulators on the same commands; `sim_armature` gives sim-bridge a different
-    armature (to show the comparison can fail)."""
-    truth = write_truth(tmp_path, friction=False, limits=False, noise=False, encoder_resolution=0.0)
+    armature (to show the comparison can fail); `effects` keeps friction and hard stops on."""
+    truth = write_truth(tmp_path, friction=effects, limits=effects, noise=False, encoder_resolution=0.0)
     sim_truth = truth
     if sim_armature is not None:
         sim_truth = tmp_path / "sim-truth.toml"
@@ -130,7 +131,7 @@ def run_both(tmp_path: Path, sequence, sim_armature: float | None = None) -> tup
     try:
         sim = Emulator(
             [sys.executable, "-m", "a1sim", "--listen", "127.0.0.1:0", "--robot", "a1", "--clock", "lockstep",
-             "--leg", "FR", "--truth", str(sim_truth), "--stats-json", str(sim_stats)],
+             "--leg", "FR", "--truth", str(sim_truth), "--stats-json", str(sim_stats), *sim_args],
             "listening on", "stdout", cwd=SIM_BRIDGE,
         )
     except BaseException:
@@ -186,3 +187,34 @@ def test_trajectories_agree_with_mock_motor(tmp_path, sequence):
 def test_the_bound_catches_a_one_percent_armature_difference(tmp_path):
     mock, sim, _, _ = run_both(tmp_path, open_loop, sim_armature=0.0101)
     assert excess_over_bound(mock["q"], sim["q"]).max() > 0
+
+
+def into_the_stops(k: int) -> list[MotorCmd]:
+    """The hip pushed against its upper stop, the calf swung into its upper stop, the thigh
+    servoed: exercises the hard stops and dry friction."""
+    t = k * 0.001
+    return [MotorCmd(tau=0.3 * np.sin(2.7 * t)),
+            MotorCmd(q=0.8 + 0.5 * np.sin(2.0 * t), dq=0.0, kp=30.0, kd=1.0),
+            MotorCmd(tau=3.0 * np.sin(1.5 * t))]
+
+
+@pytest.mark.parametrize("sequence", [servo, into_the_stops], ids=["servo-law", "into-the-stops"])
+def test_with_friction_and_hard_stops_the_smooth_friction_model_agrees_too(tmp_path, sequence):
+    """With --friction-model smooth sim-bridge applies mock-motor's tanh dry friction and
+    penalty stops itself; viscous friction is MuJoCo's joint damping (explicit). Same bound."""
+    mock, sim, _, _ = run_both(tmp_path, sequence, effects=True, sim_args=("--friction-model", "smooth"))
+    assert np.ptp(sim["q"], axis=0).min() > 0.2
+    for key in ("q", "dq"):
+        assert excess_over_bound(mock[key], sim[key]).max() <= 0, key
+    if sequence is into_the_stops:
+        # The calf did reach its upper stop (-0.916 rad) and was held near it.
+        assert -0.93 < sim["q"][:, 2].max() < -0.90
+
+
+def test_mujoco_frictionloss_differs_within_the_friction_band(tmp_path):
+    """MuJoCo's frictionloss is a (soft) constraint, not mock-motor's tanh law: the two dry
+    friction torques differ by at most 2 x 0.2 N m. Against the servo's Kp = 40 N m/rad that
+    moves a joint by at most 0.4 / 40 = 0.01 rad quasi-statically (measured about 1e-3)."""
+    mock, sim, _, _ = run_both(tmp_path, servo, effects=True)
+    diff = np.abs(mock["q"] - sim["q"]).max()
+    assert 0 < diff <= 2 * 0.2 / 40.0
