@@ -23,7 +23,13 @@ fn vec3(v: &Value) -> Vec3 {
 /// Asserts `ours` (row-major when a matrix) matches the reference within REL_TOL.
 fn check(what: &str, ctx: &str, ours: &[f64], reference: &Value) {
     let r = numbers(reference);
-    assert_eq!(ours.len(), r.len(), "{ctx}: {what} has {} entries, reference {}", ours.len(), r.len());
+    assert_eq!(
+        ours.len(),
+        r.len(),
+        "{ctx}: {what} has {} entries, reference {}",
+        ours.len(),
+        r.len()
+    );
     let scale = r.iter().fold(0.0_f64, |m, x| m.max(x.abs())).max(1e-300);
     for (k, (a, b)) in ours.iter().zip(&r).enumerate() {
         assert!(
@@ -34,7 +40,9 @@ fn check(what: &str, ctx: &str, ours: &[f64], reference: &Value) {
 }
 
 fn rows<const C: usize>(m: &nalgebra::SMatrix<f64, 3, C>) -> Vec<f64> {
-    (0..3).flat_map(|i| (0..C).map(move |j| m[(i, j)])).collect()
+    (0..3)
+        .flat_map(|i| (0..C).map(move |j| m[(i, j)]))
+        .collect()
 }
 
 fn model_for(urdf: &str, leg: Leg) -> LegModel {
@@ -65,10 +73,25 @@ fn matches_pinocchio_at_reference_states() {
         // Parameter mapping: our full set is Pinocchio's dynamic parameters, same order.
         let theta_pin = ThetaFull10::from_column_slice(&numbers(&m["params_full10"]));
         let theta = model.params_full10();
-        check("params_full10", &ctx0, theta.as_slice(), &m["params_full10"]);
+        check(
+            "params_full10",
+            &ctx0,
+            theta.as_slice(),
+            &m["params_full10"],
+        );
         let limits = model.joint_limits();
-        check("lower limits", &ctx0, &limits.map(|l| l.0), &m["lower_limits"]);
-        check("upper limits", &ctx0, &limits.map(|l| l.1), &m["upper_limits"]);
+        check(
+            "lower limits",
+            &ctx0,
+            &limits.map(|l| l.0),
+            &m["lower_limits"],
+        );
+        check(
+            "upper limits",
+            &ctx0,
+            &limits.map(|l| l.1),
+            &m["upper_limits"],
+        );
 
         for (k, s) in m["states"].as_array().expect("states").iter().enumerate() {
             n_states += 1;
@@ -80,26 +103,86 @@ fn matches_pinocchio_at_reference_states() {
             let c: Mat3 = model.coriolis_matrix(&q, &dq);
             check("C", &ctx, &rows(&c), &s["coriolis_matrix"]);
             check("C dq", &ctx, (c * dq).as_slice(), &s["coriolis"]);
-            check("C dq (direct)", &ctx, model.coriolis_times(&q, &dq, &dq).as_slice(), &s["coriolis"]);
+            check(
+                "C dq (direct)",
+                &ctx,
+                model.coriolis_times(&q, &dq, &dq).as_slice(),
+                &s["coriolis"],
+            );
             let tau = model.inverse_dynamics(&q, &dq, &ddq);
-            check("inverse dynamics", &ctx, tau.as_slice(), &s["inverse_dynamics"]);
+            check(
+                "inverse dynamics",
+                &ctx,
+                tau.as_slice(),
+                &s["inverse_dynamics"],
+            );
             let fd = model.forward_dynamics(&q, &dq, &Vec3::zeros(), &JointExtras::NONE);
-            check("forward dynamics", &ctx, fd.as_slice(), &s["forward_dynamics"]);
-            check("K", &ctx, &[model.kinetic_energy(&q, &dq)], &s["kinetic_energy"]);
-            check("U", &ctx, &[model.potential_energy(&q)], &s["potential_energy"]);
-            check("momentum", &ctx, model.momentum(&q, &dq).as_slice(), &s["momentum"]);
-            check("foot position", &ctx, model.foot_position(&q).as_slice(), &s["foot_position"]);
-            check("foot Jacobian", &ctx, &rows(&model.foot_jacobian(&q)), &s["foot_jacobian"]);
+            check(
+                "forward dynamics",
+                &ctx,
+                fd.as_slice(),
+                &s["forward_dynamics"],
+            );
+            check(
+                "K",
+                &ctx,
+                &[model.kinetic_energy(&q, &dq)],
+                &s["kinetic_energy"],
+            );
+            check(
+                "U",
+                &ctx,
+                &[model.potential_energy(&q)],
+                &s["potential_energy"],
+            );
+            check(
+                "momentum",
+                &ctx,
+                model.momentum(&q, &dq).as_slice(),
+                &s["momentum"],
+            );
+            check(
+                "foot position",
+                &ctx,
+                model.foot_position(&q).as_slice(),
+                &s["foot_position"],
+            );
+            check(
+                "foot Jacobian",
+                &ctx,
+                &rows(&model.foot_jacobian(&q)),
+                &s["foot_jacobian"],
+            );
 
             // Regressors: ours equal Pinocchio's column by column, and with Pinocchio's
             // parameters they reproduce its torque.
             let y = model.torque_regressor_full10(&q, &dq, &ddq);
             check("torque regressor", &ctx, &rows(&y), &s["torque_regressor"]);
-            check("Y theta_pinocchio", &ctx, (y * theta_pin).as_slice(), &s["inverse_dynamics"]);
+            check(
+                "Y theta_pinocchio",
+                &ctx,
+                (y * theta_pin).as_slice(),
+                &s["inverse_dynamics"],
+            );
             let y_c = model.y_c_full10(&q, &dq, &dq, &ddq);
-            check("Y_c(q, dq, dq, ddq)", &ctx, &rows(&y_c), &s["torque_regressor"]);
-            check("phi_K", &ctx, model.phi_k_full10(&q, &dq).as_slice(), &s["kinetic_energy_regressor"]);
-            check("phi_U", &ctx, model.phi_u_full10(&q).as_slice(), &s["potential_energy_regressor"]);
+            check(
+                "Y_c(q, dq, dq, ddq)",
+                &ctx,
+                &rows(&y_c),
+                &s["torque_regressor"],
+            );
+            check(
+                "phi_K",
+                &ctx,
+                model.phi_k_full10(&q, &dq).as_slice(),
+                &s["kinetic_energy_regressor"],
+            );
+            check(
+                "phi_U",
+                &ctx,
+                model.phi_u_full10(&q).as_slice(),
+                &s["potential_energy_regressor"],
+            );
 
             // The paper's regressor is Pinocchio's with the product-of-inertia columns dropped.
             let y7 = model.torque_regressor_paper7(&q, &dq, &ddq);
