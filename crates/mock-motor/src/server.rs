@@ -1,0 +1,386 @@
+//! The server loop: receive commands, advance the plant, answer with states through the
+//! fault injector.
+
+use std::io::ErrorKind;
+use std::net::{SocketAddr, UdpSocket};
+use std::sync::atomic::Ordering;
+use std::time::{Duration, Instant};
+
+use a1_proto::{LowCmd, LowState, MAX_DATAGRAM_LEN, NUM_LEG_MOTORS, NUM_MOTORS, Remote};
+use leg_plant::{MODE_BRAKE, MotorCommand, Plant};
+
+use crate::faults::{Fate, FaultInjector};
+use crate::stats::Stats;
+use crate::{Clock, MockError, MockMotorConfig, STANDING_POSE, Shared, Vec3};
+
+/// How often a blocked receive wakes up to look at the stop flag.
+const POLL: Duration = Duration::from_millis(20);
+/// Most states waiting in the delay queue; beyond it the oldest is sent late rather than the
+/// queue growing without bound.
+const OUTBOX_CAPACITY: usize = 4096;
+/// A realtime server this many periods behind skips ahead instead of catching up.
+const MAX_LAG_PERIODS: u64 = 100;
+const AMBIENT_TEMPERATURE: i8 = 30;
+const GRAVITY: f32 = 9.81;
+
+/// A datagram waiting for its due time.
+#[derive(Clone, Copy)]
+struct Pending {
+    due_ns: u64,
+    len: usize,
+    to: SocketAddr,
+    bytes: [u8; MAX_DATAGRAM_LEN],
+}
+
+pub(crate) struct Server {
+    socket: UdpSocket,
+    config: MockMotorConfig,
+    plant: Plant,
+    faults: FaultInjector,
+    stats: Stats,
+    /// The leg's current motor commands (what the plant runs).
+    command: [MotorCommand; 3],
+    /// The watchdog has put the leg in brake.
+    braked: bool,
+    /// The latest state (motor records, tick, remote), ready to encode.
+    state: LowState,
+    period_ns: u64,
+    /// Physics periods advanced.
+    ticks: u64,
+    /// Delayed datagrams, sorted by due time.
+    delayed: Vec<Pending>,
+    /// A datagram held back to be sent after the next one (reordering).
+    held: Option<Pending>,
+    recv_buf: [u8; 2048],
+}
+
+impl Server {
+    pub(crate) fn new(config: MockMotorConfig) -> Result<Server, MockError> {
+        if config.period.is_zero() {
+            return Err(MockError::Config("period must be longer than zero".into()));
+        }
+        if config.watchdog.is_some_and(|w| w.is_zero()) {
+            return Err(MockError::Config(
+                "watchdog must be longer than zero (or off)".into(),
+            ));
+        }
+        let q0 = config.initial_q.unwrap_or(Vec3::from(STANDING_POSE));
+        let plant = Plant::new(&config.truth, config.leg, q0, config.seed)?;
+        let socket = UdpSocket::bind(config.listen).map_err(|source| MockError::Bind {
+            addr: config.listen,
+            source,
+        })?;
+        let faults = FaultInjector::new(config.faults.clone(), config.seed);
+        let mut state = LowState::default_for(config.robot);
+        state.imu.accelerometer = [0.0, 0.0, GRAVITY];
+        state.imu.temperature = AMBIENT_TEMPERATURE;
+        for slot in 0..NUM_LEG_MOTORS {
+            let m = &mut state.motor_state[slot];
+            let pose = STANDING_POSE[slot % 3] as f32;
+            m.mode = MODE_BRAKE;
+            m.q = pose;
+            m.q_raw = pose;
+            m.temperature = AMBIENT_TEMPERATURE;
+        }
+        let period_ns = config.period.as_nanos() as u64;
+        let mut server = Server {
+            socket,
+            config,
+            plant,
+            faults,
+            stats: Stats::default(),
+            // Before the first command the motors are not driven: brake.
+            command: [MotorCommand::BRAKE; 3],
+            braked: false,
+            state,
+            period_ns,
+            ticks: 0,
+            delayed: Vec::with_capacity(OUTBOX_CAPACITY),
+            held: None,
+            recv_buf: [0; 2048],
+        };
+        server.refresh_state(0);
+        Ok(server)
+    }
+
+    pub(crate) fn local_addr(&self) -> std::io::Result<SocketAddr> {
+        self.socket.local_addr()
+    }
+
+    pub(crate) fn run(&mut self, shared: &Shared) -> Result<(), MockError> {
+        shared.publish(&self.stats);
+        let result = match self.config.clock {
+            Clock::Lockstep => self.run_lockstep(shared),
+            Clock::Realtime => self.run_realtime(shared),
+        };
+        shared.publish(&self.stats);
+        result
+    }
+
+    fn run_lockstep(&mut self, shared: &Shared) -> Result<(), MockError> {
+        self.socket.set_read_timeout(Some(POLL))?;
+        while !shared.stop.load(Ordering::Relaxed) {
+            let Some((cmd, from)) = self.receive()? else {
+                shared.publish(&self.stats);
+                continue;
+            };
+            self.accept(&cmd);
+            self.advance();
+            let now_ns = self.now_lockstep();
+            if self.faults.exited(now_ns) {
+                self.stats.exited_by_fault = true;
+                return Ok(());
+            }
+            self.flush_due(now_ns);
+            self.refresh_state(now_ns);
+            self.emit(from, now_ns)?;
+            shared.publish(&self.stats);
+        }
+        Ok(())
+    }
+
+    fn run_realtime(&mut self, shared: &Shared) -> Result<(), MockError> {
+        let start = Instant::now();
+        let elapsed_ns = || start.elapsed().as_nanos() as u64;
+        let watchdog_ns = self.config.watchdog.map(|w| w.as_nanos() as u64);
+        // The watchdog arms with the first command.
+        let mut last_command_ns: Option<u64> = None;
+        let mut next_deadline = self.period_ns;
+        while !shared.stop.load(Ordering::Relaxed) {
+            let mut now_ns = elapsed_ns();
+            if now_ns >= next_deadline {
+                let behind = (now_ns - next_deadline) / self.period_ns;
+                if behind > MAX_LAG_PERIODS {
+                    self.stats.overruns += behind;
+                    next_deadline += behind * self.period_ns;
+                }
+                while now_ns >= next_deadline {
+                    if let (Some(w), Some(last)) = (watchdog_ns, last_command_ns)
+                        && !self.braked
+                        && next_deadline.saturating_sub(last) > w
+                    {
+                        self.braked = true;
+                        self.stats.watchdog_trips += 1;
+                    }
+                    self.advance();
+                    next_deadline += self.period_ns;
+                }
+                self.refresh_state(now_ns);
+                shared.publish(&self.stats);
+            }
+            if self.faults.exited(now_ns) {
+                self.stats.exited_by_fault = true;
+                return Ok(());
+            }
+            self.flush_due(now_ns);
+            let wake = self
+                .delayed
+                .first()
+                .map_or(next_deadline, |p| p.due_ns.min(next_deadline));
+            let timeout = Duration::from_nanos(wake.saturating_sub(now_ns)).min(POLL);
+            if timeout < Duration::from_micros(5) {
+                continue;
+            }
+            self.socket.set_read_timeout(Some(timeout))?;
+            if let Some((cmd, from)) = self.receive()? {
+                now_ns = elapsed_ns();
+                last_command_ns = Some(now_ns);
+                // The command runs from the next period on; the answer is the latest state
+                // (which shows the brake if the watchdog had tripped).
+                self.accept(&cmd);
+                self.emit(from, now_ns)?;
+                self.braked = false;
+                shared.publish(&self.stats);
+            }
+        }
+        Ok(())
+    }
+
+    fn now_lockstep(&self) -> u64 {
+        self.ticks * self.period_ns
+    }
+
+    /// One datagram, if a valid command arrived before the socket's timeout; malformed ones
+    /// are counted and ignored.
+    fn receive(&mut self) -> Result<Option<(LowCmd, SocketAddr)>, MockError> {
+        let (len, from) = match self.socket.recv_from(&mut self.recv_buf) {
+            Ok(received) => received,
+            Err(e)
+                if matches!(
+                    e.kind(),
+                    ErrorKind::WouldBlock
+                        | ErrorKind::TimedOut
+                        | ErrorKind::Interrupted
+                        | ErrorKind::ConnectionRefused
+                        | ErrorKind::ConnectionReset
+                ) =>
+            {
+                return Ok(None);
+            }
+            Err(e) => return Err(e.into()),
+        };
+        match a1_proto::decode_cmd(self.config.robot, &self.recv_buf[..len]) {
+            Ok(cmd) => {
+                self.stats.commands_received += 1;
+                Ok(Some((cmd, from)))
+            }
+            Err(e) => {
+                self.stats.malformed.count(&e);
+                Ok(None)
+            }
+        }
+    }
+
+    /// Takes the leg's three motor records from a valid command; the other slots only echo
+    /// their mode.
+    fn accept(&mut self, cmd: &LowCmd) {
+        let base = 3 * self.config.leg.index();
+        for (j, c) in self.command.iter_mut().enumerate() {
+            let m = &cmd.motor_cmd[base + j];
+            *c = MotorCommand {
+                mode: m.mode,
+                q: f64::from(m.q),
+                dq: f64::from(m.dq),
+                tau: f64::from(m.tau),
+                kp: f64::from(m.kp),
+                kd: f64::from(m.kd),
+            };
+        }
+        for slot in 0..NUM_LEG_MOTORS {
+            if slot / 3 != self.config.leg.index() {
+                self.state.motor_state[slot].mode = cmd.motor_cmd[slot].mode;
+            }
+        }
+    }
+
+    /// One physics period.
+    fn advance(&mut self) {
+        let commands = if self.braked {
+            [MotorCommand::BRAKE; 3]
+        } else {
+            self.command
+        };
+        self.plant.step(&commands, self.config.period.as_secs_f64());
+        self.ticks += 1;
+        self.stats.time_simulated_s = self.plant.time();
+    }
+
+    /// Writes the plant's sensors, the tick and the remote into the state.
+    fn refresh_state(&mut self, now_ns: u64) {
+        let sensors = self.plant.sensors();
+        let base = 3 * self.config.leg.index();
+        for j in 0..3 {
+            let m = &mut self.state.motor_state[base + j];
+            m.mode = if self.braked {
+                MODE_BRAKE
+            } else {
+                self.command[j].mode
+            };
+            m.q = sensors.q[j] as f32;
+            m.dq = sensors.dq[j] as f32;
+            m.q_raw = m.q;
+            m.dq_raw = m.dq;
+            m.tau_est = sensors.tau_est[j] as f32;
+            m.temperature = sensors.temperature[j];
+        }
+        // The robot's tick counts milliseconds of its own clock.
+        self.state.tick = (self.ticks * self.period_ns / 1_000_000) as u32;
+        let estop = self.faults.estop(now_ns);
+        self.state.wireless_remote = if estop {
+            Remote {
+                buttons: self.faults.spec().estop_buttons,
+                ..Remote::default()
+            }
+            .encode()
+        } else {
+            [0; 40]
+        };
+    }
+
+    /// Encodes the latest state and sends it to `to` through the fault injector.
+    fn emit(&mut self, to: SocketAddr, now_ns: u64) -> Result<(), MockError> {
+        let mut out = Pending {
+            due_ns: now_ns,
+            len: self.config.robot.state_len(),
+            to,
+            bytes: [0; MAX_DATAGRAM_LEN],
+        };
+        a1_proto::encode_state(&self.state, self.config.robot, &mut out.bytes)?;
+        let fate: Fate = self.faults.next(now_ns, out.len);
+        if fate.dropped {
+            self.stats.dropped_by_fault += 1;
+            if fate.blacked_out {
+                self.stats.blacked_out += 1;
+            }
+            return Ok(());
+        }
+        if fate.corrupt {
+            // The CRC is the last four bytes; any non-zero xor breaks it.
+            out.bytes[out.len - 4] ^= 0x5A;
+            self.stats.corrupted += 1;
+        }
+        if let Some(cut) = fate.truncate_to {
+            out.len = cut;
+            self.stats.truncated += 1;
+        }
+        let copies = if fate.duplicate {
+            self.stats.duplicated += 1;
+            2
+        } else {
+            1
+        };
+        if fate.delay_ns > 0 {
+            self.stats.delayed += 1;
+            out.due_ns = now_ns + fate.delay_ns;
+            for _ in 0..copies {
+                self.enqueue(out);
+            }
+            return Ok(());
+        }
+        if fate.reorder && self.held.is_none() {
+            self.stats.reordered += 1;
+            self.held = Some(out);
+            // The duplicate, if any, goes out now: it is this state's other copy.
+            if copies == 2 {
+                self.send(&out);
+            }
+            return Ok(());
+        }
+        for _ in 0..copies {
+            self.send(&out);
+        }
+        if let Some(held) = self.held.take() {
+            self.send(&held);
+        }
+        Ok(())
+    }
+
+    fn enqueue(&mut self, pending: Pending) {
+        if self.delayed.len() == OUTBOX_CAPACITY {
+            let oldest = self.delayed.remove(0);
+            self.send(&oldest);
+        }
+        let at = self.delayed.partition_point(|p| p.due_ns <= pending.due_ns);
+        self.delayed.insert(at, pending);
+    }
+
+    /// Sends every delayed datagram due at `now_ns`, earliest first.
+    fn flush_due(&mut self, now_ns: u64) {
+        let due = self.delayed.partition_point(|p| p.due_ns <= now_ns);
+        for k in 0..due {
+            let p = self.delayed[k];
+            self.send(&p);
+        }
+        self.delayed.drain(..due);
+    }
+
+    fn send(&mut self, p: &Pending) {
+        match self.socket.send_to(&p.bytes[..p.len], p.to) {
+            Ok(_) => self.stats.states_sent += 1,
+            Err(_) => self.stats.send_errors += 1,
+        }
+    }
+}
+
+// Motor slots 12..19 stay zero: `LowState::default_for` leaves them so and nothing writes them.
+const _: () = assert!(NUM_MOTORS > NUM_LEG_MOTORS);
