@@ -130,9 +130,14 @@ def build(truth: Truth, leg: str = "FR", friction_model: str = "frictionloss",
         act.name = f"{name}_motor"
         act.target = name
         act.trntype = mujoco.mjtTrn.mjTRN_JOINT
+        # force = ctrl + b0 + b1 q + b2 dq, clamped to the peak torque: the servo law itself
+        # when b1 = -Kp, b2 = -Kd (leg.py sets them per period), plain torque when b = 0.
+        act.gaintype = mujoco.mjtGain.mjGAIN_FIXED
         act.gainprm[0] = 1.0
-        act.ctrllimited = mujoco.mjtLimited.mjLIMITED_TRUE
-        act.ctrlrange = [-truth.torque_limit, truth.torque_limit]
+        act.biastype = mujoco.mjtBias.mjBIAS_AFFINE
+        act.ctrllimited = mujoco.mjtLimited.mjLIMITED_FALSE
+        act.forcelimited = mujoco.mjtLimited.mjLIMITED_TRUE
+        act.forcerange = [-truth.torque_limit, truth.torque_limit]
 
     if truth.payload_mass > 0.0:
         calf = spec.body(f"{leg}_calf")

@@ -147,3 +147,43 @@ def test_substeps_follow_the_truth_dt(urdf):
     # ceil(1 / 0.3) = 4 equal substeps of 0.25 ms.
     assert sim.model.opt.timestep == pytest.approx(0.00025)
     assert sim.time == pytest.approx(0.001)
+
+
+def run(sim, commands, n):
+    out = []
+    for k in range(n):
+        sim.step(commands(k), 0.001)
+        out.append(sim.true_state()[0])
+    return np.array(out)
+
+
+def tracking_commands(k):
+    t = k * 0.001
+    return [MotorCmd(q=0.2 * math.sin(3 * t), dq=0.6 * math.cos(3 * t), kp=40.0, kd=1.5),
+            MotorCmd(q=0.8 + 0.4 * math.sin(2 * t), dq=0.0, kp=40.0, kd=1.5, tau=0.3),
+            MotorCmd(mode=MODE_BRAKE) if 300 < k < 400 else MotorCmd(q=-1.5, dq=0.0, kp=20.0, kd=1.0)]
+
+
+def test_fast_periods_equal_the_substep_law_to_round_off(urdf):
+    t = truth(urdf, velocity_noise_std=0.0)
+    fast = LegSim(t, "FR", (0.0, 0.8, -1.5))
+    slow = LegSim(t, "FR", (0.0, 0.8, -1.5), fast=False)
+    a, b = run(fast, tracking_commands, 1000), run(slow, tracking_commands, 1000)
+    assert fast.fast_periods == 1000 and slow.slow_periods == 1000
+    assert np.abs(a - b).max() < 1e-10
+    assert fast.applied == pytest.approx(slow.applied, abs=1e-9)
+
+
+def test_near_a_stop_the_period_is_run_substep_by_substep(urdf):
+    t = truth(urdf, velocity_noise_std=0.0)
+    fast = LegSim(t, "FR", (0.0, 0.8, -1.5))
+    slow = LegSim(t, "FR", (0.0, 0.8, -1.5), fast=False)
+
+    def into_stop(k):
+        return [MotorCmd(), MotorCmd(), MotorCmd(tau=5.0)]
+
+    a, b = run(fast, into_stop, 500), run(slow, into_stop, 500)
+    # The calf reached its stop: those periods fell back to the slow way, and the result is
+    # the substep law's.
+    assert fast.slow_periods > 100 and fast.fast_periods > 0
+    assert np.abs(a - b).max() < 1e-10
