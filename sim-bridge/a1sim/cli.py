@@ -5,6 +5,7 @@ from __future__ import annotations
 import argparse
 import dataclasses
 import math
+import os
 import sys
 from pathlib import Path
 
@@ -37,6 +38,16 @@ def _positive(text: str) -> float:
     return v
 
 
+def set_realtime_priority(priority: int) -> None:
+    """SCHED_FIFO for this process; without the privilege it says so and runs on as it is."""
+    if not 1 <= priority <= 99:
+        raise ValueError(f"--rt-priority {priority}, expected 1..99")
+    try:
+        os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(priority))
+    except PermissionError:
+        print(f"warning: no privilege for SCHED_FIFO priority {priority}; running without", file=sys.stderr)
+
+
 def parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(prog="python -m a1sim", description=__doc__)
     p.add_argument("--listen", default="127.0.0.1:8007", help="HOST:PORT to serve on (port 0: any free port)")
@@ -55,6 +66,9 @@ def parser() -> argparse.ArgumentParser:
     p.add_argument("--watchdog-ms", type=_positive, default=None,
                    help="realtime: brake after this long without a valid command (default off)")
     p.add_argument("--q0", type=_triple, default=STANDING_POSE, help="initial joint position HIP,THIGH,CALF, rad")
+    p.add_argument("--rt-priority", type=int, default=None,
+                   help="run under SCHED_FIFO at this priority (1..99; needs the privilege), so the "
+                        "realtime clock keeps up on a busy machine")
     p.add_argument("--friction-model", choices=FRICTION_MODELS, default="frictionloss",
                    help="dry friction: MuJoCo's frictionloss constraint, or mock-motor's tanh law")
     p.add_argument("--implicit-damping", action="store_true",
@@ -76,6 +90,8 @@ def main(argv: list[str] | None = None) -> int:
             truth = truth.without_limits()
         if args.no_noise:
             truth = dataclasses.replace(truth, velocity_noise_std=0.0)
+        if args.rt_priority is not None:
+            set_realtime_priority(args.rt_priority)
         sim = LegSim(truth, args.leg, args.q0, args.seed, args.friction_model, args.implicit_damping)
         server = LegServer(
             sim, args.robot, args.leg, args.clock, args.period_ms / 1000.0,

@@ -229,3 +229,9 @@ def test_bad_arguments_exit_2_with_a_message(tmp_path):
                          capture_output=True, text=True, timeout=60)
     assert out.returncode == 2
     assert "payload_mass" in out.stderr and "-1.0" in out.stderr
+
+
+def test_rt_priority_out_of_range_is_refused():
+    out = subprocess.run([sys.executable, "-m", "a1sim", "--rt-priority", "0", "--duration", "0.1"],
+                         cwd=SIM_BRIDGE, capture_output=True, text=True, timeout=60)
+    assert out.returncode == 2 and "--rt-priority 0, expected 1..99" in out.stderr
