@@ -194,8 +194,9 @@ def test_lockstep_is_deterministic_for_a_seed(tmp_path):
 
 def test_realtime_process_advances_with_the_wall_clock(tmp_path, client):
     stats = tmp_path / "stats.json"
+    # SCHED_FIFO where permitted, so a busy machine does not starve the physics.
     proc = Process(["--clock", "realtime", "--truth", str(write_truth(tmp_path)),
-                    "--stats-json", str(stats), "--watchdog-ms", "50"])
+                    "--stats-json", str(stats), "--watchdog-ms", "50", "--rt-priority", "50"])
     try:
         addr = ("127.0.0.1", proc.port)
         good = codec.encode_low_cmd(torque_cmd())
