@@ -86,3 +86,29 @@ def port_is_bound(port: int) -> bool:
 @pytest.fixture
 def urdf() -> Path:
     return leg_urdf_path()
+
+
+def workspace_binary(name: str, env_var: str) -> Path:
+    """A binary of the Rust workspace: `$env_var`, else the newest of target/{debug,release}
+    under $CARGO_TARGET_DIR and the workspace root (scripts/test builds every binary before
+    these tests run). Missing is an error naming where it looked, never a skip."""
+    import os
+
+    env = os.environ.get(env_var)
+    if env:
+        path = Path(env)
+        if not path.is_file():
+            raise FileNotFoundError(f"{env_var}={env} does not exist")
+        return path
+    dirs = [ROOT / "target"]
+    if os.environ.get("CARGO_TARGET_DIR"):
+        dirs.insert(0, Path(os.environ["CARGO_TARGET_DIR"]))
+    candidates = [d / profile / name for d in dirs for profile in ("debug", "release")]
+    found = [c for c in candidates if c.is_file()]
+    if not found:
+        raise FileNotFoundError(
+            f"{name} binary not found (looked for {', '.join(str(c) for c in candidates)}); "
+            f"build it with `cargo build --workspace --bins` or set {env_var}"
+        )
+    # The newest build is the one that matches the source.
+    return max(found, key=lambda p: p.stat().st_mtime)

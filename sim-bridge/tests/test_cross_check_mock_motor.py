@@ -23,7 +23,6 @@ exceeds it.
 from __future__ import annotations
 
 import json
-import os
 import signal
 import socket
 import subprocess
@@ -32,7 +31,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-from conftest import ROOT, SIM_BRIDGE, write_truth
+from conftest import SIM_BRIDGE, workspace_binary, write_truth
 
 from a1sim import codec
 from a1sim.codec import LowCmd, MotorCmd
@@ -43,25 +42,7 @@ REPLY_TIMEOUT = 10.0
 
 
 def mock_motor_binary() -> Path:
-    env = os.environ.get("MOCK_MOTOR_BIN")
-    if env:
-        path = Path(env)
-        if not path.is_file():
-            raise FileNotFoundError(f"MOCK_MOTOR_BIN={env} does not exist")
-        return path
-    dirs = [ROOT / "target"]
-    if os.environ.get("CARGO_TARGET_DIR"):
-        dirs.insert(0, Path(os.environ["CARGO_TARGET_DIR"]))
-    candidates = [d / profile / "mock-motor" for d in dirs for profile in ("debug", "release")]
-    found = [c for c in candidates if c.is_file()]
-    if not found:
-        raise FileNotFoundError(
-            "mock-motor binary not found (looked for "
-            + ", ".join(str(c) for c in candidates)
-            + "); build it with `cargo build -p mock-motor` or set MOCK_MOTOR_BIN"
-        )
-    # The newest build is the one that matches the source.
-    return max(found, key=lambda p: p.stat().st_mtime)
+    return workspace_binary("mock-motor", "MOCK_MOTOR_BIN")
 
 
 class Emulator:
