@@ -3,6 +3,28 @@
 //! dry friction, hard stops at the joint limits, the A1 motor law with its torque and speed
 //! limits, and the robot's sensors (quantized encoder, noisy velocity, torque estimate,
 //! temperature). Deterministic for a seed. No networking, no clocks, no threads.
+//!
+//! Models, per [`Plant::step`] of one command period:
+//! - the period is split into ceil(period / `integrator.dt`) equal substeps (4 at 1 ms with
+//!   the default 0.25 ms); at the start of each substep the motor law is evaluated (the
+//!   driver's fast inner loop) and held over it;
+//! - mode 0x0A: `tau = tau_ff + Kp (q_des - q) + Kd (dq_des - dq)`, the Kp term off when
+//!   |q_des| >= PosStopF (2.146e9), the Kd term off when |dq_des| >= VelStopF (16000);
+//!   mode 0x00 (and any other mode): the brake, `tau = -brake_damping * dq` (shorted
+//!   windings); a non-finite law result also brakes;
+//! - limits: clamped to +-`torque_limit`; torque that would drive the joint faster fades
+//!   linearly to zero over the last 1 rad/s below `velocity_limit` (braking torque always
+//!   available, gravity can still carry the joint past it);
+//! - hard stops beyond the URDF joint limits: `stiffness * penetration`, plus `damping * dq`
+//!   only while moving further in;
+//! - rigid body + armature + viscous and tanh-smoothed dry friction: leg-dynamics'
+//!   `forward_dynamics` with the truth's `JointExtras`, integrated by semi-implicit Euler or RK4;
+//! - sensors, sampled at the end of the step: q rounded to `encoder_resolution`, dq plus
+//!   seeded Gaussian noise, tauEst = the last substep's motor torque truncated to the wire's
+//!   1/256 N m, winding temperature from a first-order thermal model (30 deg C ambient,
+//!   +0.02 deg C per (N m)^2, 120 s time constant).
+//!
+//! [`MotorCommand::wire_rounded`] applies the command's wire quantization for in-process users.
 
 mod motor;
 mod plant;

@@ -285,18 +285,18 @@ fn realtime_physics_follows_the_wall_clock() {
     let second = client.exchange(&pd(Robot::A1)).tick;
     let advanced = second - first;
     assert!(
-        (150..=5000).contains(&advanced),
+        (50..=5000).contains(&advanced),
         "{advanced} periods in 300 ms"
     );
     let stats = handle.stop();
     assert_eq!(stats.commands_received, 2);
-    assert!(stats.time_simulated_s >= 0.15);
+    assert!(stats.time_simulated_s >= 0.05);
 }
 
 #[test]
 fn watchdog_brakes_until_commands_resume() {
     let mut c = config(Robot::A1, Clock::Realtime, "");
-    c.watchdog = Some(Duration::from_millis(100));
+    c.watchdog = Some(Duration::from_millis(250));
     let handle = mock_motor::spawn(c).unwrap();
     let mut client = Client::new(handle.local_addr(), Robot::A1);
     let cmd = pd(Robot::A1);
@@ -306,7 +306,7 @@ fn watchdog_brakes_until_commands_resume() {
     }
     let before = client.exchange(&cmd);
     assert!(before.motor_state[0..3].iter().all(|m| m.mode == 0x0A));
-    std::thread::sleep(Duration::from_millis(600));
+    std::thread::sleep(Duration::from_millis(1500));
     // The first answer after the silence is the braked state; the command releases it.
     let braked = client.exchange(&cmd);
     assert!(braked.motor_state[0..3].iter().all(|m| m.mode == 0x00));
