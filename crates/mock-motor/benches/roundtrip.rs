@@ -141,6 +141,30 @@ fn main() {
     });
     group.finish();
 
+    // Where the server's time goes, without sockets: the codec and one plant period.
+    let mut work = c.benchmark_group("server_work_no_socket");
+    let mut plant = leg_plant::Plant::new(
+        &leg_plant::Truth::a1_2022(),
+        leg_plant::Leg::FR,
+        leg_plant::Vec3::new(0.0, 0.8, -1.5),
+        1,
+    )
+    .expect("plant");
+    let state = a1_proto::LowState::default_for(Robot::A1);
+    let mut out = [0u8; MAX_DATAGRAM_LEN];
+    let command_bytes = client.command;
+    work.bench_function("decode_cmd", |b| {
+        b.iter(|| a1_proto::decode_cmd(Robot::A1, std::hint::black_box(&command_bytes)))
+    });
+    work.bench_function("plant_step_1ms", |b| {
+        let cmd = [leg_plant::MotorCommand::servo(0.9, 0.0, 40.0, 1.0, 0.0); 3];
+        b.iter(|| plant.step(std::hint::black_box(&cmd), 1e-3))
+    });
+    work.bench_function("encode_state", |b| {
+        b.iter(|| a1_proto::encode_state(std::hint::black_box(&state), Robot::A1, &mut out))
+    });
+    work.finish();
+
     // Interleaved batches: median of the per-batch means.
     let batch = 500;
     let (mut bare, mut emulated) = (Vec::new(), Vec::new());
