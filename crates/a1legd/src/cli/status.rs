@@ -1,9 +1,298 @@
-//! `a1leg status`.
+//! `a1leg status`: asks the daemon for its status over the status socket, or sends it a
+//! re-arm or e-stop command.
+
+use crate::recorder::RecorderCounters;
+use crate::status::{self, Request, Response};
+use crate::telemetry::{FaultReason, Percentiles, StatusSnapshot, SupervisorState};
+use anyhow::{Context, bail};
+use std::fmt::Write as _;
+use std::path::PathBuf;
+
+/// The daemon's status socket when it runs under systemd (`RuntimeDirectory=a1legd`).
+pub const DEFAULT_SOCKET: &str = "/run/a1legd/status.sock";
 
 /// Arguments of `a1leg status`.
 #[derive(Debug, clap::Args)]
-pub struct Args {}
+pub struct Args {
+    /// Status socket of the daemon.
+    #[arg(long, value_name = "PATH", default_value = DEFAULT_SOCKET)]
+    pub socket: PathBuf,
+    /// Re-arm after a fault (the leg ramps back to the trajectory).
+    #[arg(long, conflicts_with = "estop")]
+    pub rearm: bool,
+    /// E-stop now: latch a fault (joint damping) with this reason.
+    #[arg(long, value_name = "REASON")]
+    pub estop: Option<String>,
+    /// Print the daemon's raw JSON answer instead of the summary.
+    #[arg(long)]
+    pub json: bool,
+}
 
-pub fn run(_args: &Args) -> anyhow::Result<()> {
-    anyhow::bail!("a1leg status is not available in this build")
+pub fn run(args: &Args) -> anyhow::Result<()> {
+    let request = match (&args.estop, args.rearm) {
+        (Some(reason), _) => Request::Estop {
+            reason: reason.clone(),
+        },
+        (None, true) => Request::Rearm,
+        (None, false) => Request::Status,
+    };
+    if args.json {
+        let line = status::request_raw(&args.socket, &request)?;
+        print!("{line}");
+        let response: Response = serde_json::from_str(&line)
+            .with_context(|| format!("the daemon's answer is not a valid response: {line}"))?;
+        if !response.ok {
+            bail!("{}", response.error.unwrap_or_default());
+        }
+        return Ok(());
+    }
+    let response = status::request(&args.socket, &request)?;
+    if !response.ok {
+        bail!(
+            "the daemon refused the request: {}",
+            response.error.unwrap_or_else(|| "no reason given".into())
+        );
+    }
+    match request {
+        Request::Status => {
+            let snapshot = response
+                .status
+                .context("the daemon answered without a status")?;
+            print!("{}", format_summary(&snapshot, response.recorder.as_ref()));
+        }
+        Request::Rearm => {
+            println!("re-arm sent to the daemon on {}", args.socket.display());
+            print_state_after_command(args);
+        }
+        Request::Estop { .. } => {
+            println!("e-stop sent to the daemon on {}", args.socket.display());
+            print_state_after_command(args);
+        }
+    }
+    Ok(())
+}
+
+/// The RT loop applies commands at its next tick; show the state shortly after.
+fn print_state_after_command(args: &Args) {
+    std::thread::sleep(std::time::Duration::from_millis(50));
+    if let Ok(Response {
+        status: Some(s), ..
+    }) = status::request(&args.socket, &Request::Status)
+    {
+        println!("state: {}", state_text(&s));
+    }
+}
+
+fn state_text(s: &StatusSnapshot) -> String {
+    if s.state == SupervisorState::Fault || s.fault_reason != FaultReason::None {
+        let mut t = format!("{} ({})", s.state.as_str(), s.fault_reason.as_str());
+        if !s.fault_detail.is_empty() {
+            let _ = write!(t, ": {}", s.fault_detail);
+        }
+        t
+    } else {
+        s.state.as_str().to_string()
+    }
+}
+
+fn us(ns: u64) -> String {
+    format!("{:.1}", ns as f64 / 1000.0)
+}
+
+fn percentiles(p: &Percentiles) -> String {
+    format!(
+        "p50 {} / p99 {} / p99.9 {} / max {} us (n={})",
+        us(p.p50_ns),
+        us(p.p99_ns),
+        us(p.p999_ns),
+        us(p.max_ns),
+        p.count
+    )
+}
+
+fn joints(v: &[f64]) -> String {
+    let parts: Vec<String> = v.iter().map(|x| format!("{x:+.3}")).collect();
+    format!("[{}]", parts.join(", "))
+}
+
+/// The human-readable status, one topic per line.
+pub fn format_summary(s: &StatusSnapshot, recorder: Option<&RecorderCounters>) -> String {
+    let mut o = String::new();
+    let _ = writeln!(o, "state:        {}", state_text(s));
+    let _ = writeln!(
+        o,
+        "controller:   {} (config generation {}{})",
+        s.controller_mode.as_str(),
+        s.config_generation,
+        if s.config_path.is_empty() {
+            String::new()
+        } else {
+            format!(", {}", s.config_path)
+        }
+    );
+    if let Some(e) = &s.config_error {
+        let _ = writeln!(o, "config error: last reload refused: {e}");
+    }
+    let _ = writeln!(
+        o,
+        "connected:    {} (uptime {:.1} s, heartbeat {})",
+        if s.connected {
+            "yes"
+        } else {
+            "no valid state yet"
+        },
+        s.uptime_s,
+        s.heartbeat
+    );
+    let rt = &s.rt;
+    let mut rt_line = if rt.sched_fifo {
+        format!("SCHED_FIFO priority {}", rt.priority)
+    } else {
+        "not SCHED_FIFO".to_string()
+    };
+    match rt.cpu {
+        Some(cpu) if rt.pinned => {
+            let _ = write!(rt_line, ", pinned to CPU {cpu}");
+        }
+        Some(cpu) => {
+            let _ = write!(rt_line, ", NOT pinned (wanted CPU {cpu})");
+        }
+        None => rt_line.push_str(", not pinned"),
+    }
+    rt_line.push_str(if rt.memory_locked {
+        ", memory locked"
+    } else {
+        ", memory NOT locked"
+    });
+    if rt.timer_slack_1ns {
+        rt_line.push_str(", timer slack 1 ns");
+    }
+    let _ = writeln!(
+        o,
+        "real-time:    {} — {}",
+        if rt.realtime { "yes" } else { "DEGRADED" },
+        rt_line
+    );
+    for reason in rt.degraded_reasons.iter().filter(|r| !r.is_empty()) {
+        let _ = writeln!(o, "              degraded: {reason}");
+    }
+    let t = &s.timing;
+    let _ = writeln!(o, "wake latency: {}", percentiles(&t.wake_latency));
+    let _ = writeln!(o, "compute:      {}", percentiles(&t.compute));
+    let _ = writeln!(
+        o,
+        "deadlines:    {} missed, {} skipped",
+        t.deadline_misses, t.skipped_deadlines
+    );
+    let l = &s.loop_counters;
+    let _ = writeln!(
+        o,
+        "loop:         {} ticks, {} without fresh state, {} torque-limited, dropped {} samples / {} events",
+        l.ticks, l.stale_ticks, l.limited_ticks, l.samples_dropped, l.events_dropped
+    );
+    let p = &s.protocol;
+    let _ = writeln!(
+        o,
+        "protocol:     sent {} ({} errors), received {} valid, {} invalid, {} superseded",
+        p.sent, p.send_errors, p.received_valid, p.received_invalid, p.superseded
+    );
+    let _ = writeln!(
+        o,
+        "joints:       q {}  q_d {}  tau {}",
+        joints(&s.q),
+        joints(&s.q_d),
+        joints(&s.tau_cmd)
+    );
+    let e = &s.estimates;
+    let shown: Vec<String> = e
+        .leading
+        .iter()
+        .take(6)
+        .map(|x| format!("{x:.4}"))
+        .collect();
+    let _ = writeln!(
+        o,
+        "estimates:    {} parameters [{}{}], prediction error {:.3e}, sigma_min {:.3e}",
+        e.count,
+        shown.join(", "),
+        if e.leading.len() > shown.len() {
+            ", ..."
+        } else {
+            ""
+        },
+        e.prediction_error_norm,
+        e.sigma_min
+    );
+    match recorder {
+        Some(r) => {
+            let file = r.path.as_deref().unwrap_or("(not recording)");
+            let _ = writeln!(
+                o,
+                "recording:    {} — {} samples, {} events, {:.1} MiB{}{}",
+                file,
+                r.samples_written,
+                r.events_written,
+                r.bytes_written as f64 / (1024.0 * 1024.0),
+                if r.samples_dropped > 0 {
+                    format!(", {} samples dropped", r.samples_dropped)
+                } else {
+                    String::new()
+                },
+                r.error
+                    .as_ref()
+                    .map(|e| format!(", STOPPED: {e}"))
+                    .unwrap_or_default()
+            );
+        }
+        None => {
+            let _ = writeln!(o, "recording:    (no recorder)");
+        }
+    }
+    o
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::telemetry::ControllerMode;
+
+    #[test]
+    fn summary_names_state_fault_mode_and_degraded_rt() {
+        let mut s = StatusSnapshot {
+            state: SupervisorState::Fault,
+            fault_reason: FaultReason::StateTimeout,
+            fault_detail: "no state for 25 ms".into(),
+            controller_mode: ControllerMode::Hold,
+            config_generation: 4,
+            config_error: Some("bad key".into()),
+            ..StatusSnapshot::default()
+        };
+        s.rt.degraded_reasons = vec!["SCHED_FIFO refused: EPERM".into()];
+        s.timing.wake_latency.p999_ns = 42_000;
+        let text = format_summary(&s, None);
+        assert!(
+            text.contains("fault (state_timeout): no state for 25 ms"),
+            "{text}"
+        );
+        assert!(text.contains("hold (config generation 4"), "{text}");
+        assert!(text.contains("last reload refused: bad key"), "{text}");
+        assert!(text.contains("DEGRADED"), "{text}");
+        assert!(text.contains("SCHED_FIFO refused: EPERM"), "{text}");
+        assert!(text.contains("p99.9 42.0"), "{text}");
+    }
+
+    #[test]
+    fn summary_shows_recorder_counters() {
+        let r = RecorderCounters {
+            recording: true,
+            path: Some("/var/lib/a1legd/recordings/a1legd-x.mcap".into()),
+            samples_written: 5000,
+            samples_dropped: 7,
+            bytes_written: 3 * 1024 * 1024,
+            ..RecorderCounters::default()
+        };
+        let text = format_summary(&StatusSnapshot::default(), Some(&r));
+        assert!(text.contains("a1legd-x.mcap — 5000 samples"), "{text}");
+        assert!(text.contains("3.0 MiB, 7 samples dropped"), "{text}");
+    }
 }

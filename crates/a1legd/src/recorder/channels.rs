@@ -1,0 +1,603 @@
+//! The recording's channels: one message type and one JSON schema per topic.
+//!
+//! A [`Sample`] of the RT loop is split over four topics (`/state`, `/command`,
+//! `/estimates`, `/timing`) so that viewers can plot each group on its own; [`Event`]s go
+//! to `/events`. Every message carries the loop's `tick` and its CLOCK_MONOTONIC `time_ns`,
+//! so messages of the same tick can be joined again. Non-finite numbers (which trip the
+//! safety supervisor) are written as JSON `null`, the schemas allow it, and the readers
+//! here turn them back into NaN.
+
+use crate::telemetry::{ControllerMode, Event, FaultReason, JOINTS, Sample, SupervisorState};
+use serde::{Deserialize, Serialize};
+use serde_json::{Value, json};
+
+/// Message encoding of every channel (MCAP well-known encoding).
+pub const MESSAGE_ENCODING: &str = "json";
+/// Schema encoding of every channel (MCAP well-known encoding).
+pub const SCHEMA_ENCODING: &str = "jsonschema";
+
+pub const STATE_TOPIC: &str = "/state";
+pub const COMMAND_TOPIC: &str = "/command";
+pub const ESTIMATES_TOPIC: &str = "/estimates";
+pub const TIMING_TOPIC: &str = "/timing";
+pub const EVENTS_TOPIC: &str = "/events";
+
+/// Measured state of the leg and the supervisor at one tick.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct StateMessage {
+    pub tick: u64,
+    pub time_ns: u64,
+    pub config_generation: u64,
+    pub state: SupervisorState,
+    pub mode: ControllerMode,
+    pub fresh_state: bool,
+    pub fault: FaultReason,
+    #[serde(with = "nullable_array")]
+    pub q: [f64; JOINTS],
+    #[serde(with = "nullable_array")]
+    pub dq: [f64; JOINTS],
+    #[serde(with = "nullable_array")]
+    pub tau_est: [f64; JOINTS],
+}
+
+/// References and commands at one tick.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct CommandMessage {
+    pub tick: u64,
+    pub time_ns: u64,
+    #[serde(with = "nullable_array")]
+    pub q_d: [f64; JOINTS],
+    #[serde(with = "nullable_array")]
+    pub dq_d: [f64; JOINTS],
+    #[serde(with = "nullable_array")]
+    pub q_r: [f64; JOINTS],
+    #[serde(with = "nullable_array")]
+    pub tau_raw: [f64; JOINTS],
+    #[serde(with = "nullable_array")]
+    pub tau_cmd: [f64; JOINTS],
+    #[serde(with = "nullable_array")]
+    pub kp_cmd: [f64; JOINTS],
+    #[serde(with = "nullable_array")]
+    pub kd_cmd: [f64; JOINTS],
+    pub limited: [bool; JOINTS],
+}
+
+/// Parameter estimates and adaptation health at one tick.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct EstimatesMessage {
+    pub tick: u64,
+    pub time_ns: u64,
+    pub mode: ControllerMode,
+    #[serde(with = "nullable_vec")]
+    pub estimates: Vec<f64>,
+    #[serde(with = "nullable_scalar")]
+    pub prediction_error_norm: f64,
+    #[serde(with = "nullable_scalar")]
+    pub sigma_min: f64,
+}
+
+/// Loop timing at one tick, and the drop counters when the tick was recorded.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct TimingMessage {
+    pub tick: u64,
+    pub time_ns: u64,
+    pub wake_latency_ns: u64,
+    pub compute_ns: u64,
+    /// Samples the RT loop dropped so far because the recorder fell behind.
+    pub samples_dropped: u64,
+    pub events_dropped: u64,
+}
+
+impl StateMessage {
+    pub fn from_sample(s: &Sample) -> Self {
+        StateMessage {
+            tick: s.tick,
+            time_ns: s.time_ns,
+            config_generation: s.config_generation,
+            state: s.state,
+            mode: s.mode,
+            fresh_state: s.fresh_state,
+            fault: s.fault,
+            q: s.q,
+            dq: s.dq,
+            tau_est: s.tau_est,
+        }
+    }
+}
+
+impl CommandMessage {
+    pub fn from_sample(s: &Sample) -> Self {
+        CommandMessage {
+            tick: s.tick,
+            time_ns: s.time_ns,
+            q_d: s.q_d,
+            dq_d: s.dq_d,
+            q_r: s.q_r,
+            tau_raw: s.tau_raw,
+            tau_cmd: s.tau_cmd,
+            kp_cmd: s.kp_cmd,
+            kd_cmd: s.kd_cmd,
+            limited: s.limited,
+        }
+    }
+}
+
+impl EstimatesMessage {
+    pub fn from_sample(s: &Sample) -> Self {
+        EstimatesMessage {
+            tick: s.tick,
+            time_ns: s.time_ns,
+            mode: s.mode,
+            estimates: s.estimates().to_vec(),
+            prediction_error_norm: s.prediction_error_norm,
+            sigma_min: s.sigma_min,
+        }
+    }
+}
+
+impl TimingMessage {
+    pub fn from_sample(s: &Sample, samples_dropped: u64, events_dropped: u64) -> Self {
+        TimingMessage {
+            tick: s.tick,
+            time_ns: s.time_ns,
+            wake_latency_ns: s.wake_latency_ns,
+            compute_ns: s.compute_ns,
+            samples_dropped,
+            events_dropped,
+        }
+    }
+}
+
+/// One channel of the recording: topic, schema name and JSON schema.
+#[derive(Clone, Debug)]
+pub struct ChannelSpec {
+    pub topic: &'static str,
+    pub schema_name: &'static str,
+    pub schema: Value,
+}
+
+/// The five channels, in the order they are registered in a recording.
+pub fn channel_specs() -> Vec<ChannelSpec> {
+    vec![
+        ChannelSpec {
+            topic: STATE_TOPIC,
+            schema_name: "a1legd.State",
+            schema: state_schema(),
+        },
+        ChannelSpec {
+            topic: COMMAND_TOPIC,
+            schema_name: "a1legd.Command",
+            schema: command_schema(),
+        },
+        ChannelSpec {
+            topic: ESTIMATES_TOPIC,
+            schema_name: "a1legd.Estimates",
+            schema: estimates_schema(),
+        },
+        ChannelSpec {
+            topic: TIMING_TOPIC,
+            schema_name: "a1legd.Timing",
+            schema: timing_schema(),
+        },
+        ChannelSpec {
+            topic: EVENTS_TOPIC,
+            schema_name: "a1legd.Event",
+            schema: event_schema(),
+        },
+    ]
+}
+
+const JSON_SCHEMA_DIALECT: &str = "https://json-schema.org/draft/2020-12/schema";
+
+fn object(title: &str, description: &str, properties: Value, required: &[&str]) -> Value {
+    json!({
+        "$schema": JSON_SCHEMA_DIALECT,
+        "title": title,
+        "description": description,
+        "type": "object",
+        "properties": properties,
+        "required": required,
+    })
+}
+
+fn counter(description: &str) -> Value {
+    json!({ "type": "integer", "minimum": 0, "description": description })
+}
+
+fn number(description: &str) -> Value {
+    json!({ "type": ["number", "null"], "description": description })
+}
+
+fn per_joint(description: &str) -> Value {
+    json!({
+        "type": "array",
+        "description": format!("{description}; hip, thigh, calf (null where not finite)"),
+        "items": { "type": ["number", "null"] },
+        "minItems": JOINTS,
+        "maxItems": JOINTS,
+    })
+}
+
+fn names_of<T: Serialize>(values: &[T]) -> Vec<Value> {
+    values
+        .iter()
+        .map(|v| serde_json::to_value(v).unwrap_or(Value::Null))
+        .collect()
+}
+
+fn supervisor_state_enum() -> Vec<Value> {
+    use SupervisorState::*;
+    names_of(&[Connecting, Ramp, Run, Fault, Stopping, Stopped])
+}
+
+fn controller_mode_enum() -> Vec<Value> {
+    use ControllerMode::*;
+    names_of(&[Damping, Hold, Conventional, Composite, Proposed])
+}
+
+fn fault_reason_enum() -> Vec<Value> {
+    use FaultReason::*;
+    names_of(&[
+        None,
+        StateTimeout,
+        PositionBand,
+        Velocity,
+        Power,
+        NonFinite,
+        Controller,
+        RemoteEstop,
+        OperatorEstop,
+    ])
+}
+
+fn tick_and_time() -> [(&'static str, Value); 2] {
+    [
+        ("tick", counter("RT loop tick index since the loop started")),
+        (
+            "time_ns",
+            counter("CLOCK_MONOTONIC at the tick's deadline, ns"),
+        ),
+    ]
+}
+
+fn with_tick_and_time(extra: Value) -> Value {
+    let mut properties = serde_json::Map::new();
+    for (k, v) in tick_and_time() {
+        properties.insert(k.to_string(), v);
+    }
+    if let Value::Object(extra) = extra {
+        properties.extend(extra);
+    }
+    Value::Object(properties)
+}
+
+pub fn state_schema() -> Value {
+    object(
+        "a1legd.State",
+        "Measured joint state and supervisor state at one tick",
+        with_tick_and_time(json!({
+            "config_generation": counter("generation of the configuration the tick ran with"),
+            "state": { "type": "string", "enum": supervisor_state_enum(),
+                       "description": "safety supervisor state" },
+            "mode": { "type": "string", "enum": controller_mode_enum(),
+                      "description": "controller mode" },
+            "fresh_state": { "type": "boolean",
+                             "description": "a new valid state datagram arrived this tick" },
+            "fault": { "type": "string", "enum": fault_reason_enum(),
+                       "description": "latched fault reason (none outside fault)" },
+            "q": per_joint("measured joint position, rad"),
+            "dq": per_joint("measured joint velocity, rad/s"),
+            "tau_est": per_joint("torque estimated by the motors, N m"),
+        })),
+        &[
+            "tick",
+            "time_ns",
+            "config_generation",
+            "state",
+            "mode",
+            "fresh_state",
+            "fault",
+            "q",
+            "dq",
+            "tau_est",
+        ],
+    )
+}
+
+pub fn command_schema() -> Value {
+    object(
+        "a1legd.Command",
+        "References and the command sent at one tick",
+        with_tick_and_time(json!({
+            "q_d": per_joint("desired position (reference model output), rad"),
+            "dq_d": per_joint("desired velocity, rad/s"),
+            "q_r": per_joint("raw reference trajectory position, rad"),
+            "tau_raw": per_joint("torque the controller asked for, N m"),
+            "tau_cmd": per_joint("feed-forward torque sent after the limits, N m"),
+            "kp_cmd": per_joint("position gain sent, N m/rad"),
+            "kd_cmd": per_joint("velocity gain sent, N m s/rad"),
+            "limited": {
+                "type": "array",
+                "description": "joints whose torque the limiter clipped; hip, thigh, calf",
+                "items": { "type": "boolean" },
+                "minItems": JOINTS,
+                "maxItems": JOINTS,
+            },
+        })),
+        &[
+            "tick", "time_ns", "q_d", "dq_d", "q_r", "tau_raw", "tau_cmd", "kp_cmd", "kd_cmd",
+            "limited",
+        ],
+    )
+}
+
+pub fn estimates_schema() -> Value {
+    object(
+        "a1legd.Estimates",
+        "Parameter estimates and adaptation health at one tick",
+        with_tick_and_time(json!({
+            "mode": { "type": "string", "enum": controller_mode_enum(),
+                      "description": "controller mode" },
+            "estimates": {
+                "type": "array",
+                "description": "leading parameter estimates of the controller (empty for non-adaptive modes)",
+                "items": { "type": ["number", "null"] },
+            },
+            "prediction_error_norm": number("norm of the momentum-filter prediction error"),
+            "sigma_min": number("smallest singular value of the extended regressor"),
+        })),
+        &[
+            "tick",
+            "time_ns",
+            "mode",
+            "estimates",
+            "prediction_error_norm",
+            "sigma_min",
+        ],
+    )
+}
+
+pub fn timing_schema() -> Value {
+    object(
+        "a1legd.Timing",
+        "RT loop timing at one tick",
+        with_tick_and_time(json!({
+            "wake_latency_ns": counter("time woken past the deadline, ns"),
+            "compute_ns": counter("time from wake-up to command sent, ns"),
+            "samples_dropped": counter("samples dropped so far because the recorder fell behind"),
+            "events_dropped": counter("events dropped so far because the recorder fell behind"),
+        })),
+        &[
+            "tick",
+            "time_ns",
+            "wake_latency_ns",
+            "compute_ns",
+            "samples_dropped",
+            "events_dropped",
+        ],
+    )
+}
+
+pub fn event_schema() -> Value {
+    let kinds = [
+        "started",
+        "config_reloaded",
+        "config_applied",
+        "config_refused",
+        "state_change",
+        "fault",
+        "rearm",
+        "estop",
+        "stopping",
+    ];
+    object(
+        "a1legd.Event",
+        "Something that happened: state changes, faults, configuration reloads, commands",
+        with_tick_and_time(json!({
+            "kind": { "type": "string", "enum": kinds, "description": "what happened" },
+            "message": { "type": "string", "description": "human-readable detail" },
+            "generation": counter("configuration generation (config_reloaded, config_applied)"),
+            "mode": { "type": "string", "enum": controller_mode_enum(),
+                      "description": "controller mode of the applied configuration (config_applied)" },
+            "from": { "type": "string", "enum": supervisor_state_enum(),
+                      "description": "previous supervisor state (state_change)" },
+            "to": { "type": "string", "enum": supervisor_state_enum(),
+                    "description": "new supervisor state (state_change)" },
+            "reason": { "type": "string", "enum": fault_reason_enum(),
+                        "description": "fault or e-stop reason (fault, estop)" },
+        })),
+        &["tick", "time_ns", "kind", "message"],
+    )
+}
+
+/// Serializes an event for `/events` (the telemetry type's own JSON form).
+pub fn event_json(event: &Event) -> Result<Vec<u8>, serde_json::Error> {
+    serde_json::to_vec(event)
+}
+
+/// `[f64; N]` whose non-finite entries are written as `null` and read back as NaN.
+mod nullable_array {
+    use serde::{Deserialize, Deserializer, Serializer};
+
+    pub fn serialize<S: Serializer, const N: usize>(v: &[f64; N], s: S) -> Result<S::Ok, S::Error> {
+        s.collect_seq(v.iter().map(|x| x.is_finite().then_some(*x)))
+    }
+
+    pub fn deserialize<'de, D: Deserializer<'de>, const N: usize>(
+        d: D,
+    ) -> Result<[f64; N], D::Error> {
+        let v: Vec<Option<f64>> = Vec::deserialize(d)?;
+        if v.len() != N {
+            return Err(serde::de::Error::invalid_length(
+                v.len(),
+                &format!("an array of {N} numbers").as_str(),
+            ));
+        }
+        let mut out = [f64::NAN; N];
+        for (o, x) in out.iter_mut().zip(v) {
+            *o = x.unwrap_or(f64::NAN);
+        }
+        Ok(out)
+    }
+}
+
+/// `Vec<f64>` with the same null convention.
+mod nullable_vec {
+    use serde::{Deserialize, Deserializer, Serializer};
+
+    pub fn serialize<S: Serializer>(v: &[f64], s: S) -> Result<S::Ok, S::Error> {
+        s.collect_seq(v.iter().map(|x| x.is_finite().then_some(*x)))
+    }
+
+    pub fn deserialize<'de, D: Deserializer<'de>>(d: D) -> Result<Vec<f64>, D::Error> {
+        let v: Vec<Option<f64>> = Vec::deserialize(d)?;
+        Ok(v.into_iter().map(|x| x.unwrap_or(f64::NAN)).collect())
+    }
+}
+
+/// `f64` with the same null convention.
+mod nullable_scalar {
+    use serde::{Deserialize, Deserializer, Serializer};
+
+    pub fn serialize<S: Serializer>(v: &f64, s: S) -> Result<S::Ok, S::Error> {
+        if v.is_finite() {
+            s.serialize_f64(*v)
+        } else {
+            s.serialize_none()
+        }
+    }
+
+    pub fn deserialize<'de, D: Deserializer<'de>>(d: D) -> Result<f64, D::Error> {
+        Ok(Option::<f64>::deserialize(d)?.unwrap_or(f64::NAN))
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn sample() -> Sample {
+        let mut s = Sample {
+            tick: 12,
+            time_ns: 34_000_000,
+            config_generation: 2,
+            state: SupervisorState::Run,
+            mode: ControllerMode::Proposed,
+            fresh_state: true,
+            q: [0.1, f64::NAN, -1.2],
+            estimates_len: 3,
+            prediction_error_norm: f64::INFINITY,
+            sigma_min: 0.5,
+            ..Sample::default()
+        };
+        s.estimates[..3].copy_from_slice(&[1.0, 2.0, 3.0]);
+        s
+    }
+
+    #[test]
+    fn non_finite_values_become_null_and_read_back_as_nan() {
+        let s = sample();
+        let state = serde_json::to_value(StateMessage::from_sample(&s)).unwrap();
+        assert_eq!(state["q"], json!([0.1, null, -1.2]));
+        let back: StateMessage = serde_json::from_value(state).unwrap();
+        assert_eq!(back.q[0], 0.1);
+        assert!(back.q[1].is_nan());
+        let est = serde_json::to_value(EstimatesMessage::from_sample(&s)).unwrap();
+        assert_eq!(est["prediction_error_norm"], Value::Null);
+        assert_eq!(est["estimates"], json!([1.0, 2.0, 3.0]));
+        let back: EstimatesMessage = serde_json::from_value(est).unwrap();
+        assert!(back.prediction_error_norm.is_nan());
+        assert_eq!(back.sigma_min, 0.5);
+    }
+
+    #[test]
+    fn wrong_joint_count_is_refused_on_read() {
+        let mut v = serde_json::to_value(StateMessage::from_sample(&sample())).unwrap();
+        v["dq"] = json!([1.0, 2.0]);
+        let err = serde_json::from_value::<StateMessage>(v).unwrap_err();
+        assert!(err.to_string().contains("3 numbers"), "{err}");
+    }
+
+    #[test]
+    fn every_schema_requires_exactly_what_its_message_writes() {
+        let s = sample();
+        let messages = [
+            serde_json::to_value(StateMessage::from_sample(&s)).unwrap(),
+            serde_json::to_value(CommandMessage::from_sample(&s)).unwrap(),
+            serde_json::to_value(EstimatesMessage::from_sample(&s)).unwrap(),
+            serde_json::to_value(TimingMessage::from_sample(&s, 1, 2)).unwrap(),
+        ];
+        for (spec, message) in channel_specs().iter().zip(messages) {
+            let required: Vec<&str> = spec.schema["required"]
+                .as_array()
+                .unwrap()
+                .iter()
+                .map(|v| v.as_str().unwrap())
+                .collect();
+            let mut keys: Vec<&str> = message
+                .as_object()
+                .unwrap()
+                .keys()
+                .map(|k| k.as_str())
+                .collect();
+            keys.sort_unstable();
+            let mut required_sorted = required.clone();
+            required_sorted.sort_unstable();
+            assert_eq!(keys, required_sorted, "{}", spec.topic);
+            for key in required {
+                assert!(
+                    spec.schema["properties"].get(key).is_some(),
+                    "{} lacks a property for {key}",
+                    spec.topic
+                );
+            }
+        }
+    }
+
+    #[test]
+    fn event_schema_lists_every_event_kind() {
+        use crate::telemetry::EventKind;
+        let kinds = [
+            EventKind::Started,
+            EventKind::ConfigReloaded { generation: 2 },
+            EventKind::ConfigApplied {
+                generation: 2,
+                mode: ControllerMode::Hold,
+            },
+            EventKind::ConfigRefused,
+            EventKind::StateChange {
+                from: SupervisorState::Ramp,
+                to: SupervisorState::Run,
+            },
+            EventKind::Fault {
+                reason: FaultReason::Power,
+            },
+            EventKind::Rearm,
+            EventKind::Estop {
+                reason: FaultReason::OperatorEstop,
+            },
+            EventKind::Stopping,
+        ];
+        let schema = event_schema();
+        let allowed = schema["properties"]["kind"]["enum"].as_array().unwrap();
+        for kind in kinds {
+            let v: Value =
+                serde_json::from_slice(&event_json(&Event::new(1, 2, kind, "m")).unwrap()).unwrap();
+            assert!(allowed.contains(&v["kind"]), "{v}");
+            for key in v.as_object().unwrap().keys() {
+                assert!(schema["properties"].get(key).is_some(), "{key} of {v}");
+            }
+        }
+    }
+
+    #[test]
+    fn enums_in_schemas_match_the_serialized_names() {
+        let schema = state_schema();
+        let states = schema["properties"]["state"]["enum"].as_array().unwrap();
+        assert!(states.contains(&json!("run")));
+        assert!(states.contains(&json!("fault")));
+        assert!(!states.contains(&Value::Null));
+        let reasons = schema["properties"]["fault"]["enum"].as_array().unwrap();
+        assert!(reasons.contains(&json!("operator_estop")));
+    }
+}

@@ -1,0 +1,407 @@
+//! The recorder thread: drains the RT loop's telemetry rings into an MCAP recording.
+//!
+//! The RT loop pushes samples and events into wait-free SPSC rings and never waits; when the
+//! recorder falls behind, the rings fill and the loop drops and counts (see
+//! [`crate::telemetry`]). This thread polls the rings every few milliseconds, writes each
+//! sample to four JSON channels and each event to `/events` ([`channels`]), closes a chunk
+//! every `flush_interval` so the file on disk is never far behind, and on stop drains what
+//! is left and writes the summary and footer ([`writer`]). A write error (disk full) ends
+//! the recording, not the daemon: the thread keeps draining so the RT loop's rings never
+//! stay full, and the error shows in the status.
+//!
+//! Each run writes one file, `<dir>/<prefix>-YYYYMMDDTHHMMSSZ.mcap`.
+
+pub mod channels;
+pub mod reader;
+pub mod writer;
+
+pub use reader::{Recording, RecordingReadError, read_recording};
+pub use writer::{McapRecording, RecordingError, RecordingSummary, TimeBase};
+
+use crate::telemetry::{DropCounters, Event, Sample, TelemetryConsumer};
+use serde::{Deserialize, Serialize};
+use std::collections::BTreeMap;
+use std::path::PathBuf;
+use std::sync::atomic::{AtomicBool, AtomicU64, Ordering};
+use std::sync::{Arc, Mutex, PoisonError};
+use std::thread::JoinHandle;
+use std::time::{Duration, Instant};
+
+/// How the recorder runs.
+#[derive(Clone, Debug)]
+pub struct RecorderConfig {
+    /// Directory for the recordings (created if missing); `None` drains the rings without
+    /// recording (the latest sample and the counters stay available).
+    pub dir: Option<PathBuf>,
+    /// File name prefix.
+    pub prefix: String,
+    /// Close a chunk and hand it to the OS at least this often.
+    pub flush_interval: Duration,
+    /// Sleep between drains when the rings are empty. With 4096 samples of ring at 1 kHz,
+    /// anything well below 4 s keeps up.
+    pub poll_interval: Duration,
+    /// Written into the file's `a1legd` metadata record (config path, mode, host, ...).
+    pub metadata: BTreeMap<String, String>,
+}
+
+impl Default for RecorderConfig {
+    fn default() -> Self {
+        RecorderConfig {
+            dir: None,
+            prefix: "a1legd".to_string(),
+            flush_interval: Duration::from_secs(1),
+            poll_interval: Duration::from_millis(5),
+            metadata: BTreeMap::new(),
+        }
+    }
+}
+
+/// Recorder counters as the status socket reports them.
+#[derive(Clone, Debug, Default, PartialEq, Serialize, Deserialize)]
+pub struct RecorderCounters {
+    /// Whether samples are being written to a file now.
+    pub recording: bool,
+    /// The current (or last) recording file.
+    pub path: Option<String>,
+    /// Whether the file was finished (summary and footer written).
+    pub finished: bool,
+    pub samples_written: u64,
+    pub events_written: u64,
+    /// Bytes of the file on disk so far.
+    pub bytes_written: u64,
+    /// Samples the RT loop dropped because its ring was full (the recorder fell behind).
+    pub samples_dropped: u64,
+    pub events_dropped: u64,
+    /// Samples drained but not written (recording disabled or stopped by an error).
+    pub samples_not_recorded: u64,
+    /// The error that stopped the recording, if any.
+    pub error: Option<String>,
+}
+
+/// Counters shared between the recorder thread and status readers.
+#[derive(Debug)]
+pub struct RecorderStats {
+    samples_written: AtomicU64,
+    events_written: AtomicU64,
+    samples_not_recorded: AtomicU64,
+    bytes: Mutex<Option<Arc<AtomicU64>>>,
+    dropped: Arc<DropCounters>,
+    info: Mutex<FileInfo>,
+    latest: Mutex<Option<Sample>>,
+}
+
+#[derive(Debug, Default, Clone)]
+struct FileInfo {
+    path: Option<PathBuf>,
+    recording: bool,
+    finished: bool,
+    error: Option<String>,
+}
+
+impl RecorderStats {
+    fn new(dropped: Arc<DropCounters>) -> Self {
+        RecorderStats {
+            samples_written: AtomicU64::new(0),
+            events_written: AtomicU64::new(0),
+            samples_not_recorded: AtomicU64::new(0),
+            bytes: Mutex::new(None),
+            dropped,
+            info: Mutex::new(FileInfo::default()),
+            latest: Mutex::new(None),
+        }
+    }
+
+    /// A snapshot of the counters.
+    pub fn counters(&self) -> RecorderCounters {
+        let info = self
+            .info
+            .lock()
+            .unwrap_or_else(PoisonError::into_inner)
+            .clone();
+        let bytes = self
+            .bytes
+            .lock()
+            .unwrap_or_else(PoisonError::into_inner)
+            .as_ref()
+            .map_or(0, |b| b.load(Ordering::Relaxed));
+        RecorderCounters {
+            recording: info.recording,
+            path: info.path.map(|p| p.display().to_string()),
+            finished: info.finished,
+            samples_written: self.samples_written.load(Ordering::Relaxed),
+            events_written: self.events_written.load(Ordering::Relaxed),
+            bytes_written: bytes,
+            samples_dropped: self.dropped.samples.load(Ordering::Relaxed),
+            events_dropped: self.dropped.events.load(Ordering::Relaxed),
+            samples_not_recorded: self.samples_not_recorded.load(Ordering::Relaxed),
+            error: info.error,
+        }
+    }
+
+    /// The newest sample the recorder has drained (for status lines and the status
+    /// socket; at most one poll interval old while the loop runs).
+    pub fn latest_sample(&self) -> Option<Sample> {
+        *self.latest.lock().unwrap_or_else(PoisonError::into_inner)
+    }
+
+    fn set_info(&self, f: impl FnOnce(&mut FileInfo)) {
+        f(&mut self.info.lock().unwrap_or_else(PoisonError::into_inner));
+    }
+}
+
+/// The running recorder thread.
+pub struct Recorder {
+    stop: Arc<AtomicBool>,
+    stats: Arc<RecorderStats>,
+    path: Option<PathBuf>,
+    thread: Option<JoinHandle<Result<Option<RecordingSummary>, RecordingError>>>,
+}
+
+impl Recorder {
+    /// Creates the recording file (errors surface here, before the loop starts) and starts
+    /// the thread draining `telemetry`.
+    pub fn start(
+        config: RecorderConfig,
+        telemetry: TelemetryConsumer,
+    ) -> Result<Recorder, RecordingError> {
+        Self::start_with_time_base(config, telemetry, TimeBase::from_system_clocks())
+    }
+
+    /// [`Self::start`] with an explicit time base (tests, offline tools).
+    pub fn start_with_time_base(
+        config: RecorderConfig,
+        telemetry: TelemetryConsumer,
+        time_base: TimeBase,
+    ) -> Result<Recorder, RecordingError> {
+        let stats = Arc::new(RecorderStats::new(telemetry.dropped.clone()));
+        let recording = match &config.dir {
+            Some(dir) => Some(writer::create_in_dir(
+                dir,
+                &config.prefix,
+                time_base,
+                &config.metadata,
+            )?),
+            None => None,
+        };
+        let path = recording.as_ref().map(|r| r.path().to_path_buf());
+        if let Some(r) = &recording {
+            *stats.bytes.lock().unwrap_or_else(PoisonError::into_inner) = Some(r.bytes_counter());
+            stats.set_info(|i| {
+                i.path = Some(r.path().to_path_buf());
+                i.recording = true;
+            });
+        }
+        let stop = Arc::new(AtomicBool::new(false));
+        let worker = Worker {
+            telemetry,
+            recording,
+            stats: stats.clone(),
+            stop: stop.clone(),
+            flush_interval: config.flush_interval,
+            poll_interval: config.poll_interval,
+            samples: Vec::with_capacity(1024),
+            events: Vec::with_capacity(64),
+        };
+        let thread = std::thread::Builder::new()
+            .name("a1legd-recorder".into())
+            .spawn(move || worker.run())
+            .map_err(|source| RecordingError::CreateFile {
+                path: path.clone().unwrap_or_default(),
+                source,
+            })?;
+        Ok(Recorder {
+            stop,
+            stats,
+            path,
+            thread: Some(thread),
+        })
+    }
+
+    /// Shared counters, for the status socket.
+    pub fn stats(&self) -> Arc<RecorderStats> {
+        self.stats.clone()
+    }
+
+    /// The recording file, when recording is enabled.
+    pub fn path(&self) -> Option<&std::path::Path> {
+        self.path.as_deref()
+    }
+
+    /// Drains what is left in the rings, finishes the file and joins the thread. Call it
+    /// after the RT loop has pushed its last sample.
+    pub fn stop(mut self) -> Result<Option<RecordingSummary>, RecordingError> {
+        self.stop.store(true, Ordering::Release);
+        match self.thread.take() {
+            Some(t) => t.join().map_err(|_| RecordingError::ThreadPanicked)?,
+            None => Ok(None),
+        }
+    }
+}
+
+impl Drop for Recorder {
+    fn drop(&mut self) {
+        self.stop.store(true, Ordering::Release);
+        if let Some(t) = self.thread.take() {
+            let _ = t.join();
+        }
+    }
+}
+
+struct Worker {
+    telemetry: TelemetryConsumer,
+    recording: Option<McapRecording>,
+    stats: Arc<RecorderStats>,
+    stop: Arc<AtomicBool>,
+    flush_interval: Duration,
+    poll_interval: Duration,
+    samples: Vec<Sample>,
+    events: Vec<Event>,
+}
+
+impl Worker {
+    fn run(mut self) -> Result<Option<RecordingSummary>, RecordingError> {
+        let mut last_flush = Instant::now();
+        loop {
+            // Read the flag before draining: whatever was pushed before stop() was called
+            // is then drained by this pass.
+            let stopping = self.stop.load(Ordering::Acquire);
+            let drained = self.drain_once();
+            if last_flush.elapsed() >= self.flush_interval {
+                self.with_recording(|r| r.flush());
+                last_flush = Instant::now();
+            }
+            if stopping || self.producers_gone() {
+                // Loop until the rings are empty (a large backlog takes several batches).
+                while self.drain_once() > 0 {}
+                break;
+            }
+            if drained == 0 {
+                std::thread::sleep(self.poll_interval);
+            }
+        }
+        self.stats.set_info(|i| i.recording = false);
+        let result = match self.recording.take() {
+            Some(r) => r.finish().map(Some),
+            None => Ok(None),
+        };
+        match &result {
+            Ok(Some(_)) => self.stats.set_info(|i| i.finished = true),
+            Ok(None) => {}
+            Err(e) => {
+                let text = e.to_string();
+                self.stats.set_info(|i| i.error = Some(text));
+            }
+        }
+        result
+    }
+
+    /// Whether every producer is gone and nothing is left (then the run is over).
+    fn producers_gone(&mut self) -> bool {
+        if !(self.telemetry.samples.is_abandoned()
+            && self.telemetry.rt_events.is_abandoned()
+            && self.telemetry.samples.is_empty()
+            && self.telemetry.rt_events.is_empty())
+        {
+            return false;
+        }
+        match self.telemetry.events.try_recv() {
+            Err(crossbeam_channel::TryRecvError::Disconnected) => true,
+            Err(crossbeam_channel::TryRecvError::Empty) => false,
+            Ok(e) => {
+                // Keep it for the next drain.
+                self.events.push(e);
+                false
+            }
+        }
+    }
+
+    /// Drains at most one batch of samples and all pending events, writes them in time
+    /// order; returns how many items were drained.
+    fn drain_once(&mut self) -> usize {
+        const BATCH: usize = 1024;
+        while self.samples.len() < BATCH {
+            match self.telemetry.samples.pop() {
+                Ok(s) => self.samples.push(s),
+                Err(_) => break,
+            }
+        }
+        while let Ok(e) = self.telemetry.rt_events.pop() {
+            self.events.push(e);
+        }
+        while let Ok(e) = self.telemetry.events.try_recv() {
+            self.events.push(e);
+        }
+        let drained = self.samples.len() + self.events.len();
+        if drained == 0 {
+            return 0;
+        }
+        if let Some(last) = self.samples.last() {
+            *self
+                .stats
+                .latest
+                .lock()
+                .unwrap_or_else(PoisonError::into_inner) = Some(*last);
+        }
+        // Events from the control plane may be older than the newest sample; merge by time
+        // so streaming readers see log times in order.
+        self.events.sort_by_key(|e| e.time_ns);
+        let samples = std::mem::take(&mut self.samples);
+        let events = std::mem::take(&mut self.events);
+        let dropped_samples = self.telemetry.dropped.samples.load(Ordering::Relaxed);
+        let dropped_events = self.telemetry.dropped.events.load(Ordering::Relaxed);
+        let (mut si, mut ei) = (0, 0);
+        while si < samples.len() || ei < events.len() {
+            let take_event = ei < events.len()
+                && (si >= samples.len() || events[ei].time_ns <= samples[si].time_ns);
+            if take_event {
+                let e = events[ei];
+                ei += 1;
+                if self.with_recording(|r| r.write_event(&e)) {
+                    self.stats.events_written.fetch_add(1, Ordering::Relaxed);
+                }
+            } else {
+                let s = samples[si];
+                si += 1;
+                if self.with_recording(|r| r.write_sample(&s, dropped_samples, dropped_events)) {
+                    self.stats.samples_written.fetch_add(1, Ordering::Relaxed);
+                } else {
+                    self.stats
+                        .samples_not_recorded
+                        .fetch_add(1, Ordering::Relaxed);
+                }
+            }
+        }
+        self.samples = samples;
+        self.events = events;
+        self.samples.clear();
+        self.events.clear();
+        drained
+    }
+
+    /// Runs `f` on the recording; on error stops recording (keeping what was written) and
+    /// records the error. Returns whether `f` ran and succeeded.
+    fn with_recording(
+        &mut self,
+        f: impl FnOnce(&mut McapRecording) -> Result<(), RecordingError>,
+    ) -> bool {
+        let Some(recording) = self.recording.as_mut() else {
+            return false;
+        };
+        match f(recording) {
+            Ok(()) => true,
+            Err(e) => {
+                let text = e.to_string();
+                tracing::error!(error = %text, "recording stopped");
+                if let Some(r) = self.recording.take() {
+                    // Best effort: a summary makes whatever reached the disk readable.
+                    let _ = r.finish();
+                }
+                self.stats.set_info(|i| {
+                    i.recording = false;
+                    i.error = Some(text);
+                });
+                false
+            }
+        }
+    }
+}

@@ -1,0 +1,139 @@
+//! Reads a recording back into typed messages (for `a1leg plot` and tests).
+
+use super::channels::{
+    COMMAND_TOPIC, CommandMessage, ESTIMATES_TOPIC, EVENTS_TOPIC, EstimatesMessage,
+    MESSAGE_ENCODING, STATE_TOPIC, StateMessage, TIMING_TOPIC, TimingMessage,
+};
+use crate::telemetry::Event;
+use std::collections::BTreeMap;
+use std::path::{Path, PathBuf};
+
+/// Why a recording could not be read.
+#[derive(Debug, thiserror::Error)]
+pub enum RecordingReadError {
+    #[error("cannot read the recording {path}: {source}")]
+    Io {
+        path: PathBuf,
+        #[source]
+        source: std::io::Error,
+    },
+    #[error("{path} is not a valid MCAP file: {source}")]
+    Mcap {
+        path: PathBuf,
+        #[source]
+        source: mcap::McapError,
+    },
+    #[error(
+        "{path}: message {sequence} on {topic} is not a valid {topic} message ({source}); \
+         found {snippet}"
+    )]
+    Message {
+        path: PathBuf,
+        topic: String,
+        sequence: u32,
+        snippet: String,
+        #[source]
+        source: serde_json::Error,
+    },
+    #[error("{path}: channel {topic} has message encoding {found:?}, expected {expected:?}")]
+    Encoding {
+        path: PathBuf,
+        topic: String,
+        found: String,
+        expected: &'static str,
+    },
+}
+
+/// A recording's messages, each topic in log-time order.
+#[derive(Clone, Debug, Default)]
+pub struct Recording {
+    pub states: Vec<StateMessage>,
+    pub commands: Vec<CommandMessage>,
+    pub estimates: Vec<EstimatesMessage>,
+    pub timing: Vec<TimingMessage>,
+    pub events: Vec<Event>,
+    /// The `a1legd` metadata record (empty if absent).
+    pub metadata: BTreeMap<String, String>,
+    /// Whether the file has a summary section (it was finished cleanly).
+    pub has_summary: bool,
+    /// Messages on topics this reader does not know (kept as a count).
+    pub unknown_messages: u64,
+}
+
+/// Reads the whole recording at `path`.
+pub fn read_recording(path: &Path) -> Result<Recording, RecordingReadError> {
+    let bytes = std::fs::read(path).map_err(|source| RecordingReadError::Io {
+        path: path.to_path_buf(),
+        source,
+    })?;
+    let mcap_err = |source| RecordingReadError::Mcap {
+        path: path.to_path_buf(),
+        source,
+    };
+    let mut recording = Recording::default();
+    if let Some(summary) = mcap::Summary::read(&bytes).map_err(mcap_err)? {
+        recording.has_summary = true;
+        for index in &summary.metadata_indexes {
+            if index.name == "a1legd" {
+                let m = mcap::read::metadata(&bytes, index).map_err(mcap_err)?;
+                recording.metadata = m.metadata;
+            }
+        }
+    }
+    for message in mcap::MessageStream::new(&bytes).map_err(mcap_err)? {
+        let message = message.map_err(mcap_err)?;
+        let topic = message.channel.topic.as_str();
+        let known = [
+            STATE_TOPIC,
+            COMMAND_TOPIC,
+            ESTIMATES_TOPIC,
+            TIMING_TOPIC,
+            EVENTS_TOPIC,
+        ];
+        if !known.contains(&topic) {
+            recording.unknown_messages += 1;
+            continue;
+        }
+        if message.channel.message_encoding != MESSAGE_ENCODING {
+            return Err(RecordingReadError::Encoding {
+                path: path.to_path_buf(),
+                topic: topic.to_string(),
+                found: message.channel.message_encoding.clone(),
+                expected: MESSAGE_ENCODING,
+            });
+        }
+        let data: &[u8] = &message.data;
+        let bad = |source| RecordingReadError::Message {
+            path: path.to_path_buf(),
+            topic: topic.to_string(),
+            sequence: message.sequence,
+            snippet: String::from_utf8_lossy(&data[..data.len().min(120)]).into_owned(),
+            source,
+        };
+        match topic {
+            STATE_TOPIC => recording
+                .states
+                .push(serde_json::from_slice(data).map_err(bad)?),
+            COMMAND_TOPIC => recording
+                .commands
+                .push(serde_json::from_slice(data).map_err(bad)?),
+            ESTIMATES_TOPIC => recording
+                .estimates
+                .push(serde_json::from_slice(data).map_err(bad)?),
+            TIMING_TOPIC => recording
+                .timing
+                .push(serde_json::from_slice(data).map_err(bad)?),
+            _ => recording
+                .events
+                .push(serde_json::from_slice(data).map_err(bad)?),
+        }
+    }
+    // Chunks are written in time order, but sort anyway: a recording merged by other tools
+    // may not be.
+    recording.states.sort_by_key(|m| m.time_ns);
+    recording.commands.sort_by_key(|m| m.time_ns);
+    recording.estimates.sort_by_key(|m| m.time_ns);
+    recording.timing.sort_by_key(|m| m.time_ns);
+    recording.events.sort_by_key(|m| m.time_ns);
+    Ok(recording)
+}

@@ -1,0 +1,508 @@
+//! An MCAP file of one run: the five JSON-schema channels, written sample by sample and
+//! finished with the summary section and footer so that readers (Foxglove, PlotJuggler, the
+//! `mcap` tools) see a complete, indexed file.
+
+use super::channels::{
+    COMMAND_TOPIC, CommandMessage, ESTIMATES_TOPIC, EVENTS_TOPIC, EstimatesMessage,
+    MESSAGE_ENCODING, SCHEMA_ENCODING, STATE_TOPIC, StateMessage, TIMING_TOPIC, TimingMessage,
+    channel_specs, event_json,
+};
+use crate::telemetry::{Event, Sample};
+use mcap::records::{MessageHeader, Metadata};
+use std::collections::BTreeMap;
+use std::fs::File;
+use std::io::{BufWriter, Seek, SeekFrom, Write};
+use std::path::{Path, PathBuf};
+use std::sync::Arc;
+use std::sync::atomic::{AtomicU64, Ordering};
+
+/// Why a recording could not be written.
+#[derive(Debug, thiserror::Error)]
+pub enum RecordingError {
+    #[error("cannot create the recording directory {dir}: {source}")]
+    CreateDir {
+        dir: PathBuf,
+        #[source]
+        source: std::io::Error,
+    },
+    #[error("cannot create the recording file {path}: {source}")]
+    CreateFile {
+        path: PathBuf,
+        #[source]
+        source: std::io::Error,
+    },
+    #[error("writing the recording {path} failed: {source}")]
+    Mcap {
+        path: PathBuf,
+        #[source]
+        source: mcap::McapError,
+    },
+    #[error("encoding a {topic} message as JSON failed: {source}")]
+    Encode {
+        topic: &'static str,
+        #[source]
+        source: serde_json::Error,
+    },
+    #[error("the recorder thread panicked")]
+    ThreadPanicked,
+}
+
+/// Maps the RT loop's CLOCK_MONOTONIC timestamps to MCAP log times. MCAP viewers show log
+/// times as nanoseconds since the Unix epoch, so the offset between CLOCK_REALTIME and
+/// CLOCK_MONOTONIC is taken once when the recording starts (wall-clock steps during a run
+/// then do not reorder messages).
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub struct TimeBase {
+    /// Added to a monotonic time to get the log time, ns.
+    pub monotonic_to_unix_ns: i128,
+}
+
+impl TimeBase {
+    /// The current offset between the system's realtime and monotonic clocks.
+    pub fn from_system_clocks() -> Self {
+        let realtime = clock_ns(libc::CLOCK_REALTIME);
+        let monotonic = clock_ns(libc::CLOCK_MONOTONIC);
+        TimeBase {
+            monotonic_to_unix_ns: realtime - monotonic,
+        }
+    }
+
+    /// Log time = monotonic time (for tests and offline tools).
+    pub fn identity() -> Self {
+        TimeBase {
+            monotonic_to_unix_ns: 0,
+        }
+    }
+
+    /// The log time of a monotonic timestamp (clamped to the representable range).
+    pub fn log_time(&self, monotonic_ns: u64) -> u64 {
+        let t = i128::from(monotonic_ns) + self.monotonic_to_unix_ns;
+        t.clamp(0, i128::from(u64::MAX)) as u64
+    }
+}
+
+fn clock_ns(clock: libc::clockid_t) -> i128 {
+    let mut ts = libc::timespec {
+        tv_sec: 0,
+        tv_nsec: 0,
+    };
+    // SAFETY: clock_gettime writes one timespec through a valid pointer; the clocks used
+    // here always exist on Linux.
+    let rc = unsafe { libc::clock_gettime(clock, &mut ts) };
+    if rc != 0 {
+        return 0;
+    }
+    i128::from(ts.tv_sec) * 1_000_000_000 + i128::from(ts.tv_nsec)
+}
+
+/// A file whose size (bytes handed to the OS) is published to a shared counter.
+struct CountingFile {
+    file: File,
+    position: u64,
+    length: u64,
+    bytes: Arc<AtomicU64>,
+}
+
+impl Write for CountingFile {
+    fn write(&mut self, buf: &[u8]) -> std::io::Result<usize> {
+        let n = self.file.write(buf)?;
+        self.position += n as u64;
+        if self.position > self.length {
+            self.length = self.position;
+            self.bytes.store(self.length, Ordering::Relaxed);
+        }
+        Ok(n)
+    }
+
+    fn flush(&mut self) -> std::io::Result<()> {
+        self.file.flush()
+    }
+}
+
+impl Seek for CountingFile {
+    fn seek(&mut self, pos: SeekFrom) -> std::io::Result<u64> {
+        self.position = self.file.seek(pos)?;
+        Ok(self.position)
+    }
+}
+
+/// Channel ids of the five topics in one file.
+#[derive(Clone, Copy, Debug)]
+struct ChannelIds {
+    state: u16,
+    command: u16,
+    estimates: u16,
+    timing: u16,
+    events: u16,
+}
+
+/// What was written to a finished recording.
+#[derive(Clone, Debug, PartialEq, Eq)]
+pub struct RecordingSummary {
+    pub path: PathBuf,
+    pub samples: u64,
+    pub events: u64,
+    pub bytes: u64,
+}
+
+/// One MCAP recording being written.
+pub struct McapRecording {
+    path: PathBuf,
+    writer: Option<mcap::Writer<BufWriter<CountingFile>>>,
+    channels: ChannelIds,
+    sequences: [u32; 5],
+    time_base: TimeBase,
+    samples: u64,
+    events: u64,
+    bytes: Arc<AtomicU64>,
+}
+
+impl McapRecording {
+    /// Creates `path` (which must not exist yet) with the channels and schemas registered
+    /// and a `a1legd` metadata record holding `metadata` plus the time base.
+    pub fn create(
+        path: &Path,
+        time_base: TimeBase,
+        metadata: &BTreeMap<String, String>,
+    ) -> Result<Self, RecordingError> {
+        let file = File::options()
+            .write(true)
+            .create_new(true)
+            .open(path)
+            .map_err(|source| RecordingError::CreateFile {
+                path: path.to_path_buf(),
+                source,
+            })?;
+        Self::from_file(path, file, time_base, metadata)
+    }
+
+    fn from_file(
+        path: &Path,
+        file: File,
+        time_base: TimeBase,
+        metadata: &BTreeMap<String, String>,
+    ) -> Result<Self, RecordingError> {
+        let bytes = Arc::new(AtomicU64::new(0));
+        let counting = CountingFile {
+            file,
+            position: 0,
+            length: 0,
+            bytes: bytes.clone(),
+        };
+        let mcap_err = |source| RecordingError::Mcap {
+            path: path.to_path_buf(),
+            source,
+        };
+        // zstd on the calling thread only: the RT loop owns a core of a two-core PC.
+        let mut writer = mcap::WriteOptions::new()
+            .compression(Some(mcap::Compression::Zstd))
+            .compression_threads(0)
+            .library(format!("a1legd {}", env!("CARGO_PKG_VERSION")))
+            .create(BufWriter::with_capacity(256 * 1024, counting))
+            .map_err(mcap_err)?;
+        let mut ids = [0u16; 5];
+        for (id, spec) in ids.iter_mut().zip(channel_specs()) {
+            let schema_bytes =
+                serde_json::to_vec(&spec.schema).map_err(|source| RecordingError::Encode {
+                    topic: spec.topic,
+                    source,
+                })?;
+            let schema_id = writer
+                .add_schema(spec.schema_name, SCHEMA_ENCODING, &schema_bytes)
+                .map_err(mcap_err)?;
+            *id = writer
+                .add_channel(schema_id, spec.topic, MESSAGE_ENCODING, &BTreeMap::new())
+                .map_err(mcap_err)?;
+        }
+        let mut all_metadata = metadata.clone();
+        all_metadata.insert("clock".into(), "CLOCK_MONOTONIC".into());
+        all_metadata.insert(
+            "monotonic_to_unix_ns".into(),
+            time_base.monotonic_to_unix_ns.to_string(),
+        );
+        all_metadata
+            .entry("version".into())
+            .or_insert_with(|| env!("CARGO_PKG_VERSION").to_string());
+        writer
+            .write_metadata(&Metadata {
+                name: "a1legd".into(),
+                metadata: all_metadata,
+            })
+            .map_err(mcap_err)?;
+        Ok(McapRecording {
+            path: path.to_path_buf(),
+            writer: Some(writer),
+            channels: ChannelIds {
+                state: ids[0],
+                command: ids[1],
+                estimates: ids[2],
+                timing: ids[3],
+                events: ids[4],
+            },
+            sequences: [0; 5],
+            time_base,
+            samples: 0,
+            events: 0,
+            bytes,
+        })
+    }
+
+    /// Path of the file.
+    pub fn path(&self) -> &Path {
+        &self.path
+    }
+
+    /// Samples written so far.
+    pub fn samples(&self) -> u64 {
+        self.samples
+    }
+
+    /// Events written so far.
+    pub fn events(&self) -> u64 {
+        self.events
+    }
+
+    /// Bytes handed to the file so far (grows chunk by chunk).
+    pub fn bytes(&self) -> u64 {
+        self.bytes.load(Ordering::Relaxed)
+    }
+
+    /// Shared counter of [`Self::bytes`], for status readers on other threads.
+    pub fn bytes_counter(&self) -> Arc<AtomicU64> {
+        self.bytes.clone()
+    }
+
+    fn put(
+        &mut self,
+        slot: usize,
+        channel_id: u16,
+        time_ns: u64,
+        data: &[u8],
+    ) -> Result<(), RecordingError> {
+        let log_time = self.time_base.log_time(time_ns);
+        let sequence = self.sequences[slot];
+        self.sequences[slot] = sequence.wrapping_add(1);
+        let Some(writer) = self.writer.as_mut() else {
+            return Ok(());
+        };
+        writer
+            .write_to_known_channel(
+                &MessageHeader {
+                    channel_id,
+                    sequence,
+                    log_time,
+                    publish_time: log_time,
+                },
+                data,
+            )
+            .map_err(|source| RecordingError::Mcap {
+                path: self.path.clone(),
+                source,
+            })
+    }
+
+    /// Writes one sample to `/state`, `/command`, `/estimates` and `/timing`, with the
+    /// drop counters current when it is written.
+    pub fn write_sample(
+        &mut self,
+        sample: &Sample,
+        samples_dropped: u64,
+        events_dropped: u64,
+    ) -> Result<(), RecordingError> {
+        let encode = |topic, r: Result<Vec<u8>, serde_json::Error>| {
+            r.map_err(|source| RecordingError::Encode { topic, source })
+        };
+        let state = encode(
+            STATE_TOPIC,
+            serde_json::to_vec(&StateMessage::from_sample(sample)),
+        )?;
+        let command = encode(
+            COMMAND_TOPIC,
+            serde_json::to_vec(&CommandMessage::from_sample(sample)),
+        )?;
+        let estimates = encode(
+            ESTIMATES_TOPIC,
+            serde_json::to_vec(&EstimatesMessage::from_sample(sample)),
+        )?;
+        let timing = encode(
+            TIMING_TOPIC,
+            serde_json::to_vec(&TimingMessage::from_sample(
+                sample,
+                samples_dropped,
+                events_dropped,
+            )),
+        )?;
+        let ids = self.channels;
+        self.put(0, ids.state, sample.time_ns, &state)?;
+        self.put(1, ids.command, sample.time_ns, &command)?;
+        self.put(2, ids.estimates, sample.time_ns, &estimates)?;
+        self.put(3, ids.timing, sample.time_ns, &timing)?;
+        self.samples += 1;
+        Ok(())
+    }
+
+    /// Writes one event to `/events`.
+    pub fn write_event(&mut self, event: &Event) -> Result<(), RecordingError> {
+        let data = event_json(event).map_err(|source| RecordingError::Encode {
+            topic: EVENTS_TOPIC,
+            source,
+        })?;
+        let id = self.channels.events;
+        self.put(4, id, event.time_ns, &data)?;
+        self.events += 1;
+        Ok(())
+    }
+
+    /// Closes the current chunk and hands it to the OS, so that a reader (or a recovery
+    /// tool after a crash) sees everything written so far.
+    pub fn flush(&mut self) -> Result<(), RecordingError> {
+        if let Some(writer) = self.writer.as_mut() {
+            writer.flush().map_err(|source| RecordingError::Mcap {
+                path: self.path.clone(),
+                source,
+            })?;
+        }
+        Ok(())
+    }
+
+    /// Writes the summary section and footer and closes the file.
+    pub fn finish(mut self) -> Result<RecordingSummary, RecordingError> {
+        self.finish_in_place()
+    }
+
+    fn finish_in_place(&mut self) -> Result<RecordingSummary, RecordingError> {
+        if let Some(mut writer) = self.writer.take() {
+            let mcap_err = |source| RecordingError::Mcap {
+                path: self.path.clone(),
+                source,
+            };
+            writer.finish().map_err(mcap_err)?;
+            let mut buffered = writer.into_inner();
+            buffered
+                .flush()
+                .map_err(|e| mcap_err(mcap::McapError::Io(e)))?;
+            let counting = buffered
+                .into_inner()
+                .map_err(|e| mcap_err(mcap::McapError::Io(e.into_error())))?;
+            counting
+                .file
+                .sync_all()
+                .map_err(|e| mcap_err(mcap::McapError::Io(e)))?;
+        }
+        Ok(RecordingSummary {
+            path: self.path.clone(),
+            samples: self.samples,
+            events: self.events,
+            bytes: self.bytes(),
+        })
+    }
+}
+
+impl Drop for McapRecording {
+    /// A recording dropped without [`McapRecording::finish`] (e.g. on an error path) is
+    /// still finished, so the file stays readable.
+    fn drop(&mut self) {
+        let _ = self.finish_in_place();
+    }
+}
+
+/// `<prefix>-YYYYMMDDTHHMMSSZ.mcap` for the UTC time `unix_s`.
+pub fn recording_file_name(prefix: &str, unix_s: u64) -> String {
+    let (y, mo, d, h, mi, s) = utc_from_unix(unix_s);
+    format!("{prefix}-{y:04}{mo:02}{d:02}T{h:02}{mi:02}{s:02}Z.mcap")
+}
+
+/// Civil UTC date and time of a Unix timestamp (H. Hinnant's days-to-civil algorithm).
+fn utc_from_unix(unix_s: u64) -> (i64, u32, u32, u32, u32, u32) {
+    let days = (unix_s / 86_400) as i64;
+    let secs = (unix_s % 86_400) as u32;
+    let z = days + 719_468;
+    let era = z.div_euclid(146_097);
+    let doe = z.rem_euclid(146_097);
+    let yoe = (doe - doe / 1460 + doe / 36_524 - doe / 146_096) / 365;
+    let doy = doe - (365 * yoe + yoe / 4 - yoe / 100);
+    let mp = (5 * doy + 2) / 153;
+    let d = (doy - (153 * mp + 2) / 5 + 1) as u32;
+    let m = if mp < 10 { mp + 3 } else { mp - 9 } as u32;
+    let y = yoe + era * 400 + i64::from(m <= 2);
+    (y, m, d, secs / 3600, secs / 60 % 60, secs % 60)
+}
+
+/// Creates a new recording file in `dir` (created if missing) named after the current UTC
+/// time; a second run in the same second gets a `-1`, `-2`, ... suffix.
+pub fn create_in_dir(
+    dir: &Path,
+    prefix: &str,
+    time_base: TimeBase,
+    metadata: &BTreeMap<String, String>,
+) -> Result<McapRecording, RecordingError> {
+    std::fs::create_dir_all(dir).map_err(|source| RecordingError::CreateDir {
+        dir: dir.to_path_buf(),
+        source,
+    })?;
+    let now = std::time::SystemTime::now()
+        .duration_since(std::time::UNIX_EPOCH)
+        .map(|d| d.as_secs())
+        .unwrap_or(0);
+    let base = recording_file_name(prefix, now);
+    let stem = base.trim_end_matches(".mcap").to_string();
+    for attempt in 0u32..1000 {
+        let name = if attempt == 0 {
+            base.clone()
+        } else {
+            format!("{stem}-{attempt}.mcap")
+        };
+        let path = dir.join(name);
+        match File::options().write(true).create_new(true).open(&path) {
+            Ok(file) => return McapRecording::from_file(&path, file, time_base, metadata),
+            Err(e) if e.kind() == std::io::ErrorKind::AlreadyExists => continue,
+            Err(source) => return Err(RecordingError::CreateFile { path, source }),
+        }
+    }
+    Err(RecordingError::CreateFile {
+        path: dir.join(base),
+        source: std::io::Error::new(
+            std::io::ErrorKind::AlreadyExists,
+            "1000 recordings with this name already exist",
+        ),
+    })
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn file_names_use_utc_civil_time() {
+        // 2024-02-29T23:59:59Z (a leap day).
+        assert_eq!(
+            recording_file_name("a1legd", 1_709_251_199),
+            "a1legd-20240229T235959Z.mcap"
+        );
+        assert_eq!(recording_file_name("run", 0), "run-19700101T000000Z.mcap");
+        // 2026-12-13T14:20:00Z
+        assert_eq!(
+            recording_file_name("a1legd", 1_797_171_600),
+            "a1legd-20261213T142000Z.mcap"
+        );
+    }
+
+    #[test]
+    fn time_base_maps_monotonic_to_unix_time() {
+        let base = TimeBase::from_system_clocks();
+        let now_unix = std::time::SystemTime::now()
+            .duration_since(std::time::UNIX_EPOCH)
+            .unwrap()
+            .as_nanos() as i128;
+        let log = i128::from(base.log_time(clock_ns(libc::CLOCK_MONOTONIC) as u64));
+        assert!(
+            (log - now_unix).abs() < 5_000_000_000,
+            "{log} vs {now_unix}"
+        );
+        assert_eq!(TimeBase::identity().log_time(42), 42);
+        let negative = TimeBase {
+            monotonic_to_unix_ns: -100,
+        };
+        assert_eq!(negative.log_time(42), 0);
+    }
+}
