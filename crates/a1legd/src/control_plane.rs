@@ -1,1 +1,376 @@
-//! control plane.
+//! The control plane: a tokio current-thread runtime on its own thread that handles signals
+//! (SIGHUP reload, SIGTERM / SIGINT stop), watches the configuration's directory (editors
+//! replace files by rename, so the file itself cannot be watched), validates new files off
+//! the RT thread and hands them over, forwards operator commands, ends bounded runs and
+//! draws the live status line.
+
+use crate::config::Config;
+use crate::daemon::{build_controller, loop_params};
+use crate::rt::{Handover, HandoverSender, RtShared};
+use crate::sdnotify::{HeartbeatWatchdog, Notifier};
+use crate::status::Command;
+use crate::supervisor::OperatorRequest;
+use crate::telemetry::{Event, EventKind, EventSender, FaultReason, SupervisorState};
+use std::io::IsTerminal;
+use std::path::{Path, PathBuf};
+use std::sync::atomic::Ordering;
+use std::sync::{Arc, Mutex, PoisonError};
+use std::time::Duration;
+
+/// What the control plane tells the status provider.
+#[derive(Debug, Clone, Default)]
+pub struct PlaneInfo {
+    /// Generation of the last configuration handed over (the loop publishes the one it runs).
+    pub handed_over: u64,
+    /// Error of the last refused reload (cleared by a successful one).
+    pub config_error: Option<String>,
+    pub reloads: u64,
+    pub refusals: u64,
+}
+
+/// The reload machinery, usable without the runtime (tests).
+pub struct Reloader {
+    path: PathBuf,
+    current: Config,
+    last_text: Option<String>,
+    generation: u64,
+    handover: HandoverSender,
+    shared: Arc<RtShared>,
+    events: EventSender,
+    info: Arc<Mutex<PlaneInfo>>,
+}
+
+impl Reloader {
+    pub fn new(
+        current: Config,
+        generation: u64,
+        handover: HandoverSender,
+        shared: Arc<RtShared>,
+        events: EventSender,
+        info: Arc<Mutex<PlaneInfo>>,
+    ) -> Self {
+        let last_text = std::fs::read_to_string(&current.path).ok();
+        Self {
+            path: current.path.clone(),
+            current,
+            last_text,
+            generation,
+            handover,
+            shared,
+            events,
+            info,
+        }
+    }
+
+    fn event(&self, kind: EventKind, message: &str) {
+        let tick = self.shared.heartbeat.load(Ordering::Relaxed);
+        let _ = self
+            .events
+            .try_send(Event::new(tick, crate::rt::monotonic_ns(), kind, message));
+    }
+
+    /// Re-reads the file; `force` reloads even if the text is unchanged (SIGHUP).
+    /// Returns the new generation, `Ok(None)` if nothing changed.
+    pub fn reload(&mut self, force: bool) -> Result<Option<u64>, String> {
+        self.handover.collect_retired();
+        let text = match std::fs::read_to_string(&self.path) {
+            Ok(t) => t,
+            Err(e) => return self.refuse(format!("{}: cannot read: {e}", self.path.display())),
+        };
+        if !force && self.last_text.as_deref() == Some(text.as_str()) {
+            return Ok(None);
+        }
+        self.last_text = Some(text.clone());
+        let new = match Config::parse(&text, &self.path) {
+            Ok(c) => c,
+            Err(e) => return self.refuse(e.to_string()),
+        };
+        let fixed = self.current.restart_only_differences(&new);
+        if !fixed.is_empty() {
+            return self.refuse(format!(
+                "{}: changes to {} need a restart; the running configuration stays",
+                self.path.display(),
+                fixed.join(", ")
+            ));
+        }
+        let controller = match build_controller(&new) {
+            Ok(c) => c,
+            Err(e) => return self.refuse(format!("{}: {e:#}", self.path.display())),
+        };
+        let generation = self.generation + 1;
+        let handover = Box::new(Handover {
+            params: loop_params(&new, generation),
+            controller,
+            pushed_at_tick: self.shared.heartbeat.load(Ordering::Acquire),
+        });
+        if self.handover.tx.push(handover).is_err() {
+            return self.refuse("the loop has not taken the previous configuration yet".into());
+        }
+        self.generation = generation;
+        let mode = new.mode();
+        self.current = new;
+        {
+            let mut info = self.info.lock().unwrap_or_else(PoisonError::into_inner);
+            info.handed_over = generation;
+            info.config_error = None;
+            info.reloads += 1;
+        }
+        tracing::info!(generation, mode = mode.as_str(), "configuration reloaded");
+        self.event(
+            EventKind::ConfigReloaded { generation },
+            &format!("generation {generation}, mode {}", mode.as_str()),
+        );
+        Ok(Some(generation))
+    }
+
+    fn refuse(&self, reason: String) -> Result<Option<u64>, String> {
+        tracing::error!("configuration refused: {reason}");
+        {
+            let mut info = self.info.lock().unwrap_or_else(PoisonError::into_inner);
+            info.config_error = Some(reason.clone());
+            info.refusals += 1;
+        }
+        self.event(EventKind::ConfigRefused, &reason);
+        Err(reason)
+    }
+
+    pub fn generation(&self) -> u64 {
+        self.generation
+    }
+
+    pub fn path(&self) -> &Path {
+        &self.path
+    }
+
+    pub fn collect_retired(&mut self) {
+        self.handover.collect_retired();
+    }
+}
+
+/// Options of the control plane.
+pub struct PlaneOptions {
+    /// systemd notifications (READY after the first valid state, STATUS, WATCHDOG while the
+    /// loop's heartbeat advances).
+    pub notifier: Notifier,
+    /// End the run after this long, like SIGTERM.
+    pub duration: Option<Duration>,
+    pub status_line: bool,
+}
+
+/// Runs the control plane until the RT loop has finished. Blocks the calling thread.
+pub fn run(
+    mut reloader: Reloader,
+    commands: crossbeam_channel::Receiver<Command>,
+    options: PlaneOptions,
+) -> anyhow::Result<()> {
+    let rt = tokio::runtime::Builder::new_current_thread()
+        .enable_all()
+        .build()?;
+    rt.block_on(async move {
+        use tokio::signal::unix::{SignalKind, signal};
+        let mut hup = signal(SignalKind::hangup())?;
+        let mut term = signal(SignalKind::terminate())?;
+        let mut int = signal(SignalKind::interrupt())?;
+        let (fs_tx, mut fs_rx) = tokio::sync::mpsc::unbounded_channel::<()>();
+        let _watcher = watch_dir(reloader.path(), fs_tx);
+        let shared = reloader.shared.clone();
+        let events = reloader.events.clone();
+        let deadline = options
+            .duration
+            .map(|d| tokio::time::Instant::now() + d);
+        let mut poll = tokio::time::interval(Duration::from_millis(5));
+        let mut line = tokio::time::interval(Duration::from_millis(200));
+        let status_line = options.status_line && std::io::stderr().is_terminal();
+        let notifier = options.notifier;
+        let mut watchdog = crate::sdnotify::watchdog_interval().map(HeartbeatWatchdog::for_interval);
+        let mut ready_sent = false;
+        let mut notify_status = tokio::time::interval(Duration::from_secs(1));
+        let mut stopping = false;
+        let mut last_seen = (shared.state(), shared.fault());
+        let stop = |why: &str, stopping: &mut bool| {
+            if !*stopping {
+                *stopping = true;
+                tracing::info!("stopping: {why}");
+                shared.stop.store(true, Ordering::Release);
+                let tick = shared.heartbeat.load(Ordering::Relaxed);
+                let _ = events.try_send(Event::new(
+                    tick,
+                    crate::rt::monotonic_ns(),
+                    EventKind::Stopping,
+                    why,
+                ));
+            }
+        };
+        loop {
+            tokio::select! {
+                _ = hup.recv() => {
+                    tracing::info!("SIGHUP: reloading {}", reloader.path().display());
+                    let _ = reloader.reload(true);
+                }
+                _ = term.recv() => stop("SIGTERM", &mut stopping),
+                _ = int.recv() => stop("SIGINT", &mut stopping),
+                Some(()) = fs_rx.recv() => {
+                    // Editors write in several steps: let them finish, then coalesce.
+                    tokio::time::sleep(Duration::from_millis(30)).await;
+                    while fs_rx.try_recv().is_ok() {}
+                    let _ = reloader.reload(false);
+                }
+                _ = poll.tick() => {
+                    reloader.collect_retired();
+                    if let Some(w) = watchdog.as_mut() {
+                        let _ = w.poll(&notifier, shared.heartbeat.load(Ordering::Acquire), std::time::Instant::now());
+                    }
+                    let seen = (shared.state(), shared.fault());
+                    if seen != last_seen {
+                        log_state_change(last_seen, seen, &shared);
+                        last_seen = seen;
+                    }
+                    while let Ok(c) = commands.try_recv() {
+                        match c {
+                            Command::Rearm => {
+                                tracing::info!("operator: re-arm");
+                                shared.request(OperatorRequest::Rearm);
+                            }
+                            Command::Estop { reason } => {
+                                tracing::warn!("operator: e-stop ({reason})");
+                                shared.request(OperatorRequest::Estop);
+                                let tick = shared.heartbeat.load(Ordering::Relaxed);
+                                let _ = events.try_send(Event::new(
+                                    tick,
+                                    crate::rt::monotonic_ns(),
+                                    EventKind::Estop { reason: crate::telemetry::FaultReason::OperatorEstop },
+                                    &reason,
+                                ));
+                            }
+                        }
+                    }
+                    if deadline.is_some_and(|d| tokio::time::Instant::now() >= d) {
+                        stop("end of the bounded run", &mut stopping);
+                    }
+                    if shared.finished.load(Ordering::Acquire) {
+                        break;
+                    }
+                }
+                _ = line.tick(), if status_line => {
+                    draw_status_line(&shared);
+                }
+                _ = notify_status.tick(), if notifier.is_enabled() => {
+                    if !ready_sent && shared.connected.load(Ordering::Relaxed) {
+                        ready_sent = true;
+                        let _ = notifier.ready(&summary_text(&shared));
+                    } else {
+                        let _ = notifier.status(&summary_text(&shared));
+                    }
+                    if let Some(w) = watchdog.as_mut() {
+                        let _ = w.poll(&notifier, shared.heartbeat.load(Ordering::Acquire), std::time::Instant::now());
+                    }
+                }
+            }
+        }
+        if status_line {
+            eprintln!();
+        }
+        reloader.collect_retired();
+        Ok::<(), anyhow::Error>(())
+    })
+}
+
+fn summary_text(shared: &RtShared) -> String {
+    let fault = shared.fault();
+    let mut s = format!("{} {}", shared.state().as_str(), shared.mode().as_str());
+    if fault != FaultReason::None {
+        s.push_str(&format!(" fault={}", fault.as_str()));
+    }
+    s
+}
+
+fn log_state_change(
+    from: (SupervisorState, FaultReason),
+    to: (SupervisorState, FaultReason),
+    shared: &RtShared,
+) {
+    let joint = shared.fault_joint.load(Ordering::Relaxed);
+    if to.0 == SupervisorState::Fault {
+        let q = shared.q();
+        tracing::warn!(
+            "FAULT: {} (joint {}), q = [{:.3}, {:.3}, {:.3}]: damping until re-armed",
+            to.1.as_str(),
+            if joint >= 0 {
+                joint.to_string()
+            } else {
+                "-".into()
+            },
+            q[0],
+            q[1],
+            q[2]
+        );
+    } else {
+        tracing::info!("state {} -> {}", from.0.as_str(), to.0.as_str());
+    }
+}
+
+fn draw_status_line(shared: &RtShared) {
+    let t = shared.timing();
+    let q = shared.q();
+    let tau = shared.tau_cmd();
+    let fault = shared.fault();
+    eprint!(
+        "\r\x1b[2K{:<10} {:<12} |q-q_d| {:6.4} rad  q [{:+.2} {:+.2} {:+.2}]  tau [{:+5.1} {:+5.1} {:+5.1}]  wake p99 {:4} us  miss {}{}",
+        shared.state().as_str(),
+        shared.mode().as_str(),
+        shared.tracking_error(),
+        q[0],
+        q[1],
+        q[2],
+        tau[0],
+        tau[1],
+        tau[2],
+        t.wake_latency.p99_ns / 1000,
+        t.deadline_misses,
+        if fault == crate::telemetry::FaultReason::None {
+            String::new()
+        } else {
+            format!("  FAULT {}", fault.as_str())
+        }
+    );
+}
+
+/// Watches the directory of `path` and signals changes to that file name.
+fn watch_dir(
+    path: &Path,
+    tx: tokio::sync::mpsc::UnboundedSender<()>,
+) -> Option<notify::RecommendedWatcher> {
+    use notify::{EventKind as K, RecursiveMode, Watcher};
+    let dir = path
+        .parent()
+        .filter(|d| !d.as_os_str().is_empty())
+        .unwrap_or(Path::new("."))
+        .to_path_buf();
+    let name = path.file_name()?.to_os_string();
+    let mut watcher =
+        match notify::recommended_watcher(move |res: notify::Result<notify::Event>| {
+            if let Ok(ev) = res {
+                let relevant =
+                    matches!(ev.kind, K::Create(_) | K::Modify(_) | K::Remove(_) | K::Any);
+                if relevant
+                    && ev
+                        .paths
+                        .iter()
+                        .any(|p| p.file_name() == Some(name.as_os_str()))
+                {
+                    let _ = tx.send(());
+                }
+            }
+        }) {
+            Ok(w) => w,
+            Err(e) => {
+                tracing::warn!("cannot watch {}: {e}; reload with SIGHUP", dir.display());
+                return None;
+            }
+        };
+    if let Err(e) = watcher.watch(&dir, RecursiveMode::NonRecursive) {
+        tracing::warn!("cannot watch {}: {e}; reload with SIGHUP", dir.display());
+        return None;
+    }
+    Some(watcher)
+}

@@ -1,1 +1,343 @@
-//! daemon.
+//! Wiring of the daemon: the embedded emulator (if configured), the UDP endpoint, the RT
+//! loop thread, the control plane, telemetry and status; and the orderly end of a run.
+
+use crate::config::{Config, model_leg};
+use crate::control_plane::{self, PlaneInfo, PlaneOptions, Reloader};
+use crate::recorder::{Recorder, RecorderConfig};
+use crate::rt::{self, LoopParams, RtLoop, RtShared};
+use crate::status::{Command, StatusServer, StatusServerConfig};
+use crate::telemetry::{
+    DropCounters, EstimatesSummary, LoopCounters, ProtocolCounters, RtStatus, StatusProvider,
+    StatusSnapshot,
+};
+use adaptive::Controller;
+use anyhow::{Context, bail};
+use std::net::SocketAddr;
+use std::path::PathBuf;
+use std::sync::atomic::Ordering;
+use std::sync::{Arc, Mutex, PoisonError};
+use std::time::{Duration, Instant};
+
+/// The controller of a configuration, built from its nominal model (allocates: never on the
+/// RT thread).
+pub fn build_controller(cfg: &Config) -> anyhow::Result<Box<Controller>> {
+    let leg = model_leg(cfg.robot.leg);
+    let model = match &cfg.urdf {
+        Some(p) => leg_dynamics::LegModel::from_urdf_path(p, leg)
+            .with_context(|| format!("model.urdf {}", p.display()))?,
+        None => leg_dynamics::LegModel::a1_nominal(leg),
+    };
+    let c = Controller::new(&cfg.controller, &model).context("controller")?;
+    Ok(Box::new(c))
+}
+
+/// The RT loop's parameters of a configuration.
+pub fn loop_params(cfg: &Config, generation: u64) -> LoopParams {
+    LoopParams {
+        generation,
+        mode: cfg.mode(),
+        period_ns: cfg.realtime.period_ns,
+        robot: cfg.robot.variant,
+        motors: cfg.robot.leg.motors(),
+        torque_limit: cfg.limits.torque,
+        supervisor: cfg.supervisor,
+        trajectory: cfg.trajectory.reference,
+        omega: cfg.trajectory.omega,
+        switch_ticks: cfg.controller.switching.ramp_ticks,
+        switch_max_step: cfg.controller.switching.max_torque_step,
+    }
+}
+
+/// Starts the embedded emulator; returns its handle and address.
+pub fn start_emulator(cfg: &Config) -> anyhow::Result<(mock_motor::MockMotorHandle, SocketAddr)> {
+    let e = &cfg.emulator;
+    let truth = match &e.truth {
+        Some(p) => mock_motor::Truth::from_path(p)
+            .with_context(|| format!("emulator.truth {}", p.display()))?,
+        None => mock_motor::Truth::a1_2022(),
+    };
+    let mc = mock_motor::MockMotorConfig {
+        listen: e.listen,
+        robot: cfg.robot.variant,
+        clock: e.clock,
+        leg: model_leg(cfg.robot.leg),
+        truth,
+        faults: e.faults.clone(),
+        seed: e.seed,
+        watchdog: None,
+        period: Duration::from_nanos(cfg.realtime.period_ns),
+        initial_q: e.initial_q.map(|q| mock_motor::Vec3::new(q[0], q[1], q[2])),
+    };
+    // Threads inherit their creator's scheduling: spawning the emulator from a SCHED_FIFO
+    // thread (one step below the loop) keeps a loaded machine from starving the emulated
+    // robot, which a real robot's own controller never is.
+    let priority = (cfg.realtime.priority - 1).max(1);
+    let h = std::thread::scope(|s| {
+        s.spawn(|| {
+            let param = libc::sched_param {
+                sched_priority: priority,
+            };
+            // SAFETY: valid sched_param; 0 = this thread. Refusal is fine (SCHED_OTHER).
+            unsafe { libc::sched_setscheduler(0, libc::SCHED_FIFO, &param) };
+            mock_motor::spawn(mc)
+        })
+        .join()
+    })
+    .map_err(|_| anyhow::anyhow!("the emulator start-up thread panicked"))?
+    .context("embedded emulator")?;
+    let addr = h.local_addr();
+    Ok((h, addr))
+}
+
+/// Options of one run.
+#[derive(Debug, Clone, Default)]
+pub struct RunOptions {
+    pub config: PathBuf,
+    pub duration: Option<Duration>,
+    /// Write the final status snapshot as JSON here when the run ends.
+    pub summary_json: Option<PathBuf>,
+}
+
+/// Builds the status snapshot from the loop's atomics and the control plane's info.
+pub fn status_provider(
+    shared: Arc<RtShared>,
+    info: Arc<Mutex<PlaneInfo>>,
+    rt_status: Arc<Mutex<RtStatus>>,
+    config_path: String,
+    started: Instant,
+    dropped: Arc<DropCounters>,
+) -> StatusProvider {
+    Arc::new(move || {
+        let info = info.lock().unwrap_or_else(PoisonError::into_inner).clone();
+        let rt = rt_status
+            .lock()
+            .unwrap_or_else(PoisonError::into_inner)
+            .clone();
+        let fault_joint = shared.fault_joint.load(Ordering::Relaxed);
+        let fault = shared.fault();
+        let fault_detail = if fault == crate::telemetry::FaultReason::None {
+            String::new()
+        } else if fault_joint >= 0 {
+            format!("{} on joint {}", fault.as_str(), fault_joint)
+        } else {
+            fault.as_str().to_string()
+        };
+        let leading = shared.estimates();
+        StatusSnapshot {
+            state: shared.state(),
+            fault_reason: fault,
+            fault_detail,
+            controller_mode: shared.mode(),
+            config_generation: shared.generation.load(Ordering::Relaxed),
+            config_path: config_path.clone(),
+            config_error: info.config_error.clone(),
+            protocol: ProtocolCounters {
+                sent: shared.sent.load(Ordering::Relaxed),
+                send_errors: shared.send_errors.load(Ordering::Relaxed),
+                received_valid: shared.received_valid.load(Ordering::Relaxed),
+                received_invalid: shared.received_invalid.load(Ordering::Relaxed)
+                    + shared.foreign_source.load(Ordering::Relaxed),
+                superseded: 0,
+            },
+            loop_counters: LoopCounters {
+                ticks: shared.heartbeat.load(Ordering::Relaxed),
+                stale_ticks: shared.stale_ticks.load(Ordering::Relaxed),
+                samples_dropped: dropped.samples.load(Ordering::Relaxed),
+                events_dropped: dropped.events.load(Ordering::Relaxed),
+                limited_ticks: shared.limited_ticks.load(Ordering::Relaxed),
+                config_switch_latency_ticks: shared
+                    .last_switch_latency_ticks
+                    .load(Ordering::Relaxed),
+                config_switch_max_torque_step: shared.last_switch_max_step(),
+                tracking_error: shared.tracking_error(),
+            },
+            timing: shared.timing(),
+            rt,
+            estimates: EstimatesSummary {
+                count: shared.estimates_count.load(Ordering::Relaxed) as usize,
+                leading,
+                prediction_error_norm: shared.prediction_error_norm(),
+                sigma_min: shared.sigma_min(),
+            },
+            q: shared.q(),
+            q_d: shared.q_d(),
+            tau_cmd: shared.tau_cmd(),
+            uptime_s: started.elapsed().as_secs_f64(),
+            connected: shared.connected.load(Ordering::Relaxed),
+            heartbeat: shared.heartbeat.load(Ordering::Relaxed),
+        }
+    })
+}
+
+/// Runs the daemon until SIGTERM / SIGINT or the end of `duration`.
+pub fn run(options: &RunOptions) -> anyhow::Result<()> {
+    let started = Instant::now();
+    let cfg = Config::load(&options.config)?;
+    tracing::info!(
+        config = %cfg.path.display(),
+        mode = cfg.mode().as_str(),
+        "starting"
+    );
+
+    let mut emulator = None;
+    let robot_addr = if cfg.emulator.enabled {
+        let (h, addr) = start_emulator(&cfg)?;
+        tracing::info!(%addr, clock = ?cfg.emulator.clock, "embedded emulator serving on loopback");
+        emulator = Some(h);
+        addr
+    } else {
+        cfg.robot.address
+    };
+    let endpoint = a1_proto::udp::PcEndpoint::bind(cfg.robot.local, robot_addr, cfg.robot.variant)
+        .with_context(|| format!("cannot bind robot.local {}", cfg.robot.local))?;
+    tracing::info!(local = ?endpoint.local_addr().ok(), robot = %robot_addr, "UDP endpoint bound");
+
+    let controller = build_controller(&cfg)?;
+    let shared = Arc::new(RtShared::new());
+    let (rt_tel, consumer, events) = crate::telemetry::channel(cfg.telemetry.ring_capacity, 1024);
+    let (handover_tx, handover_rx) = rt::handover_channel();
+    let params = loop_params(&cfg, 1);
+    let mut rt_loop = RtLoop::new(
+        endpoint,
+        params,
+        controller,
+        handover_rx,
+        rt_tel,
+        shared.clone(),
+    );
+
+    let rt_status = Arc::new(Mutex::new(RtStatus::default()));
+    let info = Arc::new(Mutex::new(PlaneInfo {
+        handed_over: 1,
+        ..PlaneInfo::default()
+    }));
+    let provider = status_provider(
+        shared.clone(),
+        info.clone(),
+        rt_status.clone(),
+        cfg.path.display().to_string(),
+        started,
+        consumer.dropped.clone(),
+    );
+
+    // The RT thread reports its set-up before running, so require_rt can refuse to start.
+    let (setup_tx, setup_rx) = crossbeam_channel::bounded::<RtStatus>(1);
+    let (go_tx, go_rx) = crossbeam_channel::bounded::<bool>(1);
+    let rtc = cfg.realtime.clone();
+    let rt_thread = std::thread::Builder::new()
+        .name("a1legd-rt".into())
+        .spawn(move || {
+            let st = rt::setup_current_thread(rtc.cpu, rtc.priority, rtc.lock_memory);
+            let _ = setup_tx.send(st);
+            if go_rx.recv().unwrap_or(false) {
+                rt_loop.run();
+            }
+            rt_loop.shared().finished.store(true, Ordering::Release);
+        })
+        .context("cannot start the RT thread")?;
+    let st = setup_rx
+        .recv()
+        .context("the RT thread ended during set-up")?;
+    if st.realtime {
+        tracing::info!(priority = st.priority, cpu = ?st.cpu, "RT loop: SCHED_FIFO, memory locked");
+    } else {
+        for r in &st.degraded_reasons {
+            tracing::warn!("RT loop DEGRADED: {r}");
+        }
+        if st.timer_slack_1ns {
+            tracing::warn!("RT loop DEGRADED: running SCHED_OTHER with 1 ns timer slack");
+        }
+    }
+    let refuse = cfg.realtime.require_rt && !st.sched_fifo;
+    *rt_status.lock().unwrap_or_else(PoisonError::into_inner) = st.clone();
+    let _ = go_tx.send(!refuse);
+    if refuse {
+        let _ = rt_thread.join();
+        bail!(
+            "realtime.require_rt is set and the RT loop could not get real-time scheduling: {}",
+            st.degraded_reasons.join("; ")
+        );
+    }
+
+    let recorder_config = RecorderConfig {
+        dir: cfg.recording.enabled.then(|| cfg.recording.dir.clone()),
+        metadata: [
+            ("config".to_string(), cfg.path.display().to_string()),
+            ("mode".to_string(), cfg.mode().as_str().to_string()),
+            ("leg".to_string(), cfg.robot.leg.to_string()),
+            ("robot".to_string(), cfg.robot.variant.to_string()),
+        ]
+        .into_iter()
+        .collect(),
+        ..RecorderConfig::default()
+    };
+    let recorder = match Recorder::start(recorder_config, consumer) {
+        Ok(r) => r,
+        Err(e) => {
+            shared.stop.store(true, Ordering::Release);
+            let _ = rt_thread.join();
+            return Err(anyhow::Error::new(e).context("cannot start the recording"));
+        }
+    };
+    if let Some(p) = recorder.path() {
+        tracing::info!(path = %p.display(), "recording");
+    }
+    let (cmd_tx, cmd_rx) = crossbeam_channel::unbounded::<Command>();
+    if let Some(dir) = cfg.status_socket.parent() {
+        // Best effort for relative and temporary paths; /run/a1legd comes from systemd.
+        let _ = std::fs::create_dir_all(dir);
+    }
+    let status_server = match StatusServer::start(StatusServerConfig {
+        socket_path: cfg.status_socket.clone(),
+        provider: provider.clone(),
+        commands: cmd_tx,
+        recorder: Some(recorder.stats()),
+    }) {
+        Ok(s) => Some(s),
+        Err(e) => {
+            tracing::error!("status socket unavailable: {e}");
+            None
+        }
+    };
+    if let Some(s) = &status_server {
+        tracing::info!(path = %s.path().display(), "status socket");
+    }
+    let notifier = crate::sdnotify::Notifier::from_env().unwrap_or_else(|e| {
+        tracing::warn!("systemd notifications disabled: {e}");
+        crate::sdnotify::Notifier::disabled()
+    });
+    let reloader = Reloader::new(cfg.clone(), 1, handover_tx, shared.clone(), events, info);
+    let plane = control_plane::run(
+        reloader,
+        cmd_rx,
+        PlaneOptions {
+            notifier,
+            duration: options.duration,
+            status_line: cfg.telemetry.status_line,
+        },
+    );
+    let _ = rt_thread.join();
+    match recorder.stop() {
+        Ok(Some(summary)) => tracing::info!("recording finished: {summary:?}"),
+        Ok(None) => {}
+        Err(e) => tracing::error!("recording: {e}"),
+    }
+    if let Some(s) = status_server {
+        s.shutdown();
+    }
+    if let Some(h) = emulator.take() {
+        h.stop();
+    }
+    let snapshot = provider();
+    if let Some(p) = &options.summary_json {
+        std::fs::write(p, serde_json::to_vec_pretty(&snapshot)?)
+            .with_context(|| format!("cannot write {}", p.display()))?;
+    }
+    tracing::info!(
+        ticks = snapshot.loop_counters.ticks,
+        misses = snapshot.timing.deadline_misses,
+        wake_p99_us = snapshot.timing.wake_latency.p99_ns / 1000,
+        "stopped"
+    );
+    plane
+}

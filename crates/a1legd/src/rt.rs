@@ -13,6 +13,9 @@
 //! configured blend, and sends the retired controller back through a second ring so that it
 //! is dropped (deallocated) on the control plane's thread, never here.
 
+// Joint loops index several parallel fixed-size arrays at once.
+#![allow(clippy::needless_range_loop)]
+
 use crate::supervisor::{
     Action, Measured, OperatorRequest, Supervisor, SupervisorParams, TickInput,
 };
@@ -547,11 +550,11 @@ impl RtLoop {
             // Restart the trajectory from where the leg is (next Run tick resets).
             self.controller_live = false;
         }
-        if self.controller_live {
-            if let Some(m) = self.supervisor.last_measured() {
-                let (q, dq) = (v3(&m.q), v3(&m.dq));
-                self.controller.reset(&q, &dq);
-            }
+        if self.controller_live
+            && let Some(m) = self.supervisor.last_measured()
+        {
+            let (q, dq) = (v3(&m.q), v3(&m.dq));
+            self.controller.reset(&q, &dq);
         }
         self.blend_left = self.params.switch_ticks;
         self.blend_max_step = self.params.switch_max_step;

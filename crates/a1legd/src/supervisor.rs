@@ -7,6 +7,9 @@
 //! (latched damping) -> re-arm -> Ramp. Stop requests lead from any state to Stopping
 //! (damping for a configured time) -> Stopped (stop commands).
 
+// Joint loops index several parallel fixed-size arrays at once.
+#![allow(clippy::needless_range_loop)]
+
 use crate::telemetry::{FaultReason, JOINTS, SupervisorState};
 
 /// Safety and sequencing parameters, all fixed size (copied into the RT loop).
@@ -45,6 +48,8 @@ pub struct SupervisorParams {
 }
 
 impl Default for SupervisorParams {
+    // The A1 joint limits as the URDF writes them (not the nearby multiples of pi).
+    #[allow(clippy::approx_constant)]
     fn default() -> Self {
         Self {
             joint_limits: [

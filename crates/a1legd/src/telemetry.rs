@@ -487,6 +487,15 @@ pub struct LoopCounters {
     pub events_dropped: u64,
     /// Ticks whose torque the limiter clipped on at least one joint.
     pub limited_ticks: u64,
+    /// Ticks between the hand-over of the last reloaded configuration and the loop running it.
+    #[serde(default)]
+    pub config_switch_latency_ticks: u64,
+    /// Largest torque change between consecutive ticks during the blend after that switch, N m.
+    #[serde(default)]
+    pub config_switch_max_torque_step: f64,
+    /// Largest joint tracking error |q - q_d| of the last controlled tick, rad.
+    #[serde(default)]
+    pub tracking_error: f64,
 }
 
 /// Parameter estimates, summarized.

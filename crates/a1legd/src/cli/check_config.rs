@@ -1,9 +1,33 @@
-//! `a1leg check-config`.
+//! `a1leg check-config`: validates a daemon configuration without running it.
+
+use crate::config::Config;
+use std::path::PathBuf;
 
 /// Arguments of `a1leg check-config`.
 #[derive(Debug, clap::Args)]
-pub struct Args {}
+pub struct Args {
+    /// The configuration file.
+    pub file: PathBuf,
+}
 
-pub fn run(_args: &Args) -> anyhow::Result<()> {
-    anyhow::bail!("a1leg check-config is not available in this build")
+pub fn run(args: &Args) -> anyhow::Result<()> {
+    let cfg = Config::load(&args.file)?;
+    // Building the controller checks what only the model can tell (URDF, gains rule).
+    crate::daemon::build_controller(&cfg)?;
+    println!(
+        "{}: ok (robot {} leg {} via {} -> {}, mode {}, torque limit {:?} N m{})",
+        args.file.display(),
+        cfg.robot.variant,
+        cfg.robot.leg,
+        cfg.robot.local,
+        cfg.robot.address,
+        cfg.mode().as_str(),
+        cfg.limits.torque,
+        if cfg.emulator.enabled {
+            ", embedded emulator"
+        } else {
+            ""
+        }
+    );
+    Ok(())
 }
