@@ -1,0 +1,150 @@
+//! `a1leg experiment` and `a1leg identify` end to end on short runs.
+
+use std::path::PathBuf;
+use std::process::Command;
+
+fn out_dir(name: &str) -> PathBuf {
+    let dir = std::env::temp_dir().join(format!("a1leg-{name}-{}", std::process::id()));
+    let _ = std::fs::remove_dir_all(&dir);
+    dir
+}
+
+#[test]
+fn short_experiment_writes_metrics_csv_and_figures() {
+    let dir = out_dir("experiment");
+    let status = Command::new(env!("CARGO_BIN_EXE_a1leg"))
+        .args([
+            "experiment",
+            "--preset",
+            "paper",
+            "--controller",
+            "all",
+            "--duration",
+            "1.5",
+            "--seed",
+            "3",
+            "--out",
+        ])
+        .arg(&dir)
+        .status()
+        .unwrap();
+    assert!(status.success());
+    let text = std::fs::read_to_string(dir.join("metrics.json")).unwrap();
+    let m: serde_json::Value = serde_json::from_str(&text).unwrap();
+    assert_eq!(m["preset"], "paper");
+    let controllers = m["controllers"].as_object().unwrap();
+    for name in [
+        "proposed",
+        "conventional",
+        "composite",
+        "proposed_gamma_p_0",
+    ] {
+        let c = &controllers[name];
+        assert!(c.is_object(), "{name} missing");
+        // Structure.
+        for key in [
+            "transient_time_s",
+            "transient_time_s_by_threshold",
+            "rms_tracking_error_last_2s_rad",
+            "max_abs_torque_nm",
+            "param_error_initial",
+            "param_error_final",
+            "param_error_monotone_after_s",
+            "sigma_min",
+            "against_reference_q_r",
+        ] {
+            assert!(c.get(key).is_some(), "{name}: no `{key}`");
+        }
+        let by = c["transient_time_s_by_threshold"].as_object().unwrap();
+        assert_eq!(by.len(), 3);
+        assert!(
+            c["against_reference_q_r"]["transient_time_s_by_threshold"]["0.1"].is_number()
+                || c["against_reference_q_r"]["transient_time_s_by_threshold"]["0.1"].is_null()
+        );
+        // Plausible values: the run completed, torques within the motor limit, the leg
+        // followed the desired path to within 0.3 rad, the estimates started at nominal
+        // (10 to 40 % off the 2022 truth on the identifiable subspace).
+        assert_eq!(c["completed"], true, "{name}: {}", c["failure"]);
+        let tau = c["max_abs_torque_nm"].as_f64().unwrap();
+        assert!(tau > 0.5 && tau <= 33.5, "{name}: max torque {tau}");
+        let rms = c["rms_tracking_error_last_2s_rad"].as_f64().unwrap();
+        assert!(rms > 0.0 && rms < 0.3, "{name}: rms {rms}");
+        let p0 = c["param_error_initial"].as_f64().unwrap();
+        assert!(
+            p0 > 0.05 && p0 < 0.6,
+            "{name}: initial parameter error {p0}"
+        );
+        let sigma = c["sigma_min"]["median"].as_f64().unwrap();
+        assert!(sigma >= 0.0);
+    }
+    // The conventional law does not use the momentum filters, the ablation equals it in that
+    // respect: both keep a finite prediction error statistic anyway.
+    for f in [
+        "fig3_tracking.png",
+        "fig4_masses.png",
+        "fig5_convergence.png",
+        "timeseries_proposed.csv",
+    ] {
+        let len = std::fs::metadata(dir.join(f)).map(|m| m.len()).unwrap_or(0);
+        assert!(len > 1000, "{f}: {len} bytes");
+    }
+    let csv = std::fs::read_to_string(dir.join("timeseries_proposed.csv")).unwrap();
+    assert_eq!(csv.lines().count(), 1 + 1500);
+
+    // Identification from the recorded run.
+    let id_out = dir.join("identified.toml");
+    let status = Command::new(env!("CARGO_BIN_EXE_a1leg"))
+        .arg("identify")
+        .arg(dir.join("timeseries_proposed.csv"))
+        .arg("--out")
+        .arg(&id_out)
+        .status()
+        .unwrap();
+    assert!(status.success());
+    let text = std::fs::read_to_string(&id_out).unwrap();
+    let v: toml::Value = toml::from_str(&text).unwrap();
+    // The friction table is usable as the controller's friction configuration.
+    let friction: adaptive::config::FrictionFeedForward = v["friction"].clone().try_into().unwrap();
+    assert!(
+        friction
+            .viscous
+            .iter()
+            .chain(&friction.coulomb)
+            .all(|x| x.is_finite() && *x >= 0.0)
+    );
+    let rank = v["fit"]["rank"].as_integer().unwrap();
+    assert!(rank > 10 && rank < 39, "rank {rank}");
+    assert!(v["fit"]["relative_residual"].as_float().unwrap() < 0.2);
+    std::fs::remove_dir_all(&dir).unwrap();
+}
+
+#[test]
+fn bad_arguments_are_reported() {
+    let dir = out_dir("bad");
+    let out = Command::new(env!("CARGO_BIN_EXE_a1leg"))
+        .args(["experiment", "--duration", "-1", "--out"])
+        .arg(&dir)
+        .output()
+        .unwrap();
+    assert_eq!(out.status.code(), Some(2));
+    assert!(String::from_utf8_lossy(&out.stderr).contains("--duration"));
+    let cfg = dir.with_extension("toml");
+    std::fs::write(&cfg, "mode = \"proposed\"\nlamda = 3\n").unwrap();
+    let out = Command::new(env!("CARGO_BIN_EXE_a1leg"))
+        .args(["experiment", "--duration", "1", "--config"])
+        .arg(&cfg)
+        .arg("--out")
+        .arg(&dir)
+        .output()
+        .unwrap();
+    assert_eq!(out.status.code(), Some(2));
+    assert!(String::from_utf8_lossy(&out.stderr).contains("controller config"));
+    let out = Command::new(env!("CARGO_BIN_EXE_a1leg"))
+        .args(["identify", "/nonexistent/run.csv", "--out"])
+        .arg(dir.join("x.toml"))
+        .output()
+        .unwrap();
+    assert_eq!(out.status.code(), Some(2));
+    assert!(String::from_utf8_lossy(&out.stderr).contains("/nonexistent/run.csv"));
+    let _ = std::fs::remove_file(&cfg);
+}
