@@ -3,7 +3,8 @@
 //! hardware CRC convention). A byte-wise CRC-32/MPEG-2 over the raw bytes gives a different
 //! value.
 //!
-//! Implemented with slicing-by-8 tables built at compile time: each step folds two words.
+//! Implemented with slicing-by-16 tables built at compile time (16 KiB): each step folds four
+//! words, which keeps the dependency chain short.
 
 /// The CRC-32/MPEG-2 generator polynomial.
 pub const POLY: u32 = 0x04C1_1DB7;
@@ -14,10 +15,10 @@ pub const GO1_SCRAMBLE_XOR: u32 = 0xEDCA_B9DE;
 
 /// `TABLES[k][b]` = `b * x^(32 + 8 k) mod POLY`: the contribution of byte `b` when it still has
 /// `4 + k` bytes to travel through the register.
-static TABLES: [[u32; 256]; 8] = build_tables();
+static TABLES: [[u32; 256]; 16] = build_tables();
 
-const fn build_tables() -> [[u32; 256]; 8] {
-    let mut t = [[0u32; 256]; 8];
+const fn build_tables() -> [[u32; 256]; 16] {
+    let mut t = [[0u32; 256]; 16];
     let mut i = 0;
     while i < 256 {
         let mut c = (i as u32) << 24;
@@ -34,7 +35,7 @@ const fn build_tables() -> [[u32; 256]; 8] {
         i += 1;
     }
     let mut k = 1;
-    while k < 8 {
+    while k < 16 {
         let mut i = 0;
         while i < 256 {
             let prev = t[k - 1][i];
@@ -46,13 +47,19 @@ const fn build_tables() -> [[u32; 256]; 8] {
     t
 }
 
-/// One step over a word already XORed with the register: `x * x^32 mod POLY`.
+/// The contribution of word `x` that still has `K / 4 + 1` words to travel through the
+/// register: `x * x^(32 + 8 K) mod POLY`.
 #[inline(always)]
-fn fold1(x: u32) -> u32 {
-    TABLES[3][(x >> 24) as usize]
-        ^ TABLES[2][((x >> 16) & 0xFF) as usize]
-        ^ TABLES[1][((x >> 8) & 0xFF) as usize]
-        ^ TABLES[0][(x & 0xFF) as usize]
+fn fold<const K: usize>(x: u32) -> u32 {
+    TABLES[K + 3][(x >> 24) as usize]
+        ^ TABLES[K + 2][((x >> 16) & 0xFF) as usize]
+        ^ TABLES[K + 1][((x >> 8) & 0xFF) as usize]
+        ^ TABLES[K][(x & 0xFF) as usize]
+}
+
+#[inline(always)]
+fn word(b: &[u8], at: usize) -> u32 {
+    u32::from_le_bytes([b[at], b[at + 1], b[at + 2], b[at + 3]])
 }
 
 /// CRC over the whole little-endian 32-bit words of `data` (`data.len() / 4` words from offset
@@ -61,21 +68,15 @@ fn fold1(x: u32) -> u32 {
 /// For a datagram, pass the covered prefix: `&buf[..crc_coverage(buf.len())]`.
 pub fn crc32_words(data: &[u8]) -> u32 {
     let mut crc = INIT;
-    let mut pairs = data.chunks_exact(8);
-    for p in &mut pairs {
-        let w0 = u32::from_le_bytes([p[0], p[1], p[2], p[3]]);
-        let w1 = u32::from_le_bytes([p[4], p[5], p[6], p[7]]);
-        let x = crc ^ w0;
-        crc = TABLES[7][(x >> 24) as usize]
-            ^ TABLES[6][((x >> 16) & 0xFF) as usize]
-            ^ TABLES[5][((x >> 8) & 0xFF) as usize]
-            ^ TABLES[4][(x & 0xFF) as usize]
-            ^ fold1(w1);
+    let mut quads = data.chunks_exact(16);
+    for q in &mut quads {
+        crc = fold::<12>(crc ^ word(q, 0))
+            ^ fold::<8>(word(q, 4))
+            ^ fold::<4>(word(q, 8))
+            ^ fold::<0>(word(q, 12));
     }
-    let rest = pairs.remainder();
-    if rest.len() >= 4 {
-        let w = u32::from_le_bytes([rest[0], rest[1], rest[2], rest[3]]);
-        crc = fold1(crc ^ w);
+    for w in quads.remainder().chunks_exact(4) {
+        crc = fold::<0>(crc ^ word(w, 0));
     }
     crc
 }
