@@ -107,7 +107,7 @@ fn parse_hex(text: &[u8]) -> Option<anyhow::Result<Vec<u8>>> {
     if digits.is_empty() || !digits.iter().all(u8::is_ascii_hexdigit) {
         return None;
     }
-    if digits.len() % 2 != 0 {
+    if !digits.len().is_multiple_of(2) {
         return Some(Err(anyhow::anyhow!(
             "hex input has an odd number of digits ({}), expected two per byte",
             digits.len()
