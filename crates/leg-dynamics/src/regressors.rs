@@ -20,32 +20,57 @@ use crate::params::paper7_from_full10;
 use crate::spatial::{SpatialInertia, Twist, q_form_full10, q_form_paper7};
 use crate::{N_FULL10, N_PAPER7, Regressor, ThetaFull10, ThetaPaper7, Vec3};
 use nalgebra::SVector;
+use std::marker::PhantomData;
 
 /// Receives the terms `coef * Q(u, w)` of row `row` from body `body`.
 pub(crate) trait Sink {
     fn add(&mut self, row: usize, body: usize, coef: f64, u: &Twist, w: &Twist);
 }
 
-/// Accumulates terms into a regressor with `B` parameters per body.
-pub(crate) struct RegressorSink<const L: usize, const B: usize> {
-    pub reg: Regressor<L>,
-    q_form: fn(&Twist, &Twist) -> [f64; B],
+/// One body's parameter gradient of `u^T I w` in a parameter set with `B` per body.
+pub(crate) trait BodyForm<const B: usize> {
+    fn q_form(u: &Twist, w: &Twist) -> [f64; B];
 }
 
-impl<const L: usize, const B: usize> RegressorSink<L, B> {
+/// The paper's set (7 per body).
+pub(crate) struct Paper7Form;
+/// The full set (10 per body, Pinocchio's order).
+pub(crate) struct Full10Form;
+
+impl BodyForm<7> for Paper7Form {
     #[inline(always)]
-    fn new(q_form: fn(&Twist, &Twist) -> [f64; B]) -> Self {
+    fn q_form(u: &Twist, w: &Twist) -> [f64; 7] {
+        q_form_paper7(u, w)
+    }
+}
+
+impl BodyForm<10> for Full10Form {
+    #[inline(always)]
+    fn q_form(u: &Twist, w: &Twist) -> [f64; 10] {
+        q_form_full10(u, w)
+    }
+}
+
+/// Accumulates terms into a regressor with `B` parameters per body.
+pub(crate) struct RegressorSink<const L: usize, const B: usize, F> {
+    pub reg: Regressor<L>,
+    form: PhantomData<F>,
+}
+
+impl<const L: usize, const B: usize, F: BodyForm<B>> RegressorSink<L, B, F> {
+    #[inline(always)]
+    fn new() -> Self {
         RegressorSink {
             reg: Regressor::<L>::zeros(),
-            q_form,
+            form: PhantomData,
         }
     }
 }
 
-impl<const L: usize, const B: usize> Sink for RegressorSink<L, B> {
+impl<const L: usize, const B: usize, F: BodyForm<B>> Sink for RegressorSink<L, B, F> {
     #[inline(always)]
     fn add(&mut self, row: usize, body: usize, coef: f64, u: &Twist, w: &Twist) {
-        let q = (self.q_form)(u, w);
+        let q = F::q_form(u, w);
         for (k, qk) in q.iter().enumerate() {
             self.reg[(row, body * B + k)] += coef * qk;
         }
@@ -154,6 +179,32 @@ pub(crate) fn controller_terms<S: Sink>(
     }
 }
 
+/// Terms of inverse dynamics `M ddq + C dq + g`: `controller_terms` with v = dq, where the
+/// Christoffel halves pair up (fewer terms).
+#[inline(always)]
+pub(crate) fn torque_terms<S: Sink>(kin: &Kinematics, dq: &Vec3, ddq: &Vec3, sink: &mut S) {
+    for i in 0..3 {
+        let vq = kin.twist(i, dq);
+        let mut acc = kin.twist(i, ddq) + kin.gravity[i];
+        for k in 1..=i {
+            for l in 0..k {
+                acc += kin.cross[i][pair(l, k)] * (dq[k] * dq[l]);
+            }
+        }
+        for j in 0..=i {
+            sink.add(j, i, 1.0, &acc, &kin.s[i][j]);
+            if j < i {
+                let s_rate = axis_rate(kin, i, j, dq);
+                sink.add(j, i, 1.0, &vq, &s_rate);
+            }
+            if j > 0 {
+                let d = twist_derivative(kin, i, j, dq);
+                sink.add(j, i, -1.0, &d, &vq);
+            }
+        }
+    }
+}
+
 /// The four regressors of one control tick of the proposed controller, computed from one
 /// kinematics pass.
 #[derive(Debug, Clone, Copy, PartialEq)]
@@ -169,12 +220,12 @@ pub struct TickRegressors<const L: usize> {
 }
 
 macro_rules! regressor_set {
-    ($l:expr, $b:expr, $q_form:expr, $phi_p:ident, $phi_h:ident, $y_c:ident, $torque:ident,
+    ($l:expr, $b:expr, $form:ty, $phi_p:ident, $phi_h:ident, $y_c:ident, $torque:ident,
      $tick:ident, $set:literal) => {
         #[doc = concat!("Momentum regressor Phi_p(q, w) in the ", $set, " set: `Phi_p theta = M(q) w` for any w.")]
         pub fn $phi_p(&self, q: &Vec3, w: &Vec3) -> Regressor<$l> {
             let kin = Kinematics::new(self, q);
-            let mut sink = RegressorSink::<$l, $b>::new($q_form);
+            let mut sink = RegressorSink::<$l, $b, $form>::new();
             momentum_terms(&kin, w, &mut sink);
             sink.reg
         }
@@ -182,7 +233,7 @@ macro_rules! regressor_set {
         #[doc = concat!("Phi_h(q, dq) in the ", $set, " set: `Phi_h theta = dL/dq`, so `pdot = Phi_h theta + u`.")]
         pub fn $phi_h(&self, q: &Vec3, dq: &Vec3) -> Regressor<$l> {
             let kin = Kinematics::new(self, q);
-            let mut sink = RegressorSink::<$l, $b>::new($q_form);
+            let mut sink = RegressorSink::<$l, $b, $form>::new();
             lagrangian_gradient_terms(&kin, dq, &mut sink);
             sink.reg
         }
@@ -190,26 +241,29 @@ macro_rules! regressor_set {
         #[doc = concat!("Controller regressor Y_c(q, dq, v, a) in the ", $set, " set: `Y_c theta = M a + C(q, dq) v + g` with C from Christoffel symbols.")]
         pub fn $y_c(&self, q: &Vec3, dq: &Vec3, v: &Vec3, a: &Vec3) -> Regressor<$l> {
             let kin = Kinematics::new(self, q);
-            let mut sink = RegressorSink::<$l, $b>::new($q_form);
+            let mut sink = RegressorSink::<$l, $b, $form>::new();
             controller_terms(&kin, dq, v, a, true, &mut sink);
             sink.reg
         }
 
         #[doc = concat!("Torque regressor in the ", $set, " set: `Y theta = inverse dynamics(q, dq, ddq)` (= Y_c(q, dq, dq, ddq)).")]
         pub fn $torque(&self, q: &Vec3, dq: &Vec3, ddq: &Vec3) -> Regressor<$l> {
-            self.$y_c(q, dq, dq, ddq)
+            let kin = Kinematics::new(self, q);
+            let mut sink = RegressorSink::<$l, $b, $form>::new();
+            torque_terms(&kin, dq, ddq, &mut sink);
+            sink.reg
         }
 
         #[doc = concat!("The proposed controller's per-tick regressors in the ", $set, " set: Phi_p(q, dq), Phi_p(q, s), Phi_h(q, dq), Y_c(q, dq, v, a), sharing one kinematics pass.")]
         pub fn $tick(&self, q: &Vec3, dq: &Vec3, s: &Vec3, v: &Vec3, a: &Vec3) -> TickRegressors<$l> {
             let kin = Kinematics::new(self, q);
-            let mut p_dq = RegressorSink::<$l, $b>::new($q_form);
+            let mut p_dq = RegressorSink::<$l, $b, $form>::new();
             momentum_terms(&kin, dq, &mut p_dq);
-            let mut p_s = RegressorSink::<$l, $b>::new($q_form);
+            let mut p_s = RegressorSink::<$l, $b, $form>::new();
             momentum_terms(&kin, s, &mut p_s);
-            let mut h = RegressorSink::<$l, $b>::new($q_form);
+            let mut h = RegressorSink::<$l, $b, $form>::new();
             lagrangian_gradient_terms(&kin, dq, &mut h);
-            let mut y = RegressorSink::<$l, $b>::new($q_form);
+            let mut y = RegressorSink::<$l, $b, $form>::new();
             controller_terms(&kin, dq, v, a, true, &mut y);
             TickRegressors {
                 phi_p_dq: p_dq.reg,
@@ -225,7 +279,7 @@ impl LegModel {
     regressor_set!(
         N_PAPER7,
         7,
-        q_form_paper7,
+        Paper7Form,
         phi_p_paper7,
         phi_h_paper7,
         y_c_paper7,
@@ -236,7 +290,7 @@ impl LegModel {
     regressor_set!(
         N_FULL10,
         10,
-        q_form_full10,
+        Full10Form,
         phi_p_full10,
         phi_h_full10,
         y_c_full10,

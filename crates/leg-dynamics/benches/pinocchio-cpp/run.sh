@@ -19,6 +19,9 @@ fi
 out=${TMPDIR:-/tmp}/a1-pinocchio-bench
 mkdir -p "$out"
 echo "compiling (about two minutes)..." >&2
-g++ -O3 -march=native -DNDEBUG -std=c++17 -w -I"$inc" -I"$inc/eigen3" \
+# Header-only (no template instantiation library); the Boost limits Pinocchio needs.
+g++ -O3 -march=native -DNDEBUG -std=c++17 -w \
+  -DBOOST_MPL_LIMIT_LIST_SIZE=30 -DBOOST_MPL_LIMIT_VECTOR_SIZE=30 \
+  -DBOOST_MPL_CFG_NO_PREPROCESSED_HEADERS -DBOOST_FUSION_INVOKE_MAX_ARITY=12 -I"$inc" -I"$inc/eigen3" \
   "$here/main.cpp" -o "$out/pinocchio-bench"
 "$out/pinocchio-bench"
