@@ -122,7 +122,7 @@ fn short_experiment_writes_metrics_csv_and_figures() {
 fn bad_arguments_are_reported() {
     let dir = out_dir("bad");
     let out = Command::new(env!("CARGO_BIN_EXE_a1leg"))
-        .args(["experiment", "--duration", "-1", "--out"])
+        .args(["experiment", "--duration=-1", "--out"])
         .arg(&dir)
         .output()
         .unwrap();
