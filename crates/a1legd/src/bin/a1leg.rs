@@ -6,7 +6,11 @@ use clap::{Parser, Subcommand};
 use std::process::ExitCode;
 
 #[derive(Debug, Parser)]
-#[command(name = "a1leg", version, about = "Tools for the Unitree A1 leg controller")]
+#[command(
+    name = "a1leg",
+    version,
+    about = "Tools for the Unitree A1 leg controller"
+)]
 struct Cli {
     #[command(subcommand)]
     command: Command,
