@@ -17,10 +17,9 @@ const SECTION: &str = "## Configuration reference";
 /// `realtime.period_us` and `[trajectory]`).
 const CONTROLLER_EXTRA: &str = "controller.preset";
 const CONTROLLER_REFUSED: [&str; 2] = ["controller.period", "controller.reference"];
-/// Keys whose table form ignores unknown keys instead of refusing them: the `{ spread, min,
-/// max }` form of `adaptive::Coefficients` lacks `deny_unknown_fields`. Listed so that a fix,
-/// or a new such key, shows up here.
-const IGNORES_UNKNOWN_KEYS: [&str; 2] = ["controller.filters.alpha", "controller.filters.beta"];
+/// Keys whose table form ignores unknown keys instead of refusing them: none may (a key that
+/// starts accepting an unknown key below it shows up here).
+const IGNORES_UNKNOWN_KEYS: [&str; 0] = [];
 
 fn workspace_root() -> PathBuf {
     Path::new(env!("CARGO_MANIFEST_DIR")).join("../..")
@@ -320,4 +319,14 @@ fn every_shipped_config_is_valid() {
         failures.is_empty(),
         "shipped configs refused:\n{failures:#?}"
     );
+}
+
+#[test]
+fn a_misspelt_key_in_a_filter_spread_is_refused() {
+    let err = parse(&text_with(
+        "controller.filters.alpha",
+        "{ spread = \"log\", min = 2.0, max = 60.0, mxa = 1.0 }",
+    ))
+    .expect_err("an unknown key in a spread table must be refused");
+    assert_eq!(err.key(), Some("controller.filters.alpha"), "{err}");
 }

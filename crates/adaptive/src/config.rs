@@ -130,7 +130,7 @@ pub enum SpreadKind {
 
 /// Filter coefficients: an explicit list, or `order` values spread over [min, max].
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
-#[serde(untagged)]
+#[serde(untagged, deny_unknown_fields)]
 pub enum Coefficients {
     List(Vec<f64>),
     Spread {
