@@ -57,9 +57,10 @@ pub fn monotone_after(times: &[f64], values: &[f64], tolerance: f64) -> Option<f
         }
         later_max = later_max.max(values[i]);
     }
+    // A rise into the final sample means the series is still growing at the end: no time.
     match last_violation {
         None => Some(times[0]),
-        Some(i) if i + 1 < times.len() => Some(times[i + 1]),
+        Some(i) if i + 2 < times.len() => Some(times[i + 1]),
         Some(_) => None,
     }
 }
