@@ -176,6 +176,13 @@ fn ranges(panel: &Panel) -> ((f64, f64), (f64, f64)) {
     }
     if panel.log_y {
         y = (y.0 * 0.8, y.1 * 1.25);
+        // A log axis spanning less than a decade gets no labelled tick: snap to whole decades.
+        if y.1 / y.0 < 10.0 {
+            y = (
+                10f64.powf(y.0.log10().floor()) * 0.9,
+                10f64.powf(y.1.log10().ceil()),
+            );
+        }
     } else {
         let pad = ((y.1 - y.0) * 0.05).max(1e-9);
         y = (y.0 - pad, y.1 + pad);
