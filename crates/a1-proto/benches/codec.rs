@@ -5,7 +5,11 @@ use a1_proto::{
     LowCmd, LowState, MAX_DATAGRAM_LEN, MotorCmd, Robot, crc32_words, decode_state, encode_cmd,
     encode_state,
 };
-use criterion::{Criterion, black_box, criterion_group, criterion_main};
+use criterion::{Criterion, criterion_group, criterion_main};
+// std's black_box keeps the result in memory; criterion 0.5's own one (and the one it applies
+// to a routine's return value) reads the value back byte by byte with volatile loads, which
+// for a 900-byte LowState costs more than decoding it.
+use std::hint::black_box;
 
 fn sample_cmd(robot: Robot) -> LowCmd {
     let mut cmd = LowCmd::init(robot);
@@ -33,14 +37,20 @@ fn bench(c: &mut Criterion) {
         let cmd = sample_cmd(robot);
         let mut out = [0u8; MAX_DATAGRAM_LEN];
         c.bench_function(&format!("encode_cmd/{robot}"), |b| {
-            b.iter(|| encode_cmd(black_box(&cmd), robot, black_box(&mut out)))
+            b.iter(|| {
+                let _ = black_box(encode_cmd(black_box(&cmd), robot, black_box(&mut out)));
+            })
         });
         let bytes = sample_state(robot);
         c.bench_function(&format!("decode_state/{robot}"), |b| {
-            b.iter(|| decode_state(robot, black_box(&bytes)))
+            b.iter(|| {
+                let _ = black_box(decode_state(robot, black_box(&bytes)));
+            })
         });
         c.bench_function(&format!("crc32_words/{robot}_state"), |b| {
-            b.iter(|| crc32_words(black_box(&bytes[..bytes.len() - 4])))
+            b.iter(|| {
+                black_box(crc32_words(black_box(&bytes[..bytes.len() - 4])));
+            })
         });
     }
 }

@@ -2,12 +2,12 @@
 
 use crate::crc::{crc_coverage, crc32_words, go1_scramble_crc};
 use crate::fixed::{
-    Fixed, kd_from_wire, kd_to_wire, kp_from_wire, kp_to_wire, tau_from_wire, tau_to_wire,
+    kd_from_wire, kd_to_wire, kp_from_wire, kp_to_wire, tau_from_wire, tau_to_wire,
 };
 use crate::layout::{
     A1_CMD, A1_STATE, CmdLayout, GO1_CMD, GO1_STATE, MOTOR_CMD_LEN, MOTOR_STATE_LEN, StateLayout,
 };
-use crate::report::{EncodeReport, Limited, MotorLimits};
+use crate::report::{EncodeReport, MotorFlags};
 use crate::types::{BmsCmd, BmsState, Imu, Led, LowCmd, LowState, MotorCmd, MotorState};
 use crate::{GO1_HEAD, Kind, LOWLEVEL, NUM_MOTORS, POS_STOP_F, Robot, VEL_STOP_F};
 
@@ -132,28 +132,14 @@ fn put_f32s(buf: &mut [u8], at: usize, values: &[f32]) {
     }
 }
 
-#[inline]
-fn limited(requested: f32, fixed: Fixed, from_wire: fn(i16) -> f32) -> Option<Limited> {
-    fixed.limited.then(|| Limited {
-        requested,
-        sent: from_wire(fixed.raw),
-    })
-}
-
 /// Non-finite targets would be sent to the motor as NaN / infinity; the stop markers disable
-/// the respective loop instead.
-#[inline]
-fn finite_or(requested: f32, marker: f32) -> (f32, Option<Limited>) {
+/// the respective loop instead. Returns the value to send and whether it was replaced.
+#[inline(always)]
+fn finite_or(requested: f32, marker: f32) -> (f32, bool) {
     if requested.is_finite() {
-        (requested, None)
+        (requested, false)
     } else {
-        (
-            marker,
-            Some(Limited {
-                requested,
-                sent: marker,
-            }),
-        )
+        (marker, true)
     }
 }
 
@@ -295,8 +281,9 @@ fn finish_crc(buf: &mut [u8], len: usize, crc_at: usize, keep: u32, opts: &Encod
 
 // ---------------------------------------------------------------- command
 
-#[inline]
-fn put_motor_cmd(rec: &mut [u8], m: &MotorCmd, lim: &mut MotorLimits) {
+/// Writes one command record; returns the limited fields as report slot bits.
+#[inline(always)]
+fn put_motor_cmd(rec: &mut [u8; MOTOR_CMD_LEN], m: &MotorCmd) -> MotorFlags {
     let (q, q_lim) = finite_or(m.q, POS_STOP_F);
     let (dq, dq_lim) = finite_or(m.dq, VEL_STOP_F);
     let tau = tau_to_wire(m.tau);
@@ -311,17 +298,15 @@ fn put_motor_cmd(rec: &mut [u8], m: &MotorCmd, lim: &mut MotorLimits) {
     for (k, r) in m.reserve.iter().enumerate() {
         put(rec, 15 + 4 * k, r.to_le_bytes());
     }
-    *lim = MotorLimits {
-        q: q_lim,
-        dq: dq_lim,
-        tau: limited(m.tau, tau, tau_from_wire),
-        kp: limited(m.kp, kp, kp_from_wire),
-        kd: limited(m.kd, kd, kd_from_wire),
-    };
+    q_lim as MotorFlags
+        | (dq_lim as MotorFlags) << 1
+        | (tau.limited as MotorFlags) << 2
+        | (kp.limited as MotorFlags) << 3
+        | (kd.limited as MotorFlags) << 4
 }
 
-#[inline]
-fn get_motor_cmd(rec: &[u8]) -> MotorCmd {
+#[inline(always)]
+fn get_motor_cmd(rec: &[u8; MOTOR_CMD_LEN]) -> MotorCmd {
     MotorCmd {
         mode: rec[0],
         q: get_f32(rec, 1),
@@ -372,12 +357,12 @@ pub fn encode_cmd_with(
     );
     let mut report = EncodeReport::clean(Kind::Cmd);
     let motors = &mut buf[layout.motors..layout.motors + NUM_MOTORS * MOTOR_CMD_LEN];
-    for ((rec, m), lim) in motors
-        .chunks_exact_mut(MOTOR_CMD_LEN)
-        .zip(&cmd.motor_cmd)
-        .zip(&mut report.motors)
-    {
-        put_motor_cmd(rec, m, lim);
+    let records = motors.as_chunks_mut::<MOTOR_CMD_LEN>().0;
+    for (i, (rec, m)) in records.iter_mut().zip(&cmd.motor_cmd).enumerate() {
+        let flags = put_motor_cmd(rec, m);
+        if flags != 0 {
+            report.record(i, flags, [m.q, m.dq, m.tau, m.kp, m.kd]);
+        }
     }
     if let Some(at) = layout.led {
         for (k, led) in cmd.led.iter().enumerate() {
@@ -410,8 +395,13 @@ pub fn decode_cmd_with(
     let crc = check_frame(robot, bytes, layout.len, layout.crc, opts)?;
     let h = get_header(bytes, robot);
     let motors = &bytes[layout.motors..layout.motors + NUM_MOTORS * MOTOR_CMD_LEN];
-    let mut recs = motors.chunks_exact(MOTOR_CMD_LEN);
-    let motor_cmd = std::array::from_fn(|_| recs.next().map(get_motor_cmd).unwrap_or_default());
+    let mut motor_cmd = [MotorCmd::default(); NUM_MOTORS];
+    for (m, rec) in motor_cmd
+        .iter_mut()
+        .zip(motors.as_chunks::<MOTOR_CMD_LEN>().0)
+    {
+        *m = get_motor_cmd(rec);
+    }
     let led = match layout.led {
         Some(at) => std::array::from_fn(|k| {
             let [r, g, b] = get(bytes, at + 3 * k);
@@ -446,8 +436,9 @@ pub fn decode_cmd_with(
 
 // ---------------------------------------------------------------- state
 
-#[inline]
-fn put_motor_state(rec: &mut [u8], m: &MotorState, lim: &mut MotorLimits) {
+/// Writes one state record; returns the limited fields (only `tau_est` can be).
+#[inline(always)]
+fn put_motor_state(rec: &mut [u8; MOTOR_STATE_LEN], m: &MotorState) -> MotorFlags {
     let tau = tau_to_wire(m.tau_est);
     put(rec, 0, [m.mode]);
     put(rec, 1, m.q.to_le_bytes());
@@ -460,11 +451,11 @@ fn put_motor_state(rec: &mut [u8], m: &MotorState, lim: &mut MotorLimits) {
     put(rec, 23, m.temperature.to_le_bytes());
     put(rec, 24, m.reserve[0].to_le_bytes());
     put(rec, 28, m.reserve[1].to_le_bytes());
-    lim.tau = limited(m.tau_est, tau, tau_from_wire);
+    (tau.limited as MotorFlags) << 2
 }
 
-#[inline]
-fn get_motor_state(rec: &[u8]) -> MotorState {
+#[inline(always)]
+fn get_motor_state(rec: &[u8; MOTOR_STATE_LEN]) -> MotorState {
     MotorState {
         mode: rec[0],
         q: get_f32(rec, 1),
@@ -575,12 +566,12 @@ pub fn encode_state_with(
     put_imu(buf, layout.imu, &state.imu);
     let mut report = EncodeReport::clean(Kind::State);
     let motors = &mut buf[layout.motors..layout.motors + NUM_MOTORS * MOTOR_STATE_LEN];
-    for ((rec, m), lim) in motors
-        .chunks_exact_mut(MOTOR_STATE_LEN)
-        .zip(&state.motor_state)
-        .zip(&mut report.motors)
-    {
-        put_motor_state(rec, m, lim);
+    let records = motors.as_chunks_mut::<MOTOR_STATE_LEN>().0;
+    for (i, (rec, m)) in records.iter_mut().zip(&state.motor_state).enumerate() {
+        let flags = put_motor_state(rec, m);
+        if flags != 0 {
+            report.record(i, flags, [0.0, 0.0, m.tau_est, 0.0, 0.0]);
+        }
     }
     if let Some(at) = layout.bms {
         put_bms_state(buf, at, &state.bms);
@@ -610,8 +601,13 @@ pub fn decode_state_with(
     let crc = check_frame(robot, bytes, layout.len, layout.crc, opts)?;
     let h = get_header(bytes, robot);
     let motors = &bytes[layout.motors..layout.motors + NUM_MOTORS * MOTOR_STATE_LEN];
-    let mut recs = motors.chunks_exact(MOTOR_STATE_LEN);
-    let motor_state = std::array::from_fn(|_| recs.next().map(get_motor_state).unwrap_or_default());
+    let mut motor_state = [MotorState::default(); NUM_MOTORS];
+    for (m, rec) in motor_state
+        .iter_mut()
+        .zip(motors.as_chunks::<MOTOR_STATE_LEN>().0)
+    {
+        *m = get_motor_state(rec);
+    }
     let bms = match layout.bms {
         Some(at) => get_bms_state(bytes, at),
         None => BmsState::default(),

@@ -3,8 +3,10 @@
 //! hardware CRC convention). A byte-wise CRC-32/MPEG-2 over the raw bytes gives a different
 //! value.
 //!
-//! Implemented with slicing-by-16 tables built at compile time (16 KiB): each step folds four
-//! words, which keeps the dependency chain short.
+//! Two implementations with the same result: on x86-64 CPUs with carry-less multiplication
+//! (PCLMULQDQ, detected at run time) the datagram is folded 64 bytes per step in four
+//! independent lanes; everywhere else, and for short inputs, slicing-by-16 tables built at
+//! compile time (16 KiB) fold four words per step.
 
 /// The CRC-32/MPEG-2 generator polynomial.
 pub const POLY: u32 = 0x04C1_1DB7;
@@ -67,7 +69,21 @@ fn word(b: &[u8], at: usize) -> u32 {
 ///
 /// For a datagram, pass the covered prefix: `&buf[..crc_coverage(buf.len())]`.
 pub fn crc32_words(data: &[u8]) -> u32 {
-    let mut crc = INIT;
+    #[cfg(target_arch = "x86_64")]
+    if data.len() >= clmul::MIN_LEN && std::arch::is_x86_feature_detected!("pclmulqdq") {
+        // SAFETY: the CPU has PCLMULQDQ (checked just above); SSE2 is part of x86-64.
+        return unsafe { clmul::crc32_words(data) };
+    }
+    crc32_words_portable(data)
+}
+
+/// [`crc32_words`] with the tables only (what CPUs without carry-less multiply run).
+pub fn crc32_words_portable(data: &[u8]) -> u32 {
+    continue_words(INIT, data)
+}
+
+/// Feeds the whole words of `data` into the register `crc` (table-driven).
+fn continue_words(mut crc: u32, data: &[u8]) -> u32 {
     let mut quads = data.chunks_exact(16);
     for q in &mut quads {
         crc = fold::<12>(crc ^ word(q, 0))
@@ -79,6 +95,100 @@ pub fn crc32_words(data: &[u8]) -> u32 {
         crc = fold::<0>(crc ^ word(w, 0));
     }
     crc
+}
+
+/// `x^n mod POLY`, for the folding constants.
+#[cfg(target_arch = "x86_64")]
+const fn xpow_mod(n: u32) -> u32 {
+    let mut r: u32 = 1;
+    let mut i = 0;
+    while i < n {
+        r = if r & 0x8000_0000 != 0 {
+            (r << 1) ^ POLY
+        } else {
+            r << 1
+        };
+        i += 1;
+    }
+    r
+}
+
+/// Folding with carry-less multiplication. The register state is a 128-bit polynomial `X`
+/// (four words, the earliest word in the top 32 bits); moving it past `n` more bits of input
+/// is `X x^n`, and with `X = H x^64 + L` that is `H (x^(n+64) mod P) + L (x^n mod P)`: two
+/// 64 x 32-bit carry-less products that fit 128 bits again. The final 128-bit state is reduced
+/// with the tables, which also take the last words that do not fill 16 bytes.
+#[cfg(target_arch = "x86_64")]
+mod clmul {
+    use super::{INIT, continue_words, fold, xpow_mod};
+    use std::arch::x86_64::{
+        __m128i, _mm_clmulepi64_si128, _mm_loadu_si128, _mm_set_epi32, _mm_set_epi64x,
+        _mm_shuffle_epi32, _mm_xor_si128,
+    };
+
+    /// Below four 16-byte chunks per lane the tables are as fast.
+    pub(super) const MIN_LEN: usize = 128;
+
+    const K128: u32 = xpow_mod(128);
+    const K192: u32 = xpow_mod(192);
+    const K512: u32 = xpow_mod(512);
+    const K576: u32 = xpow_mod(576);
+
+    #[inline]
+    #[target_feature(enable = "sse2")]
+    fn load(chunk: &[u8]) -> __m128i {
+        debug_assert_eq!(chunk.len(), 16);
+        // SAFETY: every caller passes a 16-byte chunk (chunks_exact(16)); unaligned load.
+        let v = unsafe { _mm_loadu_si128(chunk.as_ptr().cast::<__m128i>()) };
+        // Memory holds w0 w1 w2 w3 (little-endian words); the polynomial wants w0 on top.
+        _mm_shuffle_epi32::<0x1B>(v)
+    }
+
+    /// `x * x^n + next`, with `k = [x^n mod P, x^(n+64) mod P]` (low, high).
+    #[inline]
+    #[target_feature(enable = "pclmulqdq,sse2")]
+    fn fold_into(x: __m128i, k: __m128i, next: __m128i) -> __m128i {
+        let lo = _mm_clmulepi64_si128::<0x00>(x, k);
+        let hi = _mm_clmulepi64_si128::<0x11>(x, k);
+        _mm_xor_si128(_mm_xor_si128(lo, hi), next)
+    }
+
+    #[inline]
+    #[target_feature(enable = "sse2")]
+    fn constants(lo: u32, hi: u32) -> __m128i {
+        _mm_set_epi64x(hi as i64, lo as i64)
+    }
+
+    /// # Safety
+    /// The CPU must support PCLMULQDQ; `data` must hold at least [`MIN_LEN`] bytes.
+    #[target_feature(enable = "pclmulqdq,sse2")]
+    pub(super) unsafe fn crc32_words(data: &[u8]) -> u32 {
+        let body = data.len() / 16 * 16;
+        let first = |k: usize| load(&data[16 * k..16 * k + 16]);
+        // The register's initial value enters as an XOR into the first word.
+        let init = _mm_set_epi32(INIT as i32, 0, 0, 0);
+        let mut lanes = [_mm_xor_si128(first(0), init), first(1), first(2), first(3)];
+        let by_64_bytes = constants(K512, K576);
+        let mut rest = data[64..body].chunks_exact(64);
+        for block in &mut rest {
+            for (k, lane) in lanes.iter_mut().enumerate() {
+                *lane = fold_into(*lane, by_64_bytes, load(&block[16 * k..16 * k + 16]));
+            }
+        }
+        let by_16_bytes = constants(K128, K192);
+        let mut x = lanes[0];
+        for lane in &lanes[1..] {
+            x = fold_into(x, by_16_bytes, *lane);
+        }
+        for chunk in rest.remainder().chunks_exact(16) {
+            x = fold_into(x, by_16_bytes, load(chunk));
+        }
+        // SAFETY: __m128i and [u32; 4] have the same size; every bit pattern is valid.
+        let w: [u32; 4] = unsafe { std::mem::transmute::<__m128i, [u32; 4]>(x) };
+        // X x^32 mod P for X = w3 w2 w1 w0 (top word first), then the remaining words.
+        let crc = fold::<12>(w[3]) ^ fold::<8>(w[2]) ^ fold::<4>(w[1]) ^ fold::<0>(w[0]);
+        continue_words(crc, &data[body..])
+    }
 }
 
 /// Number of leading bytes a datagram of `len` bytes protects with its CRC: the first
@@ -170,6 +280,40 @@ mod tests {
                 reference(&words),
                 "n = {n}"
             );
+        }
+    }
+
+    #[test]
+    fn carryless_path_matches_the_tables_for_every_length() {
+        let mut state = 0x9E37_79B9u32;
+        let data: Vec<u8> = (0..1100)
+            .map(|_| {
+                state ^= state << 13;
+                state ^= state >> 17;
+                state ^= state << 5;
+                state as u8
+            })
+            .collect();
+        for len in 0..data.len() {
+            let d = &data[..len];
+            assert_eq!(crc32_words(d), crc32_words_portable(d), "len = {len}");
+            #[cfg(target_arch = "x86_64")]
+            if len >= clmul::MIN_LEN && std::arch::is_x86_feature_detected!("pclmulqdq") {
+                // SAFETY: feature and length checked.
+                let fast = unsafe { clmul::crc32_words(d) };
+                assert_eq!(fast, crc32_words_portable(d), "len = {len}");
+            }
+        }
+    }
+
+    #[test]
+    fn carryless_path_matches_the_bitwise_definition() {
+        #[cfg(target_arch = "x86_64")]
+        if std::arch::is_x86_feature_detected!("pclmulqdq") {
+            let words: Vec<u32> = (0..200u32).map(|i| i.wrapping_mul(0x0101_0101)).collect();
+            let bytes = words_to_bytes(&words);
+            // SAFETY: feature checked, 800 bytes.
+            assert_eq!(unsafe { clmul::crc32_words(&bytes) }, reference(&words));
         }
     }
 

@@ -34,31 +34,16 @@ pub struct Fixed {
     pub limited: bool,
 }
 
-#[inline]
+#[inline(always)]
 fn to_fixed(value: f32, scale: f32, min_raw: i16) -> Fixed {
-    if value.is_nan() {
-        return Fixed {
-            raw: 0,
-            limited: true,
-        };
-    }
-    // f32 product and truncation toward zero, as the SDK does; infinities compare out of range.
-    let truncated = (value * scale).trunc();
-    if truncated > i16::MAX as f32 {
-        Fixed {
-            raw: i16::MAX,
-            limited: true,
-        }
-    } else if truncated < min_raw as f32 {
-        Fixed {
-            raw: min_raw,
-            limited: true,
-        }
-    } else {
-        Fixed {
-            raw: truncated as i16,
-            limited: false,
-        }
+    // f32 product and truncation toward zero, as the SDK does. `as i32` truncates and
+    // saturates (infinities land out of range, NaN gives 0) in one instruction, where
+    // `f32::trunc` is a libm call on baseline x86-64; the clamp is branch-free.
+    let truncated = (value * scale) as i32;
+    let raw = truncated.clamp(min_raw as i32, i16::MAX as i32);
+    Fixed {
+        raw: raw as i16,
+        limited: raw != truncated || value.is_nan(),
     }
 }
 
@@ -210,6 +195,57 @@ mod tests {
                 limited: false
             }
         );
+    }
+
+    /// The definition: f32 product, `trunc`, then compare against the i16 range.
+    fn by_definition(value: f32, scale: f32, min_raw: i16) -> Fixed {
+        if value.is_nan() {
+            return Fixed {
+                raw: 0,
+                limited: true,
+            };
+        }
+        let t = (value * scale).trunc();
+        if t > i16::MAX as f32 {
+            Fixed {
+                raw: i16::MAX,
+                limited: true,
+            }
+        } else if t < min_raw as f32 {
+            Fixed {
+                raw: min_raw,
+                limited: true,
+            }
+        } else {
+            Fixed {
+                raw: t as i16,
+                limited: false,
+            }
+        }
+    }
+
+    #[test]
+    fn integer_truncation_equals_the_definition() {
+        // Every f32 bit pattern on a coarse stride plus the neighbourhoods of each range edge.
+        let mut values: Vec<f32> = (0..=u32::MAX / 4099)
+            .map(|i| f32::from_bits(i * 4099))
+            .collect();
+        for edge in [TAU_MIN, TAU_MAX, KP_MAX, KD_MAX, 0.0, 128.0, -128.0] {
+            let mut v = edge;
+            for _ in 0..64 {
+                values.extend([v, -v]);
+                v = f32::from_bits(v.to_bits() + 1);
+            }
+        }
+        for v in values {
+            assert_eq!(
+                tau_to_wire(v),
+                by_definition(v, TAU_SCALE, i16::MIN),
+                "tau {v:e}"
+            );
+            assert_eq!(kp_to_wire(v), by_definition(v, KP_SCALE, 0), "kp {v:e}");
+            assert_eq!(kd_to_wire(v), by_definition(v, KD_SCALE, 0), "kd {v:e}");
+        }
     }
 
     #[test]

@@ -3,7 +3,7 @@
 
 use a1_proto::fixed::{KD_MAX, KP_MAX, TAU_MAX, TAU_MIN};
 use a1_proto::{
-    CrcAccept, CrcWrite, DecodeError, DecodeOptions, EncodeOptions, Kind, LowCmd, LowState,
+    CrcAccept, CrcWrite, DecodeError, DecodeOptions, EncodeOptions, Field, Kind, LowCmd, LowState,
     MAX_DATAGRAM_LEN, MotorCmd, MotorState, Robot, crc_coverage, crc32_words, decode_cmd,
     decode_cmd_with, decode_state, decode_state_with, encode_cmd, encode_cmd_with, encode_state,
     encode_state_with, go1_scramble_crc,
@@ -149,9 +149,9 @@ proptest! {
         let tau_in = tau > -128.0 - 1.0 / 256.0 && tau < 128.0;
         let kp_in = kp > -1.0 / 32.0 && kp < 1024.0;
         let kd_in = kd > -1.0 / 16.0 && kd < 2048.0;
-        prop_assert_eq!(report.motors[slot].tau.is_some(), !tau_in);
-        prop_assert_eq!(report.motors[slot].kp.is_some(), !kp_in);
-        prop_assert_eq!(report.motors[slot].kd.is_some(), !kd_in);
+        prop_assert_eq!(report.get(slot, Field::Tau).is_some(), !tau_in);
+        prop_assert_eq!(report.get(slot, Field::Kp).is_some(), !kp_in);
+        prop_assert_eq!(report.get(slot, Field::Kd).is_some(), !kd_in);
         if tau_in {
             prop_assert!(within(m.tau, tau, 1.0 / 256.0));
         } else if tau.is_nan() {
