@@ -1,28 +1,36 @@
 //! One controller step, regressors and filter bank included.
 
 use adaptive::{ControlInput, Controller, ControllerConfig};
-use criterion::{Criterion, black_box, criterion_group, criterion_main};
+use criterion::{Criterion, criterion_group, criterion_main};
 use leg_dynamics::{Leg, LegModel, Vec3};
+use std::hint::black_box;
 
 fn bench_config(c: &mut Criterion, name: &str, config: ControllerConfig) {
     let nominal = LegModel::a1_nominal(Leg::FR);
     let mut ctrl = Controller::new(&config, &nominal).expect("valid preset");
     let q = Vec3::new(-0.1, 0.7, -1.5);
     ctrl.reset(&q, &Vec3::zeros());
-    let mut k = 0u64;
-    c.bench_function(name, |b| {
-        b.iter(|| {
-            k += 1;
+    // Inputs along a smooth path, synthesised before timing so the benchmark measures the
+    // step, not sin and cos.
+    let inputs: Vec<ControlInput> = (0..1000)
+        .map(|k| {
             let t = k as f64 * 1e-3;
-            let input = ControlInput {
+            ControlInput {
                 q: q + Vec3::new(0.01 * t.sin(), 0.02 * t.cos(), 0.01),
                 dq: Vec3::new(0.3 * t.cos(), -0.2, 0.5 * t.sin()),
                 q_d: q,
                 dq_d: Vec3::new(0.1, 0.2, -0.1),
                 ddq_d: Vec3::new(1.0, -2.0, 0.5),
                 applied_tau: Vec3::new(0.5, 2.0, -1.0),
-            };
-            black_box(ctrl.step(black_box(&input)).expect("finite"))
+            }
+        })
+        .collect();
+    let mut path = inputs.iter().cycle();
+    c.bench_function(name, |b| {
+        b.iter(|| {
+            let input = path.next().expect("cycle never ends");
+            // std's black_box, not criterion's (which re-reads the output byte by byte).
+            black_box(ctrl.step(black_box(input)).expect("finite"));
         })
     });
 }

@@ -1,9 +1,11 @@
 //! The control laws for a parameter vector of fixed size `L`: one step is allocation-free.
 
-use leg_dynamics::{LegModel, Mat3, Vec3};
+use leg_dynamics::{LegModel, Mat3, MomentumTick, Vec3};
 use nalgebra::{SMatrix, SVector};
 
-use crate::config::{ConfigError, ControllerConfig, FeedbackGain, GainRule, Mode, Update, invalid};
+use crate::config::{
+    ConfigError, ControllerConfig, FeedbackGain, GainRule, MAX_FILTER_ORDER, Mode, Update, invalid,
+};
 use crate::filters::MomentumFilters;
 use crate::identifiable::{IdentifiableSubspace, identifiable_subspace};
 use crate::layout::{Layout, smooth_sign};
@@ -63,6 +65,11 @@ pub(crate) struct Engine<const L: usize> {
     sigma_age: u32,
     sigma_work: SMatrix<f64, L, L>,
     sigma_sweeps: u32,
+    /// Gram matrix of the extended regressor, kept here so that ticks which do not need it
+    /// do not clear L x L entries.
+    gram: SMatrix<f64, L, L>,
+    /// This tick's regressors, written in place every step.
+    tick: MomentumTick<L>,
 }
 
 /// Jacobi sweeps after which the eigenvalue estimate is taken in any case.
@@ -201,6 +208,12 @@ impl<const L: usize> Engine<L> {
             sigma_age: u32::MAX,
             sigma_work: SMatrix::zeros(),
             sigma_sweeps: MAX_JACOBI_SWEEPS,
+            gram: SMatrix::zeros(),
+            tick: MomentumTick {
+                phi_p_dq: SMatrix::zeros(),
+                phi_h: SMatrix::zeros(),
+                y_c: SMatrix::zeros(),
+            },
         })
     }
 
@@ -308,50 +321,71 @@ impl<const L: usize> Engine<L> {
             ddq: input.ddq_d,
         };
         let tr = Tracking::new(q, dq, &desired, law.lambda);
-        let tick = if law.mode.adapts() {
-            lay.tick(&self.model, q, dq, &tr.s, &tr.dq_s, &tr.ddq_s)
-        } else {
+        let tick = &mut self.tick;
+        match law.mode {
+            // Y = Y_c - lambda Phi_p(q, s) = Y_c(q, dq, dq_s, ddq_s - lambda s).
+            Mode::Proposed => {
+                let a = tr.ddq_s - law.lambda * tr.s;
+                lay.tick_into(&self.model, q, dq, &tr.dq_s, &a, tick)
+            }
+            Mode::Conventional | Mode::Composite => {
+                lay.tick_into(&self.model, q, dq, &tr.dq_s, &tr.ddq_s, tick)
+            }
             // Hold needs the gravity term only: Y_c(q, dq, 0, 0) theta = g(q).
-            let zero = Vec3::zeros();
-            lay.tick(&self.model, q, dq, &zero, &zero, &zero)
-        };
-        let phi_p = tick.phi_p;
+            Mode::Hold | Mode::Damping => {
+                let zero = Vec3::zeros();
+                lay.tick_into(&self.model, q, dq, &zero, &zero, tick)
+            }
+        }
+        let tick = &self.tick;
+        let phi_p = &tick.phi_p_dq;
 
         // Momentum filter bank, advanced over the period that just ended.
         let known = -self.friction_model(dq);
-        if self.needs_init || !self.filters.is_initialized() {
-            self.filters.reset(&phi_p, &tick.phi_h, &known);
+        let psi_rho = if self.needs_init || !self.filters.is_initialized() {
+            self.filters.reset(phi_p, &tick.phi_h, &known);
             self.needs_init = false;
+            self.filters.psi_times(&self.rho)
         } else {
             self.filters
-                .advance(&input.applied_tau, &phi_p, &tick.phi_h, &known);
-        }
+                .advance(&input.applied_tau, phi_p, &tick.phi_h, &known, &self.rho)
+        };
 
         // Prediction errors, their gradient and (when needed) the Gram matrix of the
         // extended regressor.
         let need_gram =
             (law.mode.adapts() && law.gamma_p > 0.0 && law.update == Update::SemiImplicit)
                 || (law.sigma_every > 0 && self.sigma_age >= law.sigma_every);
-        let mut grad_p = SVector::<f64, L>::zeros();
+        // With Y_i = Psi_i + beta_i Phi_p: Y_i rho = Psi_i rho + beta_i (Phi_p rho), and
+        // sum_i Y_i^T e_i = sum_i Psi_i^T e_i + Phi_p^T sum_i beta_i e_i, so Y_i itself is
+        // only formed when the Gram matrix is needed.
+        let phi_rho = phi_p * self.rho;
+        let mut pred_err = [Vec3::zeros(); MAX_FILTER_ORDER];
+        let mut beta_err = Vec3::zeros();
         let mut b_p = SVector::<f64, L>::zeros();
-        let mut gram = SMatrix::<f64, L, L>::zeros();
+        if need_gram {
+            self.gram.fill(0.0);
+        }
         let mut err_sq = 0.0;
         let mut out_sq = 0.0;
         for i in 0..self.filters.order() {
-            let yi = self.filters.regressor(i, &phi_p);
+            let beta = self.filters.beta()[i];
             let out = self.filters.output(i);
-            let pred_err = yi * self.rho - out;
-            err_sq += pred_err.norm_squared();
+            let e = psi_rho[i] + beta * phi_rho - out;
+            err_sq += e.norm_squared();
             out_sq += out.norm_squared();
-            grad_p += yi.tr_mul(&pred_err);
+            beta_err += beta * e;
+            pred_err[i] = e;
             if need_gram {
+                let yi = self.filters.regressor(i, phi_p);
                 b_p += yi.tr_mul(&out);
-                gram += yi.tr_mul(&yi);
+                self.gram += yi.tr_mul(&yi);
             }
         }
+        let grad_p = self.filters.psi_tr_times_sum(&pred_err) + phi_p.tr_mul(&beta_err);
+        let gram = &self.gram;
 
         // Control law.
-        let mut adapt_regressor = SMatrix::<f64, 3, L>::zeros();
         let tau_law = match law.mode {
             Mode::Damping => -law.damping_kd.component_mul(dq),
             Mode::Hold => {
@@ -360,25 +394,23 @@ impl<const L: usize> Engine<L> {
                     + gravity
             }
             Mode::Conventional | Mode::Composite => {
-                adapt_regressor = tick.y_c;
                 tick.y_c * self.rho - law.k * tr.s + self.friction_model(&tr.dq_s)
             }
-            Mode::Proposed => {
-                let y = tick.y_c - law.lambda * tick.phi_p_s;
-                adapt_regressor = y;
-                y * self.rho + self.friction_model(&tr.dq_s)
-            }
+            // tick.y_c already holds Y_c - lambda Phi_p(q, s).
+            Mode::Proposed => tick.y_c * self.rho + self.friction_model(&tr.dq_s),
         };
         check3(&tau_law, "torque")?;
 
         // Parameter update.
         if law.mode.adapts() {
             let t = law.period;
-            let grad_c = adapt_regressor.tr_mul(&tr.s);
+            // The adapted regressor is the law's own: Y_c (conventional, composite) or
+            // Y_c - lambda Phi_p(q, s) (proposed), both in tick.y_c.
+            let grad_c = tick.y_c.tr_mul(&tr.s);
             let next = match law.update {
                 Update::Explicit => self.rho - t * (law.gamma_c * grad_c + law.gamma_p * grad_p),
                 Update::SemiImplicit if law.gamma_p > 0.0 => {
-                    let a = SMatrix::<f64, L, L>::identity() + (t * law.gamma_p) * gram;
+                    let a = SMatrix::<f64, L, L>::identity() + (t * law.gamma_p) * *gram;
                     let rhs = self.rho + t * (-law.gamma_c * grad_c + law.gamma_p * b_p);
                     match a.cholesky() {
                         Some(ch) => ch.solve(&rhs),
@@ -404,7 +436,7 @@ impl<const L: usize> Engine<L> {
         // cost is spread over several ticks.
         if law.sigma_every > 0 && self.sigma_age >= law.sigma_every {
             let p = &self.subspace.projector;
-            self.sigma_work = p * gram * p;
+            self.sigma_work = p * *gram * p;
             self.sigma_sweeps = 0;
             self.sigma_age = 0;
         } else {

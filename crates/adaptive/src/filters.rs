@@ -9,7 +9,7 @@
 //! the regressor input is a continuous function of the state, held either at the previous
 //! sample (ZOH) or interpolated linearly between samples (FOH).
 
-use nalgebra::{SMatrix, Vector3};
+use nalgebra::{SMatrix, SVector, Vector3};
 
 use crate::config::{ConfigError, FilterBank as FilterConfig, InputHold, MAX_FILTER_ORDER};
 
@@ -124,54 +124,95 @@ impl<const L: usize> MomentumFilters<L> {
         self.initialized = true;
     }
 
-    /// Advances one period. `applied` is the torque that acted over the period just ended
-    /// (held), `phi_p`, `phi_h`, `known` are the values at the sample that ends it.
+    /// Advances one period and returns Psi_i rho at the new sample (entries past the order
+    /// are zero; the same as [`Self::psi_times`] afterwards, in the same pass over Psi).
+    /// `applied` is the torque that acted over the period just ended (held), `phi_p`,
+    /// `phi_h`, `known` are the values at the sample that ends it.
     pub fn advance(
         &mut self,
         applied: &Vector3<f64>,
         phi_p: &SMatrix<f64, 3, L>,
         phi_h: &SMatrix<f64, 3, L>,
         known: &Vector3<f64>,
-    ) {
+        rho: &SVector<f64, L>,
+    ) -> [Vector3<f64>; MAX_FILTER_ORDER] {
         let foh = self.hold == InputHold::Foh;
-        for i in 0..self.order {
+        let spread = spread_rows(rho);
+        let rho3 = spread.as_slice();
+        let mut psi_rho = [Vector3::zeros(); MAX_FILTER_ORDER];
+        // Flat column-major slices: one multiply-add chain per entry that vectorizes.
+        let (p0, h0) = (self.prev_phi_p.as_slice(), self.prev_phi_h.as_slice());
+        let (p1, h1) = (phi_p.as_slice(), phi_h.as_slice());
+        for (i, out) in psi_rho[..self.order].iter_mut().enumerate() {
             let Discretization { a, g, h } = self.coef[i];
             let (al, be) = (self.alpha[i], self.beta[i]);
             // w = -beta (alpha Phi_p + Phi_h), evaluated at the previous (and current) sample.
-            let psi = &mut self.psi[i];
+            let psi = self.psi[i].as_mut_slice();
             if foh {
                 let c_prev = -be * (g - h);
                 let c_now = -be * h;
-                for c in 0..L {
-                    for r in 0..3 {
-                        let w0 = al * self.prev_phi_p[(r, c)] + self.prev_phi_h[(r, c)];
-                        let w1 = al * phi_p[(r, c)] + phi_h[(r, c)];
-                        psi[(r, c)] = a * psi[(r, c)] + c_prev * w0 + c_now * w1;
-                    }
-                }
+                let (kp0, kh0, kp1, kh1) = (c_prev * al, c_prev, c_now * al, c_now);
+                *out = update_and_dot(psi, rho3, |k, x| {
+                    a * x + kp0 * p0[k] + kh0 * h0[k] + kp1 * p1[k] + kh1 * h1[k]
+                });
                 self.y[i] = a * self.y[i]
                     + (g * be) * applied
                     + (be * (g - h)) * self.prev_known
                     + (be * h) * known;
             } else {
                 let c_prev = -be * g;
-                for c in 0..L {
-                    for r in 0..3 {
-                        let w0 = al * self.prev_phi_p[(r, c)] + self.prev_phi_h[(r, c)];
-                        psi[(r, c)] = a * psi[(r, c)] + c_prev * w0;
-                    }
-                }
+                let (kp0, kh0) = (c_prev * al, c_prev);
+                *out = update_and_dot(psi, rho3, |k, x| a * x + kp0 * p0[k] + kh0 * h0[k]);
                 self.y[i] = a * self.y[i] + (g * be) * (applied + self.prev_known);
             }
         }
         self.prev_phi_p = *phi_p;
         self.prev_phi_h = *phi_h;
         self.prev_known = *known;
+        psi_rho
     }
 
     /// Y_i = Psi_i + beta_i Phi_p at the current sample.
     pub fn regressor(&self, i: usize, phi_p: &SMatrix<f64, 3, L>) -> SMatrix<f64, 3, L> {
         self.psi[i] + self.beta[i] * phi_p
+    }
+
+    /// Psi_i at the current sample.
+    pub fn psi(&self, i: usize) -> &SMatrix<f64, 3, L> {
+        &self.psi[i]
+    }
+
+    /// Psi_i rho for every filter (entries past the order are zero).
+    pub fn psi_times(&self, rho: &SVector<f64, L>) -> [Vector3<f64>; MAX_FILTER_ORDER] {
+        let spread = spread_rows(rho);
+        let mut acc = [Vector3::zeros(); MAX_FILTER_ORDER];
+        for (a, psi) in acc.iter_mut().zip(&self.psi[..self.order]) {
+            let mut copy = *psi;
+            *a = update_and_dot(copy.as_mut_slice(), spread.as_slice(), |_, x| x);
+        }
+        acc
+    }
+
+    /// sum_i Psi_i^T e_i over the filters (`e` holds one vector per filter).
+    pub fn psi_tr_times_sum(&self, e: &[Vector3<f64>; MAX_FILTER_ORDER]) -> SVector<f64, L> {
+        // Entry-wise sum over the filters of Psi_i .* [e_i e_i ...], then each column's three
+        // rows added.
+        let mut sum = SMatrix::<f64, 3, L>::zeros();
+        for (ei, psi) in e.iter().zip(&self.psi[..self.order]) {
+            let pattern = [ei.x, ei.y, ei.z, ei.x, ei.y, ei.z];
+            let out = sum.as_mut_slice();
+            let psi = psi.as_slice();
+            for (o, m) in out.chunks_exact_mut(6).zip(psi.chunks_exact(6)) {
+                for k in 0..6 {
+                    o[k] += m[k] * pattern[k];
+                }
+            }
+            let tail = psi.len() / 6 * 6;
+            for k in tail..psi.len() {
+                out[k] += psi[k] * pattern[k - tail];
+            }
+        }
+        SVector::from_fn(|c, _| sum[(0, c)] + sum[(1, c)] + sum[(2, c)])
     }
 
     /// y_i at the current sample.
@@ -180,9 +221,98 @@ impl<const L: usize> MomentumFilters<L> {
     }
 }
 
+/// `rho` with each entry repeated for the three rows of its column, so that products with a
+/// 3 x L regressor run over its flat column-major storage.
+fn spread_rows<const L: usize>(rho: &SVector<f64, L>) -> SMatrix<f64, 3, L> {
+    SMatrix::from_fn(|_, c| rho[c])
+}
+
+/// Replaces every entry `x[k]` of a flat 3 x L regressor by `update(k, x[k])` and returns
+/// the new regressor times rho (`rho3` from [`spread_rows`]). Sums run in six lanes (two
+/// columns) so the loop vectorizes and the chains overlap.
+#[inline(always)]
+fn update_and_dot(x: &mut [f64], rho3: &[f64], update: impl Fn(usize, f64) -> f64) -> Vector3<f64> {
+    let mut six = [0.0f64; 6];
+    let whole = x.len() / 6 * 6;
+    for (c, (xs, rs)) in x[..whole]
+        .chunks_exact_mut(6)
+        .zip(rho3[..whole].chunks_exact(6))
+        .enumerate()
+    {
+        for k in 0..6 {
+            let v = update(6 * c + k, xs[k]);
+            xs[k] = v;
+            six[k] += v * rs[k];
+        }
+    }
+    for k in whole..x.len() {
+        let v = update(k, x[k]);
+        x[k] = v;
+        six[k - whole] += v * rho3[k];
+    }
+    Vector3::new(six[0] + six[3], six[1] + six[4], six[2] + six[5])
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
+    use crate::ControllerConfig;
+
+    /// A bank advanced along arbitrary inputs, so Psi has no structure to hide behind.
+    fn exercised<const L: usize>(hold: InputHold) -> MomentumFilters<L> {
+        let mut cfg = ControllerConfig::tuned().filters;
+        cfg.regressor_hold = hold;
+        let mut f = MomentumFilters::<L>::new(&cfg, 1e-3).expect("valid bank");
+        let input = |k: usize, salt: f64| {
+            SMatrix::<f64, 3, L>::from_fn(|r, c| ((k * 31 + r * 7 + c * 3) as f64 * salt).sin())
+        };
+        f.reset(
+            &input(0, 0.37),
+            &input(0, 0.11),
+            &Vector3::new(0.1, -0.2, 0.3),
+        );
+        for k in 1..20 {
+            let u = Vector3::new(k as f64, -0.5, 0.25);
+            let rho = SVector::<f64, L>::from_fn(|i, _| (i + k) as f64);
+            let fused = f.advance(
+                &u,
+                &input(k, 0.37),
+                &input(k, 0.11),
+                &Vector3::zeros(),
+                &rho,
+            );
+            assert_eq!(fused, f.psi_times(&rho), "step {k}");
+        }
+        f
+    }
+
+    fn check_products<const L: usize>(hold: InputHold) {
+        let f = exercised::<L>(hold);
+        let rho = SVector::<f64, L>::from_fn(|i, _| 1.0 + 0.1 * i as f64);
+        let got = f.psi_times(&rho);
+        let mut e = [Vector3::zeros(); MAX_FILTER_ORDER];
+        let mut expected_sum = SVector::<f64, L>::zeros();
+        for i in 0..f.order() {
+            let want = f.psi(i) * rho;
+            assert!(
+                (got[i] - want).amax() <= 1e-12 * (1.0 + want.amax()),
+                "filter {i}"
+            );
+            e[i] = Vector3::new(i as f64, 1.0 - i as f64, 0.5);
+            expected_sum += f.psi(i).tr_mul(&e[i]);
+        }
+        assert!(got[f.order()..].iter().all(|v| *v == Vector3::zeros()));
+        let sum = f.psi_tr_times_sum(&e);
+        assert!((sum - expected_sum).amax() <= 1e-12 * (1.0 + expected_sum.amax()));
+    }
+
+    #[test]
+    fn flat_products_equal_the_matrix_products() {
+        // 21 columns leave a remainder after pairs of columns, 30 and 39 do not / do.
+        check_products::<21>(InputHold::Zoh);
+        check_products::<30>(InputHold::Foh);
+        check_products::<39>(InputHold::Foh);
+    }
 
     #[test]
     fn discretization_is_exact_for_constant_and_ramp_inputs() {

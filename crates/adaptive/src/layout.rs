@@ -2,7 +2,8 @@
 //! parameters per joint (armature, viscous, dry friction), the scale of every column, and
 //! the regressors in relative (scaled) coordinates.
 
-use leg_dynamics::{LegModel, Regressor, Vec3};
+pub use leg_dynamics::smooth_sign;
+use leg_dynamics::{LegModel, MomentumTick, Regressor, Vec3};
 use nalgebra::{SMatrix, SVector};
 
 use crate::config::{ConfigError, ControllerConfig, RigidSet, Scaling, invalid};
@@ -27,11 +28,6 @@ const BODY_LENGTH: [f64; 3] = [0.0838, 0.2, 0.2];
 const ARMATURE_SCALE: f64 = 0.01;
 const VISCOUS_SCALE: f64 = 0.1;
 const COULOMB_SCALE: f64 = 0.2;
-
-/// Smooth sign used by the friction model.
-pub fn smooth_sign(v: f64, smoothing: f64) -> f64 {
-    (v / smoothing).tanh()
-}
 
 /// Which columns exist and how they are scaled.
 #[derive(Debug, Clone)]
@@ -220,32 +216,24 @@ impl<const L: usize> Layout<L> {
         y
     }
 
-    /// The four regressors of one tick from one kinematics pass: Phi_p(q, dq), Phi_p(q, s),
-    /// Phi_h(q, dq), Y_c(q, dq, v, a), all in relative coordinates with actuator columns.
-    pub fn tick(
+    /// The regressors of one tick from one kinematics pass, written into `t`: Phi_p(q, dq),
+    /// Phi_h(q, dq), Y_c(q, dq, v, a), all in relative coordinates with actuator columns. (The proposed law
+    /// needs Y_c - lambda Phi_p(q, s), which is Y_c with `a - lambda s`.)
+    pub fn tick_into(
         &self,
         model: &LegModel,
         q: &Vec3,
         dq: &Vec3,
-        s: &Vec3,
         v: &Vec3,
         a: &Vec3,
-    ) -> Tick<L> {
-        let mut t: Tick<L> = Tick {
-            phi_p: SMatrix::zeros(),
-            phi_p_s: SMatrix::zeros(),
-            phi_h: SMatrix::zeros(),
-            y_c: SMatrix::zeros(),
-        };
+        t: &mut MomentumTick<L>,
+    ) {
         macro_rules! fill {
             ($n:expr, $r:expr) => {{
                 let r = $r;
-                t.phi_p
+                t.phi_p_dq
                     .fixed_view_mut::<3, { $n }>(0, 0)
                     .copy_from(&r.phi_p_dq);
-                t.phi_p_s
-                    .fixed_view_mut::<3, { $n }>(0, 0)
-                    .copy_from(&r.phi_p_s);
                 t.phi_h
                     .fixed_view_mut::<3, { $n }>(0, 0)
                     .copy_from(&r.phi_h);
@@ -255,18 +243,20 @@ impl<const L: usize> Layout<L> {
         match self.rigid {
             RigidSet::Paper7 => fill!(
                 leg_dynamics::N_PAPER7,
-                model.tick_regressors_paper7(q, dq, s, v, a)
+                model.momentum_tick_paper7(q, dq, v, a)
             ),
             RigidSet::Full10 => fill!(
                 leg_dynamics::N_FULL10,
-                model.tick_regressors_full10(q, dq, s, v, a)
+                model.momentum_tick_full10(q, dq, v, a)
             ),
         }
         if self.actuator {
             let n = self.n_rigid();
+            for m in [&mut t.phi_p_dq, &mut t.phi_h, &mut t.y_c] {
+                m.columns_mut(n, L - n).fill(0.0);
+            }
             for j in 0..3 {
-                t.phi_p[(j, n + j)] = dq[j];
-                t.phi_p_s[(j, n + j)] = s[j];
+                t.phi_p_dq[(j, n + j)] = dq[j];
                 t.phi_h[(j, n + 3 + j)] = -dq[j];
                 t.phi_h[(j, n + 6 + j)] = -smooth_sign(dq[j], self.smoothing);
                 t.y_c[(j, n + j)] = a[j];
@@ -274,11 +264,9 @@ impl<const L: usize> Layout<L> {
                 t.y_c[(j, n + 6 + j)] = smooth_sign(v[j], self.smoothing);
             }
         }
-        self.scale_columns(&mut t.phi_p);
-        self.scale_columns(&mut t.phi_p_s);
+        self.scale_columns(&mut t.phi_p_dq);
         self.scale_columns(&mut t.phi_h);
         self.scale_columns(&mut t.y_c);
-        t
     }
 
     /// Torque regressor Phi(q, dq, ddq) = Y_c(q, dq, dq, ddq) in relative coordinates.
@@ -359,15 +347,6 @@ impl<const L: usize> Layout<L> {
         }
         lo
     }
-}
-
-/// Regressors of one tick (relative coordinates).
-#[derive(Debug, Clone, Copy)]
-pub struct Tick<const L: usize> {
-    pub phi_p: SMatrix<f64, 3, L>,
-    pub phi_p_s: SMatrix<f64, 3, L>,
-    pub phi_h: SMatrix<f64, 3, L>,
-    pub y_c: SMatrix<f64, 3, L>,
 }
 
 // A transient stack value: the size difference does not matter.

@@ -59,13 +59,17 @@ fn prediction_residual_stored(hold: InputHold, period: f64, duration: f64) -> f6
     for k in 0..=ticks {
         let phi_p = layout.phi_p(&model, &plant.q, &plant.dq);
         let phi_h = layout.phi_h(&model, &plant.q, &plant.dq);
-        if k == 0 {
+        let psi_rho = if k == 0 {
             filters.reset(&phi_p, &phi_h, &zero);
+            filters.psi_times(&rho)
         } else {
-            filters.advance(&held, &phi_p, &phi_h, &zero);
-        }
-        for i in 0..filters.order() {
+            filters.advance(&held, &phi_p, &phi_h, &zero, &rho)
+        };
+        for (i, psi_rho_i) in psi_rho.iter().enumerate().take(filters.order()) {
             let e = filters.regressor(i, &phi_p) * rho - filters.output(i);
+            // The fused product the controller uses is the same Psi_i rho.
+            let fused = psi_rho_i + filters.beta()[i] * (phi_p * rho) - filters.output(i);
+            assert!((fused - e).amax() <= 1e-9 * (1.0 + e.amax()), "filter {i}");
             worst = worst.max(e.amax());
             largest = largest.max(filters.output(i).amax());
         }

@@ -1,8 +1,18 @@
 //! Speed of the per-tick computations. Compare with Pinocchio's C++ core:
 //! `crates/leg-dynamics/benches/pinocchio-cpp/run.sh`.
 
-use criterion::{Criterion, black_box, criterion_group, criterion_main};
+use criterion::{Bencher, Criterion, criterion_group, criterion_main};
 use leg_dynamics::{JointExtras, Leg, LegModel, Vec3};
+use std::hint::black_box;
+
+/// Runs `f` once per iteration and keeps its result with std's black_box: criterion 0.5 reads
+/// a routine's return value back byte by byte with volatile loads, which for a 3 x 30
+/// regressor costs as much as computing it.
+fn measure<T>(b: &mut Bencher, mut f: impl FnMut() -> T) {
+    b.iter(|| {
+        black_box(f());
+    });
+}
 
 fn bench(c: &mut Criterion) {
     let model = LegModel::a1_nominal(Leg::FR);
@@ -18,13 +28,15 @@ fn bench(c: &mut Criterion) {
         coulomb_smoothing: 0.01,
     };
     c.bench_function("inverse_dynamics", |b| {
-        b.iter(|| model.inverse_dynamics(black_box(&q), black_box(&dq), black_box(&ddq)))
+        measure(b, || {
+            model.inverse_dynamics(black_box(&q), black_box(&dq), black_box(&ddq))
+        })
     });
     c.bench_function("mass_matrix", |b| {
-        b.iter(|| model.mass_matrix(black_box(&q)))
+        measure(b, || model.mass_matrix(black_box(&q)))
     });
     c.bench_function("forward_dynamics", |b| {
-        b.iter(|| {
+        measure(b, || {
             model.forward_dynamics(
                 black_box(&q),
                 black_box(&dq),
@@ -34,22 +46,28 @@ fn bench(c: &mut Criterion) {
         })
     });
     c.bench_function("forward_dynamics_with_extras", |b| {
-        b.iter(|| model.forward_dynamics(black_box(&q), black_box(&dq), black_box(&tau), &extras))
+        measure(b, || {
+            model.forward_dynamics(black_box(&q), black_box(&dq), black_box(&tau), &extras)
+        })
     });
     c.bench_function("torque_regressor_full10", |b| {
-        b.iter(|| model.torque_regressor_full10(black_box(&q), black_box(&dq), black_box(&ddq)))
+        measure(b, || {
+            model.torque_regressor_full10(black_box(&q), black_box(&dq), black_box(&ddq))
+        })
     });
     c.bench_function("torque_regressor_paper7", |b| {
-        b.iter(|| model.torque_regressor_paper7(black_box(&q), black_box(&dq), black_box(&ddq)))
+        measure(b, || {
+            model.torque_regressor_paper7(black_box(&q), black_box(&dq), black_box(&ddq))
+        })
     });
     c.bench_function("phi_k_full10", |b| {
-        b.iter(|| model.phi_k_full10(black_box(&q), black_box(&dq)))
+        measure(b, || model.phi_k_full10(black_box(&q), black_box(&dq)))
     });
     c.bench_function("phi_u_full10", |b| {
-        b.iter(|| model.phi_u_full10(black_box(&q)))
+        measure(b, || model.phi_u_full10(black_box(&q)))
     });
     c.bench_function("tick_regressors_paper7", |b| {
-        b.iter(|| {
+        measure(b, || {
             model.tick_regressors_paper7(
                 black_box(&q),
                 black_box(&dq),
@@ -60,7 +78,7 @@ fn bench(c: &mut Criterion) {
         })
     });
     c.bench_function("tick_regressors_full10", |b| {
-        b.iter(|| {
+        measure(b, || {
             model.tick_regressors_full10(
                 black_box(&q),
                 black_box(&dq),
@@ -71,7 +89,7 @@ fn bench(c: &mut Criterion) {
         })
     });
     c.bench_function("coriolis_matrix", |b| {
-        b.iter(|| model.coriolis_matrix(black_box(&q), black_box(&dq)))
+        measure(b, || model.coriolis_matrix(black_box(&q), black_box(&dq)))
     });
 }
 

@@ -45,10 +45,23 @@ impl Default for JointExtras {
     }
 }
 
+/// tanh from one `exp` (libm's tanh goes through the slower expm1): within 2.3e-16 of it
+/// absolutely, which is all a friction model needs. Past |x| = 19, tanh is 1 in f64.
+#[inline]
+pub fn tanh(x: f64) -> f64 {
+    let a = x.abs();
+    let t = if a > 19.0 {
+        1.0
+    } else {
+        1.0 - 2.0 / ((2.0 * a).exp() + 1.0)
+    };
+    t.copysign(x)
+}
+
 /// `tanh(x / smoothing)` for `smoothing > 0`, else the sign of x (0 at 0).
 pub fn smooth_sign(x: f64, smoothing: f64) -> f64 {
     if smoothing > 0.0 {
-        (x / smoothing).tanh()
+        tanh(x / smoothing)
     } else if x > 0.0 {
         1.0
     } else if x < 0.0 {
@@ -205,5 +218,36 @@ impl LegModel {
     /// Generalized momentum `p = M(q) dq`.
     pub fn momentum(&self, q: &Vec3, dq: &Vec3) -> Vec3 {
         self.mass_matrix(q) * dq
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn tanh_matches_libm_absolutely() {
+        let mut worst = 0.0f64;
+        for k in -400_000..=400_000 {
+            let x = k as f64 * 5e-5;
+            worst = worst.max((tanh(x) - x.tanh()).abs());
+        }
+        for x in [
+            1e-300,
+            1e-20,
+            1e-9,
+            18.9999,
+            19.0,
+            19.0001,
+            700.0,
+            f64::INFINITY,
+        ] {
+            worst = worst.max((tanh(x) - x.tanh()).abs());
+            worst = worst.max((tanh(-x) - (-x).tanh()).abs());
+        }
+        assert!(worst <= 2.3e-16, "{worst:e}");
+        assert!(tanh(f64::NAN).is_nan());
+        assert_eq!(tanh(0.0), 0.0);
+        assert_eq!(smooth_sign(-3.0, 0.0), -1.0);
     }
 }

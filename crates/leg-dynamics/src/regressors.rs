@@ -219,9 +219,22 @@ pub struct TickRegressors<const L: usize> {
     pub y_c: Regressor<L>,
 }
 
+/// What one tick of a momentum-based law needs when it folds `-lambda M s` into Y_c's
+/// acceleration argument (`Y_c(q, dq, v, a) - lambda Phi_p(q, s) = Y_c(q, dq, v, a - lambda s)`,
+/// since both are linear in the acceleration): one regressor fewer than [`TickRegressors`].
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct MomentumTick<const L: usize> {
+    /// Phi_p(q, dq): Phi_p theta = M dq = p.
+    pub phi_p_dq: Regressor<L>,
+    /// Phi_h(q, dq): Phi_h theta = dL/dq.
+    pub phi_h: Regressor<L>,
+    /// Y_c(q, dq, v, a).
+    pub y_c: Regressor<L>,
+}
+
 macro_rules! regressor_set {
     ($l:expr, $b:expr, $form:ty, $phi_p:ident, $phi_h:ident, $y_c:ident, $torque:ident,
-     $tick:ident, $set:literal) => {
+     $tick:ident, $mtick:ident, $set:literal) => {
         #[doc = concat!("Momentum regressor Phi_p(q, w) in the ", $set, " set: `Phi_p theta = M(q) w` for any w.")]
         pub fn $phi_p(&self, q: &Vec3, w: &Vec3) -> Regressor<$l> {
             let kin = Kinematics::new(self, q);
@@ -272,6 +285,22 @@ macro_rules! regressor_set {
                 y_c: y.reg,
             }
         }
+
+        #[doc = concat!("Phi_p(q, dq), Phi_h(q, dq) and Y_c(q, dq, v, a) in the ", $set, " set from one kinematics pass ([`MomentumTick`]).")]
+        pub fn $mtick(&self, q: &Vec3, dq: &Vec3, v: &Vec3, a: &Vec3) -> MomentumTick<$l> {
+            let kin = Kinematics::new(self, q);
+            let mut p_dq = RegressorSink::<$l, $b, $form>::new();
+            momentum_terms(&kin, dq, &mut p_dq);
+            let mut h = RegressorSink::<$l, $b, $form>::new();
+            lagrangian_gradient_terms(&kin, dq, &mut h);
+            let mut y = RegressorSink::<$l, $b, $form>::new();
+            controller_terms(&kin, dq, v, a, true, &mut y);
+            MomentumTick {
+                phi_p_dq: p_dq.reg,
+                phi_h: h.reg,
+                y_c: y.reg,
+            }
+        }
     };
 }
 
@@ -285,6 +314,7 @@ impl LegModel {
         y_c_paper7,
         torque_regressor_paper7,
         tick_regressors_paper7,
+        momentum_tick_paper7,
         "paper's (7 per body)"
     );
     regressor_set!(
@@ -296,6 +326,7 @@ impl LegModel {
         y_c_full10,
         torque_regressor_full10,
         tick_regressors_full10,
+        momentum_tick_full10,
         "full (10 per body)"
     );
 

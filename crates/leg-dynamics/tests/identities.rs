@@ -150,6 +150,27 @@ proptest! {
     }
 
     #[test]
+    fn momentum_tick_equals_individual_regressors_and_folds_lambda_s(
+        model in model_strategy(), u in unit3(), dq in vec3(10.0), s in vec3(1.0), v in vec3(10.0), a in vec3(50.0),
+        lambda in 0.1f64..50.0,
+    ) {
+        let q = in_limits(&model, &u);
+        let t = model.momentum_tick_paper7(&q, &dq, &v, &a);
+        prop_assert_eq!(t.phi_p_dq, model.phi_p_paper7(&q, &dq));
+        prop_assert_eq!(t.phi_h, model.phi_h_paper7(&q, &dq));
+        prop_assert_eq!(t.y_c, model.y_c_paper7(&q, &dq, &v, &a));
+        let t = model.momentum_tick_full10(&q, &dq, &v, &a);
+        prop_assert_eq!(t.phi_p_dq, model.phi_p_full10(&q, &dq));
+        prop_assert_eq!(t.phi_h, model.phi_h_full10(&q, &dq));
+        prop_assert_eq!(t.y_c, model.y_c_full10(&q, &dq, &v, &a));
+        // Y_c(q, dq, v, a) - lambda Phi_p(q, s) = Y_c(q, dq, v, a - lambda s).
+        let folded = model.y_c_full10(&q, &dq, &v, &(a - lambda * s));
+        let split = model.y_c_full10(&q, &dq, &v, &a) - lambda * model.phi_p_full10(&q, &s);
+        let scale = 1.0 + split.amax();
+        prop_assert!((folded - split).amax() <= 1e-12 * scale, "{}", (folded - split).amax());
+    }
+
+    #[test]
     fn forward_dynamics_inverts_inverse_dynamics(
         model in model_strategy(), u in unit3(), dq in vec3(10.0), tau in vec3(30.0),
         arm in unit3(), visc in unit3(), coul in unit3(),
