@@ -1,6 +1,6 @@
 //! Rigid-body dynamics of the leg: M, C, g, inverse and forward dynamics, energies.
 
-use crate::kinematics::{Kinematics, axis_rotation};
+use crate::kinematics::{Kinematics, joint_rotations};
 use crate::model::LegModel;
 use crate::regressors::{ValueSink, controller_terms};
 use crate::spatial::Twist;
@@ -138,7 +138,11 @@ impl LegModel {
     /// Inverse dynamics (recursive Newton-Euler in body frames): the joint torque
     /// `M ddq + C dq + g` that produces `ddq` at (q, dq).
     pub fn inverse_dynamics(&self, q: &Vec3, dq: &Vec3, ddq: &Vec3) -> Vec3 {
-        let mut rot = [Mat3::identity(); 3];
+        self.inverse_dynamics_from(&joint_rotations(self, q), dq, ddq)
+    }
+
+    #[inline(always)]
+    fn inverse_dynamics_from(&self, rot: &[Mat3; 3], dq: &Vec3, ddq: &Vec3) -> Vec3 {
         let mut force = [Vec3::zeros(); 3];
         let mut moment = [Vec3::zeros(); 3];
         // Gravity as an upward acceleration of the trunk.
@@ -146,8 +150,7 @@ impl LegModel {
         let mut a = Twist::new(Vec3::new(0.0, 0.0, self.gravity), Vec3::zeros());
         for i in 0..3 {
             let jm = &self.joints[i];
-            let r = jm.origin_rotation * axis_rotation(&jm.axis, q[i]);
-            rot[i] = r;
+            let r = rot[i];
             let joint_velocity = jm.axis * dq[i];
             let v_parent = v.in_child(&r, &jm.origin_xyz);
             v = Twist::new(v_parent.linear, v_parent.angular + joint_velocity);
@@ -178,8 +181,9 @@ impl LegModel {
     /// Forward dynamics: joint accelerations under applied joint torque `tau`, with the
     /// armature added to M and friction subtracted from `tau`.
     pub fn forward_dynamics(&self, q: &Vec3, dq: &Vec3, tau: &Vec3, extras: &JointExtras) -> Vec3 {
-        let bias = self.inverse_dynamics(q, dq, &Vec3::zeros());
-        let kin = Kinematics::new(self, q);
+        let rot = joint_rotations(self, q);
+        let bias = self.inverse_dynamics_from(&rot, dq, &Vec3::zeros());
+        let kin = Kinematics::from_rotations(self, &rot);
         let m = self.mass_matrix_from(&kin) + Mat3::from_diagonal(&extras.armature);
         let rhs = tau - extras.friction_torque(dq) - bias;
         match m.cholesky() {

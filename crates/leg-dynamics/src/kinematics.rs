@@ -51,15 +51,30 @@ pub(crate) struct Kinematics {
     pub gravity: [Twist; 3],
 }
 
+/// Rotation of each body frame into its parent's at joint positions `q` (the trigonometry
+/// of a state, computed once and shared by the kinematics and the dynamics).
+#[inline(always)]
+pub(crate) fn joint_rotations(model: &LegModel, q: &Vec3) -> [Mat3; 3] {
+    std::array::from_fn(|i| {
+        let jm = &model.joints[i];
+        jm.origin_rotation * axis_rotation(&jm.axis, q[i])
+    })
+}
+
 impl Kinematics {
     #[inline(always)]
     pub fn new(model: &LegModel, q: &Vec3) -> Self {
+        Self::from_rotations(model, &joint_rotations(model, q))
+    }
+
+    #[inline(always)]
+    pub fn from_rotations(model: &LegModel, rotations: &[Mat3; 3]) -> Self {
         let mut s = [[Twist::ZERO; 3]; 3];
         let mut gravity = [Twist::ZERO; 3];
         let mut g = Vec3::new(0.0, 0.0, model.gravity);
         for i in 0..3 {
             let jm = &model.joints[i];
-            let r = jm.origin_rotation * axis_rotation(&jm.axis, q[i]);
+            let r = rotations[i];
             let (done, rest) = s.split_at_mut(i);
             if let Some(prev) = done.last() {
                 for (dst, src) in rest[0].iter_mut().zip(&prev[..i]) {

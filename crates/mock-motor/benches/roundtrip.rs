@@ -4,6 +4,10 @@
 //!
 //! Besides criterion's two estimates it prints the ratio of the two, measured in interleaved
 //! batches so that drift of the machine's load affects both alike.
+//!
+//! Both servers run on one CPU and the client on another (when there are two): where the
+//! scheduler would otherwise put a woken peer (next to the client or across) changes a round
+//! trip by a factor of two, and it need not choose alike for the two peers.
 
 use std::io::{BufRead, BufReader};
 use std::net::{SocketAddr, UdpSocket};
@@ -105,11 +109,28 @@ impl Client {
     }
 }
 
+/// Restricts the calling thread (and what it spawns from now on) to one CPU; false if that is
+/// not possible here.
+fn pin_to_cpu(cpu: usize) -> bool {
+    // SAFETY: cpu_set_t is plain data; CPU_SET writes within it (cpu < CPU_SETSIZE checked);
+    // sched_setaffinity only reads it.
+    unsafe {
+        if cpu >= libc::CPU_SETSIZE as usize {
+            return false;
+        }
+        let mut set: libc::cpu_set_t = std::mem::zeroed();
+        libc::CPU_SET(cpu, &mut set);
+        libc::sched_setaffinity(0, std::mem::size_of::<libc::cpu_set_t>(), &set) == 0
+    }
+}
+
 fn main() {
     if let Ok(listen) = std::env::var(ECHO_ENV) {
         run_echo(&listen);
         return;
     }
+    let cpus = std::thread::available_parallelism().map_or(1, |n| n.get());
+    let pinned = cpus >= 2 && pin_to_cpu(1);
     let exe = std::env::current_exe().expect("current exe");
     let mut echo = Command::new(exe);
     echo.env(ECHO_ENV, "127.0.0.1:0");
@@ -124,6 +145,16 @@ fn main() {
         "a1",
     ]);
     let mock = Peer::start(mock);
+    // The servers inherited CPU 1; the client moves to CPU 0.
+    let pinned = pinned && pin_to_cpu(0);
+    println!(
+        "placement: {}",
+        if pinned {
+            "servers on CPU 1, client on CPU 0"
+        } else {
+            "left to the scheduler (fewer than two CPUs usable)"
+        }
+    );
     let mut client = Client::new();
     // Warm both peers up.
     for _ in 0..2000 {
@@ -154,14 +185,26 @@ fn main() {
     let mut out = [0u8; MAX_DATAGRAM_LEN];
     let command_bytes = client.command;
     work.bench_function("decode_cmd", |b| {
-        b.iter(|| a1_proto::decode_cmd(Robot::A1, std::hint::black_box(&command_bytes)))
+        // Results kept with std's black_box (criterion's re-reads them byte by byte).
+        b.iter(|| {
+            let _ = std::hint::black_box(a1_proto::decode_cmd(
+                Robot::A1,
+                std::hint::black_box(&command_bytes),
+            ));
+        })
     });
     work.bench_function("plant_step_1ms", |b| {
         let cmd = [leg_plant::MotorCommand::servo(0.9, 0.0, 40.0, 1.0, 0.0); 3];
         b.iter(|| plant.step(std::hint::black_box(&cmd), 1e-3))
     });
     work.bench_function("encode_state", |b| {
-        b.iter(|| a1_proto::encode_state(std::hint::black_box(&state), Robot::A1, &mut out))
+        b.iter(|| {
+            let _ = std::hint::black_box(a1_proto::encode_state(
+                std::hint::black_box(&state),
+                Robot::A1,
+                &mut out,
+            ));
+        })
     });
     work.finish();
 
