@@ -115,7 +115,111 @@ fn short_experiment_writes_metrics_csv_and_figures() {
     let rank = v["fit"]["rank"].as_integer().unwrap();
     assert!(rank > 10 && rank < 39, "rank {rank}");
     assert!(v["fit"]["relative_residual"].as_float().unwrap() < 0.2);
+
+    // The same run as the daemon records it: identification reads the MCAP recording.
+    identify_from_recording_matches_csv(&dir, &csv);
     std::fs::remove_dir_all(&dir).unwrap();
+}
+
+/// Writes the experiment's samples as a daemon recording (the first ticks before the
+/// controller runs, the rest in torque mode), identifies from it and from the CSV rows of
+/// the controlled ticks, and compares.
+fn identify_from_recording_matches_csv(dir: &std::path::Path, csv: &str) {
+    use a1legd::recorder::{McapRecording, TimeBase};
+    use a1legd::telemetry::{ControllerMode, Sample, SupervisorState};
+    const CONNECTING: usize = 20;
+    let mut lines = csv.lines();
+    let header: Vec<&str> = lines.next().unwrap().split(',').collect();
+    let col = |name: &str| header.iter().position(|h| *h == name).unwrap();
+    let joints = ["hip", "thigh", "calf"];
+    let rows: Vec<Vec<f64>> = lines
+        .map(|l| l.split(',').map(|x| x.parse().unwrap()).collect())
+        .collect();
+    let path = dir.join("run.mcap");
+    let mut rec = McapRecording::create(&path, TimeBase::identity(), &Default::default()).unwrap();
+    for (k, row) in rows.iter().enumerate() {
+        let mut s = Sample {
+            tick: k as u64,
+            time_ns: 5_000_000_000 + k as u64 * 1_000_000,
+            state: if k < CONNECTING {
+                SupervisorState::Connecting
+            } else {
+                SupervisorState::Run
+            },
+            mode: ControllerMode::Proposed,
+            fresh_state: true,
+            ..Sample::default()
+        };
+        for (j, name) in joints.iter().enumerate() {
+            s.q[j] = row[col(&format!("q_meas_{name}"))];
+            s.dq[j] = row[col(&format!("dq_meas_{name}"))];
+            s.tau_cmd[j] = row[col(&format!("tau_{name}"))];
+        }
+        rec.write_sample(&s, 0, 0).unwrap();
+    }
+    rec.finish().unwrap();
+    let trimmed: Vec<&str> = csv
+        .lines()
+        .take(1)
+        .chain(csv.lines().skip(1 + CONNECTING))
+        .collect();
+    let trimmed_csv = dir.join("controlled.csv");
+    std::fs::write(&trimmed_csv, trimmed.join("\n")).unwrap();
+    let identify = |data: &std::path::Path, out: &str| -> toml::Value {
+        let out = dir.join(out);
+        let o = Command::new(env!("CARGO_BIN_EXE_a1leg"))
+            .arg("identify")
+            .arg(data)
+            .arg("--out")
+            .arg(&out)
+            .output()
+            .unwrap();
+        assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+        toml::from_str(&std::fs::read_to_string(out).unwrap()).unwrap()
+    };
+    let from_mcap = identify(&path, "from_mcap.toml");
+    let from_csv = identify(&trimmed_csv, "from_csv.toml");
+    assert_eq!(from_mcap["fit"]["rows"], from_csv["fit"]["rows"]);
+    assert_eq!(from_mcap["fit"]["rank"], from_csv["fit"]["rank"]);
+    for key in ["viscous", "coulomb"] {
+        let a = from_mcap["friction"][key].as_array().unwrap();
+        let b = from_csv["friction"][key].as_array().unwrap();
+        for (x, y) in a.iter().zip(b) {
+            let (x, y) = (x.as_float().unwrap(), y.as_float().unwrap());
+            // The recording carries the commanded torque, identification applies the wire's
+            // 1/256 N m rounding to it.
+            assert!((x - y).abs() <= 2e-3 + 0.02 * y.abs(), "{key}: {x} vs {y}");
+        }
+    }
+
+    // A recording without a long enough controlled run is refused with the reason.
+    let short = dir.join("short.mcap");
+    let mut rec = McapRecording::create(&short, TimeBase::identity(), &Default::default()).unwrap();
+    for k in 0..500u64 {
+        let s = Sample {
+            tick: k,
+            time_ns: k * 1_000_000,
+            state: SupervisorState::Run,
+            // Every 50th state is stale: no run reaches 100 ticks.
+            fresh_state: k % 50 != 0,
+            ..Sample::default()
+        };
+        rec.write_sample(&s, 0, 0).unwrap();
+    }
+    rec.finish().unwrap();
+    let o = Command::new(env!("CARGO_BIN_EXE_a1leg"))
+        .arg("identify")
+        .arg(&short)
+        .arg("--out")
+        .arg(dir.join("short.toml"))
+        .output()
+        .unwrap();
+    assert!(!o.status.success());
+    let err = String::from_utf8_lossy(&o.stderr);
+    assert!(
+        err.contains("longest run") && err.contains("49 samples"),
+        "{err}"
+    );
 }
 
 #[test]

@@ -20,8 +20,8 @@ const N: usize = 39;
 /// Arguments of `a1leg identify`.
 #[derive(Debug, clap::Args)]
 pub struct Args {
-    /// Recorded run: a CSV with columns t, q_meas_{hip,thigh,calf}, dq_meas_*, tau_*
-    /// (as `a1leg experiment` writes).
+    /// Recorded run: a daemon recording (MCAP), or a CSV with columns t,
+    /// q_meas_{hip,thigh,calf}, dq_meas_*, tau_* (as `a1leg experiment` writes).
     pub data: PathBuf,
     /// Output file (TOML); its [friction] table has the shape of the controller's
     /// `friction` feed-forward configuration.
@@ -115,6 +115,87 @@ pub fn read_csv(text: &str, origin: &str) -> anyhow::Result<Vec<Record>> {
     Ok(out)
 }
 
+/// First bytes of every MCAP file.
+const MCAP_MAGIC: &[u8] = b"\x89MCAP";
+
+/// Reads the samples identification needs from a daemon recording: the longest run of
+/// consecutive ticks in which the controller drove the leg in pure torque mode (supervisor
+/// `Run`, a fresh state, no motor PD gains), where the torque that acted until the next tick
+/// is the commanded one as the wire carries it. Ticks with motor gains (ramp, hold, damping)
+/// or a stale state end a run: the torque that acted there is not known exactly.
+pub fn read_recording_records(path: &std::path::Path) -> anyhow::Result<Vec<Record>> {
+    use crate::recorder::read_recording;
+    use crate::telemetry::SupervisorState;
+    let origin = path.display();
+    let rec = read_recording(path)?;
+    let mut commands = rec.commands.iter().peekable();
+    // (tick, time_ns, record) of every usable tick, in tick order.
+    let mut usable: Vec<(u64, u64, Record)> = Vec::new();
+    for s in &rec.states {
+        while commands.next_if(|c| c.tick < s.tick).is_some() {}
+        let Some(c) = commands.next_if(|c| c.tick == s.tick) else {
+            continue;
+        };
+        let finite = |v: &[f64; 3]| v.iter().all(|x| x.is_finite());
+        let torque_mode = c.kp_cmd.iter().chain(&c.kd_cmd).all(|g| *g == 0.0);
+        let usable_tick = s.state == SupervisorState::Run
+            && s.fresh_state
+            && torque_mode
+            && finite(&s.q)
+            && finite(&s.dq)
+            && finite(&c.tau_cmd);
+        if !usable_tick {
+            continue;
+        }
+        let tau = c
+            .tau_cmd
+            .map(|t| f64::from(a1_proto::quantize_tau(t as f32)));
+        usable.push((
+            s.tick,
+            s.time_ns,
+            Record {
+                t: 0.0,
+                q: Vec3::from(s.q),
+                dq: Vec3::from(s.dq),
+                tau: Vec3::from(tau),
+            },
+        ));
+    }
+    // Longest run of consecutive ticks.
+    let (mut best, mut start) = (0..0, 0);
+    for k in 1..=usable.len() {
+        if k == usable.len() || usable[k].0 != usable[k - 1].0 + 1 {
+            if k - start > best.len() {
+                best = start..k;
+            }
+            start = k;
+        }
+    }
+    let run = &usable[best];
+    if run.len() < 100 {
+        bail!(
+            "{origin}: the longest run of consecutive ticks with the controller driving the leg \
+             in torque mode has {} samples, expected at least 100 ({} states, {} usable)",
+            run.len(),
+            rec.states.len(),
+            usable.len()
+        );
+    }
+    // The loop's period, from its own clock over the run.
+    let (first, last) = (&run[0], &run[run.len() - 1]);
+    let period = (last.1 - first.1) as f64 * 1e-9 / (last.0 - first.0) as f64;
+    if period.is_nan() || period <= 0.0 {
+        bail!("{origin}: the tick times do not increase over the run");
+    }
+    Ok(run
+        .iter()
+        .map(|(tick, _, r)| Record {
+            t: (tick - first.0) as f64 * period,
+            ..*r
+        })
+        .collect())
+}
+
 /// Result of the regression.
 #[derive(Debug, Clone)]
 pub struct Identification {
@@ -179,7 +260,14 @@ pub fn identify(
             continue;
         }
         // The torque recorded at k-1 acted over the period that ends at k.
-        filters.advance(&records[k - 1].tau, &phi_p, &phi_h, &zero);
+        // The Psi rho product it returns is not needed here.
+        let _ = filters.advance(
+            &records[k - 1].tau,
+            &phi_p,
+            &phi_h,
+            &zero,
+            &nalgebra::SVector::zeros(),
+        );
         if !k.is_multiple_of(decimate) {
             continue;
         }
@@ -248,8 +336,14 @@ fn toml_list(v: &[f64]) -> String {
 
 pub fn run(args: &Args) -> anyhow::Result<()> {
     let origin = args.data.display().to_string();
-    let text = std::fs::read_to_string(&args.data).with_context(|| format!("reading {origin}"))?;
-    let records = read_csv(&text, &origin)?;
+    let bytes = std::fs::read(&args.data).with_context(|| format!("reading {origin}"))?;
+    let records = if bytes.starts_with(MCAP_MAGIC) {
+        read_recording_records(&args.data)?
+    } else {
+        let text = String::from_utf8(bytes)
+            .with_context(|| format!("{origin} is neither an MCAP recording nor a text CSV"))?;
+        read_csv(&text, &origin)?
+    };
     let id = identify(
         &records,
         args.alpha,
