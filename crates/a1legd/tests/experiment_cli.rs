@@ -252,3 +252,51 @@ fn bad_arguments_are_reported() {
     assert!(String::from_utf8_lossy(&out.stderr).contains("/nonexistent/run.csv"));
     let _ = std::fs::remove_file(&cfg);
 }
+
+/// On the tuned preset's run the friction identified from the recorded samples matches the
+/// emulated truth (the plant's viscous and dry friction per joint).
+#[test]
+fn identified_friction_matches_the_truth() {
+    let dir = out_dir("identify-truth");
+    let status = Command::new(env!("CARGO_BIN_EXE_a1leg"))
+        .args([
+            "experiment",
+            "--preset",
+            "tuned",
+            "--controller",
+            "proposed",
+            "--duration",
+            "6",
+            "--out",
+        ])
+        .arg(&dir)
+        .status()
+        .unwrap();
+    assert!(status.success());
+    let out = dir.join("identified.toml");
+    let status = Command::new(env!("CARGO_BIN_EXE_a1leg"))
+        .arg("identify")
+        .arg(dir.join("timeseries_proposed.csv"))
+        .arg("--out")
+        .arg(&out)
+        .status()
+        .unwrap();
+    assert!(status.success());
+    let v: toml::Value = toml::from_str(&std::fs::read_to_string(&out).unwrap()).unwrap();
+    let truth = leg_plant::Truth::a1_2022();
+    for (key, want) in [("viscous", truth.viscous), ("coulomb", truth.coulomb)] {
+        let got: Vec<f64> = v["friction"][key]
+            .as_array()
+            .unwrap()
+            .iter()
+            .map(|x| x.as_float().unwrap())
+            .collect();
+        for (j, (g, w)) in got.iter().zip(want).enumerate() {
+            assert!(
+                (g - w).abs() <= 0.05 * w,
+                "{key}[{j}]: identified {g}, truth {w}"
+            );
+        }
+    }
+    std::fs::remove_dir_all(&dir).unwrap();
+}
