@@ -152,9 +152,7 @@ impl<const L: usize> MomentumFilters<L> {
                 let c_prev = -be * (g - h);
                 let c_now = -be * h;
                 let (kp0, kh0, kp1, kh1) = (c_prev * al, c_prev, c_now * al, c_now);
-                *out = update_and_dot(psi, rho3, |k, x| {
-                    a * x + kp0 * p0[k] + kh0 * h0[k] + kp1 * p1[k] + kh1 * h1[k]
-                });
+                *out = update_and_dot(psi, rho3, a, [kp0, kh0, kp1, kh1], [p0, h0, p1, h1]);
                 self.y[i] = a * self.y[i]
                     + (g * be) * applied
                     + (be * (g - h)) * self.prev_known
@@ -162,7 +160,7 @@ impl<const L: usize> MomentumFilters<L> {
             } else {
                 let c_prev = -be * g;
                 let (kp0, kh0) = (c_prev * al, c_prev);
-                *out = update_and_dot(psi, rho3, |k, x| a * x + kp0 * p0[k] + kh0 * h0[k]);
+                *out = update_and_dot(psi, rho3, a, [kp0, kh0], [p0, h0]);
                 self.y[i] = a * self.y[i] + (g * be) * (applied + self.prev_known);
             }
         }
@@ -188,7 +186,7 @@ impl<const L: usize> MomentumFilters<L> {
         let mut acc = [Vector3::zeros(); MAX_FILTER_ORDER];
         for (a, psi) in acc.iter_mut().zip(&self.psi[..self.order]) {
             let mut copy = *psi;
-            *a = update_and_dot(copy.as_mut_slice(), spread.as_slice(), |_, x| x);
+            *a = update_and_dot(copy.as_mut_slice(), spread.as_slice(), 1.0, [], []);
         }
         acc
     }
@@ -227,11 +225,18 @@ fn spread_rows<const L: usize>(rho: &SVector<f64, L>) -> SMatrix<f64, 3, L> {
     SMatrix::from_fn(|_, c| rho[c])
 }
 
-/// Replaces every entry `x[k]` of a flat 3 x L regressor by `update(k, x[k])` and returns
-/// the new regressor times rho (`rho3` from [`spread_rows`]). Sums run in six lanes (two
-/// columns) so the loop vectorizes and the chains overlap.
+/// Replaces every entry `x[k]` of a flat 3 x L regressor by
+/// `decay x[k] + sum_n gain[n] input[n][k]` and returns the new regressor times rho (`rho3`
+/// from [`spread_rows`]). Fixed chunks of six entries (two columns) keep every index in range
+/// at compile time, so the loop vectorizes and the six sums overlap.
 #[inline(always)]
-fn update_and_dot(x: &mut [f64], rho3: &[f64], update: impl Fn(usize, f64) -> f64) -> Vector3<f64> {
+fn update_and_dot<const N: usize>(
+    x: &mut [f64],
+    rho3: &[f64],
+    decay: f64,
+    gain: [f64; N],
+    input: [&[f64]; N],
+) -> Vector3<f64> {
     let mut six = [0.0f64; 6];
     let whole = x.len() / 6 * 6;
     for (c, (xs, rs)) in x[..whole]
@@ -239,14 +244,21 @@ fn update_and_dot(x: &mut [f64], rho3: &[f64], update: impl Fn(usize, f64) -> f6
         .zip(rho3[..whole].chunks_exact(6))
         .enumerate()
     {
+        let ins: [&[f64]; N] = input.map(|s| &s[6 * c..6 * c + 6]);
         for k in 0..6 {
-            let v = update(6 * c + k, xs[k]);
+            let mut v = decay * xs[k];
+            for n in 0..N {
+                v += gain[n] * ins[n][k];
+            }
             xs[k] = v;
             six[k] += v * rs[k];
         }
     }
     for k in whole..x.len() {
-        let v = update(k, x[k]);
+        let mut v = decay * x[k];
+        for n in 0..N {
+            v += gain[n] * input[n][k];
+        }
         x[k] = v;
         six[k - whole] += v * rho3[k];
     }
