@@ -19,7 +19,7 @@ use crate::model::LegModel;
 use crate::params::paper7_from_full10;
 use crate::spatial::{SpatialInertia, Twist, q_form_full10, q_form_paper7};
 use crate::{N_FULL10, N_PAPER7, Regressor, ThetaFull10, ThetaPaper7, Vec3};
-use nalgebra::SVector;
+use nalgebra::{SMatrix, SVector};
 use std::marker::PhantomData;
 
 /// Receives the terms `coef * Q(u, w)` of row `row` from body `body`.
@@ -51,9 +51,10 @@ impl BodyForm<10> for Full10Form {
     }
 }
 
-/// Accumulates terms into a regressor with `B` parameters per body.
+/// Accumulates terms into a regressor with `B` parameters per body. Kept transposed while
+/// terms arrive (a term's `B` entries are then consecutive) and turned once at the end.
 pub(crate) struct RegressorSink<const L: usize, const B: usize, F> {
-    pub reg: Regressor<L>,
+    transposed: SMatrix<f64, L, 3>,
     form: PhantomData<F>,
 }
 
@@ -61,9 +62,14 @@ impl<const L: usize, const B: usize, F: BodyForm<B>> RegressorSink<L, B, F> {
     #[inline(always)]
     fn new() -> Self {
         RegressorSink {
-            reg: Regressor::<L>::zeros(),
+            transposed: SMatrix::zeros(),
             form: PhantomData,
         }
+    }
+
+    #[inline(always)]
+    fn finish(self) -> Regressor<L> {
+        self.transposed.transpose()
     }
 }
 
@@ -72,7 +78,7 @@ impl<const L: usize, const B: usize, F: BodyForm<B>> Sink for RegressorSink<L, B
     fn add(&mut self, row: usize, body: usize, coef: f64, u: &Twist, w: &Twist) {
         let q = F::q_form(u, w);
         for (k, qk) in q.iter().enumerate() {
-            self.reg[(row, body * B + k)] += coef * qk;
+            self.transposed[(body * B + k, row)] += coef * qk;
         }
     }
 }
@@ -240,7 +246,7 @@ macro_rules! regressor_set {
             let kin = Kinematics::new(self, q);
             let mut sink = RegressorSink::<$l, $b, $form>::new();
             momentum_terms(&kin, w, &mut sink);
-            sink.reg
+            sink.finish()
         }
 
         #[doc = concat!("Phi_h(q, dq) in the ", $set, " set: `Phi_h theta = dL/dq`, so `pdot = Phi_h theta + u`.")]
@@ -248,7 +254,7 @@ macro_rules! regressor_set {
             let kin = Kinematics::new(self, q);
             let mut sink = RegressorSink::<$l, $b, $form>::new();
             lagrangian_gradient_terms(&kin, dq, &mut sink);
-            sink.reg
+            sink.finish()
         }
 
         #[doc = concat!("Controller regressor Y_c(q, dq, v, a) in the ", $set, " set: `Y_c theta = M a + C(q, dq) v + g` with C from Christoffel symbols.")]
@@ -256,7 +262,7 @@ macro_rules! regressor_set {
             let kin = Kinematics::new(self, q);
             let mut sink = RegressorSink::<$l, $b, $form>::new();
             controller_terms(&kin, dq, v, a, true, &mut sink);
-            sink.reg
+            sink.finish()
         }
 
         #[doc = concat!("Torque regressor in the ", $set, " set: `Y theta = inverse dynamics(q, dq, ddq)` (= Y_c(q, dq, dq, ddq)).")]
@@ -264,7 +270,7 @@ macro_rules! regressor_set {
             let kin = Kinematics::new(self, q);
             let mut sink = RegressorSink::<$l, $b, $form>::new();
             torque_terms(&kin, dq, ddq, &mut sink);
-            sink.reg
+            sink.finish()
         }
 
         #[doc = concat!("The proposed controller's per-tick regressors in the ", $set, " set: Phi_p(q, dq), Phi_p(q, s), Phi_h(q, dq), Y_c(q, dq, v, a), sharing one kinematics pass.")]
@@ -279,10 +285,10 @@ macro_rules! regressor_set {
             let mut y = RegressorSink::<$l, $b, $form>::new();
             controller_terms(&kin, dq, v, a, true, &mut y);
             TickRegressors {
-                phi_p_dq: p_dq.reg,
-                phi_p_s: p_s.reg,
-                phi_h: h.reg,
-                y_c: y.reg,
+                phi_p_dq: p_dq.finish(),
+                phi_p_s: p_s.finish(),
+                phi_h: h.finish(),
+                y_c: y.finish(),
             }
         }
 
@@ -296,9 +302,9 @@ macro_rules! regressor_set {
             let mut y = RegressorSink::<$l, $b, $form>::new();
             controller_terms(&kin, dq, v, a, true, &mut y);
             MomentumTick {
-                phi_p_dq: p_dq.reg,
-                phi_h: h.reg,
-                y_c: y.reg,
+                phi_p_dq: p_dq.finish(),
+                phi_h: h.finish(),
+                y_c: y.finish(),
             }
         }
     };
