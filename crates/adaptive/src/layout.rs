@@ -228,16 +228,24 @@ impl<const L: usize> Layout<L> {
         a: &Vec3,
         t: &mut MomentumTick<L>,
     ) {
+        // The rigid-body columns are copied and scaled in one pass.
         macro_rules! fill {
             ($n:expr, $r:expr) => {{
                 let r = $r;
-                t.phi_p_dq
-                    .fixed_view_mut::<3, { $n }>(0, 0)
-                    .copy_from(&r.phi_p_dq);
-                t.phi_h
-                    .fixed_view_mut::<3, { $n }>(0, 0)
-                    .copy_from(&r.phi_h);
-                t.y_c.fixed_view_mut::<3, { $n }>(0, 0).copy_from(&r.y_c);
+                let scale = &self.scale.as_slice()[..$n];
+                for (dst, src) in [
+                    (&mut t.phi_p_dq, &r.phi_p_dq),
+                    (&mut t.phi_h, &r.phi_h),
+                    (&mut t.y_c, &r.y_c),
+                ] {
+                    let dst = &mut dst.as_mut_slice()[..3 * $n];
+                    let cols = dst.chunks_exact_mut(3).zip(src.as_slice().chunks_exact(3));
+                    for ((d, s), k) in cols.zip(scale) {
+                        for row in 0..3 {
+                            d[row] = s[row] * k;
+                        }
+                    }
+                }
             }};
         }
         match self.rigid {
@@ -263,10 +271,15 @@ impl<const L: usize> Layout<L> {
                 t.y_c[(j, n + 3 + j)] = v[j];
                 t.y_c[(j, n + 6 + j)] = smooth_sign(v[j], self.smoothing);
             }
+            for m in [&mut t.phi_p_dq, &mut t.phi_h, &mut t.y_c] {
+                for c in n..L {
+                    let k = self.scale[c];
+                    for row in 0..3 {
+                        m[(row, c)] *= k;
+                    }
+                }
+            }
         }
-        self.scale_columns(&mut t.phi_p_dq);
-        self.scale_columns(&mut t.phi_h);
-        self.scale_columns(&mut t.y_c);
     }
 
     /// Torque regressor Phi(q, dq, ddq) = Y_c(q, dq, dq, ddq) in relative coordinates.
