@@ -228,21 +228,19 @@ impl<const L: usize> Layout<L> {
         a: &Vec3,
         t: &mut MomentumTick<L>,
     ) {
-        // The rigid-body columns are copied and scaled in one pass.
+        // The rigid-body columns are turned, copied and scaled in one pass.
         macro_rules! fill {
             ($n:expr, $r:expr) => {{
                 let r = $r;
-                let scale = &self.scale.as_slice()[..$n];
                 for (dst, src) in [
                     (&mut t.phi_p_dq, &r.phi_p_dq),
                     (&mut t.phi_h, &r.phi_h),
                     (&mut t.y_c, &r.y_c),
                 ] {
-                    let dst = &mut dst.as_mut_slice()[..3 * $n];
-                    let cols = dst.chunks_exact_mut(3).zip(src.as_slice().chunks_exact(3));
-                    for ((d, s), k) in cols.zip(scale) {
+                    for c in 0..$n {
+                        let k = self.scale[c];
                         for row in 0..3 {
-                            d[row] = s[row] * k;
+                            dst[(row, c)] = src[(c, row)] * k;
                         }
                     }
                 }
@@ -251,11 +249,11 @@ impl<const L: usize> Layout<L> {
         match self.rigid {
             RigidSet::Paper7 => fill!(
                 leg_dynamics::N_PAPER7,
-                model.momentum_tick_paper7(q, dq, v, a)
+                model.momentum_tick_paper7_transposed(q, dq, v, a)
             ),
             RigidSet::Full10 => fill!(
                 leg_dynamics::N_FULL10,
-                model.momentum_tick_full10(q, dq, v, a)
+                model.momentum_tick_full10_transposed(q, dq, v, a)
             ),
         }
         if self.actuator {

@@ -29,7 +29,7 @@ pub use kinematics::Pose;
 pub use leg::Leg;
 pub use model::{BodyInertia, JointModel, LegModel};
 pub use params::{full10_from_paper7, paper7_from_full10};
-pub use regressors::{MomentumTick, TickRegressors};
+pub use regressors::{MomentumTick, MomentumTickTransposed, TickRegressors};
 pub use spatial::Twist;
 
 use nalgebra::{Matrix3, SMatrix, SVector, Vector3};

@@ -238,9 +238,19 @@ pub struct MomentumTick<const L: usize> {
     pub y_c: Regressor<L>,
 }
 
+/// [`MomentumTick`] with each regressor transposed (L x 3, a row of the regressor
+/// contiguous): how the regressors are accumulated, for callers that re-lay or scale the
+/// columns anyway and can fold the transpose into that pass.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct MomentumTickTransposed<const L: usize> {
+    pub phi_p_dq: SMatrix<f64, L, 3>,
+    pub phi_h: SMatrix<f64, L, 3>,
+    pub y_c: SMatrix<f64, L, 3>,
+}
+
 macro_rules! regressor_set {
     ($l:expr, $b:expr, $form:ty, $phi_p:ident, $phi_h:ident, $y_c:ident, $torque:ident,
-     $tick:ident, $mtick:ident, $set:literal) => {
+     $tick:ident, $mtick:ident, $mtick_t:ident, $set:literal) => {
         #[doc = concat!("Momentum regressor Phi_p(q, w) in the ", $set, " set: `Phi_p theta = M(q) w` for any w.")]
         pub fn $phi_p(&self, q: &Vec3, w: &Vec3) -> Regressor<$l> {
             let kin = Kinematics::new(self, q);
@@ -294,6 +304,16 @@ macro_rules! regressor_set {
 
         #[doc = concat!("Phi_p(q, dq), Phi_h(q, dq) and Y_c(q, dq, v, a) in the ", $set, " set from one kinematics pass ([`MomentumTick`]).")]
         pub fn $mtick(&self, q: &Vec3, dq: &Vec3, v: &Vec3, a: &Vec3) -> MomentumTick<$l> {
+            let t = self.$mtick_t(q, dq, v, a);
+            MomentumTick {
+                phi_p_dq: t.phi_p_dq.transpose(),
+                phi_h: t.phi_h.transpose(),
+                y_c: t.y_c.transpose(),
+            }
+        }
+
+        #[doc = concat!("[`Self::", stringify!($mtick), "`] with the regressors transposed ([`MomentumTickTransposed`]).")]
+        pub fn $mtick_t(&self, q: &Vec3, dq: &Vec3, v: &Vec3, a: &Vec3) -> MomentumTickTransposed<$l> {
             let kin = Kinematics::new(self, q);
             let mut p_dq = RegressorSink::<$l, $b, $form>::new();
             momentum_terms(&kin, dq, &mut p_dq);
@@ -301,10 +321,10 @@ macro_rules! regressor_set {
             lagrangian_gradient_terms(&kin, dq, &mut h);
             let mut y = RegressorSink::<$l, $b, $form>::new();
             controller_terms(&kin, dq, v, a, true, &mut y);
-            MomentumTick {
-                phi_p_dq: p_dq.finish(),
-                phi_h: h.finish(),
-                y_c: y.finish(),
+            MomentumTickTransposed {
+                phi_p_dq: p_dq.transposed,
+                phi_h: h.transposed,
+                y_c: y.transposed,
             }
         }
     };
@@ -321,6 +341,7 @@ impl LegModel {
         torque_regressor_paper7,
         tick_regressors_paper7,
         momentum_tick_paper7,
+        momentum_tick_paper7_transposed,
         "paper's (7 per body)"
     );
     regressor_set!(
@@ -333,6 +354,7 @@ impl LegModel {
         torque_regressor_full10,
         tick_regressors_full10,
         momentum_tick_full10,
+        momentum_tick_full10_transposed,
         "full (10 per body)"
     );
 
