@@ -145,7 +145,12 @@ impl<const L: usize> Layout<L> {
     }
 
     fn scale_columns(&self, y: &mut SMatrix<f64, 3, L>) {
-        for c in 0..L {
+        self.scale_columns_from(y, 0);
+    }
+
+    /// Scales columns `first..L` only.
+    fn scale_columns_from(&self, y: &mut SMatrix<f64, 3, L>, first: usize) {
+        for c in first..L {
             let s = self.scale[c];
             for r in 0..3 {
                 y[(r, c)] *= s;
@@ -217,8 +222,8 @@ impl<const L: usize> Layout<L> {
     }
 
     /// The regressors of one tick from one kinematics pass, written into `t`: Phi_p(q, dq),
-    /// Phi_h(q, dq), Y_c(q, dq, v, a), all in relative coordinates with actuator columns. (The proposed law
-    /// needs Y_c - lambda Phi_p(q, s), which is Y_c with `a - lambda s`.)
+    /// Phi_h(q, dq), Y_c(q, dq, v, a), all in relative coordinates with actuator columns.
+    /// (The proposed law needs Y_c - lambda Phi_p(q, s), which is Y_c with `a - lambda s`.)
     pub fn tick_into(
         &self,
         model: &LegModel,
@@ -270,12 +275,7 @@ impl<const L: usize> Layout<L> {
                 t.y_c[(j, n + 6 + j)] = smooth_sign(v[j], self.smoothing);
             }
             for m in [&mut t.phi_p_dq, &mut t.phi_h, &mut t.y_c] {
-                for c in n..L {
-                    let k = self.scale[c];
-                    for row in 0..3 {
-                        m[(row, c)] *= k;
-                    }
-                }
+                self.scale_columns_from(m, n);
             }
         }
     }

@@ -248,6 +248,27 @@ pub struct MomentumTickTransposed<const L: usize> {
     pub y_c: SMatrix<f64, L, 3>,
 }
 
+/// Phi_p(q, dq), Phi_h(q, dq) and Y_c(q, dq, v, a), transposed, from one kinematics pass.
+#[inline(always)]
+fn momentum_tick_terms<const L: usize, const B: usize, F: BodyForm<B>>(
+    kin: &Kinematics,
+    dq: &Vec3,
+    v: &Vec3,
+    a: &Vec3,
+) -> MomentumTickTransposed<L> {
+    let mut p_dq = RegressorSink::<L, B, F>::new();
+    momentum_terms(kin, dq, &mut p_dq);
+    let mut h = RegressorSink::<L, B, F>::new();
+    lagrangian_gradient_terms(kin, dq, &mut h);
+    let mut y = RegressorSink::<L, B, F>::new();
+    controller_terms(kin, dq, v, a, true, &mut y);
+    MomentumTickTransposed {
+        phi_p_dq: p_dq.transposed,
+        phi_h: h.transposed,
+        y_c: y.transposed,
+    }
+}
+
 macro_rules! regressor_set {
     ($l:expr, $b:expr, $form:ty, $phi_p:ident, $phi_h:ident, $y_c:ident, $torque:ident,
      $tick:ident, $mtick:ident, $mtick_t:ident, $set:literal) => {
@@ -286,19 +307,14 @@ macro_rules! regressor_set {
         #[doc = concat!("The proposed controller's per-tick regressors in the ", $set, " set: Phi_p(q, dq), Phi_p(q, s), Phi_h(q, dq), Y_c(q, dq, v, a), sharing one kinematics pass.")]
         pub fn $tick(&self, q: &Vec3, dq: &Vec3, s: &Vec3, v: &Vec3, a: &Vec3) -> TickRegressors<$l> {
             let kin = Kinematics::new(self, q);
-            let mut p_dq = RegressorSink::<$l, $b, $form>::new();
-            momentum_terms(&kin, dq, &mut p_dq);
             let mut p_s = RegressorSink::<$l, $b, $form>::new();
             momentum_terms(&kin, s, &mut p_s);
-            let mut h = RegressorSink::<$l, $b, $form>::new();
-            lagrangian_gradient_terms(&kin, dq, &mut h);
-            let mut y = RegressorSink::<$l, $b, $form>::new();
-            controller_terms(&kin, dq, v, a, true, &mut y);
+            let m = momentum_tick_terms::<$l, $b, $form>(&kin, dq, v, a);
             TickRegressors {
-                phi_p_dq: p_dq.finish(),
+                phi_p_dq: m.phi_p_dq.transpose(),
                 phi_p_s: p_s.finish(),
-                phi_h: h.finish(),
-                y_c: y.finish(),
+                phi_h: m.phi_h.transpose(),
+                y_c: m.y_c.transpose(),
             }
         }
 
@@ -314,18 +330,7 @@ macro_rules! regressor_set {
 
         #[doc = concat!("[`Self::", stringify!($mtick), "`] with the regressors transposed ([`MomentumTickTransposed`]).")]
         pub fn $mtick_t(&self, q: &Vec3, dq: &Vec3, v: &Vec3, a: &Vec3) -> MomentumTickTransposed<$l> {
-            let kin = Kinematics::new(self, q);
-            let mut p_dq = RegressorSink::<$l, $b, $form>::new();
-            momentum_terms(&kin, dq, &mut p_dq);
-            let mut h = RegressorSink::<$l, $b, $form>::new();
-            lagrangian_gradient_terms(&kin, dq, &mut h);
-            let mut y = RegressorSink::<$l, $b, $form>::new();
-            controller_terms(&kin, dq, v, a, true, &mut y);
-            MomentumTickTransposed {
-                phi_p_dq: p_dq.transposed,
-                phi_h: h.transposed,
-                y_c: y.transposed,
-            }
+            momentum_tick_terms::<$l, $b, $form>(&Kinematics::new(self, q), dq, v, a)
         }
     };
 }
