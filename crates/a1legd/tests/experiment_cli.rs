@@ -1,12 +1,30 @@
 //! `a1leg experiment` and `a1leg identify` end to end on short runs.
 
-use std::path::PathBuf;
-use std::process::Command;
+use std::path::{Path, PathBuf};
+use std::process::{Command, Output};
 
 fn out_dir(name: &str) -> PathBuf {
     let dir = std::env::temp_dir().join(format!("a1leg-{name}-{}", std::process::id()));
     let _ = std::fs::remove_dir_all(&dir);
     dir
+}
+
+/// Runs `a1leg identify DATA --out OUT`.
+fn run_identify(data: &Path, out: &Path) -> Output {
+    Command::new(env!("CARGO_BIN_EXE_a1leg"))
+        .arg("identify")
+        .arg(data)
+        .arg("--out")
+        .arg(out)
+        .output()
+        .unwrap()
+}
+
+/// `a1leg identify`, which must succeed, and the TOML it wrote.
+fn identified(data: &Path, out: &Path) -> toml::Value {
+    let o = run_identify(data, out);
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    toml::from_str(&std::fs::read_to_string(out).unwrap()).unwrap()
 }
 
 #[test]
@@ -92,17 +110,10 @@ fn short_experiment_writes_metrics_csv_and_figures() {
     assert_eq!(csv.lines().count(), 1 + 1500);
 
     // Identification from the recorded run.
-    let id_out = dir.join("identified.toml");
-    let status = Command::new(env!("CARGO_BIN_EXE_a1leg"))
-        .arg("identify")
-        .arg(dir.join("timeseries_proposed.csv"))
-        .arg("--out")
-        .arg(&id_out)
-        .status()
-        .unwrap();
-    assert!(status.success());
-    let text = std::fs::read_to_string(&id_out).unwrap();
-    let v: toml::Value = toml::from_str(&text).unwrap();
+    let v = identified(
+        &dir.join("timeseries_proposed.csv"),
+        &dir.join("identified.toml"),
+    );
     // The friction table is usable as the controller's friction configuration.
     let friction: adaptive::config::FrictionFeedForward = v["friction"].clone().try_into().unwrap();
     assert!(
@@ -124,7 +135,7 @@ fn short_experiment_writes_metrics_csv_and_figures() {
 /// Writes the experiment's samples as a daemon recording (the first ticks before the
 /// controller runs, the rest in torque mode), identifies from it and from the CSV rows of
 /// the controlled ticks, and compares.
-fn identify_from_recording_matches_csv(dir: &std::path::Path, csv: &str) {
+fn identify_from_recording_matches_csv(dir: &Path, csv: &str) {
     use a1legd::recorder::{McapRecording, TimeBase};
     use a1legd::telemetry::{ControllerMode, Sample, SupervisorState};
     const CONNECTING: usize = 20;
@@ -165,20 +176,8 @@ fn identify_from_recording_matches_csv(dir: &std::path::Path, csv: &str) {
         .collect();
     let trimmed_csv = dir.join("controlled.csv");
     std::fs::write(&trimmed_csv, trimmed.join("\n")).unwrap();
-    let identify = |data: &std::path::Path, out: &str| -> toml::Value {
-        let out = dir.join(out);
-        let o = Command::new(env!("CARGO_BIN_EXE_a1leg"))
-            .arg("identify")
-            .arg(data)
-            .arg("--out")
-            .arg(&out)
-            .output()
-            .unwrap();
-        assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
-        toml::from_str(&std::fs::read_to_string(out).unwrap()).unwrap()
-    };
-    let from_mcap = identify(&path, "from_mcap.toml");
-    let from_csv = identify(&trimmed_csv, "from_csv.toml");
+    let from_mcap = identified(&path, &dir.join("from_mcap.toml"));
+    let from_csv = identified(&trimmed_csv, &dir.join("from_csv.toml"));
     assert_eq!(from_mcap["fit"]["rows"], from_csv["fit"]["rows"]);
     assert_eq!(from_mcap["fit"]["rank"], from_csv["fit"]["rank"]);
     for key in ["viscous", "coulomb"] {
@@ -207,13 +206,7 @@ fn identify_from_recording_matches_csv(dir: &std::path::Path, csv: &str) {
         rec.write_sample(&s, 0, 0).unwrap();
     }
     rec.finish().unwrap();
-    let o = Command::new(env!("CARGO_BIN_EXE_a1leg"))
-        .arg("identify")
-        .arg(&short)
-        .arg("--out")
-        .arg(dir.join("short.toml"))
-        .output()
-        .unwrap();
+    let o = run_identify(&short, &dir.join("short.toml"));
     assert!(!o.status.success());
     let err = String::from_utf8_lossy(&o.stderr);
     assert!(
@@ -273,16 +266,10 @@ fn identified_friction_matches_the_truth() {
         .status()
         .unwrap();
     assert!(status.success());
-    let out = dir.join("identified.toml");
-    let status = Command::new(env!("CARGO_BIN_EXE_a1leg"))
-        .arg("identify")
-        .arg(dir.join("timeseries_proposed.csv"))
-        .arg("--out")
-        .arg(&out)
-        .status()
-        .unwrap();
-    assert!(status.success());
-    let v: toml::Value = toml::from_str(&std::fs::read_to_string(&out).unwrap()).unwrap();
+    let v = identified(
+        &dir.join("timeseries_proposed.csv"),
+        &dir.join("identified.toml"),
+    );
     let truth = leg_plant::Truth::a1_2022();
     for (key, want) in [("viscous", truth.viscous), ("coulomb", truth.coulomb)] {
         let got: Vec<f64> = v["friction"][key]

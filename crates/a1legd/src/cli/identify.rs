@@ -115,19 +115,17 @@ pub fn read_csv(text: &str, origin: &str) -> anyhow::Result<Vec<Record>> {
     Ok(out)
 }
 
-/// First bytes of every MCAP file.
-const MCAP_MAGIC: &[u8] = b"\x89MCAP";
-
 /// Reads the samples identification needs from a daemon recording: the longest run of
 /// consecutive ticks in which the controller drove the leg in pure torque mode (supervisor
 /// `Run`, a fresh state, no motor PD gains), where the torque that acted until the next tick
 /// is the commanded one as the wire carries it. Ticks with motor gains (ramp, hold, damping)
-/// or a stale state end a run: the torque that acted there is not known exactly.
-pub fn read_recording_records(path: &std::path::Path) -> anyhow::Result<Vec<Record>> {
-    use crate::recorder::read_recording;
+/// or a stale state end a run: the torque that acted there is not known exactly. `bytes` is
+/// the file's content, `path` names it in errors.
+pub fn read_recording_records(path: &std::path::Path, bytes: &[u8]) -> anyhow::Result<Vec<Record>> {
+    use crate::recorder::parse_recording;
     use crate::telemetry::SupervisorState;
     let origin = path.display();
-    let rec = read_recording(path)?;
+    let rec = parse_recording(path, bytes)?;
     let mut commands = rec.commands.iter().peekable();
     // (tick, time_ns, record) of every usable tick, in tick order.
     let mut usable: Vec<(u64, u64, Record)> = Vec::new();
@@ -337,8 +335,8 @@ fn toml_list(v: &[f64]) -> String {
 pub fn run(args: &Args) -> anyhow::Result<()> {
     let origin = args.data.display().to_string();
     let bytes = std::fs::read(&args.data).with_context(|| format!("reading {origin}"))?;
-    let records = if bytes.starts_with(MCAP_MAGIC) {
-        read_recording_records(&args.data)?
+    let records = if bytes.starts_with(mcap::MAGIC) {
+        read_recording_records(&args.data, &bytes)?
     } else {
         let text = String::from_utf8(bytes)
             .with_context(|| format!("{origin} is neither an MCAP recording nor a text CSV"))?;

@@ -15,7 +15,7 @@ pub mod channels;
 pub mod reader;
 pub mod writer;
 
-pub use reader::{Recording, RecordingReadError, read_recording};
+pub use reader::{Recording, RecordingReadError, parse_recording, read_recording};
 pub use writer::{McapRecording, RecordingError, RecordingSummary, TimeBase};
 
 use crate::telemetry::{DropCounters, Event, Sample, TelemetryConsumer};

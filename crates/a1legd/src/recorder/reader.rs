@@ -66,21 +66,26 @@ pub fn read_recording(path: &Path) -> Result<Recording, RecordingReadError> {
         path: path.to_path_buf(),
         source,
     })?;
+    parse_recording(path, &bytes)
+}
+
+/// Parses a recording already read from `path` (the path only names it in errors).
+pub fn parse_recording(path: &Path, bytes: &[u8]) -> Result<Recording, RecordingReadError> {
     let mcap_err = |source| RecordingReadError::Mcap {
         path: path.to_path_buf(),
         source,
     };
     let mut recording = Recording::default();
-    if let Some(summary) = mcap::Summary::read(&bytes).map_err(mcap_err)? {
+    if let Some(summary) = mcap::Summary::read(bytes).map_err(mcap_err)? {
         recording.has_summary = true;
         for index in &summary.metadata_indexes {
             if index.name == "a1legd" {
-                let m = mcap::read::metadata(&bytes, index).map_err(mcap_err)?;
+                let m = mcap::read::metadata(bytes, index).map_err(mcap_err)?;
                 recording.metadata = m.metadata;
             }
         }
     }
-    for message in mcap::MessageStream::new(&bytes).map_err(mcap_err)? {
+    for message in mcap::MessageStream::new(bytes).map_err(mcap_err)? {
         let message = message.map_err(mcap_err)?;
         let topic = message.channel.topic.as_str();
         let known = [
