@@ -24,7 +24,7 @@ pub fn bin_path(name: &str) -> PathBuf {
     let path = dir.join(name);
     assert!(
         path.is_file(),
-        "{} not found: build the binaries first (cargo build --workspace --bins)",
+        "{} not found: build the binaries first (cargo test --workspace builds them, or cargo build --workspace --bins)",
         path.display()
     );
     path
