@@ -1,12 +1,20 @@
 //! `a1leg experiment` and `a1leg identify` end to end on short runs.
 
-use std::path::{Path, PathBuf};
-use std::process::{Command, Output};
+use std::path::Path;
+use std::process::{Command, ExitStatus, Output};
 
-fn out_dir(name: &str) -> PathBuf {
-    let dir = std::env::temp_dir().join(format!("a1leg-{name}-{}", std::process::id()));
-    let _ = std::fs::remove_dir_all(&dir);
-    dir
+mod common;
+use common::TempDir;
+
+/// Runs `a1leg experiment ARGS --out OUT`.
+fn run_experiment(args: &[&str], out: &Path) -> ExitStatus {
+    Command::new(env!("CARGO_BIN_EXE_a1leg"))
+        .arg("experiment")
+        .args(args)
+        .arg("--out")
+        .arg(out)
+        .status()
+        .unwrap()
 }
 
 /// Runs `a1leg identify DATA --out OUT`.
@@ -29,10 +37,10 @@ fn identified(data: &Path, out: &Path) -> toml::Value {
 
 #[test]
 fn short_experiment_writes_metrics_csv_and_figures() {
-    let dir = out_dir("experiment");
-    let status = Command::new(env!("CARGO_BIN_EXE_a1leg"))
-        .args([
-            "experiment",
+    let tmp = TempDir::new("experiment");
+    let dir = tmp.path();
+    let status = run_experiment(
+        &[
             "--preset",
             "paper",
             "--controller",
@@ -41,11 +49,9 @@ fn short_experiment_writes_metrics_csv_and_figures() {
             "1.5",
             "--seed",
             "3",
-            "--out",
-        ])
-        .arg(&dir)
-        .status()
-        .unwrap();
+        ],
+        dir,
+    );
     assert!(status.success());
     let text = std::fs::read_to_string(dir.join("metrics.json")).unwrap();
     let m: serde_json::Value = serde_json::from_str(&text).unwrap();
@@ -128,8 +134,7 @@ fn short_experiment_writes_metrics_csv_and_figures() {
     assert!(v["fit"]["relative_residual"].as_float().unwrap() < 0.2);
 
     // The same run as the daemon records it: identification reads the MCAP recording.
-    identify_from_recording_matches_csv(&dir, &csv);
-    std::fs::remove_dir_all(&dir).unwrap();
+    identify_from_recording_matches_csv(dir, &csv);
 }
 
 /// Writes the experiment's samples as a daemon recording (the first ticks before the
@@ -217,7 +222,8 @@ fn identify_from_recording_matches_csv(dir: &Path, csv: &str) {
 
 #[test]
 fn bad_arguments_are_reported() {
-    let dir = out_dir("bad");
+    let tmp = TempDir::new("bad");
+    let dir = tmp.path().join("out");
     let out = Command::new(env!("CARGO_BIN_EXE_a1leg"))
         .args(["experiment", "--duration=-1", "--out"])
         .arg(&dir)
@@ -225,7 +231,7 @@ fn bad_arguments_are_reported() {
         .unwrap();
     assert_eq!(out.status.code(), Some(2));
     assert!(String::from_utf8_lossy(&out.stderr).contains("--duration"));
-    let cfg = dir.with_extension("toml");
+    let cfg = tmp.path().join("bad.toml");
     std::fs::write(&cfg, "mode = \"proposed\"\nlamda = 3\n").unwrap();
     let out = Command::new(env!("CARGO_BIN_EXE_a1leg"))
         .args(["experiment", "--duration", "1", "--config"])
@@ -243,28 +249,25 @@ fn bad_arguments_are_reported() {
         .unwrap();
     assert_eq!(out.status.code(), Some(2));
     assert!(String::from_utf8_lossy(&out.stderr).contains("/nonexistent/run.csv"));
-    let _ = std::fs::remove_file(&cfg);
 }
 
 /// On the tuned preset's run the friction identified from the recorded samples matches the
 /// emulated truth (the plant's viscous and dry friction per joint).
 #[test]
 fn identified_friction_matches_the_truth() {
-    let dir = out_dir("identify-truth");
-    let status = Command::new(env!("CARGO_BIN_EXE_a1leg"))
-        .args([
-            "experiment",
+    let tmp = TempDir::new("identify-truth");
+    let dir = tmp.path();
+    let status = run_experiment(
+        &[
             "--preset",
             "tuned",
             "--controller",
             "proposed",
             "--duration",
             "6",
-            "--out",
-        ])
-        .arg(&dir)
-        .status()
-        .unwrap();
+        ],
+        dir,
+    );
     assert!(status.success());
     let v = identified(
         &dir.join("timeseries_proposed.csv"),
@@ -285,5 +288,4 @@ fn identified_friction_matches_the_truth() {
             );
         }
     }
-    std::fs::remove_dir_all(&dir).unwrap();
 }
