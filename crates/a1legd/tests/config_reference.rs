@@ -10,6 +10,9 @@ use a1legd::config::{Config, ConfigError};
 use std::collections::{BTreeMap, BTreeSet};
 use std::path::{Path, PathBuf};
 
+mod common;
+use common::repo_root;
+
 const PROBE: &str = "zz_reference_probe";
 const SECTION: &str = "## Configuration reference";
 /// `[controller]` keys the loader handles itself instead of passing them to the controller's
@@ -20,10 +23,6 @@ const CONTROLLER_REFUSED: [&str; 2] = ["controller.period", "controller.referenc
 /// Keys whose table form ignores unknown keys instead of refusing them: none may (a key that
 /// starts accepting an unknown key below it shows up here).
 const IGNORES_UNKNOWN_KEYS: [&str; 0] = [];
-
-fn workspace_root() -> PathBuf {
-    Path::new(env!("CARGO_MANIFEST_DIR")).join("../..")
-}
 
 /// A file name that is never read: relative paths resolve against a folder that does not exist.
 fn probe_path() -> &'static Path {
@@ -123,7 +122,7 @@ struct Row {
 }
 
 fn readme_rows() -> Vec<Row> {
-    let path = workspace_root().join("README.md");
+    let path = repo_root().join("README.md");
     let text = std::fs::read_to_string(&path)
         .unwrap_or_else(|e| panic!("cannot read {}: {e}", path.display()));
     let start = text
@@ -299,7 +298,7 @@ fn documented_torque_ceiling_is_enforced() {
 
 #[test]
 fn every_shipped_config_is_valid() {
-    let dir = workspace_root().join("config");
+    let dir = repo_root().join("config");
     let mut files: Vec<PathBuf> = std::fs::read_dir(&dir)
         .unwrap_or_else(|e| panic!("cannot list {}: {e}", dir.display()))
         .filter_map(|entry| entry.ok().map(|e| e.path()))

@@ -10,15 +10,7 @@ use std::process::{Command, Output};
 use std::time::SystemTime;
 
 mod common;
-use common::TempDir;
-
-fn repo_root() -> PathBuf {
-    Path::new(env!("CARGO_MANIFEST_DIR"))
-        .ancestors()
-        .nth(2)
-        .expect("crates/a1legd sits two levels below the repository root")
-        .to_path_buf()
-}
+use common::{TempDir, repo_root};
 
 fn text(out: &Output) -> String {
     format!(

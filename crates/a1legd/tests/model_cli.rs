@@ -2,8 +2,10 @@
 //! committed reference values and the leg-dynamics library.
 
 use serde_json::Value;
-use std::path::PathBuf;
 use std::process::{Command, Output};
+
+mod common;
+use common::repo_root;
 
 fn a1leg(args: &[&str]) -> Output {
     Command::new(env!("CARGO_BIN_EXE_a1leg"))
@@ -30,10 +32,6 @@ fn fails_with(args: &[&str], needle: &str) {
         err.contains(needle),
         "a1leg {args:?}: stderr `{err}` lacks `{needle}`"
     );
-}
-
-fn root() -> PathBuf {
-    PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("../..")
 }
 
 fn flat(v: &Value) -> Vec<f64> {
@@ -66,11 +64,12 @@ fn csv(v: &Value) -> String {
 
 #[test]
 fn eval_matches_pinocchio_reference_for_every_leg() {
-    let text =
-        std::fs::read_to_string(root().join("crates/leg-dynamics/oracle/pinocchio_reference.json"))
-            .expect("committed Pinocchio reference");
+    let text = std::fs::read_to_string(
+        repo_root().join("crates/leg-dynamics/oracle/pinocchio_reference.json"),
+    )
+    .expect("committed Pinocchio reference");
     let doc: Value = serde_json::from_str(&text).unwrap();
-    let urdf = root().join("assets/urdf/a1_nominal.urdf");
+    let urdf = repo_root().join("assets/urdf/a1_nominal.urdf");
     let urdf = urdf.to_str().unwrap();
     let mut checked = 0;
     for m in doc["models"].as_array().unwrap() {

@@ -12,18 +12,10 @@ use std::process::Command;
 use std::time::{Duration, Instant};
 
 mod common;
-use common::TempDir;
+use common::{TempDir, repo_root};
 
 const T0_NS: u64 = 5_000_000_000;
 const TICK_NS: u64 = 1_000_000;
-
-fn repo_root() -> PathBuf {
-    Path::new(env!("CARGO_MANIFEST_DIR"))
-        .ancestors()
-        .nth(2)
-        .expect("crates/a1legd sits two levels below the repository root")
-        .to_path_buf()
-}
 
 /// The venv's Python (A1_VENV, else <root>/.venv); a clear failure when it is missing.
 fn venv_python() -> PathBuf {

@@ -1,7 +1,18 @@
 //! Helpers shared by the a1legd integration tests.
+// Each test binary compiles this module and uses a part of it.
+#![allow(dead_code)]
 
 use std::path::{Path, PathBuf};
 use std::sync::atomic::{AtomicU64, Ordering};
+
+/// The repository's root (crates/a1legd sits two levels below it).
+pub fn repo_root() -> PathBuf {
+    Path::new(env!("CARGO_MANIFEST_DIR"))
+        .ancestors()
+        .nth(2)
+        .expect("crates/a1legd sits two levels below the repository root")
+        .to_path_buf()
+}
 
 /// A fresh directory under the system temp dir, named after the test binary, removed on drop.
 pub struct TempDir(PathBuf);
