@@ -24,15 +24,20 @@
 //!   1/256 N m, winding temperature from a first-order thermal model (30 deg C ambient,
 //!   +0.02 deg C per (N m)^2, 120 s time constant).
 //!
+//! [`EmulatedRobot`] puts the plant behind the robot's low-level records (commands in, states
+//! out), as the UDP emulator and the in-process link of the control loop both run it.
+//!
 //! [`MotorCommand::wire_rounded`] applies the command's wire quantization for in-process users.
 
 mod motor;
 mod plant;
+mod robot;
 mod truth;
 
 pub use leg_dynamics::Leg;
 pub use motor::{MODE_BRAKE, MODE_SERVO, MotorCommand, POS_STOP_F, VEL_STOP_F};
 pub use plant::{Plant, PlantError, Sensors, Vec3};
+pub use robot::{EmulatedRobot, STANDING_POSE};
 pub use truth::{
     HardStops, Integrator, IntegratorKind, MotorTruth, RigidBody, SensorTruth, Truth, TruthError,
 };

@@ -22,7 +22,7 @@ pub use stats::{Malformed, Stats};
 
 /// The pose the nine motors that are not simulated hold, and the simulated leg's default
 /// start: (hip, thigh, calf), rad.
-pub const STANDING_POSE: [f64; 3] = [0.0, 0.8, -1.5];
+pub use leg_plant::STANDING_POSE;
 
 /// How the emulator's physics relates to time.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]

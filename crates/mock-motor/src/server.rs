@@ -6,8 +6,8 @@ use std::net::{SocketAddr, UdpSocket};
 use std::sync::atomic::Ordering;
 use std::time::{Duration, Instant};
 
-use a1_proto::{LowCmd, LowState, MAX_DATAGRAM_LEN, NUM_LEG_MOTORS, NUM_MOTORS, Remote};
-use leg_plant::{MODE_BRAKE, MotorCommand, Plant};
+use a1_proto::{LowCmd, MAX_DATAGRAM_LEN, NUM_LEG_MOTORS, NUM_MOTORS, Remote};
+use leg_plant::EmulatedRobot;
 
 use crate::faults::{Fate, FaultInjector};
 use crate::stats::Stats;
@@ -20,8 +20,6 @@ const POLL: Duration = Duration::from_millis(20);
 const OUTBOX_CAPACITY: usize = 4096;
 /// A realtime server this many periods behind skips ahead instead of catching up.
 const MAX_LAG_PERIODS: u64 = 100;
-const AMBIENT_TEMPERATURE: i8 = 30;
-const GRAVITY: f32 = 9.81;
 
 /// A datagram waiting for its due time.
 #[derive(Clone, Copy)]
@@ -35,18 +33,10 @@ struct Pending {
 pub(crate) struct Server {
     socket: UdpSocket,
     config: MockMotorConfig,
-    plant: Plant,
+    robot: EmulatedRobot,
     faults: FaultInjector,
     stats: Stats,
-    /// The leg's current motor commands (what the plant runs).
-    command: [MotorCommand; 3],
-    /// The watchdog has put the leg in brake.
-    braked: bool,
-    /// The latest state (motor records, tick, remote), ready to encode.
-    state: LowState,
     period_ns: u64,
-    /// Physics periods advanced.
-    ticks: u64,
     /// Delayed datagrams, sorted by due time.
     delayed: Vec<Pending>,
     /// A datagram held back to be sent after the next one (reordering).
@@ -65,36 +55,27 @@ impl Server {
             ));
         }
         let q0 = config.initial_q.unwrap_or(Vec3::from(STANDING_POSE));
-        let plant = Plant::new(&config.truth, config.leg, q0, config.seed)?;
+        let robot = EmulatedRobot::new(
+            &config.truth,
+            config.leg,
+            config.robot,
+            q0,
+            config.seed,
+            config.period,
+        )?;
         let socket = UdpSocket::bind(config.listen).map_err(|source| MockError::Bind {
             addr: config.listen,
             source,
         })?;
         let faults = FaultInjector::new(config.faults.clone(), config.seed);
-        let mut state = LowState::default_for(config.robot);
-        state.imu.accelerometer = [0.0, 0.0, GRAVITY];
-        state.imu.temperature = AMBIENT_TEMPERATURE;
-        for slot in 0..NUM_LEG_MOTORS {
-            let m = &mut state.motor_state[slot];
-            let pose = STANDING_POSE[slot % 3] as f32;
-            m.mode = MODE_BRAKE;
-            m.q = pose;
-            m.q_raw = pose;
-            m.temperature = AMBIENT_TEMPERATURE;
-        }
         let period_ns = config.period.as_nanos() as u64;
         let mut server = Server {
             socket,
             config,
-            plant,
+            robot,
             faults,
             stats: Stats::default(),
-            // Before the first command the motors are not driven: brake.
-            command: [MotorCommand::BRAKE; 3],
-            braked: false,
-            state,
             period_ns,
-            ticks: 0,
             delayed: Vec::with_capacity(OUTBOX_CAPACITY),
             held: None,
             recv_buf: [0; 2048],
@@ -156,10 +137,10 @@ impl Server {
                 }
                 while now_ns >= next_deadline {
                     if let (Some(w), Some(last)) = (watchdog_ns, last_command_ns)
-                        && !self.braked
+                        && !self.robot.braked()
                         && next_deadline.saturating_sub(last) > w
                     {
-                        self.braked = true;
+                        self.robot.set_braked(true);
                         self.stats.watchdog_trips += 1;
                     }
                     self.advance();
@@ -189,7 +170,7 @@ impl Server {
                 // (which shows the brake if the watchdog had tripped).
                 self.accept(&cmd);
                 self.emit(from, now_ns)?;
-                self.braked = false;
+                self.robot.set_braked(false);
                 shared.publish(&self.stats);
             }
         }
@@ -197,7 +178,7 @@ impl Server {
     }
 
     fn now_lockstep(&self) -> u64 {
-        self.ticks * self.period_ns
+        self.robot.ticks() * self.period_ns
     }
 
     /// One datagram, if a valid command arrived before the socket's timeout; malformed ones
@@ -231,62 +212,19 @@ impl Server {
         }
     }
 
-    /// Takes the leg's three motor records from a valid command; the other slots only echo
-    /// their mode.
     fn accept(&mut self, cmd: &LowCmd) {
-        let base = 3 * self.config.leg.index();
-        for (j, c) in self.command.iter_mut().enumerate() {
-            let m = &cmd.motor_cmd[base + j];
-            *c = MotorCommand {
-                mode: m.mode,
-                q: f64::from(m.q),
-                dq: f64::from(m.dq),
-                tau: f64::from(m.tau),
-                kp: f64::from(m.kp),
-                kd: f64::from(m.kd),
-            };
-        }
-        for slot in 0..NUM_LEG_MOTORS {
-            if slot / 3 != self.config.leg.index() {
-                self.state.motor_state[slot].mode = cmd.motor_cmd[slot].mode;
-            }
-        }
+        self.robot.accept(cmd);
     }
 
     /// One physics period.
     fn advance(&mut self) {
-        let commands = if self.braked {
-            [MotorCommand::BRAKE; 3]
-        } else {
-            self.command
-        };
-        self.plant.step(&commands, self.config.period.as_secs_f64());
-        self.ticks += 1;
-        self.stats.time_simulated_s = self.plant.time();
+        self.robot.advance();
+        self.stats.time_simulated_s = self.robot.plant().time();
     }
 
     /// Writes the plant's sensors, the tick and the remote into the state.
     fn refresh_state(&mut self, now_ns: u64) {
-        let sensors = self.plant.sensors();
-        let base = 3 * self.config.leg.index();
-        for j in 0..3 {
-            let m = &mut self.state.motor_state[base + j];
-            m.mode = if self.braked {
-                MODE_BRAKE
-            } else {
-                self.command[j].mode
-            };
-            m.q = sensors.q[j] as f32;
-            m.dq = sensors.dq[j] as f32;
-            m.q_raw = m.q;
-            m.dq_raw = m.dq;
-            m.tau_est = sensors.tau_est[j] as f32;
-            m.temperature = sensors.temperature[j];
-        }
-        // The robot's tick counts milliseconds of its own clock.
-        self.state.tick = (self.ticks * self.period_ns / 1_000_000) as u32;
-        let estop = self.faults.estop(now_ns);
-        self.state.wireless_remote = if estop {
+        let remote = if self.faults.estop(now_ns) {
             Remote {
                 buttons: self.faults.spec().estop_buttons,
                 ..Remote::default()
@@ -295,6 +233,7 @@ impl Server {
         } else {
             [0; 40]
         };
+        self.robot.refresh_state(remote);
     }
 
     /// Encodes the latest state and sends it to `to` through the fault injector.
@@ -305,7 +244,7 @@ impl Server {
             to,
             bytes: [0; MAX_DATAGRAM_LEN],
         };
-        a1_proto::encode_state(&self.state, self.config.robot, &mut out.bytes)?;
+        a1_proto::encode_state(self.robot.state(), self.config.robot, &mut out.bytes)?;
         let fate: Fate = self.faults.next(now_ns, out.len);
         if fate.dropped {
             self.stats.dropped_by_fault += 1;
