@@ -1,54 +1,15 @@
-//! (g) The RT loop body allocates nothing: a counting global allocator counts the
-//! allocations made on the loop's thread while it runs thousands of ticks against a loopback
-//! emulator (lockstep), through Run, a configuration switch, an e-stop and a re-arm.
+//! (g) The RT loop body allocates nothing: a counting global allocator (allocation-counter)
+//! counts the allocations and frees made on the loop's thread while the daemon's tick runs
+//! thousands of times over UDP against a loopback emulator (lockstep), through Run, a
+//! configuration switch, an e-stop and a re-arm.
 
 use a1legd::config::Config;
 use a1legd::daemon::{build_controller, loop_params};
-use a1legd::rt::{self, Handover, RtLoop, RtShared};
-use a1legd::supervisor::OperatorRequest;
-use a1legd::telemetry::{ControllerMode, SupervisorState};
-use std::alloc::{GlobalAlloc, Layout, System};
-use std::cell::Cell;
+use a1legd::udp_link::UdpLink;
+use leg_loop::supervisor::OperatorRequest;
+use leg_loop::{ControlLoop, ControllerMode, Handover, ManualClock, SupervisorState};
 use std::path::Path;
-use std::sync::Arc;
-use std::sync::atomic::{AtomicU64, Ordering};
 use std::time::Duration;
-
-struct Counting;
-
-static ALLOCATIONS: AtomicU64 = AtomicU64::new(0);
-
-thread_local! {
-    static COUNTING: Cell<bool> = const { Cell::new(false) };
-}
-
-// SAFETY: forwards to the system allocator; only counts.
-unsafe impl GlobalAlloc for Counting {
-    unsafe fn alloc(&self, layout: Layout) -> *mut u8 {
-        if COUNTING.with(|c| c.get()) {
-            ALLOCATIONS.fetch_add(1, Ordering::Relaxed);
-        }
-        // SAFETY: same layout contract as the caller's.
-        unsafe { System.alloc(layout) }
-    }
-    unsafe fn dealloc(&self, ptr: *mut u8, layout: Layout) {
-        if COUNTING.with(|c| c.get()) {
-            ALLOCATIONS.fetch_add(1, Ordering::Relaxed);
-        }
-        // SAFETY: ptr came from System.alloc with this layout.
-        unsafe { System.dealloc(ptr, layout) }
-    }
-    unsafe fn realloc(&self, ptr: *mut u8, layout: Layout, new_size: usize) -> *mut u8 {
-        if COUNTING.with(|c| c.get()) {
-            ALLOCATIONS.fetch_add(1, Ordering::Relaxed);
-        }
-        // SAFETY: forwarded unchanged.
-        unsafe { System.realloc(ptr, layout, new_size) }
-    }
-}
-
-#[global_allocator]
-static GLOBAL: Counting = Counting;
 
 #[test]
 fn the_loop_body_does_not_allocate_after_warm_up() {
@@ -69,17 +30,18 @@ fn the_loop_body_does_not_allocate_after_warm_up() {
     let endpoint =
         a1_proto::udp::PcEndpoint::bind(cfg.robot.local, emulator.local_addr(), cfg.robot.variant)
             .expect("bind");
-    let shared = Arc::new(RtShared::new());
-    let (rt_tel, mut consumer, _events) = a1legd::telemetry::channel(1 << 14, 256);
-    let (mut handover_tx, handover_rx) = rt::handover_channel();
-    let mut rt_loop = RtLoop::new(
-        endpoint,
+    let (rt_tel, mut consumer, _events) = leg_loop::telemetry::channel(1 << 14, 256);
+    let (mut handover_tx, handover_rx) = leg_loop::handover_channel();
+    let (status_tx, status) = leg_loop::status_channel();
+    let mut rt_loop = ControlLoop::new(
+        UdpLink(endpoint),
         loop_params(&cfg, 1),
         build_controller(&cfg).expect("controller"),
-        handover_rx,
-        rt_tel,
-        shared.clone(),
-    );
+    )
+    .with_handover(handover_rx)
+    .with_telemetry(rt_tel)
+    .with_status(status_tx);
+    let shared = rt_loop.shared().clone();
     // The handover is built here, off the loop's thread, like the control plane does.
     let handover = Box::new(Handover {
         params: loop_params(&switched, 2),
@@ -89,39 +51,38 @@ fn the_loop_body_does_not_allocate_after_warm_up() {
 
     let sh = shared.clone();
     let loop_thread = std::thread::spawn(move || {
-        let period = Duration::from_micros(300);
-        let mut t = 0u64;
-        let mut run = |n: usize, rt_loop: &mut RtLoop| {
+        let mut clock = ManualClock::new(0);
+        let mut run = |n: usize, rt_loop: &mut ControlLoop<UdpLink>| {
             for _ in 0..n {
-                t += 1_000_000;
-                rt_loop.tick(t, t);
+                clock.advance(1_000_000);
+                rt_loop.tick(&clock, leg_loop::Clock::now_ns(&clock));
                 // Give the lockstep emulator time to answer (sleeping does not allocate).
-                std::thread::sleep(period);
+                std::thread::sleep(Duration::from_micros(300));
             }
         };
         // Warm-up: connect, ramp, reach Run (first uses of lazily initialised state).
         run(1500, &mut rt_loop);
         assert_eq!(rt_loop.supervisor().state(), SupervisorState::Run);
-        // The counter sees this thread's allocations (and nothing else's).
-        COUNTING.with(|c| c.set(true));
-        drop(std::hint::black_box(vec![0u8; 16]));
-        COUNTING.with(|c| c.set(false));
-        assert_eq!(ALLOCATIONS.swap(0, Ordering::Relaxed), 2);
-        COUNTING.with(|c| c.set(true));
-        run(1500, &mut rt_loop);
-        // Mid-run: a configuration switch arrives (pushed by the main thread).
-        sh.request(OperatorRequest::None);
-        while sh.generation.load(Ordering::Relaxed) != 2 {
-            run(1, &mut rt_loop);
-        }
-        run(500, &mut rt_loop);
-        sh.request(OperatorRequest::Estop);
-        run(200, &mut rt_loop);
-        let faulted = rt_loop.supervisor().state() == SupervisorState::Fault;
-        sh.request(OperatorRequest::Rearm);
-        run(1500, &mut rt_loop);
-        COUNTING.with(|c| c.set(false));
-        (faulted, rt_loop.supervisor().state())
+        // The counter sees this thread's allocations and frees.
+        let seen = allocation_counter::measure(|| {
+            drop(std::hint::black_box(vec![0u8; 16]));
+        });
+        assert_eq!((seen.count_total, seen.count_current), (1, 0));
+        let mut faulted = false;
+        let info = allocation_counter::measure(|| {
+            run(1500, &mut rt_loop);
+            // Mid-run: a configuration switch arrives (pushed by the main thread).
+            while rt_loop.params().generation != 2 {
+                run(1, &mut rt_loop);
+            }
+            run(500, &mut rt_loop);
+            sh.request(OperatorRequest::Estop);
+            run(200, &mut rt_loop);
+            faulted = rt_loop.supervisor().state() == SupervisorState::Fault;
+            sh.request(OperatorRequest::Rearm);
+            run(1500, &mut rt_loop);
+        });
+        (faulted, rt_loop.supervisor().state(), info)
     });
     std::thread::sleep(Duration::from_millis(800));
     assert!(handover_tx.tx.push(handover).is_ok());
@@ -133,23 +94,23 @@ fn the_loop_body_does_not_allocate_after_warm_up() {
         retired += handover_tx.collect_retired();
         std::thread::sleep(Duration::from_millis(5));
     }
-    let (faulted, end_state) = loop_thread.join().expect("loop thread");
+    let (faulted, end_state, info) = loop_thread.join().expect("loop thread");
     assert!(faulted, "the e-stop did not latch a fault");
     assert_eq!(
         end_state,
         SupervisorState::Run,
         "re-arm did not lead back to Run"
     );
-    assert_eq!(shared.mode(), ControllerMode::Composite);
+    assert_eq!(status.latest().mode, ControllerMode::Composite);
     retired += handover_tx.collect_retired();
     assert_eq!(
         retired, 1,
         "the retired controller came back to be dropped here"
     );
     assert_eq!(
-        ALLOCATIONS.load(Ordering::Relaxed),
-        0,
-        "the RT loop allocated or freed memory on its thread"
+        (info.count_total, info.count_current),
+        (0, 0),
+        "the RT loop allocated or freed memory on its thread: {info:?}"
     );
     emulator.stop();
 }

@@ -1,56 +1,22 @@
 //! The per-tick paths do not allocate: PcEndpoint::send and recv_latest (with and without
 //! data queued), RobotEndpoint::recv_cmd and send_state, and the codec itself.
 //!
-//! A counting global allocator counts allocations made by the measuring thread only, so
-//! other test threads do not disturb it.
+//! A counting global allocator (allocation-counter) counts allocations made by the measuring
+//! thread only, so other test threads do not disturb it.
 
 use a1_proto::udp::{PcEndpoint, RobotEndpoint};
 use a1_proto::{LowCmd, LowState, MotorCmd, Robot, decode_state, encode_cmd, encode_state};
-use std::alloc::{GlobalAlloc, Layout, System};
-use std::cell::Cell;
 use std::net::SocketAddr;
 use std::time::{Duration, Instant};
 
-struct CountingAlloc;
-
-thread_local! {
-    static COUNTING: Cell<bool> = const { Cell::new(false) };
-    static ALLOCS: Cell<u64> = const { Cell::new(0) };
-}
-
-unsafe impl GlobalAlloc for CountingAlloc {
-    unsafe fn alloc(&self, layout: Layout) -> *mut u8 {
-        if COUNTING.with(Cell::get) {
-            ALLOCS.with(|a| a.set(a.get() + 1));
-        }
-        // SAFETY: forwarded unchanged to the system allocator.
-        unsafe { System.alloc(layout) }
-    }
-
-    unsafe fn dealloc(&self, ptr: *mut u8, layout: Layout) {
-        // SAFETY: forwarded unchanged to the system allocator.
-        unsafe { System.dealloc(ptr, layout) }
-    }
-
-    unsafe fn realloc(&self, ptr: *mut u8, layout: Layout, new_size: usize) -> *mut u8 {
-        if COUNTING.with(Cell::get) {
-            ALLOCS.with(|a| a.set(a.get() + 1));
-        }
-        // SAFETY: forwarded unchanged to the system allocator.
-        unsafe { System.realloc(ptr, layout, new_size) }
-    }
-}
-
-#[global_allocator]
-static GLOBAL: CountingAlloc = CountingAlloc;
-
 /// Allocations made by `f` on this thread.
 fn allocations<R>(f: impl FnOnce() -> R) -> (u64, R) {
-    ALLOCS.with(|a| a.set(0));
-    COUNTING.with(|c| c.set(true));
-    let r = f();
-    COUNTING.with(|c| c.set(false));
-    (ALLOCS.with(Cell::get), r)
+    let mut out = None;
+    let info = allocation_counter::measure(|| out = Some(f()));
+    match out {
+        Some(r) => (info.count_total, r),
+        None => unreachable!("measure runs the closure"),
+    }
 }
 
 #[test]

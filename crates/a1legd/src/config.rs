@@ -6,10 +6,10 @@
 //! (`preset = "tuned"` by default, or `"paper"`): only the keys that differ need writing, and
 //! each is still checked against the controller's schema.
 
-use crate::supervisor::SupervisorParams;
-use crate::telemetry::{ControllerMode, JOINTS};
 use adaptive::ControllerConfig;
 use adaptive::reference::HarmonicReference;
+use leg_loop::supervisor::SupervisorParams;
+use leg_loop::telemetry::{ControllerMode, JOINTS};
 use serde::Deserialize;
 use std::net::SocketAddr;
 use std::path::{Path, PathBuf};

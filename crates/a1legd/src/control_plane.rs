@@ -6,14 +6,13 @@
 
 use crate::config::Config;
 use crate::daemon::{build_controller, loop_params};
-use crate::rt::{Handover, HandoverSender, RtShared};
 use crate::sdnotify::{HeartbeatWatchdog, Notifier};
 use crate::status::Command;
-use crate::supervisor::OperatorRequest;
-use crate::telemetry::{Event, EventKind, EventSender, FaultReason, SupervisorState};
+use leg_loop::supervisor::OperatorRequest;
+use leg_loop::telemetry::{Event, EventKind, EventSender, FaultReason, SupervisorState};
+use leg_loop::{Handover, HandoverSender, LoopShared, LoopStatus, StatusReader};
 use std::io::IsTerminal;
 use std::path::{Path, PathBuf};
-use std::sync::atomic::Ordering;
 use std::sync::{Arc, Mutex, PoisonError};
 use std::time::Duration;
 
@@ -35,7 +34,8 @@ pub struct Reloader {
     last_text: Option<String>,
     generation: u64,
     handover: HandoverSender,
-    shared: Arc<RtShared>,
+    shared: Arc<LoopShared>,
+    status: StatusReader,
     events: EventSender,
     info: Arc<Mutex<PlaneInfo>>,
 }
@@ -45,10 +45,11 @@ impl Reloader {
         current: Config,
         generation: u64,
         handover: HandoverSender,
-        shared: Arc<RtShared>,
+        loop_handles: (Arc<LoopShared>, StatusReader),
         events: EventSender,
         info: Arc<Mutex<PlaneInfo>>,
     ) -> Self {
+        let (shared, status) = loop_handles;
         let last_text = std::fs::read_to_string(&current.path).ok();
         Self {
             path: current.path.clone(),
@@ -57,13 +58,14 @@ impl Reloader {
             generation,
             handover,
             shared,
+            status,
             events,
             info,
         }
     }
 
     fn event(&self, kind: EventKind, message: &str) {
-        let tick = self.shared.heartbeat.load(Ordering::Relaxed);
+        let tick = self.shared.heartbeat();
         let _ = self
             .events
             .try_send(Event::new(tick, crate::rt::monotonic_ns(), kind, message));
@@ -101,7 +103,7 @@ impl Reloader {
         let handover = Box::new(Handover {
             params: loop_params(&new, generation),
             controller,
-            pushed_at_tick: self.shared.heartbeat.load(Ordering::Acquire),
+            pushed_at_tick: self.shared.heartbeat(),
         });
         if self.handover.tx.push(handover).is_err() {
             return self.refuse("the loop has not taken the previous configuration yet".into());
@@ -115,10 +117,10 @@ impl Reloader {
             info.config_error = None;
             info.reloads += 1;
         }
-        tracing::info!(generation, mode = mode.as_str(), "configuration reloaded");
+        tracing::info!(generation, mode = mode.name(), "configuration reloaded");
         self.event(
             EventKind::ConfigReloaded { generation },
-            &format!("generation {generation}, mode {}", mode.as_str()),
+            &format!("generation {generation}, mode {}", mode.name()),
         );
         Ok(Some(generation))
     }
@@ -174,6 +176,7 @@ pub fn run(
         let (fs_tx, mut fs_rx) = tokio::sync::mpsc::unbounded_channel::<()>();
         let _watcher = watch_dir(reloader.path(), fs_tx);
         let shared = reloader.shared.clone();
+        let status = reloader.status.clone();
         let events = reloader.events.clone();
         let deadline = options
             .duration
@@ -186,13 +189,13 @@ pub fn run(
         let mut ready_sent = false;
         let mut notify_status = tokio::time::interval(Duration::from_secs(1));
         let mut stopping = false;
-        let mut last_seen = (shared.state(), shared.fault());
+        let mut last_seen = { let s = status.latest(); (s.state, s.fault) };
         let stop = |why: &str, stopping: &mut bool| {
             if !*stopping {
                 *stopping = true;
                 tracing::info!("stopping: {why}");
-                shared.stop.store(true, Ordering::Release);
-                let tick = shared.heartbeat.load(Ordering::Relaxed);
+                shared.request_stop();
+                let tick = shared.heartbeat();
                 let _ = events.try_send(Event::new(
                     tick,
                     crate::rt::monotonic_ns(),
@@ -218,11 +221,12 @@ pub fn run(
                 _ = poll.tick() => {
                     reloader.collect_retired();
                     if let Some(w) = watchdog.as_mut() {
-                        let _ = w.poll(&notifier, shared.heartbeat.load(Ordering::Acquire), std::time::Instant::now());
+                        let _ = w.poll(&notifier, shared.heartbeat(), std::time::Instant::now());
                     }
-                    let seen = (shared.state(), shared.fault());
+                    let now = status.latest();
+                    let seen = (now.state, now.fault);
                     if seen != last_seen {
-                        log_state_change(last_seen, seen, &shared);
+                        log_state_change(last_seen, &now);
                         last_seen = seen;
                     }
                     while let Ok(c) = commands.try_recv() {
@@ -234,11 +238,11 @@ pub fn run(
                             Command::Estop { reason } => {
                                 tracing::warn!("operator: e-stop ({reason})");
                                 shared.request(OperatorRequest::Estop);
-                                let tick = shared.heartbeat.load(Ordering::Relaxed);
+                                let tick = shared.heartbeat();
                                 let _ = events.try_send(Event::new(
                                     tick,
                                     crate::rt::monotonic_ns(),
-                                    EventKind::Estop { reason: crate::telemetry::FaultReason::OperatorEstop },
+                                    EventKind::Estop { reason: leg_loop::telemetry::FaultReason::OperatorEstop },
                                     &reason,
                                 ));
                             }
@@ -247,22 +251,23 @@ pub fn run(
                     if deadline.is_some_and(|d| tokio::time::Instant::now() >= d) {
                         stop("end of the bounded run", &mut stopping);
                     }
-                    if shared.finished.load(Ordering::Acquire) {
+                    if shared.finished() {
                         break;
                     }
                 }
                 _ = line.tick(), if status_line => {
-                    draw_status_line(&shared);
+                    draw_status_line(&status.latest(), &shared);
                 }
                 _ = notify_status.tick(), if notifier.is_enabled() => {
-                    if !ready_sent && shared.connected.load(Ordering::Relaxed) {
+                    let now = status.latest();
+                    if !ready_sent && now.connected {
                         ready_sent = true;
-                        let _ = notifier.ready(&summary_text(&shared));
+                        let _ = notifier.ready(&summary_text(&now));
                     } else {
-                        let _ = notifier.status(&summary_text(&shared));
+                        let _ = notifier.status(&summary_text(&now));
                     }
                     if let Some(w) = watchdog.as_mut() {
-                        let _ = w.poll(&notifier, shared.heartbeat.load(Ordering::Acquire), std::time::Instant::now());
+                        let _ = w.poll(&notifier, shared.heartbeat(), std::time::Instant::now());
                     }
                 }
             }
@@ -275,50 +280,41 @@ pub fn run(
     })
 }
 
-fn summary_text(shared: &RtShared) -> String {
-    let fault = shared.fault();
-    let mut s = format!("{} {}", shared.state().as_str(), shared.mode().as_str());
+fn summary_text(status: &LoopStatus) -> String {
+    let fault = status.fault;
+    let mut s = format!("{} {}", status.state.as_str(), status.mode.name());
     if fault != FaultReason::None {
         s.push_str(&format!(" fault={}", fault.as_str()));
     }
     s
 }
 
-fn log_state_change(
-    from: (SupervisorState, FaultReason),
-    to: (SupervisorState, FaultReason),
-    shared: &RtShared,
-) {
-    let joint = shared.fault_joint.load(Ordering::Relaxed);
-    if to.0 == SupervisorState::Fault {
-        let q = shared.q();
+fn log_state_change(from: (SupervisorState, FaultReason), to: &LoopStatus) {
+    if to.state == SupervisorState::Fault {
+        let q = to.q;
         tracing::warn!(
             "FAULT: {} (joint {}), q = [{:.3}, {:.3}, {:.3}]: damping until re-armed",
-            to.1.as_str(),
-            if joint >= 0 {
-                joint.to_string()
-            } else {
-                "-".into()
-            },
+            to.fault.as_str(),
+            to.fault_joint.map_or("-".into(), |j| j.to_string()),
             q[0],
             q[1],
             q[2]
         );
     } else {
-        tracing::info!("state {} -> {}", from.0.as_str(), to.0.as_str());
+        tracing::info!("state {} -> {}", from.0.as_str(), to.state.as_str());
     }
 }
 
-fn draw_status_line(shared: &RtShared) {
-    let t = shared.timing();
-    let q = shared.q();
-    let tau = shared.tau_cmd();
-    let fault = shared.fault();
+fn draw_status_line(status: &LoopStatus, shared: &LoopShared) {
+    let t = shared.timing.summary();
+    let q = status.q;
+    let tau = status.tau_cmd;
+    let fault = status.fault;
     eprint!(
         "\r\x1b[2K{:<10} {:<12} |q-q_d| {:6.4} rad  q [{:+.2} {:+.2} {:+.2}]  tau [{:+5.1} {:+5.1} {:+5.1}]  wake p99 {:4} us  miss {}{}",
-        shared.state().as_str(),
-        shared.mode().as_str(),
-        shared.tracking_error(),
+        status.state.as_str(),
+        status.mode.name(),
+        status.tracking_error,
         q[0],
         q[1],
         q[2],
@@ -327,7 +323,7 @@ fn draw_status_line(shared: &RtShared) {
         tau[2],
         t.wake_latency.p99_ns / 1000,
         t.deadline_misses,
-        if fault == crate::telemetry::FaultReason::None {
+        if fault == leg_loop::telemetry::FaultReason::None {
             String::new()
         } else {
             format!("  FAULT {}", fault.as_str())

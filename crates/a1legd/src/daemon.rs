@@ -4,17 +4,18 @@
 use crate::config::{Config, model_leg};
 use crate::control_plane::{self, PlaneInfo, PlaneOptions, Reloader};
 use crate::recorder::{Recorder, RecorderConfig};
-use crate::rt::{self, LoopParams, RtLoop, RtShared};
+use crate::rt;
 use crate::status::{Command, StatusServer, StatusServerConfig};
-use crate::telemetry::{
+use crate::udp_link::UdpLink;
+use adaptive::Controller;
+use anyhow::{Context, bail};
+use leg_loop::telemetry::{
     DropCounters, EstimatesSummary, LoopCounters, ProtocolCounters, RtStatus, StatusProvider,
     StatusSnapshot,
 };
-use adaptive::Controller;
-use anyhow::{Context, bail};
+use leg_loop::{ControlLoop, LoopParams, LoopShared, StatusReader};
 use std::net::SocketAddr;
 use std::path::PathBuf;
-use std::sync::atomic::Ordering;
 use std::sync::{Arc, Mutex, PoisonError};
 use std::time::{Duration, Instant};
 
@@ -98,9 +99,10 @@ pub struct RunOptions {
     pub summary_json: Option<PathBuf>,
 }
 
-/// Builds the status snapshot from the loop's atomics and the control plane's info.
+/// Builds the status snapshot from the loop's published status and the control plane's info.
 pub fn status_provider(
-    shared: Arc<RtShared>,
+    shared: Arc<LoopShared>,
+    status: StatusReader,
     info: Arc<Mutex<PlaneInfo>>,
     rt_status: Arc<Mutex<RtStatus>>,
     config_path: String,
@@ -113,58 +115,51 @@ pub fn status_provider(
             .lock()
             .unwrap_or_else(PoisonError::into_inner)
             .clone();
-        let fault_joint = shared.fault_joint.load(Ordering::Relaxed);
-        let fault = shared.fault();
-        let fault_detail = if fault == crate::telemetry::FaultReason::None {
-            String::new()
-        } else if fault_joint >= 0 {
-            format!("{} on joint {}", fault.as_str(), fault_joint)
-        } else {
-            fault.as_str().to_string()
+        let s = status.latest();
+        let fault_detail = match (s.fault, s.fault_joint) {
+            (leg_loop::FaultReason::None, _) => String::new(),
+            (f, Some(j)) => format!("{} on joint {j}", f.as_str()),
+            (f, None) => f.as_str().to_string(),
         };
-        let leading = shared.estimates();
         StatusSnapshot {
-            state: shared.state(),
-            fault_reason: fault,
+            state: s.state,
+            fault_reason: s.fault,
             fault_detail,
-            controller_mode: shared.mode(),
-            config_generation: shared.generation.load(Ordering::Relaxed),
+            controller_mode: s.mode,
+            config_generation: s.generation,
             config_path: config_path.clone(),
             config_error: info.config_error.clone(),
             protocol: ProtocolCounters {
-                sent: shared.sent.load(Ordering::Relaxed),
-                send_errors: shared.send_errors.load(Ordering::Relaxed),
-                received_valid: shared.received_valid.load(Ordering::Relaxed),
-                received_invalid: shared.received_invalid.load(Ordering::Relaxed)
-                    + shared.foreign_source.load(Ordering::Relaxed),
+                sent: s.link.sent,
+                send_errors: s.link.send_errors,
+                received_valid: s.link.received_valid,
+                received_invalid: s.link.received_invalid + s.link.foreign_source,
                 superseded: 0,
             },
             loop_counters: LoopCounters {
-                ticks: shared.heartbeat.load(Ordering::Relaxed),
-                stale_ticks: shared.stale_ticks.load(Ordering::Relaxed),
-                samples_dropped: dropped.samples.load(Ordering::Relaxed),
-                events_dropped: dropped.events.load(Ordering::Relaxed),
-                limited_ticks: shared.limited_ticks.load(Ordering::Relaxed),
-                config_switch_latency_ticks: shared
-                    .last_switch_latency_ticks
-                    .load(Ordering::Relaxed),
-                config_switch_max_torque_step: shared.last_switch_max_step(),
-                tracking_error: shared.tracking_error(),
+                ticks: s.ticks,
+                stale_ticks: s.counts.stale_ticks,
+                samples_dropped: dropped.samples.load(std::sync::atomic::Ordering::Relaxed),
+                events_dropped: dropped.events.load(std::sync::atomic::Ordering::Relaxed),
+                limited_ticks: s.counts.limited_ticks,
+                config_switch_latency_ticks: s.counts.switch_latency_ticks,
+                config_switch_max_torque_step: s.counts.switch_max_torque_step,
+                tracking_error: s.tracking_error,
             },
-            timing: shared.timing(),
+            timing: shared.timing.summary(),
             rt,
             estimates: EstimatesSummary {
-                count: shared.estimates_count.load(Ordering::Relaxed) as usize,
-                leading,
-                prediction_error_norm: shared.prediction_error_norm(),
-                sigma_min: shared.sigma_min(),
+                count: s.estimates_count,
+                leading: s.leading_estimates().to_vec(),
+                prediction_error_norm: s.prediction_error_norm,
+                sigma_min: s.sigma_min,
             },
-            q: shared.q(),
-            q_d: shared.q_d(),
-            tau_cmd: shared.tau_cmd(),
+            q: s.q,
+            q_d: s.q_d,
+            tau_cmd: s.tau_cmd,
             uptime_s: started.elapsed().as_secs_f64(),
-            connected: shared.connected.load(Ordering::Relaxed),
-            heartbeat: shared.heartbeat.load(Ordering::Relaxed),
+            connected: s.connected,
+            heartbeat: shared.heartbeat(),
         }
     })
 }
@@ -175,7 +170,7 @@ pub fn run(options: &RunOptions) -> anyhow::Result<()> {
     let cfg = Config::load(&options.config)?;
     tracing::info!(
         config = %cfg.path.display(),
-        mode = cfg.mode().as_str(),
+        mode = cfg.mode().name(),
         "starting"
     );
 
@@ -193,18 +188,15 @@ pub fn run(options: &RunOptions) -> anyhow::Result<()> {
     tracing::info!(local = ?endpoint.local_addr().ok(), robot = %robot_addr, "UDP endpoint bound");
 
     let controller = build_controller(&cfg)?;
-    let shared = Arc::new(RtShared::new());
-    let (rt_tel, consumer, events) = crate::telemetry::channel(cfg.telemetry.ring_capacity, 1024);
-    let (handover_tx, handover_rx) = rt::handover_channel();
-    let params = loop_params(&cfg, 1);
-    let mut rt_loop = RtLoop::new(
-        endpoint,
-        params,
-        controller,
-        handover_rx,
-        rt_tel,
-        shared.clone(),
-    );
+    let (rt_tel, consumer, events) =
+        leg_loop::telemetry::channel(cfg.telemetry.ring_capacity, 1024);
+    let (handover_tx, handover_rx) = leg_loop::handover_channel();
+    let (status_tx, status) = leg_loop::status_channel();
+    let mut rt_loop = ControlLoop::new(UdpLink(endpoint), loop_params(&cfg, 1), controller)
+        .with_handover(handover_rx)
+        .with_telemetry(rt_tel)
+        .with_status(status_tx);
+    let shared = rt_loop.shared().clone();
 
     let rt_status = Arc::new(Mutex::new(RtStatus::default()));
     let info = Arc::new(Mutex::new(PlaneInfo {
@@ -213,6 +205,7 @@ pub fn run(options: &RunOptions) -> anyhow::Result<()> {
     }));
     let provider = status_provider(
         shared.clone(),
+        status.clone(),
         info.clone(),
         rt_status.clone(),
         cfg.path.display().to_string(),
@@ -230,9 +223,9 @@ pub fn run(options: &RunOptions) -> anyhow::Result<()> {
             let st = rt::setup_current_thread(rtc.cpu, rtc.priority, rtc.lock_memory);
             let _ = setup_tx.send(st);
             if go_rx.recv().unwrap_or(false) {
-                rt_loop.run();
+                rt_loop.run(&mut rt::MonotonicClock);
             }
-            rt_loop.shared().finished.store(true, Ordering::Release);
+            rt_loop.shared().set_finished();
         })
         .context("cannot start the RT thread")?;
     let st = setup_rx
@@ -263,7 +256,7 @@ pub fn run(options: &RunOptions) -> anyhow::Result<()> {
         dir: cfg.recording.enabled.then(|| cfg.recording.dir.clone()),
         metadata: [
             ("config".to_string(), cfg.path.display().to_string()),
-            ("mode".to_string(), cfg.mode().as_str().to_string()),
+            ("mode".to_string(), cfg.mode().name().to_string()),
             ("leg".to_string(), cfg.robot.leg.to_string()),
             ("robot".to_string(), cfg.robot.variant.to_string()),
         ]
@@ -274,7 +267,7 @@ pub fn run(options: &RunOptions) -> anyhow::Result<()> {
     let recorder = match Recorder::start(recorder_config, consumer) {
         Ok(r) => r,
         Err(e) => {
-            shared.stop.store(true, Ordering::Release);
+            shared.request_stop();
             let _ = rt_thread.join();
             return Err(anyhow::Error::new(e).context("cannot start the recording"));
         }
@@ -306,7 +299,14 @@ pub fn run(options: &RunOptions) -> anyhow::Result<()> {
         tracing::warn!("systemd notifications disabled: {e}");
         crate::sdnotify::Notifier::disabled()
     });
-    let reloader = Reloader::new(cfg.clone(), 1, handover_tx, shared.clone(), events, info);
+    let reloader = Reloader::new(
+        cfg.clone(),
+        1,
+        handover_tx,
+        (shared.clone(), status.clone()),
+        events,
+        info,
+    );
     let plane = control_plane::run(
         reloader,
         cmd_rx,

@@ -10,5 +10,4 @@ pub mod recorder;
 pub mod rt;
 pub mod sdnotify;
 pub mod status;
-pub mod supervisor;
-pub mod telemetry;
+pub mod udp_link;

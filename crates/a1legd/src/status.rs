@@ -21,7 +21,7 @@
 //! serving it) is refused.
 
 use crate::recorder::{RecorderCounters, RecorderStats};
-use crate::telemetry::{StatusProvider, StatusSnapshot};
+use leg_loop::telemetry::{StatusProvider, StatusSnapshot};
 use serde::{Deserialize, Serialize};
 use std::io::{BufRead, BufReader, Read, Write};
 use std::os::fd::AsRawFd;

@@ -142,7 +142,7 @@ fn short_experiment_writes_metrics_csv_and_figures() {
 /// the controlled ticks, and compares.
 fn identify_from_recording_matches_csv(dir: &Path, csv: &str) {
     use a1legd::recorder::{McapRecording, TimeBase};
-    use a1legd::telemetry::{ControllerMode, Sample, SupervisorState};
+    use leg_loop::telemetry::{ControllerMode, Sample, SupervisorState};
     const CONNECTING: usize = 20;
     let mut lines = csv.lines();
     let header: Vec<&str> = lines.next().unwrap().split(',').collect();

@@ -3,7 +3,7 @@
 //! refused naming the file.
 
 use a1legd::recorder::{Recorder, RecorderConfig};
-use a1legd::telemetry::{self, ControllerMode, Event, EventKind, FaultReason, Sample};
+use leg_loop::telemetry::{self, ControllerMode, Event, EventKind, FaultReason, Sample};
 use std::path::{Path, PathBuf};
 use std::process::{Command, Output};
 

@@ -3,7 +3,7 @@
 //! PyPI (tests/py/read_recording.py, in the project's venv) and with the Rust reader.
 
 use a1legd::recorder::{Recorder, RecorderConfig, read_recording};
-use a1legd::telemetry::{
+use leg_loop::telemetry::{
     self, ControllerMode, Event, EventKind, FaultReason, Sample, SupervisorState,
 };
 use serde_json::Value;

@@ -4,7 +4,7 @@
 use a1legd::status::{
     self, ClientError, Command, Request, StatusServer, StatusServerConfig, StatusServerError,
 };
-use a1legd::telemetry::{
+use leg_loop::telemetry::{
     ControllerMode, FaultReason, StatusProvider, StatusSnapshot, SupervisorState,
 };
 use std::io::{BufRead, BufReader, Write};

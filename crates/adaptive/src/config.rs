@@ -24,7 +24,7 @@ pub(crate) fn invalid(key: &'static str, reason: impl Into<String>) -> ConfigErr
 }
 
 /// Which control law runs.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, Default, Serialize, Deserialize)]
 #[serde(rename_all = "lowercase")]
 pub enum Mode {
     /// tau = -kd dq.
@@ -36,10 +36,20 @@ pub enum Mode {
     /// Same u, composite update with the momentum extension (eq. 2.12).
     Composite,
     /// u = [Y_c - lambda Phi_p(q, s)] theta, composite update (eq. 3.9-3.10).
+    #[default]
     Proposed,
 }
 
 impl Mode {
+    /// Every mode, in declaration order.
+    pub const ALL: &'static [Mode] = &[
+        Mode::Damping,
+        Mode::Hold,
+        Mode::Conventional,
+        Mode::Composite,
+        Mode::Proposed,
+    ];
+
     pub fn adapts(self) -> bool {
         matches!(self, Mode::Conventional | Mode::Composite | Mode::Proposed)
     }

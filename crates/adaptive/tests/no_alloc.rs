@@ -1,31 +1,8 @@
-//! A counting global allocator proves that `Controller::step` allocates nothing.
-
-use std::alloc::{GlobalAlloc, Layout, System};
-use std::sync::atomic::{AtomicUsize, Ordering};
+//! A counting global allocator (allocation-counter, this thread only) proves that
+//! `Controller::step` allocates nothing.
 
 use adaptive::{ControlInput, Controller, ControllerConfig, Mode};
 use leg_dynamics::{Leg, LegModel, Vec3};
-
-struct Counting;
-
-static ALLOCATIONS: AtomicUsize = AtomicUsize::new(0);
-
-unsafe impl GlobalAlloc for Counting {
-    unsafe fn alloc(&self, layout: Layout) -> *mut u8 {
-        ALLOCATIONS.fetch_add(1, Ordering::SeqCst);
-        unsafe { System.alloc(layout) }
-    }
-    unsafe fn dealloc(&self, ptr: *mut u8, layout: Layout) {
-        unsafe { System.dealloc(ptr, layout) }
-    }
-    unsafe fn realloc(&self, ptr: *mut u8, layout: Layout, new_size: usize) -> *mut u8 {
-        ALLOCATIONS.fetch_add(1, Ordering::SeqCst);
-        unsafe { System.realloc(ptr, layout, new_size) }
-    }
-}
-
-#[global_allocator]
-static GLOBAL: Counting = Counting;
 
 #[test]
 fn step_does_not_allocate() {
@@ -55,23 +32,23 @@ fn step_does_not_allocate() {
         let mut ctrl = Controller::new(&config, &nominal).unwrap();
         let q = Vec3::new(-0.1, 0.8, -1.6);
         ctrl.reset(&q, &Vec3::zeros());
-        let before = ALLOCATIONS.load(Ordering::SeqCst);
-        for k in 0..200 {
-            let t = k as f64 * 1e-3;
-            let input = ControlInput {
-                q: q + Vec3::new(0.01 * t, -0.02 * t, 0.03 * t),
-                dq: Vec3::new(0.3, -0.2, 0.5),
-                q_d: q,
-                dq_d: Vec3::new(0.1, 0.2, -0.1),
-                ddq_d: Vec3::new(1.0, -2.0, 0.5),
-                applied_tau: Vec3::new(0.5, 2.0, -1.0),
-            };
-            ctrl.step(&input).unwrap();
-        }
-        let after = ALLOCATIONS.load(Ordering::SeqCst);
+        let info = allocation_counter::measure(|| {
+            for k in 0..200 {
+                let t = k as f64 * 1e-3;
+                let input = ControlInput {
+                    q: q + Vec3::new(0.01 * t, -0.02 * t, 0.03 * t),
+                    dq: Vec3::new(0.3, -0.2, 0.5),
+                    q_d: q,
+                    dq_d: Vec3::new(0.1, 0.2, -0.1),
+                    ddq_d: Vec3::new(1.0, -2.0, 0.5),
+                    applied_tau: Vec3::new(0.5, 2.0, -1.0),
+                };
+                ctrl.step(&input).unwrap();
+            }
+        });
         assert_eq!(
-            after - before,
-            0,
+            (info.count_total, info.count_current),
+            (0, 0),
             "{:?} {:?}: step allocated",
             config.mode,
             config.parameters.rigid

@@ -21,7 +21,7 @@ pub fn run(args: &Args) -> anyhow::Result<()> {
         cfg.robot.leg,
         cfg.robot.local,
         cfg.robot.address,
-        cfg.mode().as_str(),
+        cfg.mode().name(),
         cfg.limits.torque,
         if cfg.emulator.enabled {
             ", embedded emulator"

@@ -123,7 +123,7 @@ pub fn read_csv(text: &str, origin: &str) -> anyhow::Result<Vec<Record>> {
 /// the file's content, `path` names it in errors.
 pub fn read_recording_records(path: &std::path::Path, bytes: &[u8]) -> anyhow::Result<Vec<Record>> {
     use crate::recorder::parse_recording;
-    use crate::telemetry::SupervisorState;
+    use leg_loop::telemetry::SupervisorState;
     let origin = path.display();
     let rec = parse_recording(path, bytes)?;
     let mut commands = rec.commands.iter().peekable();

@@ -3,8 +3,8 @@
 
 use crate::plotting::{self, Panel, Series};
 use crate::recorder::{Recording, read_recording};
-use crate::telemetry::{EventKind, JOINTS};
 use anyhow::{Context, bail};
+use leg_loop::telemetry::{EventKind, JOINTS};
 use serde_json::Value;
 use std::path::{Path, PathBuf};
 

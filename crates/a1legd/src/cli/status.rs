@@ -3,8 +3,8 @@
 
 use crate::recorder::RecorderCounters;
 use crate::status::{self, Request, Response};
-use crate::telemetry::{FaultReason, Percentiles, StatusSnapshot, SupervisorState};
 use anyhow::{Context, bail};
+use leg_loop::telemetry::{FaultReason, Percentiles, StatusSnapshot, SupervisorState};
 use std::fmt::Write as _;
 use std::path::PathBuf;
 
@@ -122,7 +122,7 @@ pub fn format_summary(s: &StatusSnapshot, recorder: Option<&RecorderCounters>) -
     let _ = writeln!(
         o,
         "controller:   {} (config generation {}{})",
-        s.controller_mode.as_str(),
+        s.controller_mode.name(),
         s.config_generation,
         if s.config_path.is_empty() {
             String::new()
@@ -254,7 +254,7 @@ pub fn format_summary(s: &StatusSnapshot, recorder: Option<&RecorderCounters>) -
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::telemetry::ControllerMode;
+    use leg_loop::telemetry::ControllerMode;
 
     #[test]
     fn summary_names_state_fault_mode_and_degraded_rt() {

@@ -7,7 +7,7 @@
 //! safety supervisor) are written as JSON `null`, the schemas allow it, and the readers
 //! here turn them back into NaN.
 
-use crate::telemetry::{ControllerMode, Event, FaultReason, JOINTS, Sample, SupervisorState};
+use leg_loop::telemetry::{ControllerMode, Event, FaultReason, JOINTS, Sample, SupervisorState};
 use serde::{Deserialize, Serialize};
 use serde_json::{Value, json};
 
@@ -218,36 +218,19 @@ fn per_joint(description: &str) -> Value {
     })
 }
 
-fn names_of<T: Serialize>(values: &[T]) -> Vec<Value> {
-    values
-        .iter()
-        .map(|v| serde_json::to_value(v).unwrap_or(Value::Null))
-        .collect()
-}
-
 fn supervisor_state_enum() -> Vec<Value> {
-    use SupervisorState::*;
-    names_of(&[Connecting, Ramp, Run, Fault, Stopping, Stopped])
+    SupervisorState::names().map(Value::from).collect()
 }
 
 fn controller_mode_enum() -> Vec<Value> {
-    use ControllerMode::*;
-    names_of(&[Damping, Hold, Conventional, Composite, Proposed])
+    ControllerMode::ALL
+        .iter()
+        .map(|m| Value::from(m.name()))
+        .collect()
 }
 
 fn fault_reason_enum() -> Vec<Value> {
-    use FaultReason::*;
-    names_of(&[
-        None,
-        StateTimeout,
-        PositionBand,
-        Velocity,
-        Power,
-        NonFinite,
-        Controller,
-        RemoteEstop,
-        OperatorEstop,
-    ])
+    FaultReason::names().map(Value::from).collect()
 }
 
 fn tick_and_time() -> [(&'static str, Value); 2] {
@@ -556,7 +539,7 @@ mod tests {
 
     #[test]
     fn event_schema_lists_every_event_kind() {
-        use crate::telemetry::EventKind;
+        use leg_loop::telemetry::EventKind;
         let kinds = [
             EventKind::Started,
             EventKind::ConfigReloaded { generation: 2 },

@@ -2,7 +2,7 @@
 //!
 //! The RT loop pushes samples and events into wait-free SPSC rings and never waits; when the
 //! recorder falls behind, the rings fill and the loop drops and counts (see
-//! [`crate::telemetry`]). This thread polls the rings every few milliseconds, writes each
+//! [`leg_loop::telemetry`]). This thread polls the rings every few milliseconds, writes each
 //! sample to four JSON channels and each event to `/events` ([`channels`]), closes a chunk
 //! every `flush_interval` so the file on disk is never far behind, and on stop drains what
 //! is left and writes the summary and footer ([`writer`]). A write error (disk full) ends
@@ -18,7 +18,7 @@ pub mod writer;
 pub use reader::{Recording, RecordingReadError, parse_recording, read_recording};
 pub use writer::{McapRecording, RecordingError, RecordingSummary, TimeBase};
 
-use crate::telemetry::{DropCounters, Event, Sample, TelemetryConsumer};
+use leg_loop::telemetry::{DropCounters, Event, Sample, TelemetryConsumer};
 use serde::{Deserialize, Serialize};
 use std::collections::BTreeMap;
 use std::path::PathBuf;

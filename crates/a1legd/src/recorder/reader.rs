@@ -4,7 +4,7 @@ use super::channels::{
     COMMAND_TOPIC, CommandMessage, ESTIMATES_TOPIC, EVENTS_TOPIC, EstimatesMessage,
     MESSAGE_ENCODING, STATE_TOPIC, StateMessage, TIMING_TOPIC, TimingMessage,
 };
-use crate::telemetry::Event;
+use leg_loop::telemetry::Event;
 use std::collections::BTreeMap;
 use std::path::{Path, PathBuf};
 

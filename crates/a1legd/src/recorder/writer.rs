@@ -7,7 +7,7 @@ use super::channels::{
     MESSAGE_ENCODING, SCHEMA_ENCODING, STATE_TOPIC, StateMessage, TIMING_TOPIC, TimingMessage,
     channel_specs, event_json,
 };
-use crate::telemetry::{Event, Sample};
+use leg_loop::telemetry::{Event, Sample};
 use mcap::records::{MessageHeader, Metadata};
 use std::collections::BTreeMap;
 use std::fs::File;

@@ -1,5 +1,5 @@
 //! The safety supervisor: a pure state machine, stepped once per tick, that decides what kind
-//! of command goes to the motors. No sockets, clocks or allocation: the RT loop feeds it the
+//! of command goes to the motors. No sockets, clocks or allocation: the tick feeds it the
 //! measured state and operator requests and executes the [`Action`] it returns.
 //!
 //! Connecting (zero torque until the first valid state) -> Ramp (quintic, velocity-bounded
@@ -10,7 +10,8 @@
 // Joint loops index several parallel fixed-size arrays at once.
 #![allow(clippy::needless_range_loop)]
 
-use crate::telemetry::{FaultReason, JOINTS, SupervisorState};
+use crate::names::{FaultReason, SupervisorState};
+use crate::telemetry::JOINTS;
 
 /// Safety and sequencing parameters, all fixed size (copied into the RT loop).
 #[derive(Debug, Clone, Copy, PartialEq)]

@@ -1,4 +1,4 @@
-//! Telemetry handed from the real-time loop to the rest of the daemon.
+//! Telemetry handed from the loop to the rest of the daemon, and the status it answers with.
 //!
 //! The RT loop pushes one [`Sample`] per tick and occasional [`Event`]s into wait-free SPSC
 //! rings (rtrb); when a ring is full the item is dropped and counted, the loop never waits.
@@ -6,6 +6,7 @@
 //! owns a [`TelemetryConsumer`] and drains both. The status socket serves a
 //! [`StatusSnapshot`] built on demand by a provider the daemon passes to it.
 
+pub use crate::names::{ControllerMode, FaultReason, SupervisorState};
 use serde::{Deserialize, Serialize};
 use std::sync::Arc;
 use std::sync::atomic::{AtomicU64, Ordering};
@@ -17,107 +18,6 @@ pub const JOINTS: usize = 3;
 pub const ESTIMATES_IN_SAMPLE: usize = 32;
 /// Bytes of text an [`Event`] carries (longer messages are cut at a char boundary).
 pub const EVENT_MESSAGE_BYTES: usize = 160;
-
-/// State of the safety supervisor.
-#[derive(Clone, Copy, Debug, PartialEq, Eq, Hash, Serialize, Deserialize, Default)]
-#[serde(rename_all = "snake_case")]
-pub enum SupervisorState {
-    /// No valid state received yet: zero-torque commands only.
-    #[default]
-    Connecting,
-    /// Smooth, velocity-bounded move from the measured pose to the trajectory start.
-    Ramp,
-    /// The configured controller tracks the trajectory.
-    Run,
-    /// Latched damping after a safety trip, until the operator re-arms.
-    Fault,
-    /// Shutting down: damping for the configured time, then stop commands.
-    Stopping,
-    /// Stop commands sent; the loop is about to end.
-    Stopped,
-}
-
-impl SupervisorState {
-    pub fn as_str(self) -> &'static str {
-        match self {
-            Self::Connecting => "connecting",
-            Self::Ramp => "ramp",
-            Self::Run => "run",
-            Self::Fault => "fault",
-            Self::Stopping => "stopping",
-            Self::Stopped => "stopped",
-        }
-    }
-}
-
-/// Why the supervisor latched a fault.
-#[derive(Clone, Copy, Debug, PartialEq, Eq, Hash, Serialize, Deserialize, Default)]
-#[serde(rename_all = "snake_case")]
-pub enum FaultReason {
-    #[default]
-    None,
-    /// No valid state for longer than the configured state timeout.
-    StateTimeout,
-    /// A measured joint position left the protection band.
-    PositionBand,
-    /// A measured joint velocity exceeded the limit.
-    Velocity,
-    /// Measured mechanical power sum |tau_est * dq| exceeded the limit.
-    Power,
-    /// A non-finite value in the state or the controller output.
-    NonFinite,
-    /// The controller returned an error.
-    Controller,
-    /// E-stop button on the wireless remote.
-    RemoteEstop,
-    /// E-stop commanded by the operator (status socket).
-    OperatorEstop,
-}
-
-impl FaultReason {
-    pub fn as_str(self) -> &'static str {
-        match self {
-            Self::None => "none",
-            Self::StateTimeout => "state_timeout",
-            Self::PositionBand => "position_band",
-            Self::Velocity => "velocity",
-            Self::Power => "power",
-            Self::NonFinite => "non_finite",
-            Self::Controller => "controller",
-            Self::RemoteEstop => "remote_estop",
-            Self::OperatorEstop => "operator_estop",
-        }
-    }
-}
-
-/// Controller selected by the configuration.
-#[derive(Clone, Copy, Debug, PartialEq, Eq, Hash, Serialize, Deserialize, Default)]
-#[serde(rename_all = "snake_case")]
-pub enum ControllerMode {
-    /// Pure joint damping (no tracking).
-    Damping,
-    /// PD hold at the trajectory start.
-    Hold,
-    /// Slotine-Li passivity-based adaptive law.
-    Conventional,
-    /// Composite law with the momentum extension.
-    Composite,
-    /// The paper's proposed law.
-    #[default]
-    Proposed,
-}
-
-impl ControllerMode {
-    pub fn as_str(self) -> &'static str {
-        match self {
-            Self::Damping => "damping",
-            Self::Hold => "hold",
-            Self::Conventional => "conventional",
-            Self::Composite => "composite",
-            Self::Proposed => "proposed",
-        }
-    }
-}
 
 /// One tick of the RT loop. Fixed size, `Copy`: pushing it never allocates.
 #[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]

@@ -1,0 +1,23 @@
+//! The control loop of the daemon, as a library: one tick, read -> supervise -> control ->
+//! command -> publish, with the safety supervisor and the torque limits, generic over the
+//! robot ([`RobotLink`]) and time ([`Clock`]). No sockets, threads, files or clocks of its own:
+//! the daemon runs it over UDP on CLOCK_MONOTONIC, the offline experiment and the tests run
+//! the very same tick against the in-process plant ([`links::PlantLink`]) or a script
+//! ([`links::ScriptedLink`]) on a [`ManualClock`].
+
+pub mod handover;
+pub mod histogram;
+pub mod limits;
+pub mod links;
+pub mod names;
+pub mod seam;
+pub mod shared;
+pub mod supervisor;
+pub mod telemetry;
+pub mod tick;
+
+pub use handover::{Handover, HandoverReceiver, HandoverSender, LoopParams, handover_channel};
+pub use names::{ControllerMode, FaultReason, SupervisorState};
+pub use seam::{Clock, LinkCounters, ManualClock, RobotLink};
+pub use shared::{LoopShared, LoopStatus, StatusPublisher, StatusReader, status_channel};
+pub use tick::{ControlLoop, TickOutcome};

@@ -1,0 +1,120 @@
+//! The torque limiter of the command stage, with the one switch blend: after a configuration
+//! switch the commanded torque moves at most `max_step` N m per tick for `ticks` ticks, so a
+//! new law or new gains never make the torque jump.
+
+use crate::telemetry::JOINTS;
+
+/// What the limiter made of the controller's torque.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Limited {
+    /// Torque to command, N m.
+    pub tau: [f64; JOINTS],
+    /// Joints whose torque was changed.
+    pub clipped: [bool; JOINTS],
+}
+
+impl Limited {
+    pub fn any_clipped(&self) -> bool {
+        self.clipped.iter().any(|&c| c)
+    }
+}
+
+/// Torque limits and the switch blend.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct TorqueLimiter {
+    /// The torque commanded at the previous tick (zero when it sent none).
+    last: [f64; JOINTS],
+    blend_left: u32,
+    blend_max_step: f64,
+    /// Largest torque change between consecutive ticks during the current or last blend.
+    blend_peak_step: f64,
+}
+
+impl Default for TorqueLimiter {
+    fn default() -> Self {
+        Self {
+            last: [0.0; JOINTS],
+            blend_left: 0,
+            blend_max_step: f64::INFINITY,
+            blend_peak_step: 0.0,
+        }
+    }
+}
+
+impl TorqueLimiter {
+    /// Starts a blend of `ticks` ticks with steps of at most `max_step` N m.
+    pub fn begin_blend(&mut self, ticks: u32, max_step: f64) {
+        self.blend_left = ticks;
+        self.blend_max_step = max_step;
+        self.blend_peak_step = 0.0;
+    }
+
+    /// Ticks left of the blend.
+    pub fn blend_left(&self) -> u32 {
+        self.blend_left
+    }
+
+    /// Largest torque change per tick in the current or last blend, N m.
+    pub fn blend_peak_step(&self) -> f64 {
+        self.blend_peak_step
+    }
+
+    /// Clamps `raw` to +-`limit` and, during a blend, to within `max_step` of the last tick.
+    pub fn limit(&mut self, raw: [f64; JOINTS], limit: [f64; JOINTS]) -> Limited {
+        let mut out = Limited {
+            tau: [0.0; JOINTS],
+            clipped: [false; JOINTS],
+        };
+        let blending = self.blend_left > 0;
+        let mut step: f64 = 0.0;
+        for j in 0..JOINTS {
+            let mut t = raw[j].clamp(-limit[j], limit[j]);
+            if blending {
+                let s = self.blend_max_step;
+                t = t.clamp(self.last[j] - s, self.last[j] + s);
+                step = step.max((t - self.last[j]).abs());
+            }
+            out.clipped[j] = t != raw[j];
+            out.tau[j] = t;
+        }
+        if blending {
+            self.blend_peak_step = self.blend_peak_step.max(step);
+            self.blend_left -= 1;
+        }
+        self.last = out.tau;
+        out
+    }
+
+    /// A tick that sent no controller torque: the next blend step starts from zero.
+    pub fn idle(&mut self) {
+        self.last = [0.0; JOINTS];
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn the_limit_clips_and_says_which_joint() {
+        let mut l = TorqueLimiter::default();
+        let out = l.limit([25.0, -3.0, -40.0], [20.0, 20.0, 33.5]);
+        assert_eq!(out.tau, [20.0, -3.0, -33.5]);
+        assert_eq!(out.clipped, [true, false, true]);
+    }
+
+    #[test]
+    fn a_blend_bounds_each_step_then_ends() {
+        let mut l = TorqueLimiter::default();
+        l.limit([5.0, 0.0, 0.0], [20.0; 3]);
+        l.begin_blend(3, 0.5);
+        let steps: Vec<f64> = (0..3)
+            .map(|_| l.limit([-5.0, 0.0, 0.0], [20.0; 3]).tau[0])
+            .collect();
+        assert_eq!(steps, vec![4.5, 4.0, 3.5]);
+        assert_eq!(l.blend_peak_step(), 0.5);
+        assert_eq!(l.blend_left(), 0);
+        // Over: the raw torque passes.
+        assert_eq!(l.limit([-5.0, 0.0, 0.0], [20.0; 3]).tau[0], -5.0);
+    }
+}

@@ -1,0 +1,145 @@
+//! The loop's enums, each defined once with its list of values and their names. The status
+//! JSON, the recording's schema and the configuration parser all use these lists and names.
+
+/// Defines a field-less enum with `ALL` (every value, in order), `as_str` / `from_name` (its
+/// snake_case name), `Display`, and serde as that name.
+macro_rules! named_enum {
+    (
+        $(#[$meta:meta])*
+        pub enum $name:ident {
+            $( $(#[$vmeta:meta])* $variant:ident = $text:literal, )+
+        }
+    ) => {
+        $(#[$meta])*
+        #[derive(Clone, Copy, Debug, PartialEq, Eq, Hash)]
+        pub enum $name {
+            $( $(#[$vmeta])* $variant, )+
+        }
+
+        impl $name {
+            /// Every value, in declaration order.
+            pub const ALL: &'static [$name] = &[$($name::$variant),+];
+
+            /// The value's name as the status, the recording and the config write it.
+            pub const fn as_str(self) -> &'static str {
+                match self {
+                    $( $name::$variant => $text, )+
+                }
+            }
+
+            /// The value of a name, if it is one.
+            pub fn from_name(name: &str) -> Option<$name> {
+                Self::ALL.iter().copied().find(|v| v.as_str() == name)
+            }
+
+            /// Every name, in declaration order.
+            pub fn names() -> impl Iterator<Item = &'static str> {
+                Self::ALL.iter().map(|v| v.as_str())
+            }
+        }
+
+        impl std::fmt::Display for $name {
+            fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+                f.write_str(self.as_str())
+            }
+        }
+
+        impl serde::Serialize for $name {
+            fn serialize<S: serde::Serializer>(&self, s: S) -> Result<S::Ok, S::Error> {
+                s.serialize_str(self.as_str())
+            }
+        }
+
+        impl<'de> serde::Deserialize<'de> for $name {
+            fn deserialize<D: serde::Deserializer<'de>>(d: D) -> Result<$name, D::Error> {
+                let text = <std::borrow::Cow<'de, str>>::deserialize(d)?;
+                $name::from_name(&text).ok_or_else(|| {
+                    let expected: Vec<&str> = $name::names().collect();
+                    serde::de::Error::custom(format!(
+                        "unknown {} `{}`, expected one of: {}",
+                        stringify!($name),
+                        text,
+                        expected.join(", ")
+                    ))
+                })
+            }
+        }
+    };
+}
+
+named_enum! {
+    /// State of the safety supervisor.
+    #[derive(Default)]
+    pub enum SupervisorState {
+        /// No valid state received yet: zero-torque commands only.
+        #[default]
+        Connecting = "connecting",
+        /// Smooth, velocity-bounded move from the measured pose to the trajectory start.
+        Ramp = "ramp",
+        /// The configured controller tracks the trajectory.
+        Run = "run",
+        /// Latched damping after a safety trip, until the operator re-arms.
+        Fault = "fault",
+        /// Shutting down: damping for the configured time, then stop commands.
+        Stopping = "stopping",
+        /// Stop commands sent; the loop is about to end.
+        Stopped = "stopped",
+    }
+}
+
+named_enum! {
+    /// Why the supervisor latched a fault.
+    #[derive(Default)]
+    pub enum FaultReason {
+        #[default]
+        None = "none",
+        /// No valid state for longer than the configured state timeout.
+        StateTimeout = "state_timeout",
+        /// A measured joint position left the protection band.
+        PositionBand = "position_band",
+        /// A measured joint velocity exceeded the limit.
+        Velocity = "velocity",
+        /// Measured mechanical power sum |tau_est * dq| exceeded the limit.
+        Power = "power",
+        /// A non-finite value in the state or the controller output.
+        NonFinite = "non_finite",
+        /// The controller returned an error.
+        Controller = "controller",
+        /// E-stop button on the wireless remote.
+        RemoteEstop = "remote_estop",
+        /// E-stop commanded by the operator (status socket).
+        OperatorEstop = "operator_estop",
+    }
+}
+
+/// The controller the configuration selects: the control law itself (one definition, in
+/// `adaptive`).
+pub use adaptive::Mode as ControllerMode;
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn names_round_trip_and_serde_uses_them() {
+        for s in SupervisorState::ALL {
+            assert_eq!(SupervisorState::from_name(s.as_str()), Some(*s));
+            let json = serde_json::to_string(s).unwrap();
+            assert_eq!(json, format!("\"{}\"", s.as_str()));
+            assert_eq!(serde_json::from_str::<SupervisorState>(&json).unwrap(), *s);
+        }
+        for f in FaultReason::ALL {
+            assert_eq!(FaultReason::from_name(f.as_str()), Some(*f));
+        }
+        assert_eq!(FaultReason::ALL.len(), 9);
+        assert_eq!(FaultReason::StateTimeout.to_string(), "state_timeout");
+    }
+
+    #[test]
+    fn an_unknown_name_is_refused_with_the_list() {
+        let e = serde_json::from_str::<SupervisorState>("\"running\"").unwrap_err();
+        let text = e.to_string();
+        assert!(text.contains("running"), "{text}");
+        assert!(text.contains("connecting, ramp, run"), "{text}");
+    }
+}

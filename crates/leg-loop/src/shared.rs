@@ -1,0 +1,242 @@
+//! What the loop shares with other threads: its inputs (operator requests, the stop flag),
+//! its heartbeat and timing histograms (atomics), and one published status sample per tick
+//! (a triple buffer: wait-free for the loop, the newest sample for readers).
+
+use crate::histogram::Histogram;
+use crate::names::{ControllerMode, FaultReason, SupervisorState};
+use crate::seam::LinkCounters;
+use crate::supervisor::OperatorRequest;
+use crate::telemetry::{ESTIMATES_IN_SAMPLE, JOINTS, TimingSummary};
+use std::sync::atomic::{AtomicBool, AtomicU8, AtomicU64, Ordering};
+use std::sync::{Arc, Mutex, PoisonError};
+
+/// Loop timing, recorded by the loop every tick.
+#[derive(Default)]
+pub struct LoopTiming {
+    /// How late the loop woke after each deadline.
+    pub wake_latency: Histogram,
+    /// Wake-up to command sent.
+    pub compute: Histogram,
+    /// Deadlines passed without a tick (never caught up in a burst).
+    pub skipped_deadlines: AtomicU64,
+    /// Ticks whose work ended after the next deadline.
+    pub deadline_misses: AtomicU64,
+}
+
+impl LoopTiming {
+    pub fn summary(&self) -> TimingSummary {
+        TimingSummary {
+            wake_latency: self.wake_latency.percentiles(),
+            compute: self.compute.percentiles(),
+            skipped_deadlines: self.skipped_deadlines.load(Ordering::Relaxed),
+            deadline_misses: self.deadline_misses.load(Ordering::Relaxed),
+        }
+    }
+}
+
+const NO_REQUEST: u8 = 0;
+const REARM: u8 = 1;
+const ESTOP: u8 = 2;
+
+/// The loop's atomics: what it is told and its pulse.
+#[derive(Default)]
+pub struct LoopShared {
+    pub timing: LoopTiming,
+    /// Increments every tick (the systemd watchdog is pinged only while it advances).
+    heartbeat: AtomicU64,
+    operator: AtomicU8,
+    stop: AtomicBool,
+    finished: AtomicBool,
+}
+
+impl LoopShared {
+    pub fn new() -> LoopShared {
+        LoopShared::default()
+    }
+
+    /// Asks the loop for a re-arm or an e-stop at its next tick. An e-stop is never
+    /// overwritten by a later re-arm before the loop saw it.
+    pub fn request(&self, r: OperatorRequest) {
+        match r {
+            OperatorRequest::None => {}
+            OperatorRequest::Rearm => {
+                let _ = self.operator.compare_exchange(
+                    NO_REQUEST,
+                    REARM,
+                    Ordering::AcqRel,
+                    Ordering::Relaxed,
+                );
+            }
+            OperatorRequest::Estop => self.operator.store(ESTOP, Ordering::Release),
+        }
+    }
+
+    /// The pending request, cleared. Called by the loop once per tick.
+    pub fn take_request(&self) -> OperatorRequest {
+        match self.operator.swap(NO_REQUEST, Ordering::AcqRel) {
+            REARM => OperatorRequest::Rearm,
+            ESTOP => OperatorRequest::Estop,
+            _ => OperatorRequest::None,
+        }
+    }
+
+    /// SIGTERM / SIGINT / end of a bounded run: the loop damps, stops the motors and ends.
+    pub fn request_stop(&self) {
+        self.stop.store(true, Ordering::Release);
+    }
+
+    pub fn stop_requested(&self) -> bool {
+        self.stop.load(Ordering::Acquire)
+    }
+
+    pub fn set_finished(&self) {
+        self.finished.store(true, Ordering::Release);
+    }
+
+    /// The loop has ended.
+    pub fn finished(&self) -> bool {
+        self.finished.load(Ordering::Acquire)
+    }
+
+    pub fn beat(&self) {
+        self.heartbeat.fetch_add(1, Ordering::Release);
+    }
+
+    /// Ticks run so far.
+    pub fn heartbeat(&self) -> u64 {
+        self.heartbeat.load(Ordering::Acquire)
+    }
+}
+
+/// The loop's counters, grouped by the stage that counts them.
+#[derive(Clone, Copy, Debug, Default, PartialEq)]
+pub struct LoopCounts {
+    /// Read: ticks without a fresh state.
+    pub stale_ticks: u64,
+    /// Command: ticks whose torque the limiter clipped on at least one joint.
+    pub limited_ticks: u64,
+    /// Handover: ticks between the control plane's push of the last configuration and the
+    /// loop running it.
+    pub switch_latency_ticks: u64,
+    /// Command: largest torque change between consecutive ticks in the blend after the last
+    /// switch, N m.
+    pub switch_max_torque_step: f64,
+}
+
+/// The loop's state after a tick: one `Copy` sample, published every tick.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct LoopStatus {
+    /// Ticks run (the tick that published this is `ticks - 1`).
+    pub ticks: u64,
+    pub state: SupervisorState,
+    pub fault: FaultReason,
+    /// Joint that tripped the fault, if one did.
+    pub fault_joint: Option<usize>,
+    pub mode: ControllerMode,
+    /// Generation of the configuration the loop runs with.
+    pub generation: u64,
+    /// Whether a valid state has ever arrived.
+    pub connected: bool,
+    pub q: [f64; JOINTS],
+    pub q_d: [f64; JOINTS],
+    pub tau_cmd: [f64; JOINTS],
+    /// Leading estimates; `estimates_count` is the controller's full count.
+    pub estimates: [f64; ESTIMATES_IN_SAMPLE],
+    pub estimates_count: usize,
+    pub prediction_error_norm: f64,
+    pub sigma_min: f64,
+    /// Largest |q - q_d| of the last controlled tick, rad.
+    pub tracking_error: f64,
+    pub counts: LoopCounts,
+    pub link: LinkCounters,
+}
+
+impl Default for LoopStatus {
+    fn default() -> LoopStatus {
+        LoopStatus {
+            ticks: 0,
+            state: SupervisorState::Connecting,
+            fault: FaultReason::None,
+            fault_joint: None,
+            mode: ControllerMode::Damping,
+            generation: 0,
+            connected: false,
+            q: [0.0; JOINTS],
+            q_d: [0.0; JOINTS],
+            tau_cmd: [0.0; JOINTS],
+            estimates: [0.0; ESTIMATES_IN_SAMPLE],
+            estimates_count: 0,
+            prediction_error_norm: 0.0,
+            sigma_min: 0.0,
+            tracking_error: 0.0,
+            counts: LoopCounts::default(),
+            link: LinkCounters::default(),
+        }
+    }
+}
+
+impl LoopStatus {
+    /// The meaningful leading estimates.
+    pub fn leading_estimates(&self) -> &[f64] {
+        &self.estimates[..self.estimates_count.min(ESTIMATES_IN_SAMPLE)]
+    }
+}
+
+/// The loop's end: writes a sample without waiting or allocating.
+pub struct StatusPublisher(triple_buffer::Input<LoopStatus>);
+
+impl StatusPublisher {
+    pub fn publish(&mut self, status: LoopStatus) {
+        self.0.write(status);
+    }
+}
+
+/// The readers' end: the newest published sample. Cloned freely; readers serialise among
+/// themselves (never with the loop).
+#[derive(Clone)]
+pub struct StatusReader(Arc<Mutex<triple_buffer::Output<LoopStatus>>>);
+
+impl StatusReader {
+    pub fn latest(&self) -> LoopStatus {
+        *self.0.lock().unwrap_or_else(PoisonError::into_inner).read()
+    }
+}
+
+pub fn status_channel() -> (StatusPublisher, StatusReader) {
+    let (input, output) = triple_buffer::triple_buffer(&LoopStatus::default());
+    (
+        StatusPublisher(input),
+        StatusReader(Arc::new(Mutex::new(output))),
+    )
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn operator_estop_is_not_overwritten_by_rearm() {
+        let s = LoopShared::new();
+        s.request(OperatorRequest::Estop);
+        s.request(OperatorRequest::Rearm);
+        assert_eq!(s.take_request(), OperatorRequest::Estop);
+        assert_eq!(s.take_request(), OperatorRequest::None);
+        s.request(OperatorRequest::Rearm);
+        assert_eq!(s.take_request(), OperatorRequest::Rearm);
+    }
+
+    #[test]
+    fn readers_see_the_newest_published_status() {
+        let (mut tx, rx) = status_channel();
+        let other = rx.clone();
+        assert_eq!(rx.latest().ticks, 0);
+        for t in 1..=3 {
+            tx.publish(LoopStatus {
+                ticks: t,
+                ..LoopStatus::default()
+            });
+        }
+        assert_eq!(rx.latest().ticks, 3);
+        assert_eq!(other.latest().ticks, 3);
+    }
+}

@@ -1,0 +1,408 @@
+//! Every supervisor path at the tick: a scripted robot, a manual clock, the daemon's own
+//! tick. Deterministic: no sockets, no threads, no wall time.
+
+// Joint loops index several parallel fixed-size arrays at once.
+#![allow(clippy::needless_range_loop)]
+
+use a1_proto::{Buttons, LowState, MODE_SERVO, MODE_STOP, MotorCmd, Remote, Robot};
+use adaptive::reference::HarmonicReference;
+use adaptive::{Controller, ControllerConfig, Mode};
+use leg_dynamics::{Leg, LegModel};
+use leg_loop::links::{ScriptedLink, leg_state};
+use leg_loop::supervisor::{OperatorRequest, SupervisorParams};
+use leg_loop::{
+    Clock, ControlLoop, FaultReason, Handover, HandoverSender, LoopParams, ManualClock,
+    SupervisorState, TickOutcome, handover_channel,
+};
+
+const PERIOD_NS: u64 = 1_000_000;
+const MOTORS: [usize; 3] = [0, 1, 2];
+const ESTOP: Buttons = Buttons(Buttons::L2.0 | Buttons::B.0);
+
+fn params() -> LoopParams {
+    LoopParams {
+        generation: 1,
+        mode: Mode::Proposed,
+        period_ns: PERIOD_NS,
+        robot: Robot::A1,
+        motors: MOTORS,
+        torque_limit: [33.5; 3],
+        supervisor: SupervisorParams {
+            ramp_min_ticks: 20,
+            ramp_max_velocity: 1.0,
+            state_timeout_ticks: 20,
+            stop_damping_ticks: 30,
+            stop_command_ticks: 5,
+            estop_buttons: ESTOP.bits(),
+            ..SupervisorParams::default()
+        },
+        trajectory: HarmonicReference::paper(),
+        omega: 8.0,
+        switch_ticks: 200,
+        switch_max_step: 0.05,
+    }
+}
+
+fn controller(mode: Mode) -> Box<Controller> {
+    let mut config = ControllerConfig::tuned();
+    config.mode = mode;
+    config.reference = HarmonicReference::paper();
+    Box::new(Controller::new(&config, &LegModel::a1_nominal(Leg::FR)).expect("controller"))
+}
+
+/// The trajectory's start pose: where the ramp ends.
+fn start() -> [f64; 3] {
+    let p = HarmonicReference::paper().at(0.0).q;
+    [p[0], p[1], p[2]]
+}
+
+fn state_at(q: [f64; 3]) -> LowState {
+    leg_state(Robot::A1, MOTORS, q, [0.0; 3], [0.0; 3])
+}
+
+fn with_buttons(mut s: LowState, buttons: Buttons) -> LowState {
+    s.wireless_remote = Remote {
+        buttons,
+        ..Remote::default()
+    }
+    .encode();
+    s
+}
+
+struct Harness {
+    lp: ControlLoop<ScriptedLink>,
+    clock: ManualClock,
+    handover: HandoverSender,
+}
+
+impl Harness {
+    fn new() -> Harness {
+        let (handover, rx) = handover_channel();
+        let lp = ControlLoop::new(ScriptedLink::new(), params(), controller(Mode::Proposed))
+            .with_handover(rx);
+        Harness {
+            lp,
+            clock: ManualClock::new(0),
+            handover,
+        }
+    }
+
+    /// One tick that receives `state` (or nothing).
+    fn tick(&mut self, state: Option<LowState>) -> TickOutcome {
+        match state {
+            Some(s) => self.lp.link_mut().push_state(s),
+            None => self.lp.link_mut().push_silence(1),
+        }
+        self.clock.advance(PERIOD_NS);
+        let now = self.clock.now_ns();
+        self.lp.tick(&self.clock, now)
+    }
+
+    fn state(&self) -> SupervisorState {
+        self.lp.supervisor().state()
+    }
+
+    /// The leg's three motor commands of the last tick.
+    fn leg_cmd(&self) -> [MotorCmd; 3] {
+        let cmd = self.lp.link().last_sent().expect("a command was sent");
+        MOTORS.map(|m| cmd.motor_cmd[m])
+    }
+
+    /// Ticks at the trajectory start until the loop runs the controller.
+    fn drive_to_run(&mut self) {
+        for _ in 0..1000 {
+            self.tick(Some(state_at(start())));
+            if self.state() == SupervisorState::Run {
+                return;
+            }
+        }
+        panic!("never reached Run");
+    }
+
+    fn push_config(&mut self, mode: Mode, generation: u64) {
+        let mut p = params();
+        p.mode = mode;
+        p.generation = generation;
+        let h = Handover {
+            params: p,
+            controller: controller(mode),
+            pushed_at_tick: self.lp.ticks(),
+        };
+        assert!(self.handover.tx.push(Box::new(h)).is_ok());
+    }
+}
+
+fn is_zero_torque(c: &MotorCmd) -> bool {
+    c.mode == MODE_SERVO && c.tau == 0.0 && c.kp == 0.0 && c.kd == 0.0
+}
+
+fn is_damping(c: &MotorCmd) -> bool {
+    c.mode == MODE_SERVO && c.tau == 0.0 && c.kp == 0.0 && c.kd > 0.0 && c.dq == 0.0
+}
+
+fn is_torque(c: &MotorCmd) -> bool {
+    c.mode == MODE_SERVO && c.kp == 0.0 && c.kd == 0.0
+}
+
+#[test]
+fn connecting_then_ramp_then_run() {
+    let mut h = Harness::new();
+    // Nothing from the robot: zero torque, never a gain.
+    for _ in 0..50 {
+        let out = h.tick(None);
+        assert_eq!(out.sample.state, SupervisorState::Connecting);
+        assert!(h.leg_cmd().iter().all(is_zero_torque));
+    }
+    // The first state starts the ramp: PD toward the measured pose first.
+    let pose = [0.0, 0.9, -1.8];
+    let out = h.tick(Some(state_at(pose)));
+    assert_eq!(out.sample.state, SupervisorState::Ramp);
+    let c = h.leg_cmd();
+    for j in 0..3 {
+        assert!(c[j].kp > 0.0 && c[j].kd > 0.0, "{c:?}");
+        assert!((f64::from(c[j].q) - pose[j]).abs() < 1e-3, "{c:?}");
+    }
+    // The ramp ends at the trajectory start, then the controller sends pure torque.
+    let mut ramp_ticks = 1;
+    let mut q = pose;
+    while h.state() == SupervisorState::Ramp {
+        let c = h.leg_cmd();
+        q = [c[0].q, c[1].q, c[2].q].map(f64::from);
+        h.tick(Some(state_at(q)));
+        ramp_ticks += 1;
+        assert!(ramp_ticks < 5000);
+    }
+    for j in 0..3 {
+        assert!((q[j] - start()[j]).abs() < 1e-3, "ramp ended at {q:?}");
+    }
+    assert_eq!(h.state(), SupervisorState::Run);
+    let out = h.tick(Some(state_at(start())));
+    assert!(h.leg_cmd().iter().all(is_torque));
+    assert!(out.diagnostics.is_some());
+    assert!(
+        out.sample.tau_cmd.iter().any(|t| *t != 0.0),
+        "{:?}",
+        out.sample
+    );
+    // The commanded torque is what went on the wire.
+    for j in 0..3 {
+        assert_eq!(h.leg_cmd()[j].tau, out.sample.tau_cmd[j] as f32);
+    }
+    // The other motors are left at the SDK's initial record.
+    let cmd = h.lp.link().last_sent().unwrap();
+    assert!(cmd.motor_cmd[3..].iter().all(|m| *m == MotorCmd::init()));
+}
+
+#[test]
+fn a_state_timeout_latches_damping() {
+    let mut h = Harness::new();
+    h.drive_to_run();
+    let timeout = params().supervisor.state_timeout_ticks;
+    for _ in 0..timeout {
+        h.tick(None);
+        assert_eq!(h.state(), SupervisorState::Run);
+    }
+    let out = h.tick(None);
+    assert_eq!(out.sample.state, SupervisorState::Fault);
+    assert_eq!(out.sample.fault, FaultReason::StateTimeout);
+    assert!(h.leg_cmd().iter().all(is_damping));
+    // Latched: states again do not resume control.
+    for _ in 0..100 {
+        h.tick(Some(state_at(start())));
+        assert!(h.leg_cmd().iter().all(is_damping));
+    }
+    assert_eq!(h.lp.supervisor().fault(), FaultReason::StateTimeout);
+}
+
+#[test]
+fn after_a_blackout_a_rearm_ramps_from_where_the_leg_is() {
+    let mut h = Harness::new();
+    h.drive_to_run();
+    for _ in 0..100 {
+        h.tick(None);
+    }
+    assert_eq!(h.state(), SupervisorState::Fault);
+    // Still blind: a re-arm is refused.
+    h.lp.shared().request(OperatorRequest::Rearm);
+    h.tick(None);
+    assert_eq!(h.state(), SupervisorState::Fault);
+    // The robot is back, the leg has sagged; re-armed, the ramp starts at the measured pose.
+    let sagged = [0.05, 0.8, -1.5];
+    h.tick(Some(state_at(sagged)));
+    h.lp.shared().request(OperatorRequest::Rearm);
+    let out = h.tick(Some(state_at(sagged)));
+    assert_eq!(out.sample.state, SupervisorState::Ramp);
+    assert_eq!(out.sample.fault, FaultReason::None);
+    let c = h.leg_cmd();
+    for j in 0..3 {
+        assert!((f64::from(c[j].q) - sagged[j]).abs() < 1e-3, "{c:?}");
+    }
+    h.drive_to_run();
+    h.tick(Some(state_at(start())));
+    assert!(h.leg_cmd().iter().all(is_torque));
+}
+
+#[test]
+fn the_remote_chord_and_the_operator_each_stop_the_leg() {
+    let mut h = Harness::new();
+    h.drive_to_run();
+    // One button of the chord is not enough.
+    h.tick(Some(with_buttons(state_at(start()), Buttons::L2)));
+    assert_eq!(h.state(), SupervisorState::Run);
+    let out = h.tick(Some(with_buttons(state_at(start()), ESTOP)));
+    assert_eq!(out.sample.fault, FaultReason::RemoteEstop);
+    assert!(h.leg_cmd().iter().all(is_damping));
+    // A re-arm while the chord is held is refused.
+    h.lp.shared().request(OperatorRequest::Rearm);
+    h.tick(Some(with_buttons(state_at(start()), ESTOP)));
+    assert_eq!(h.state(), SupervisorState::Fault);
+
+    let mut h = Harness::new();
+    h.drive_to_run();
+    h.lp.shared().request(OperatorRequest::Estop);
+    let out = h.tick(Some(state_at(start())));
+    assert_eq!(out.sample.state, SupervisorState::Fault);
+    assert_eq!(out.sample.fault, FaultReason::OperatorEstop);
+    assert!(h.leg_cmd().iter().all(is_damping));
+}
+
+#[test]
+fn a_non_finite_state_trips_to_damping() {
+    let mut h = Harness::new();
+    h.drive_to_run();
+    let mut s = state_at(start());
+    s.motor_state[MOTORS[1]].dq = f32::NAN;
+    let out = h.tick(Some(s));
+    assert_eq!(out.sample.fault, FaultReason::NonFinite);
+    assert_eq!(h.lp.supervisor().fault_joint(), Some(1));
+    assert!(h.leg_cmd().iter().all(is_damping));
+}
+
+#[test]
+fn a_non_finite_first_state_keeps_the_loop_connecting() {
+    let mut h = Harness::new();
+    let mut s = state_at(start());
+    s.motor_state[MOTORS[0]].q = f32::INFINITY;
+    let out = h.tick(Some(s));
+    assert_eq!(out.sample.state, SupervisorState::Connecting);
+    assert!(h.leg_cmd().iter().all(is_zero_torque));
+}
+
+#[test]
+fn a_reload_applies_at_the_next_tick_in_every_state() {
+    // Connecting, Ramp, Run and Fault: the new configuration runs from the next tick, the
+    // supervisor's state is kept, the retired controller comes back to be dropped.
+    for target in [
+        SupervisorState::Connecting,
+        SupervisorState::Ramp,
+        SupervisorState::Run,
+        SupervisorState::Fault,
+    ] {
+        let mut h = Harness::new();
+        match target {
+            SupervisorState::Connecting => {
+                h.tick(None);
+            }
+            SupervisorState::Ramp => {
+                h.tick(Some(state_at([0.0, 0.9, -1.8])));
+            }
+            SupervisorState::Run => h.drive_to_run(),
+            SupervisorState::Fault => {
+                h.drive_to_run();
+                h.lp.shared().request(OperatorRequest::Estop);
+                h.tick(Some(state_at(start())));
+            }
+            _ => unreachable!(),
+        }
+        assert_eq!(h.state(), target);
+        h.push_config(Mode::Composite, 2);
+        let state = (target != SupervisorState::Connecting).then(|| state_at(start()));
+        let out = h.tick(state);
+        assert_eq!(out.sample.config_generation, 2, "{target:?}");
+        assert_eq!(out.sample.mode, Mode::Composite);
+        assert_eq!(h.state(), target, "a reload changed the state");
+        assert_eq!(h.handover.collect_retired(), 1);
+    }
+}
+
+#[test]
+fn a_switch_in_run_blends_the_torque() {
+    let mut h = Harness::new();
+    h.drive_to_run();
+    let mut last = [0.0; 3];
+    for _ in 0..300 {
+        last = h.tick(Some(state_at(start()))).sample.tau_cmd;
+    }
+    h.push_config(Mode::Damping, 2);
+    let max_step = params().switch_max_step;
+    let mut limited = 0;
+    for _ in 0..params().switch_ticks {
+        let out = h.tick(Some(state_at(start())));
+        for j in 0..3 {
+            assert!(
+                (out.sample.tau_cmd[j] - last[j]).abs() <= max_step + 1e-12,
+                "step {} > {max_step}",
+                (out.sample.tau_cmd[j] - last[j]).abs()
+            );
+        }
+        limited += usize::from(out.sample.limited.iter().any(|&l| l));
+        last = out.sample.tau_cmd;
+    }
+    assert!(limited > 0, "the blend never had to act");
+}
+
+#[test]
+fn a_stop_in_every_state_damps_then_stops_then_ends() {
+    let p = params().supervisor;
+    for target in [
+        SupervisorState::Connecting,
+        SupervisorState::Ramp,
+        SupervisorState::Run,
+        SupervisorState::Fault,
+    ] {
+        let mut h = Harness::new();
+        match target {
+            SupervisorState::Connecting => {}
+            SupervisorState::Ramp => {
+                h.tick(Some(state_at([0.0, 0.9, -1.8])));
+            }
+            SupervisorState::Run => h.drive_to_run(),
+            SupervisorState::Fault => {
+                h.drive_to_run();
+                h.lp.shared().request(OperatorRequest::Estop);
+                h.tick(Some(state_at(start())));
+            }
+            _ => unreachable!(),
+        }
+        let connected = target != SupervisorState::Connecting;
+        h.lp.shared().request_stop();
+        let (mut damping, mut stops, mut zero) = (0, 0, 0);
+        loop {
+            let state = connected.then(|| state_at(start()));
+            let out = h.tick(state);
+            let c = h.leg_cmd();
+            if out.exit {
+                assert!(c.iter().all(|m| m.mode == MODE_STOP));
+                break;
+            }
+            if c.iter().all(|m| m.mode == MODE_STOP) {
+                stops += 1;
+            } else if c.iter().all(is_damping) {
+                damping += 1;
+            } else if c.iter().all(is_zero_torque) {
+                zero += 1;
+            } else {
+                panic!("{target:?}: unexpected command {c:?}");
+            }
+            assert!(damping + stops + zero < 10_000);
+        }
+        if connected {
+            assert_eq!((damping, zero), (p.stop_damping_ticks, 0), "{target:?}");
+        } else {
+            // Never a gain before a valid state.
+            assert_eq!((damping, zero), (0, p.stop_damping_ticks), "{target:?}");
+        }
+        assert_eq!(stops, p.stop_command_ticks, "{target:?}");
+        assert_eq!(h.state(), SupervisorState::Stopped);
+    }
+}
