@@ -66,6 +66,11 @@ pub struct Args {
     /// Output directory (created).
     #[arg(long)]
     pub out: PathBuf,
+    /// The daemon configuration the loop runs with (ramp, limits, timeouts, trajectory; its
+    /// controller section is replaced by the preset's). Default: the daemon's built-in
+    /// defaults with the preset's trajectory and the motor's torque limit.
+    #[arg(long)]
+    pub daemon_config: Option<PathBuf>,
     /// Also run a robustness sweep.
     #[arg(long, value_enum)]
     pub sweep: Option<Sweep>,
@@ -156,10 +161,15 @@ pub fn run(args: &Args) -> anyhow::Result<()> {
         }
         truth.payload_mass = p;
     }
+    let daemon = match &args.daemon_config {
+        Some(path) => crate::config::Config::load(path)
+            .with_context(|| format!("--daemon-config {}", path.display()))?,
+        None => runner::default_daemon_config(&base, &truth)?,
+    };
     let scenario = Scenario {
         truth,
         nominal: LegModel::a1_nominal(Leg::FR),
-        reference: base.reference,
+        daemon,
         duration: args.duration,
         seed: args.seed,
     };
@@ -210,8 +220,14 @@ pub fn run(args: &Args) -> anyhow::Result<()> {
             "period_s": base.period,
             "seed": args.seed,
             "start_pose_rad": runner::START_POSE,
-            "reference_omega_rad_s": runner::REFERENCE_OMEGA,
-            "reference": base.reference,
+            "reference_omega_rad_s": scenario.daemon.trajectory.omega,
+            "reference": scenario.daemon.trajectory.reference,
+            "torque_limit_nm": scenario.daemon.limits.torque,
+            "ramp": {
+                "max_velocity_rad_s": scenario.daemon.supervisor.ramp_max_velocity,
+                "min_ticks": scenario.daemon.supervisor.ramp_min_ticks,
+            },
+            "time_origin": "the first Run tick, after the daemon's connect and ramp",
             "truth": {
                 "rigid_body": "2022 set",
                 "armature": scenario.truth.armature,

@@ -1,21 +1,34 @@
-//! The offline closed loop: the controller at 1 kHz against the emulated true leg
-//! (leg-plant), torques through the A1 limits and the wire's fixed point, no network.
+//! The offline closed loop: the daemon's own tick (supervisor, ramp, limits, switch blend,
+//! the wire's rounding both ways) against the emulated true leg in process (leg-loop's
+//! PlantLink on leg-plant), lockstep, as fast as the CPU allows.
+//!
+//! The leg starts at rest at [`START_POSE`]; the loop connects, ramps to the trajectory start
+//! and runs the controller. Samples and metrics cover the Run phase, with time counted from
+//! its first tick; the ramp before it is reported as `ramp_s`.
 
-use adaptive::reference::{HarmonicReference, ReferenceModel};
-use adaptive::{ControlInput, Controller, ControllerConfig};
+use crate::config::Config;
+use crate::daemon::loop_params;
+use a1_proto::Robot;
+use adaptive::{Controller, ControllerConfig};
 use anyhow::Context;
 use leg_dynamics::{Leg, LegModel, Vec3};
-use leg_plant::{MotorCommand, Plant, Truth};
+use leg_loop::links::PlantLink;
+use leg_loop::{Clock, ControlLoop, ManualClock, RobotLink, SupervisorState};
+use leg_plant::{EmulatedRobot, Truth};
 use nalgebra::{DMatrix, DVector};
+use std::time::Duration;
 
 /// The leg starts at rest here, away from the reference's start (-0.1, 0.64, -1.6).
 pub const START_POSE: [f64; 3] = [0.0, 0.9, -1.8];
 /// Natural frequency of the reference model, rad/s (the paper's).
 pub const REFERENCE_OMEGA: f64 = 8.0;
+/// Longest the loop may take to connect and ramp before a run counts as failed, s.
+const START_BUDGET_S: f64 = 30.0;
 
-/// One recorded tick.
+/// One recorded tick of the Run phase.
 #[derive(Debug, Clone, Copy)]
 pub struct Sample {
+    /// Time since the first Run tick, s.
     pub t: f64,
     /// True joint state (what the metrics judge).
     pub q: Vec3,
@@ -42,12 +55,14 @@ pub struct Run {
     pub samples: Vec<Sample>,
     /// The true masses (hip, thigh, calf + foot + payload), kg.
     pub true_masses: [f64; 3],
-    /// Set when the run stopped early: the controller refused a step or the leg left its
-    /// workspace.
+    /// Set when the run stopped early: the supervisor tripped, the controller refused a step
+    /// or the leg left its workspace.
     pub failure: Option<String>,
     pub identifiable_rank: usize,
     pub parameter_count: usize,
     pub final_estimates: Vec<(String, f64, f64)>,
+    /// Connecting and ramp before the first Run tick, s.
+    pub ramp_s: f64,
 }
 
 /// Everything that defines the scenario (the same for every controller).
@@ -55,25 +70,76 @@ pub struct Run {
 pub struct Scenario {
     pub truth: Truth,
     pub nominal: LegModel,
-    pub reference: HarmonicReference,
+    /// The daemon configuration the loop runs with (supervisor, ramp, limits, trajectory);
+    /// each run puts its own controller in.
+    pub daemon: Config,
     pub duration: f64,
     pub seed: u64,
 }
 
-/// Runs `config` on the scenario. `progress` is called with the tick index every 100 ticks.
+/// The daemon's built-in configuration for the experiment: its defaults for the ramp,
+/// timeouts, stopping, the protection band and the trajectory (the paper's path with the calf
+/// centred at -1.7 rad: with the paper's moved centre, -1.6, the calf reaches the band during
+/// every law's transient and the supervisor trips), the paper's reference model, and the
+/// motor's own torque limit.
+pub fn default_daemon_config(base: &ControllerConfig, truth: &Truth) -> anyhow::Result<Config> {
+    let mut cfg = Config::parse("[robot]\n", std::path::Path::new("experiment.toml"))
+        .context("the daemon's built-in configuration")?;
+    cfg.trajectory.omega = REFERENCE_OMEGA;
+    cfg.limits.torque = [truth.motor.torque_limit; 3];
+    cfg.realtime.period_ns = (base.period * 1e9).round() as u64;
+    cfg.supervisor.period = base.period;
+    Ok(cfg)
+}
+
+/// The daemon configuration of a run: the scenario's, with the run's controller (whose
+/// reference path is the trajectory, as the daemon's config loader sets it).
+fn config_of(scenario: &Scenario, config: &ControllerConfig) -> Config {
+    let mut cfg = scenario.daemon.clone();
+    cfg.controller = config.clone();
+    cfg.controller.reference = cfg.trajectory.reference;
+    cfg
+}
+
+/// The experiment's loop: the daemon's tick with the parameters the daemon derives from
+/// `cfg`, and a controller on `nominal`. What [`run`] drives through the in-process plant.
+pub fn experiment_loop<L: RobotLink>(
+    link: L,
+    cfg: &Config,
+    nominal: &LegModel,
+) -> anyhow::Result<ControlLoop<L>> {
+    let controller = Controller::new(&cfg.controller, nominal).context("controller")?;
+    Ok(ControlLoop::new(
+        link,
+        loop_params(cfg, 1),
+        Box::new(controller),
+    ))
+}
+
+/// Runs `config` on the scenario. `progress` is called with the Run tick every 100 ticks.
 pub fn run(
     name: &str,
     config: &ControllerConfig,
     scenario: &Scenario,
     mut progress: impl FnMut(u64),
 ) -> anyhow::Result<Run> {
-    let period = config.period;
-    let q0 = Vec3::from(START_POSE);
-    let mut plant = Plant::new(&scenario.truth, Leg::FR, q0, scenario.seed)
-        .context("building the emulated leg")?;
-    let mut controller = Controller::new(config, &scenario.nominal)
-        .with_context(|| format!("controller `{name}`"))?;
+    let cfg = config_of(scenario, config);
+    let period = cfg.controller.period;
+    let period_ns = cfg.realtime.period_ns;
     let truth = &scenario.truth;
+    let robot = EmulatedRobot::new(
+        truth,
+        Leg::FR,
+        Robot::A1,
+        Vec3::from(START_POSE),
+        scenario.seed,
+        Duration::from_nanos(period_ns),
+    )
+    .context("building the emulated leg")?;
+    let mut lp = experiment_loop(PlantLink::new(robot, Robot::A1), &cfg, &scenario.nominal)
+        .with_context(|| format!("controller `{name}`"))?;
+    let controller = lp.controller();
+    let plant = lp.link().robot().plant();
     let rho_true = DVector::from_vec(controller.relative_of(
         plant.model(),
         &truth.armature,
@@ -86,67 +152,64 @@ pub fn run(
         let p = plant.model().params_full10();
         [p[0], p[10], p[20]]
     };
-    let torque_limit = truth.motor.torque_limit;
-
-    let sensors = plant.sensors();
-    let mut reference_model = ReferenceModel::new(REFERENCE_OMEGA, period);
-    // The desired trajectory starts at the measured pose, at rest.
-    reference_model.reset(&sensors.q, &Vec3::zeros(), &scenario.reference.at(0.0));
-    controller.reset(&sensors.q, &sensors.dq);
+    let (lower, upper) = plant.joint_limits();
 
     let ticks = (scenario.duration / period).round() as u64;
+    let start_budget = (START_BUDGET_S / period).round() as u64;
     let mut samples = Vec::with_capacity(ticks as usize);
-    let mut applied = Vec3::zeros();
     let mut failure = None;
-    let (lower, upper) = plant.joint_limits();
-    for k in 0..ticks {
-        let t = k as f64 * period;
-        let sensors = plant.sensors();
-        let reference = scenario.reference.at(t);
-        let desired = reference_model.desired(&reference);
-        let input = ControlInput {
-            q: sensors.q,
-            dq: sensors.dq,
-            q_d: desired.q,
-            dq_d: desired.dq,
-            ddq_d: desired.ddq,
-            applied_tau: applied,
-        };
-        let out = match controller.step(&input) {
-            Ok(o) => o,
-            Err(e) => {
-                failure = Some(format!("controller error at t = {t:.3} s: {e}"));
+    let mut run_start: Option<u64> = None;
+    let mut clock = ManualClock::new(0);
+    let mut k: u64 = 0;
+    while (samples.len() as u64) < ticks {
+        k += 1;
+        let deadline = k * period_ns;
+        clock.sleep_until_ns(deadline);
+        // The true state the state about to be read was sampled from.
+        let (q_true, _) = lp.link().robot().plant().true_state();
+        let out = lp.tick(&clock, clock.now_ns());
+        let s = &out.sample;
+        if s.state == SupervisorState::Fault {
+            let t = run_start.map_or(0.0, |r| (k - r) as f64 * period);
+            failure = Some(format!(
+                "the supervisor tripped ({}{}) at t = {t:.3} s",
+                s.fault,
+                lp.supervisor()
+                    .fault_joint()
+                    .map_or(String::new(), |j| format!(" on joint {j}"))
+            ));
+            break;
+        }
+        let Some(d) = out.diagnostics else {
+            if run_start.is_none() && k > start_budget {
+                failure = Some(format!(
+                    "the loop did not reach Run within {START_BUDGET_S} s (state {})",
+                    s.state
+                ));
                 break;
             }
+            continue;
         };
-        // Safety limit, then the wire's fixed point (what the motor receives).
-        let tau = out.tau.map(|v| {
-            let limited = v.clamp(-torque_limit, torque_limit);
-            f64::from(a1_proto::quantize_tau(limited as f32))
-        });
-        let commands = [0, 1, 2].map(|j| MotorCommand::torque(tau[j]));
-        let (q_true, _) = plant.true_state();
-        let est = DVector::from_column_slice(controller.estimates());
+        let r0 = *run_start.get_or_insert(k);
+        let t = (k - r0) as f64 * period;
+        let est = DVector::from_column_slice(lp.controller().estimates());
         let param_error = (&projector * (est - &rho_true)).norm() / truth_norm;
         samples.push(Sample {
             t,
             q: q_true,
-            q_meas: sensors.q,
-            dq_meas: sensors.dq,
-            q_d: desired.q,
-            q_r: reference.q,
-            tau,
-            masses: out.diagnostics.masses,
+            q_meas: Vec3::from(s.q),
+            dq_meas: Vec3::from(s.dq),
+            q_d: Vec3::from(s.q_d),
+            q_r: Vec3::from(s.q_r),
+            tau: Vec3::from(s.tau_cmd).map(|v| f64::from(a1_proto::quantize_tau(v as f32))),
+            masses: d.masses,
             param_error,
-            sigma_min: out.diagnostics.sigma_min,
-            prediction_error: out.diagnostics.prediction_error_norm,
-            prediction_norm: out.diagnostics.prediction_norm,
+            sigma_min: d.sigma_min,
+            prediction_error: d.prediction_error_norm,
+            prediction_norm: d.prediction_norm,
         });
-        plant.step(&commands, period);
-        applied = tau;
-        reference_model.advance();
         // A leg driven 0.3 rad into a hard stop is an unstable run, not a result.
-        let (q_now, _) = plant.true_state();
+        let (q_now, _) = lp.link().robot().plant().true_state();
         if (0..3).any(|j| q_now[j] < lower[j] - 0.3 || q_now[j] > upper[j] + 0.3)
             || !q_now.iter().all(|v| v.is_finite())
         {
@@ -159,27 +222,30 @@ pub fn run(
             ));
             break;
         }
-        if k.is_multiple_of(100) {
-            progress(k);
+        let run_tick = samples.len() as u64 - 1;
+        if run_tick.is_multiple_of(100) {
+            progress(run_tick);
         }
     }
-    let final_estimates = (0..controller.parameter_count())
+    let c = lp.controller();
+    let final_estimates = (0..c.parameter_count())
         .map(|i| {
             (
-                controller.parameter_name(i).to_string(),
-                controller.physical_estimate(i),
-                rho_true[i] * controller.scales()[i],
+                c.parameter_name(i).to_string(),
+                c.physical_estimate(i),
+                rho_true[i] * c.scales()[i],
             )
         })
         .collect();
     Ok(Run {
         name: name.to_string(),
-        config: config.clone(),
+        config: cfg.controller.clone(),
         samples,
         true_masses,
         failure,
         identifiable_rank: rank,
-        parameter_count: controller.parameter_count(),
+        parameter_count: c.parameter_count(),
         final_estimates,
+        ramp_s: run_start.map_or(k, |r| r - 1) as f64 * period,
     })
 }
