@@ -260,8 +260,10 @@ pub struct HoldGains {
 
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]
+/// The blend after a switch of law or gains, applied by the control loop's command stage to
+/// the torque it sends (the controller itself switches at once).
 pub struct Switching {
-    /// Ticks over which the output blends from the previous law to the new one.
+    /// Ticks after a switch during which the commanded torque's step is bounded.
     pub ramp_ticks: u32,
     /// Largest change of any joint torque between consecutive ticks during the blend, N m.
     pub max_torque_step: f64,

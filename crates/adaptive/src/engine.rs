@@ -32,8 +32,6 @@ struct Law {
     hold_kp: Vec3,
     hold_kd: Vec3,
     damping_kd: Vec3,
-    ramp_ticks: u32,
-    max_step: f64,
     sigma_every: u32,
 }
 
@@ -55,11 +53,6 @@ pub(crate) struct Engine<const L: usize> {
     last_dq: Vec3,
     q_hold: Vec3,
     last_tau: Vec3,
-    /// Blend after a switch: output of the previous law, ticks done, and whether the rate
-    /// limit is still catching up.
-    ramp_from: Vec3,
-    ramp_done: u32,
-    ramp_active: bool,
     ticks: u64,
     sigma_min: f64,
     sigma_age: u32,
@@ -155,8 +148,6 @@ fn law_of(config: &ControllerConfig, model: &LegModel) -> Result<Law, ConfigErro
         hold_kp: Vec3::from(config.hold.kp),
         hold_kd: Vec3::from(config.hold.kd),
         damping_kd: Vec3::from(config.damping_kd),
-        ramp_ticks: config.switching.ramp_ticks,
-        max_step: config.switching.max_torque_step,
         sigma_every: config.diagnostics.sigma_min_every,
     })
 }
@@ -200,9 +191,6 @@ impl<const L: usize> Engine<L> {
             last_dq: Vec3::zeros(),
             q_hold: Vec3::zeros(),
             last_tau: Vec3::zeros(),
-            ramp_from: Vec3::zeros(),
-            ramp_done: 0,
-            ramp_active: false,
             ticks: 0,
             sigma_min: f64::NAN,
             sigma_age: u32::MAX,
@@ -246,7 +234,6 @@ impl<const L: usize> Engine<L> {
         self.last_dq = *dq;
         self.q_hold = *q;
         self.last_tau = Vec3::zeros();
-        self.ramp_active = false;
         self.needs_init = true;
     }
 
@@ -293,9 +280,6 @@ impl<const L: usize> Engine<L> {
         if law.mode == Mode::Hold && self.law.mode != Mode::Hold {
             self.q_hold = self.last_q;
         }
-        self.ramp_from = self.last_tau;
-        self.ramp_done = 0;
-        self.ramp_active = self.ticks > 0;
         self.law = law;
         self.lower = lower;
         self.upper = upper;
@@ -458,26 +442,7 @@ impl<const L: usize> Engine<L> {
             }
         }
 
-        // Bounded torque step after a switch.
-        let mut tau = tau_law;
-        let mut ramp_remaining = 0;
-        if self.ramp_active {
-            self.ramp_done += 1;
-            let w = if law.ramp_ticks == 0 {
-                1.0
-            } else {
-                (self.ramp_done as f64 / law.ramp_ticks as f64).min(1.0)
-            };
-            let target = (1.0 - w) * self.ramp_from + w * tau_law;
-            let step = (target - self.last_tau).map(|d| d.clamp(-law.max_step, law.max_step));
-            tau = self.last_tau + step;
-            let caught_up = w >= 1.0 && (tau - tau_law).amax() <= 1e-12;
-            self.ramp_active = !caught_up;
-            ramp_remaining = law
-                .ramp_ticks
-                .saturating_sub(self.ramp_done)
-                .max(u32::from(!caught_up));
-        }
+        let tau = tau_law;
         check3(&tau, "torque")?;
 
         self.last_q = *q;
@@ -496,8 +461,6 @@ impl<const L: usize> Engine<L> {
             sigma_min_age_ticks: self.sigma_age,
             masses,
             estimate_change_norm: (self.rho - self.rho0).norm(),
-            ramp_remaining_ticks: ramp_remaining,
-            tau_law,
         };
         Ok(ControlOutput { tau, diagnostics })
     }

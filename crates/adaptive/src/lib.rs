@@ -63,10 +63,6 @@ pub struct Diagnostics {
     pub masses: [f64; 3],
     /// ||rho^ - rho_nominal|| in relative coordinates.
     pub estimate_change_norm: f64,
-    /// Ticks left of the blend after a switch (0 when none is active).
-    pub ramp_remaining_ticks: u32,
-    /// The law's torque before the switching blend, N m.
-    pub tau_law: Vec3,
 }
 
 /// The controller's output for one tick.
@@ -137,9 +133,10 @@ impl Controller {
         each!(&mut self.inner, e => e.step(input))
     }
 
-    /// Changes law or gains, keeping the estimates; the output blends from the previous law
-    /// over `switching.ramp_ticks` with steps of at most `switching.max_torque_step`. The
-    /// parameterization (rigid set, actuator parameters, scaling) must not change.
+    /// Changes law or gains, keeping the estimates. The output is the new law's from the next
+    /// step on: the control loop's command stage blends the commanded torque after a switch
+    /// (`switching.*`), one blend in one place. The parameterization (rigid set, actuator
+    /// parameters, scaling) must not change.
     pub fn switch_to(&mut self, config: &ControllerConfig) -> Result<(), ConfigError> {
         each!(&mut self.inner, e => e.switch_to(config))
     }

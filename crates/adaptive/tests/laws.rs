@@ -223,13 +223,12 @@ fn proposed_law_tracks_an_exact_model() {
 }
 
 #[test]
-fn switching_keeps_estimates_and_bounds_the_torque_step() {
+fn switching_keeps_estimates_and_changes_the_law_at_once() {
     let config = no_friction(ControllerConfig::paper());
     let nominal = exact_nominal();
     let mut hold = config.clone();
     hold.mode = Mode::Hold;
     hold.hold.kp = [200.0; 3];
-    let max_step = hold.switching.max_torque_step;
     let mut before_switch = Vec::new();
     let mut c = Controller::new(&config, &nominal).unwrap();
     let mut plant = RigidPlant::new(exact_truth(), start_pose());
@@ -238,7 +237,7 @@ fn switching_keeps_estimates_and_bounds_the_torque_step() {
     model.reset(&plant.q, &plant.dq, &reference.at(0.0));
     c.reset(&plant.q, &plant.dq);
     let mut applied = Vec3::zeros();
-    let (mut worst, mut jump, mut ramp_ticks) = (0.0f64, 0.0f64, 0);
+    let mut pose_at_switch = Vec3::zeros();
     for k in 0..1500 {
         if k == 1000 {
             let kept = c.estimates().to_vec();
@@ -248,6 +247,7 @@ fn switching_keeps_estimates_and_bounds_the_torque_step() {
                 "the estimates adapted before the switch"
             );
             before_switch = kept.clone();
+            pose_at_switch = plant.q;
             c.switch_to(&hold).unwrap();
             assert_eq!(c.estimates(), &kept[..], "estimates carried over");
             assert_eq!(c.mode(), Mode::Hold);
@@ -264,25 +264,19 @@ fn switching_keeps_estimates_and_bounds_the_torque_step() {
             })
             .unwrap();
         if k >= 1000 {
-            worst = worst.max((out.tau - applied).amax());
-            jump = jump.max((out.diagnostics.tau_law - applied).amax());
-            if out.diagnostics.ramp_remaining_ticks > 0 {
-                ramp_ticks += 1;
-            }
+            // The new law from the first step on: the loop, not the law, blends the torque.
+            assert_eq!(out.diagnostics.mode, Mode::Hold);
         }
         plant.step(&out.tau, config.period, 2);
         applied = out.tau;
         model.advance();
     }
+    // Stiff hold: the leg stays near where it was when the law switched.
+    let drift = (plant.q - pose_at_switch).amax();
     assert!(
-        jump > 3.0 * max_step,
-        "the switch must need bounding (law jump {jump})"
+        drift < 0.05,
+        "hold drifted {drift} rad from the switch pose"
     );
-    assert!(
-        worst <= max_step + 1e-12,
-        "largest torque step after the switch {worst}"
-    );
-    assert!(ramp_ticks >= hold.switching.ramp_ticks as usize - 1);
     // Hold mode keeps the estimates frozen.
     assert_eq!(c.estimates(), &before_switch[..]);
 
