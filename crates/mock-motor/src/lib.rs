@@ -5,6 +5,7 @@
 //!
 //! [`spawn`] runs the server on its own thread; the `mock-motor` binary wraps it.
 
+mod embedded;
 mod faults;
 mod server;
 mod stats;
@@ -16,6 +17,7 @@ use std::thread::JoinHandle;
 use std::time::Duration;
 
 pub use a1_proto::Robot;
+pub use embedded::{EmbeddedConfig, EmbeddedConfigError, EmbeddedSettings};
 pub use faults::{DEFAULT_ESTOP_BUTTONS, Fate, FaultInjector, FaultSpec, FaultSpecError};
 pub use leg_plant::{Leg, Truth, Vec3};
 pub use stats::{Malformed, Stats};
