@@ -6,10 +6,29 @@
 //! (`preset = "tuned"` by default, or `"paper"`): only the keys that differ need writing, and
 //! each is still checked against the controller's schema.
 
+mod controller;
+mod emulator;
+mod process;
+mod robot;
+mod supervision;
+mod trajectory;
+
+pub use emulator::EmulatorConfig;
+pub use process::{RealtimeConfig, RecordingConfig, TelemetryConfig};
+pub use robot::RobotConfig;
+pub use supervision::LimitsConfig;
+pub use trajectory::TrajectoryConfig;
+
+use controller::controller_config;
+use emulator::RawEmulator;
+use process::{RawRealtime, RawRecording, RawStatus, RawTelemetry};
+use robot::{RawModel, RawRobot};
+use supervision::{RawLimits, RawRamp, RawSafety, RawStopping, RawTimeouts, supervisor_params};
+use trajectory::RawTrajectory;
+
 use crate::supervisor::SupervisorParams;
 use crate::telemetry::{ControllerMode, JOINTS};
 use adaptive::ControllerConfig;
-use adaptive::reference::HarmonicReference;
 use serde::Deserialize;
 use std::net::SocketAddr;
 use std::path::{Path, PathBuf};
@@ -42,7 +61,7 @@ impl ConfigError {
     }
 }
 
-// ---- the file as written ----
+// ---- the file as written (each section's type lives in its module) ----
 
 #[derive(Debug, Deserialize)]
 #[serde(deny_unknown_fields)]
@@ -76,309 +95,7 @@ struct RawConfig {
     emulator: RawEmulator,
 }
 
-#[derive(Debug, Deserialize)]
-#[serde(deny_unknown_fields)]
-struct RawRobot {
-    #[serde(default = "default_variant")]
-    variant: String,
-    #[serde(default = "default_leg")]
-    leg: String,
-    #[serde(default = "default_local")]
-    local: String,
-    #[serde(default = "default_robot_address")]
-    address: String,
-}
-
-fn default_variant() -> String {
-    "a1".into()
-}
-fn default_leg() -> String {
-    "FR".into()
-}
-fn default_local() -> String {
-    "0.0.0.0:8080".into()
-}
-fn default_robot_address() -> String {
-    "192.168.123.10:8007".into()
-}
-
-#[derive(Debug, Deserialize, Default)]
-#[serde(deny_unknown_fields, default)]
-struct RawModel {
-    /// Nominal URDF (default: the built-in nominal A1 set).
-    urdf: Option<PathBuf>,
-}
-
-#[derive(Debug, Deserialize)]
-#[serde(deny_unknown_fields, default)]
-struct RawTrajectory {
-    offset: [f64; 3],
-    amplitude: [f64; 3],
-    frequency_hz: [f64; 3],
-    /// Natural frequency of the critically damped reference model, rad/s.
-    omega: f64,
-}
-
-impl Default for RawTrajectory {
-    fn default() -> Self {
-        let h = HarmonicReference::paper();
-        Self {
-            // The calf centre sits 0.1 rad further from its upper limit than the paper's
-            // moved centre (-1.6), so tracking errors do not reach the protection band.
-            offset: [h.offset[0], h.offset[1], -1.7],
-            amplitude: h.amplitude,
-            frequency_hz: h.frequency_hz,
-            omega: 8.0,
-        }
-    }
-}
-
-#[derive(Debug, Deserialize)]
-#[serde(deny_unknown_fields, default)]
-struct RawRamp {
-    max_velocity: f64,
-    min_duration_s: f64,
-    kp: [f64; 3],
-    kd: [f64; 3],
-}
-
-impl Default for RawRamp {
-    fn default() -> Self {
-        Self {
-            max_velocity: 0.5,
-            min_duration_s: 0.5,
-            kp: [40.0; 3],
-            kd: [1.5; 3],
-        }
-    }
-}
-
-#[derive(Debug, Deserialize)]
-#[serde(deny_unknown_fields, default)]
-struct RawLimits {
-    torque: TorqueLimit,
-    position_band: f64,
-    velocity: f64,
-    power: f64,
-    power_ticks: u32,
-}
-
-#[derive(Debug, Deserialize, Clone, Copy)]
-#[serde(untagged)]
-enum TorqueLimit {
-    All(f64),
-    PerJoint([f64; 3]),
-}
-
-impl Default for RawLimits {
-    fn default() -> Self {
-        Self {
-            torque: TorqueLimit::All(20.0),
-            position_band: 0.087,
-            velocity: 20.0,
-            power: 300.0,
-            power_ticks: 6,
-        }
-    }
-}
-
-#[derive(Debug, Deserialize)]
-#[serde(deny_unknown_fields, default)]
-struct RawTimeouts {
-    state_timeout_ms: f64,
-}
-
-impl Default for RawTimeouts {
-    fn default() -> Self {
-        Self {
-            state_timeout_ms: 20.0,
-        }
-    }
-}
-
-#[derive(Debug, Deserialize)]
-#[serde(deny_unknown_fields, default)]
-struct RawStopping {
-    damping_s: f64,
-    stop_commands: u32,
-    damping_kd: [f64; 3],
-}
-
-impl Default for RawStopping {
-    fn default() -> Self {
-        Self {
-            damping_s: 0.5,
-            stop_commands: 20,
-            damping_kd: [2.0; 3],
-        }
-    }
-}
-
-#[derive(Debug, Deserialize)]
-#[serde(deny_unknown_fields, default)]
-struct RawSafety {
-    /// Remote buttons that together trigger an e-stop ("" disables), e.g. "L2+B".
-    estop_buttons: String,
-}
-
-impl Default for RawSafety {
-    fn default() -> Self {
-        Self {
-            estop_buttons: "L2+B".into(),
-        }
-    }
-}
-
-#[derive(Debug, Deserialize)]
-#[serde(deny_unknown_fields, default)]
-struct RawRealtime {
-    period_us: u64,
-    cpu: Option<usize>,
-    priority: i32,
-    require_rt: bool,
-    lock_memory: bool,
-}
-
-impl Default for RawRealtime {
-    fn default() -> Self {
-        Self {
-            period_us: 1000,
-            cpu: None,
-            priority: 80,
-            require_rt: false,
-            lock_memory: true,
-        }
-    }
-}
-
-#[derive(Debug, Deserialize)]
-#[serde(deny_unknown_fields, default)]
-struct RawRecording {
-    enabled: bool,
-    dir: PathBuf,
-}
-
-impl Default for RawRecording {
-    fn default() -> Self {
-        Self {
-            enabled: false,
-            dir: PathBuf::from("recordings"),
-        }
-    }
-}
-
-#[derive(Debug, Deserialize)]
-#[serde(deny_unknown_fields, default)]
-struct RawTelemetry {
-    /// Live one-line status on stderr when it is a terminal.
-    status_line: bool,
-    /// Samples the RT ring holds (1 per tick).
-    ring_capacity: usize,
-}
-
-impl Default for RawTelemetry {
-    fn default() -> Self {
-        Self {
-            status_line: true,
-            ring_capacity: 8192,
-        }
-    }
-}
-
-#[derive(Debug, Deserialize)]
-#[serde(deny_unknown_fields, default)]
-struct RawStatus {
-    socket: PathBuf,
-}
-
-impl Default for RawStatus {
-    fn default() -> Self {
-        Self {
-            socket: PathBuf::from("/run/a1legd/status.sock"),
-        }
-    }
-}
-
-#[derive(Debug, Deserialize)]
-#[serde(deny_unknown_fields, default)]
-struct RawEmulator {
-    enabled: bool,
-    clock: String,
-    listen: String,
-    faults: String,
-    truth: Option<PathBuf>,
-    seed: u64,
-    initial_q: Option<[f64; 3]>,
-}
-
-impl Default for RawEmulator {
-    fn default() -> Self {
-        Self {
-            enabled: false,
-            clock: "realtime".into(),
-            listen: "127.0.0.1:0".into(),
-            faults: String::new(),
-            truth: None,
-            seed: 0,
-            initial_q: None,
-        }
-    }
-}
-
 // ---- the validated configuration ----
-
-#[derive(Debug, Clone, PartialEq)]
-pub struct RobotConfig {
-    pub variant: a1_proto::Robot,
-    pub leg: a1_proto::Leg,
-    pub local: SocketAddr,
-    /// The robot's address (ignored when the embedded emulator runs: it gets the emulator's).
-    pub address: SocketAddr,
-}
-
-#[derive(Debug, Clone, PartialEq)]
-pub struct TrajectoryConfig {
-    pub reference: HarmonicReference,
-    pub omega: f64,
-}
-
-#[derive(Debug, Clone, PartialEq)]
-pub struct LimitsConfig {
-    pub torque: [f64; JOINTS],
-}
-
-#[derive(Debug, Clone, PartialEq)]
-pub struct RealtimeConfig {
-    pub period_ns: u64,
-    pub cpu: Option<usize>,
-    pub priority: i32,
-    pub require_rt: bool,
-    pub lock_memory: bool,
-}
-
-#[derive(Debug, Clone, PartialEq)]
-pub struct RecordingConfig {
-    pub enabled: bool,
-    pub dir: PathBuf,
-}
-
-#[derive(Debug, Clone, PartialEq)]
-pub struct TelemetryConfig {
-    pub status_line: bool,
-    pub ring_capacity: usize,
-}
-
-#[derive(Debug, Clone, PartialEq)]
-pub struct EmulatorConfig {
-    pub enabled: bool,
-    pub clock: mock_motor::Clock,
-    pub listen: SocketAddr,
-    pub faults: mock_motor::FaultSpec,
-    /// Truth file (None: the built-in 2022 set).
-    pub truth: Option<PathBuf>,
-    pub seed: u64,
-    pub initial_q: Option<[f64; 3]>,
-}
 
 /// A validated configuration.
 #[derive(Debug, Clone)]
@@ -412,9 +129,11 @@ impl Config {
     /// Validates `text` as if read from `path` (relative paths are taken from its directory).
     pub fn parse(text: &str, path: &Path) -> Result<Config, ConfigError> {
         let raw: RawConfig = toml::from_str(text).map_err(|e| toml_error(path, text, &e))?;
-        let base = path.parent().unwrap_or(Path::new("."));
-        let cx = Cx { file: path };
-        build(raw, base, &cx)
+        let cx = Cx {
+            file: path,
+            base: path.parent().unwrap_or(Path::new(".")),
+        };
+        build(raw, &cx)
     }
 
     pub fn mode(&self) -> ControllerMode {
@@ -472,9 +191,15 @@ pub fn mode_of(mode: adaptive::Mode) -> ControllerMode {
     }
 }
 
+/// Where errors point to and relative paths start from.
 struct Cx<'a> {
     file: &'a Path,
+    /// The config file's folder.
+    base: &'a Path,
 }
+
+/// Why an address was refused, wherever one is read.
+const ADDRESS_EXPECTED: &str = "expected an IP address and port such as \"192.168.123.10:8007\"";
 
 impl Cx<'_> {
     fn err(
@@ -492,14 +217,8 @@ impl Cx<'_> {
     }
 
     fn addr(&self, key: &str, text: &str) -> Result<SocketAddr, ConfigError> {
-        let a: SocketAddr = text.parse().map_err(|_| {
-            self.err(
-                key,
-                format!("{text:?}"),
-                "expected an IP address and port such as \"192.168.123.10:8007\"",
-            )
-        })?;
-        Ok(a)
+        text.parse()
+            .map_err(|_| self.err(key, format!("{text:?}"), ADDRESS_EXPECTED))
     }
 
     fn positive(&self, key: &str, v: f64) -> Result<f64, ConfigError> {
@@ -538,8 +257,8 @@ impl Cx<'_> {
         Ok(v)
     }
 
-    fn existing_file(&self, key: &str, base: &Path, p: &Path) -> Result<PathBuf, ConfigError> {
-        let full = resolve(base, p);
+    fn existing_file(&self, key: &str, p: &Path) -> Result<PathBuf, ConfigError> {
+        let full = resolve(self.base, p);
         if full.is_file() {
             Ok(full)
         } else {
@@ -605,367 +324,49 @@ fn toml_error(path: &Path, text: &str, e: &toml::de::Error) -> ConfigError {
     }
 }
 
-fn merge(base: &mut toml::Table, over: &toml::Table) {
-    for (k, v) in over {
-        match (base.get_mut(k), v) {
-            (Some(toml::Value::Table(b)), toml::Value::Table(o)) => merge(b, o),
-            _ => {
-                base.insert(k.clone(), v.clone());
-            }
-        }
-    }
-}
-
-fn lookup<'a>(t: &'a toml::Table, dotted: &str) -> Option<&'a toml::Value> {
-    let mut parts = dotted.split('.');
-    let mut v = t.get(parts.next()?)?;
-    for p in parts {
-        v = v.as_table()?.get(p)?;
-    }
-    Some(v)
-}
-
-fn controller_config(
-    user: &toml::Table,
-    trajectory: &HarmonicReference,
-    period: f64,
-    cx: &Cx,
-) -> Result<ControllerConfig, ConfigError> {
-    let mut user = user.clone();
-    let preset = match user.remove("preset") {
-        None => ControllerConfig::tuned(),
-        Some(toml::Value::String(s)) if s == "tuned" => ControllerConfig::tuned(),
-        Some(toml::Value::String(s)) if s == "paper" => ControllerConfig::paper(),
-        Some(v) => {
-            return Err(cx.err("controller.preset", v, "expected \"tuned\" or \"paper\""));
-        }
-    };
-    for (key, why) in [
-        ("reference", "the reference path is [trajectory]"),
-        ("period", "the period is realtime.period_us"),
-    ] {
-        if let Some(v) = user.get(key) {
-            return Err(cx.err(
-                &format!("controller.{key}"),
-                v,
-                format!("not settable here: {why}"),
-            ));
-        }
-    }
-    let mut merged = toml::Table::try_from(&preset).map_err(|e| {
-        cx.err(
-            "controller",
-            "(preset)",
-            format!("cannot represent the preset: {e}"),
-        )
-    })?;
-    merge(&mut merged, &user);
-    let mut cfg: ControllerConfig =
-        serde_path_to_error::deserialize(toml::Value::Table(merged.clone())).map_err(|e| {
-            let path = e.path().to_string();
-            let value =
-                lookup(&merged, &path).map_or_else(|| "(missing)".into(), |v| v.to_string());
-            cx.err(&format!("controller.{path}"), value, e.inner().to_string())
-        })?;
-    cfg.reference = *trajectory;
-    cfg.period = period;
-    cfg.validate().map_err(|e| match &e {
-        adaptive::ConfigError::Invalid { key, reason }
-        | adaptive::ConfigError::Incompatible { key, reason } => {
-            let value = lookup(&merged, key).map_or_else(|| "(derived)".into(), |v| v.to_string());
-            cx.err(&format!("controller.{key}"), value, reason.clone())
-        }
-    })?;
-    Ok(cfg)
-}
-
-fn build(raw: RawConfig, base: &Path, cx: &Cx) -> Result<Config, ConfigError> {
-    let variant: a1_proto::Robot = raw.robot.variant.parse().map_err(|_| {
-        cx.err(
-            "robot.variant",
-            format!("{:?}", raw.robot.variant),
-            "expected \"a1\" or \"go1\"",
-        )
-    })?;
-    let leg: a1_proto::Leg = raw.robot.leg.parse().map_err(|_| {
-        cx.err(
-            "robot.leg",
-            format!("{:?}", raw.robot.leg),
-            "expected one of FR, FL, RR, RL",
-        )
-    })?;
-    let local = cx.addr("robot.local", &raw.robot.local)?;
-    let address = cx.addr("robot.address", &raw.robot.address)?;
-    if address.port() == 0 {
-        return Err(cx.err(
-            "robot.address",
-            &raw.robot.address,
-            "the robot's port cannot be 0",
-        ));
-    }
-    if address.ip().is_unspecified() {
-        return Err(cx.err(
-            "robot.address",
-            &raw.robot.address,
-            "expected the robot's own address, not an unspecified one",
-        ));
-    }
-
-    let urdf = match &raw.model.urdf {
-        None => None,
-        Some(p) => Some(cx.existing_file("model.urdf", base, p)?),
-    };
-
-    // Timing.
-    let period_us = raw.realtime.period_us;
-    if !(250..=20_000).contains(&period_us) {
-        return Err(cx.err(
-            "realtime.period_us",
-            period_us,
-            "expected a period in [250, 20000] us (1000 = 1 kHz)",
-        ));
-    }
-    let period = period_us as f64 * 1e-6;
-    if !(1..=99).contains(&raw.realtime.priority) {
-        return Err(cx.err(
-            "realtime.priority",
-            raw.realtime.priority,
-            "expected a SCHED_FIFO priority in [1, 99]",
-        ));
-    }
-    if let Some(cpu) = raw.realtime.cpu {
-        let n = std::thread::available_parallelism().map_or(1, |n| n.get());
-        if cpu >= n.max(1024) {
-            return Err(cx.err("realtime.cpu", cpu, "expected a CPU index of this machine"));
-        }
-    }
-
-    // Trajectory.
-    let t = &raw.trajectory;
-    for j in 0..3 {
-        cx.in_range(
-            &format!("trajectory.frequency_hz[{j}]"),
-            t.frequency_hz[j],
-            0.0,
-            5.0,
-            "Hz",
-        )?;
-        cx.in_range(
-            &format!("trajectory.amplitude[{j}]"),
-            t.amplitude[j],
-            -2.0,
-            2.0,
-            "rad",
-        )?;
-        cx.in_range(
-            &format!("trajectory.offset[{j}]"),
-            t.offset[j],
-            -3.2,
-            4.2,
-            "rad",
-        )?;
-    }
-    cx.in_range("trajectory.omega", t.omega, 0.1, 200.0, "rad/s")?;
-    let reference = HarmonicReference {
-        offset: t.offset,
-        amplitude: t.amplitude,
-        frequency_hz: t.frequency_hz,
-    };
-
-    // Limits.
-    let l = &raw.limits;
-    let torque = match l.torque {
-        TorqueLimit::All(v) => [v; 3],
-        TorqueLimit::PerJoint(v) => v,
-    };
-    for (j, v) in torque.iter().enumerate() {
-        let key = match l.torque {
-            TorqueLimit::All(_) => "limits.torque".to_string(),
-            TorqueLimit::PerJoint(_) => format!("limits.torque[{j}]"),
-        };
-        if !(v.is_finite() && *v > 0.0 && *v <= MAX_TORQUE) {
-            return Err(cx.err(
-                &key,
-                v,
-                format!("expected a torque in (0, {MAX_TORQUE}] N m (the A1 actuator's peak)"),
-            ));
-        }
-    }
-    cx.in_range("limits.position_band", l.position_band, 0.0, 0.5, "rad")?;
-    cx.in_range("limits.velocity", l.velocity, 0.1, MAX_VELOCITY, "rad/s")?;
-    cx.positive("limits.power", l.power)?;
-    if l.power_ticks == 0 {
-        return Err(cx.err("limits.power_ticks", 0, "expected at least 1 tick"));
-    }
-
-    // The trajectory must stay inside the protection band.
-    let model_limits = SupervisorParams::default().joint_limits;
-    let band = l.position_band;
-    for (j, (lo, hi)) in reference.range().iter().enumerate() {
-        let (jl, jh) = model_limits[j];
-        if *lo < jl + band || *hi > jh - band {
-            return Err(cx.err(
-                &format!("trajectory.offset[{j}]"),
-                t.offset[j],
-                format!(
-                    "the path reaches [{lo:.3}, {hi:.3}] rad, outside the protection band \
-                     [{:.3}, {:.3}] rad of joint {j}",
-                    jl + band,
-                    jh - band
-                ),
-            ));
-        }
-    }
-
-    let timeout_ms = cx.in_range(
-        "timeouts.state_timeout_ms",
-        raw.timeouts.state_timeout_ms,
-        2.0 * period * 1e3,
-        1000.0,
-        "ms",
-    )?;
-    let r = &raw.ramp;
-    cx.in_range("ramp.max_velocity", r.max_velocity, 0.01, 5.0, "rad/s")?;
-    cx.in_range("ramp.min_duration_s", r.min_duration_s, 0.0, 60.0, "s")?;
-    cx.gains("ramp.kp", r.kp, 200.0)?;
-    cx.gains("ramp.kd", r.kd, 20.0)?;
-    let s = &raw.stopping;
-    cx.in_range("stopping.damping_s", s.damping_s, 0.0, 60.0, "s")?;
-    if s.stop_commands == 0 {
-        return Err(cx.err(
-            "stopping.stop_commands",
-            0,
-            "expected at least 1 stop command",
-        ));
-    }
-    cx.gains("stopping.damping_kd", s.damping_kd, 20.0)?;
-    let estop_buttons = if raw.safety.estop_buttons.trim().is_empty() {
-        0
-    } else {
-        let b: a1_proto::Buttons = raw.safety.estop_buttons.parse().map_err(|e| {
-            cx.err(
-                "safety.estop_buttons",
-                format!("{:?}", raw.safety.estop_buttons),
-                format!("{e}; expected button names joined by '+', e.g. \"L2+B\""),
-            )
-        })?;
-        b.bits()
-    };
-
-    let supervisor = SupervisorParams {
-        joint_limits: model_limits,
-        position_band: band,
-        velocity_limit: l.velocity,
-        power_limit: l.power,
-        power_ticks: l.power_ticks,
-        state_timeout_ticks: ((timeout_ms * 1e-3 / period).round() as u32).max(1),
-        ramp_max_velocity: r.max_velocity,
-        ramp_min_ticks: (r.min_duration_s / period).round() as u32,
-        ramp_kp: r.kp,
-        ramp_kd: r.kd,
-        damping_kd: s.damping_kd,
-        stop_damping_ticks: (s.damping_s / period).round() as u32,
-        stop_command_ticks: s.stop_commands,
-        estop_buttons,
+/// Checks and builds the sections in the order they are listed here, so the first problem
+/// found is the one reported; the later sections use what the earlier ones give (the period,
+/// the protection band, the trajectory).
+fn build(raw: RawConfig, cx: &Cx) -> Result<Config, ConfigError> {
+    let robot = raw.robot.build(cx)?;
+    let urdf = raw.model.build(cx)?;
+    let realtime = raw.realtime.build(cx)?;
+    let period = realtime.period_s();
+    let trajectory = raw.trajectory.build(cx)?;
+    let limits = raw.limits.build(cx)?;
+    let joint_limits = SupervisorParams::default().joint_limits;
+    trajectory.check_inside_band(&joint_limits, limits.position_band, cx)?;
+    let state_timeout_ticks = raw.timeouts.build(period, cx)?;
+    let ramp = raw.ramp.build(period, cx)?;
+    let stopping = raw.stopping.build(period, cx)?;
+    let estop_buttons = raw.safety.build(cx)?;
+    let supervisor = supervisor_params(
+        joint_limits,
         period,
-    };
-
-    let controller = controller_config(&raw.controller, &reference, period, cx)?;
-
-    // Recording, telemetry, status.
-    let recording = RecordingConfig {
-        enabled: raw.recording.enabled,
-        dir: resolve(base, &raw.recording.dir),
-    };
-    if !(64..=1 << 20).contains(&raw.telemetry.ring_capacity) {
-        return Err(cx.err(
-            "telemetry.ring_capacity",
-            raw.telemetry.ring_capacity,
-            "expected between 64 and 1048576 samples",
-        ));
-    }
-    let status_socket = resolve(base, &raw.status.socket);
-    if status_socket.as_os_str().len() > 100 {
-        return Err(cx.err(
-            "status.socket",
-            status_socket.display(),
-            "Unix socket paths must be shorter than 108 bytes",
-        ));
-    }
-
-    // Emulator.
-    let e = &raw.emulator;
-    let clock: mock_motor::Clock = e.clock.parse().map_err(|_| {
-        cx.err(
-            "emulator.clock",
-            format!("{:?}", e.clock),
-            "expected \"realtime\" or \"lockstep\"",
-        )
-    })?;
-    let listen = cx.addr("emulator.listen", &e.listen)?;
-    if e.enabled && !listen.ip().is_loopback() {
-        return Err(cx.err(
-            "emulator.listen",
-            &e.listen,
-            "the embedded emulator serves on loopback only (127.0.0.1)",
-        ));
-    }
-    let faults: mock_motor::FaultSpec = e.faults.parse().map_err(|err| {
-        cx.err(
-            "emulator.faults",
-            format!("{:?}", e.faults),
-            format!("{err}"),
-        )
-    })?;
-    let truth = match &e.truth {
-        None => None,
-        Some(p) => Some(cx.existing_file("emulator.truth", base, p)?),
-    };
-    if let Some(q) = e.initial_q {
-        for (j, v) in q.iter().enumerate() {
-            let (lo, hi) = model_limits[j];
-            cx.in_range(&format!("emulator.initial_q[{j}]"), *v, lo, hi, "rad")?;
-        }
-    }
-
+        &limits,
+        state_timeout_ticks,
+        ramp,
+        stopping,
+        estop_buttons,
+    );
+    let controller = controller_config(&raw.controller, &trajectory.reference, period, cx)?;
+    let recording = raw.recording.build(cx);
+    let telemetry = raw.telemetry.build(cx)?;
+    let status_socket = raw.status.build(cx)?;
+    let emulator = raw.emulator.build(&joint_limits, cx)?;
     Ok(Config {
         path: cx.file.to_path_buf(),
-        robot: RobotConfig {
-            variant,
-            leg,
-            local,
-            address,
-        },
+        robot,
         urdf,
         controller,
-        trajectory: TrajectoryConfig {
-            reference,
-            omega: t.omega,
-        },
-        limits: LimitsConfig { torque },
+        trajectory,
+        limits: limits.config,
         supervisor,
-        realtime: RealtimeConfig {
-            period_ns: period_us * 1000,
-            cpu: raw.realtime.cpu,
-            priority: raw.realtime.priority,
-            require_rt: raw.realtime.require_rt,
-            lock_memory: raw.realtime.lock_memory,
-        },
+        realtime,
         recording,
-        telemetry: TelemetryConfig {
-            status_line: raw.telemetry.status_line,
-            ring_capacity: raw.telemetry.ring_capacity,
-        },
+        telemetry,
         status_socket,
-        emulator: EmulatorConfig {
-            enabled: e.enabled,
-            clock,
-            listen,
-            faults,
-            truth,
-            seed: e.seed,
-            initial_q: e.initial_q,
-        },
+        emulator,
     })
 }
 

@@ -1,0 +1,177 @@
+//! How the daemon process runs: `[realtime]`, `[recording]`, `[telemetry]` and `[status]`
+//! (all restart-only).
+
+use super::{ConfigError, Cx, resolve};
+use serde::Deserialize;
+use std::path::PathBuf;
+
+#[derive(Debug, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub(super) struct RawRealtime {
+    period_us: u64,
+    cpu: Option<usize>,
+    priority: i32,
+    require_rt: bool,
+    lock_memory: bool,
+}
+
+impl Default for RawRealtime {
+    fn default() -> Self {
+        Self {
+            period_us: 1000,
+            cpu: None,
+            priority: 80,
+            require_rt: false,
+            lock_memory: true,
+        }
+    }
+}
+
+#[derive(Debug, Clone, PartialEq)]
+pub struct RealtimeConfig {
+    pub period_ns: u64,
+    pub cpu: Option<usize>,
+    pub priority: i32,
+    pub require_rt: bool,
+    pub lock_memory: bool,
+}
+
+impl RawRealtime {
+    pub(super) fn build(self, cx: &Cx) -> Result<RealtimeConfig, ConfigError> {
+        if !(250..=20_000).contains(&self.period_us) {
+            return Err(cx.err(
+                "realtime.period_us",
+                self.period_us,
+                "expected a period in [250, 20000] us (1000 = 1 kHz)",
+            ));
+        }
+        if !(1..=99).contains(&self.priority) {
+            return Err(cx.err(
+                "realtime.priority",
+                self.priority,
+                "expected a SCHED_FIFO priority in [1, 99]",
+            ));
+        }
+        if let Some(cpu) = self.cpu {
+            let n = std::thread::available_parallelism().map_or(1, |n| n.get());
+            if cpu >= n.max(1024) {
+                return Err(cx.err("realtime.cpu", cpu, "expected a CPU index of this machine"));
+            }
+        }
+        Ok(RealtimeConfig {
+            period_ns: self.period_us * 1000,
+            cpu: self.cpu,
+            priority: self.priority,
+            require_rt: self.require_rt,
+            lock_memory: self.lock_memory,
+        })
+    }
+}
+
+impl RealtimeConfig {
+    /// The period in seconds, as the controller and the supervisor take it. Computed from the
+    /// whole microseconds the file gives, so it is the nearest double to what was written.
+    pub(super) fn period_s(&self) -> f64 {
+        (self.period_ns / 1000) as f64 * 1e-6
+    }
+}
+
+#[derive(Debug, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub(super) struct RawRecording {
+    enabled: bool,
+    dir: PathBuf,
+}
+
+impl Default for RawRecording {
+    fn default() -> Self {
+        Self {
+            enabled: false,
+            dir: PathBuf::from("recordings"),
+        }
+    }
+}
+
+#[derive(Debug, Clone, PartialEq)]
+pub struct RecordingConfig {
+    pub enabled: bool,
+    pub dir: PathBuf,
+}
+
+impl RawRecording {
+    pub(super) fn build(self, cx: &Cx) -> RecordingConfig {
+        RecordingConfig {
+            enabled: self.enabled,
+            dir: resolve(cx.base, &self.dir),
+        }
+    }
+}
+
+#[derive(Debug, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub(super) struct RawTelemetry {
+    /// Live one-line status on stderr when it is a terminal.
+    status_line: bool,
+    /// Samples the RT ring holds (1 per tick).
+    ring_capacity: usize,
+}
+
+impl Default for RawTelemetry {
+    fn default() -> Self {
+        Self {
+            status_line: true,
+            ring_capacity: 8192,
+        }
+    }
+}
+
+#[derive(Debug, Clone, PartialEq)]
+pub struct TelemetryConfig {
+    pub status_line: bool,
+    pub ring_capacity: usize,
+}
+
+impl RawTelemetry {
+    pub(super) fn build(self, cx: &Cx) -> Result<TelemetryConfig, ConfigError> {
+        if !(64..=1 << 20).contains(&self.ring_capacity) {
+            return Err(cx.err(
+                "telemetry.ring_capacity",
+                self.ring_capacity,
+                "expected between 64 and 1048576 samples",
+            ));
+        }
+        Ok(TelemetryConfig {
+            status_line: self.status_line,
+            ring_capacity: self.ring_capacity,
+        })
+    }
+}
+
+#[derive(Debug, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub(super) struct RawStatus {
+    socket: PathBuf,
+}
+
+impl Default for RawStatus {
+    fn default() -> Self {
+        Self {
+            socket: PathBuf::from("/run/a1legd/status.sock"),
+        }
+    }
+}
+
+impl RawStatus {
+    /// The status socket's path, resolved.
+    pub(super) fn build(self, cx: &Cx) -> Result<PathBuf, ConfigError> {
+        let socket = resolve(cx.base, &self.socket);
+        if socket.as_os_str().len() > 100 {
+            return Err(cx.err(
+                "status.socket",
+                socket.display(),
+                "Unix socket paths must be shorter than 108 bytes",
+            ));
+        }
+        Ok(socket)
+    }
+}
