@@ -1,10 +1,11 @@
-//! Leg and joint names and their motor slot: motor = 3 leg + joint.
+//! Leg and joint names and their motor slot: motor = 3 leg + joint. The one leg type of the
+//! workspace: the dynamics model (leg-dynamics) re-exports it.
 
 use serde::{Deserialize, Serialize};
 use std::fmt;
 use std::str::FromStr;
 
-/// A leg, in the SDK's order (FR = 0, FL = 1, RR = 2, RL = 3).
+/// A leg, in the SDK's and the URDF's order (FR = 0, FL = 1, RR = 2, RL = 3).
 #[derive(Clone, Copy, Debug, PartialEq, Eq, Hash, Serialize, Deserialize)]
 pub enum Leg {
     FR = 0,
@@ -48,12 +49,29 @@ impl Leg {
         ]
     }
 
+    /// "FR", ...: also the URDF's name prefix (joints are "FR_hip_joint", ...).
     pub const fn name(self) -> &'static str {
         match self {
             Leg::FR => "FR",
             Leg::FL => "FL",
             Leg::RR => "RR",
             Leg::RL => "RL",
+        }
+    }
+
+    /// +1 for front legs, -1 for rear legs (the sign of the hip's x offset).
+    pub const fn x_sign(self) -> f64 {
+        match self {
+            Leg::FR | Leg::FL => 1.0,
+            Leg::RR | Leg::RL => -1.0,
+        }
+    }
+
+    /// +1 for left legs, -1 for right legs (the sign of the hip's y offset).
+    pub const fn y_sign(self) -> f64 {
+        match self {
+            Leg::FL | Leg::RL => 1.0,
+            Leg::FR | Leg::RR => -1.0,
         }
     }
 }
@@ -87,7 +105,7 @@ impl fmt::Display for Joint {
 }
 
 #[derive(Debug, Clone, PartialEq, Eq, thiserror::Error)]
-#[error("unknown leg {found:?}, expected one of FR, FL, RR, RL")]
+#[error("unknown leg `{found}`, expected one of FR, FL, RR, RL")]
 pub struct ParseLegError {
     pub found: String,
 }
@@ -98,13 +116,13 @@ pub struct ParseJointError {
     pub found: String,
 }
 
-/// Case-insensitive: "FR", "fr", ...
+/// Case-insensitive, surrounding blanks ignored: "FR", "fr", " Fr", ...
 impl FromStr for Leg {
     type Err = ParseLegError;
     fn from_str(s: &str) -> Result<Self, Self::Err> {
         Leg::ALL
             .into_iter()
-            .find(|l| l.name().eq_ignore_ascii_case(s))
+            .find(|l| l.name().eq_ignore_ascii_case(s.trim()))
             .ok_or_else(|| ParseLegError {
                 found: s.to_owned(),
             })
@@ -139,12 +157,19 @@ mod tests {
     }
 
     #[test]
+    fn signs_follow_the_body_layout() {
+        assert_eq!((Leg::FR.x_sign(), Leg::FR.y_sign()), (1.0, -1.0));
+        assert_eq!((Leg::RL.x_sign(), Leg::RL.y_sign()), (-1.0, 1.0));
+    }
+
+    #[test]
     fn parse_names() {
         assert_eq!("fl".parse::<Leg>(), Ok(Leg::FL));
         assert_eq!("RR".parse::<Leg>(), Ok(Leg::RR));
         assert_eq!("Calf".parse::<Joint>(), Ok(Joint::Calf));
+        assert_eq!(" rl ".parse::<Leg>(), Ok(Leg::RL));
         let e = "FX".parse::<Leg>().unwrap_err();
-        assert!(e.to_string().contains("\"FX\""));
+        assert!(e.to_string().contains("`FX`"));
         assert!("knee".parse::<Joint>().is_err());
     }
 }

@@ -370,16 +370,6 @@ fn build(raw: RawConfig, cx: &Cx) -> Result<Config, ConfigError> {
     })
 }
 
-/// The leg of the dynamics model for a protocol leg.
-pub fn model_leg(leg: a1_proto::Leg) -> leg_dynamics::Leg {
-    match leg {
-        a1_proto::Leg::FR => leg_dynamics::Leg::FR,
-        a1_proto::Leg::FL => leg_dynamics::Leg::FL,
-        a1_proto::Leg::RR => leg_dynamics::Leg::RR,
-        a1_proto::Leg::RL => leg_dynamics::Leg::RL,
-    }
-}
-
 #[cfg(test)]
 mod tests {
     use super::*;

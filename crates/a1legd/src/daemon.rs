@@ -1,7 +1,7 @@
 //! Wiring of the daemon: the embedded emulator (if configured), the UDP endpoint, the RT
 //! loop thread, the control plane, telemetry and status; and the orderly end of a run.
 
-use crate::config::{Config, model_leg};
+use crate::config::Config;
 use crate::control_plane::{self, PlaneInfo, PlaneOptions, Reloader};
 use crate::recorder::{Recorder, RecorderConfig};
 use crate::rt::{self, LoopParams, RtLoop, RtShared};
@@ -21,7 +21,7 @@ use std::time::{Duration, Instant};
 /// The controller of a configuration, built from its nominal model (allocates: never on the
 /// RT thread).
 pub fn build_controller(cfg: &Config) -> anyhow::Result<Box<Controller>> {
-    let leg = model_leg(cfg.robot.leg);
+    let leg = cfg.robot.leg;
     let model = match &cfg.urdf {
         Some(p) => leg_dynamics::LegModel::from_urdf_path(p, leg)
             .with_context(|| format!("model.urdf {}", p.display()))?,
@@ -60,7 +60,7 @@ pub fn start_emulator(cfg: &Config) -> anyhow::Result<(mock_motor::MockMotorHand
         listen: e.listen,
         robot: cfg.robot.variant,
         clock: e.clock,
-        leg: model_leg(cfg.robot.leg),
+        leg: cfg.robot.leg,
         truth,
         faults: e.faults.clone(),
         seed: e.seed,

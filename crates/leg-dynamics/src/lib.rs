@@ -17,16 +17,16 @@
 
 mod dynamics;
 mod kinematics;
-mod leg;
 mod model;
 mod params;
 mod regressors;
 mod spatial;
 mod urdf;
 
+/// The leg a model describes: the protocol's leg type, so one value names the leg everywhere.
+pub use a1_proto::{Leg, ParseLegError};
 pub use dynamics::{JointExtras, smooth_sign};
 pub use kinematics::Pose;
-pub use leg::Leg;
 pub use model::{BodyInertia, JointModel, LegModel};
 pub use params::{full10_from_paper7, paper7_from_full10};
 pub use regressors::{MomentumTick, MomentumTickTransposed, TickRegressors};
@@ -121,9 +121,6 @@ pub enum ModelError {
         /// Smallest eigenvalue found.
         min_eigenvalue: f64,
     },
-    /// A leg name that is not FR, FL, RR or RL.
-    #[error("unknown leg `{0}`, expected one of FR, FL, RR, RL")]
-    UnknownLeg(String),
     /// A numeric value (limit, origin, payload, parameter) is not finite or out of range.
     #[error("invalid value for {what}: {value}, expected {expected}")]
     InvalidValue {

@@ -131,7 +131,7 @@ pub(crate) fn load(text: &str, path: &str, leg: Leg) -> Result<LegModel, ModelEr
         path: path.to_string(),
         message: e.to_string(),
     })?;
-    let p = leg.prefix();
+    let p = leg.name();
     let names = [
         format!("{p}_hip_joint"),
         format!("{p}_thigh_joint"),

@@ -2,7 +2,7 @@
 
 mod common;
 
-use leg_dynamics::{Leg, LegModel, ModelError, Vec3};
+use leg_dynamics::{Leg, LegModel, ModelError, ParseLegError, Vec3};
 
 const NOMINAL: &str = include_str!("../../../assets/urdf/a1_nominal.urdf");
 
@@ -192,7 +192,7 @@ fn parses_leg_names_case_insensitively() {
     assert_eq!("Rl".parse::<Leg>().unwrap(), Leg::RL);
     assert_eq!(Leg::RR.to_string(), "RR");
     let err = "XX".parse::<Leg>().unwrap_err();
-    assert_eq!(err, ModelError::UnknownLeg("XX".into()));
+    assert_eq!(err, ParseLegError { found: "XX".into() });
     assert!(err.to_string().contains("FR, FL, RR, RL"));
 }
 

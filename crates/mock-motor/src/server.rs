@@ -234,9 +234,9 @@ impl Server {
     /// Takes the leg's three motor records from a valid command; the other slots only echo
     /// their mode.
     fn accept(&mut self, cmd: &LowCmd) {
-        let base = 3 * self.config.leg.index();
-        for (j, c) in self.command.iter_mut().enumerate() {
-            let m = &cmd.motor_cmd[base + j];
+        let motors = self.config.leg.motors();
+        for (c, &slot) in self.command.iter_mut().zip(&motors) {
+            let m = &cmd.motor_cmd[slot];
             *c = MotorCommand {
                 mode: m.mode,
                 q: f64::from(m.q),
@@ -247,7 +247,7 @@ impl Server {
             };
         }
         for slot in 0..NUM_LEG_MOTORS {
-            if slot / 3 != self.config.leg.index() {
+            if !motors.contains(&slot) {
                 self.state.motor_state[slot].mode = cmd.motor_cmd[slot].mode;
             }
         }
@@ -268,9 +268,8 @@ impl Server {
     /// Writes the plant's sensors, the tick and the remote into the state.
     fn refresh_state(&mut self, now_ns: u64) {
         let sensors = self.plant.sensors();
-        let base = 3 * self.config.leg.index();
-        for j in 0..3 {
-            let m = &mut self.state.motor_state[base + j];
+        for (j, slot) in self.config.leg.motors().into_iter().enumerate() {
+            let m = &mut self.state.motor_state[slot];
             m.mode = if self.braked {
                 MODE_BRAKE
             } else {
