@@ -1,25 +1,22 @@
-//! Minimal systemd notification protocol (`sd_notify`) over `$NOTIFY_SOCKET`.
+//! systemd notifications (`sd_notify`) through the `sd-notify` crate, and the policy of when
+//! to ping the watchdog.
 //!
 //! The daemon tells systemd when it is ready (after the first valid robot state), what it is
 //! doing (`STATUS=`), that it is alive (`WATCHDOG=1`, only while the real-time loop's
 //! heartbeat advances) and that it is stopping. Without `$NOTIFY_SOCKET` (not started by
 //! systemd) every call is a no-op, so the same code runs from a terminal.
-//!
-//! Implemented directly on a Unix datagram socket rather than through libsystemd: the
-//! protocol is one `KEY=VALUE\n` datagram, and abstract sockets (`@name`) are supported.
 
 use std::ffi::OsStr;
-use std::os::unix::ffi::OsStrExt;
-use std::os::unix::net::{SocketAddr, UnixDatagram};
+use std::path::Path;
 use std::time::{Duration, Instant};
+
+pub use sd_notify::NotifyState;
 
 /// Why a notification could not be sent.
 #[derive(Debug, thiserror::Error)]
 pub enum NotifyError {
     #[error("NOTIFY_SOCKET {socket:?} is not a usable socket address: {reason}")]
     BadAddress { socket: String, reason: String },
-    #[error("cannot create the notification socket: {0}")]
-    Socket(#[source] std::io::Error),
     #[error("sending {message:?} to NOTIFY_SOCKET {socket:?} failed: {source}")]
     Send {
         message: String,
@@ -31,129 +28,59 @@ pub enum NotifyError {
     NewlineInStatus(String),
 }
 
-/// One assignment of the notification protocol.
-#[derive(Debug, Clone, PartialEq, Eq)]
-pub enum NotifyState<'a> {
-    /// `READY=1`: start-up finished (for `Type=notify`).
-    Ready,
-    /// `RELOADING=1`: a configuration reload began; send `Ready` when it ends.
-    Reloading,
-    /// `STOPPING=1`: shutdown began.
-    Stopping,
-    /// `WATCHDOG=1`: keep-alive ping for `WatchdogSec=`.
-    Watchdog,
-    /// `STATUS=...`: one line of free text shown by `systemctl status`.
-    Status(&'a str),
-}
-
-impl NotifyState<'_> {
-    fn append_to(&self, out: &mut String) -> Result<(), NotifyError> {
-        match self {
-            NotifyState::Ready => out.push_str("READY=1\n"),
-            NotifyState::Reloading => out.push_str("RELOADING=1\n"),
-            NotifyState::Stopping => out.push_str("STOPPING=1\n"),
-            NotifyState::Watchdog => out.push_str("WATCHDOG=1\n"),
-            NotifyState::Status(text) => {
-                if text.contains('\n') {
-                    return Err(NotifyError::NewlineInStatus((*text).to_string()));
-                }
-                out.push_str("STATUS=");
-                out.push_str(text);
-                out.push('\n');
-            }
-        }
-        Ok(())
-    }
-}
-
 /// Sender of notifications; disabled (every call succeeds and does nothing) when the
 /// process was not started by systemd with a notification socket.
 #[derive(Debug)]
 pub struct Notifier {
-    target: Option<Target>,
-}
-
-#[derive(Debug)]
-struct Target {
-    socket: UnixDatagram,
-    address: SocketAddr,
-    display: String,
+    /// `$NOTIFY_SOCKET` as found, for error messages; `None` when disabled.
+    socket: Option<String>,
 }
 
 impl Notifier {
     /// A notifier that sends nothing.
     pub fn disabled() -> Self {
-        Notifier { target: None }
+        Notifier { socket: None }
     }
 
     /// The notifier for `$NOTIFY_SOCKET`, disabled when the variable is unset or empty.
     pub fn from_env() -> Result<Self, NotifyError> {
         match std::env::var_os("NOTIFY_SOCKET") {
-            Some(socket) if !socket.is_empty() => Self::for_socket(&socket),
+            Some(socket) if !socket.is_empty() => {
+                check_socket(&socket)?;
+                Ok(Notifier {
+                    socket: Some(socket.to_string_lossy().into_owned()),
+                })
+            }
             _ => Ok(Self::disabled()),
         }
     }
 
-    /// The notifier for an explicit socket: a filesystem path, or `@name` for an abstract
-    /// socket (the convention of `$NOTIFY_SOCKET`).
-    pub fn for_socket(socket: &OsStr) -> Result<Self, NotifyError> {
-        let display = socket.to_string_lossy().into_owned();
-        let bytes = socket.as_bytes();
-        let address = if let Some(name) = bytes.strip_prefix(b"@") {
-            abstract_address(name).map_err(|reason| NotifyError::BadAddress {
-                socket: display.clone(),
-                reason,
-            })?
-        } else if bytes.first() == Some(&b'/') {
-            SocketAddr::from_pathname(std::path::Path::new(socket)).map_err(|e| {
-                NotifyError::BadAddress {
-                    socket: display.clone(),
-                    reason: e.to_string(),
-                }
-            })?
-        } else {
-            return Err(NotifyError::BadAddress {
-                socket: display,
-                reason: "expected an absolute path or an abstract name starting with '@'"
-                    .to_string(),
-            });
-        };
-        let socket = UnixDatagram::unbound().map_err(NotifyError::Socket)?;
-        Ok(Notifier {
-            target: Some(Target {
-                socket,
-                address,
-                display,
-            }),
-        })
-    }
-
     /// Whether notifications go anywhere.
     pub fn is_enabled(&self) -> bool {
-        self.target.is_some()
+        self.socket.is_some()
     }
 
     /// Sends the assignments as one datagram (systemd applies them together).
     pub fn notify(&self, states: &[NotifyState<'_>]) -> Result<(), NotifyError> {
-        let Some(target) = &self.target else {
+        let Some(socket) = &self.socket else {
             return Ok(());
         };
-        let mut message = String::new();
-        for state in states {
-            state.append_to(&mut message)?;
-        }
-        if message.is_empty() {
+        if states.is_empty() {
             return Ok(());
         }
-        target
-            .socket
-            .send_to_addr(message.as_bytes(), &target.address)
-            .map_err(|source| NotifyError::Send {
-                message,
-                socket: target.display.clone(),
-                source,
-            })?;
-        Ok(())
+        // A newline would end the assignment and start another one from the rest of the text.
+        for state in states {
+            if let NotifyState::Status(text) = state
+                && text.contains('\n')
+            {
+                return Err(NotifyError::NewlineInStatus((*text).to_string()));
+            }
+        }
+        sd_notify::notify(states).map_err(|source| NotifyError::Send {
+            message: states.iter().map(|s| format!("{s}\n")).collect(),
+            socket: socket.clone(),
+            source,
+        })
     }
 
     /// `READY=1` together with a status line.
@@ -177,43 +104,29 @@ impl Notifier {
     }
 }
 
-#[cfg(any(target_os = "linux", target_os = "android"))]
-fn abstract_address(name: &[u8]) -> Result<SocketAddr, String> {
-    #[cfg(target_os = "android")]
-    use std::os::android::net::SocketAddrExt;
-    #[cfg(target_os = "linux")]
-    use std::os::linux::net::SocketAddrExt;
-    SocketAddr::from_abstract_name(name).map_err(|e| e.to_string())
+/// `sd-notify` sends to a filesystem path only: an abstract socket (`@name`), a relative
+/// path or one too long for a socket address would fail on every send, so it is refused
+/// once, at start.
+fn check_socket(socket: &OsStr) -> Result<(), NotifyError> {
+    let reason = match socket.as_encoded_bytes().first() {
+        Some(b'/') => match std::os::unix::net::SocketAddr::from_pathname(Path::new(socket)) {
+            Ok(_) => return Ok(()),
+            Err(e) => e.to_string(),
+        },
+        Some(b'@') => "abstract sockets are not supported, expected an absolute path".into(),
+        _ => "expected an absolute path".into(),
+    };
+    Err(NotifyError::BadAddress {
+        socket: socket.to_string_lossy().into_owned(),
+        reason,
+    })
 }
 
-#[cfg(not(any(target_os = "linux", target_os = "android")))]
-fn abstract_address(_name: &[u8]) -> Result<SocketAddr, String> {
-    Err("abstract sockets exist only on Linux".to_string())
-}
-
-/// The watchdog interval systemd expects pings within, from `$WATCHDOG_USEC` (and
-/// `$WATCHDOG_PID`, which must name this process when set); `None` when there is no
-/// watchdog for this process.
+/// The watchdog interval systemd expects pings within (`$WATCHDOG_USEC`, when
+/// `$WATCHDOG_PID` is unset or names this process); `None` when there is no watchdog.
 pub fn watchdog_interval() -> Option<Duration> {
-    let usec = std::env::var("WATCHDOG_USEC").ok();
-    let pid = std::env::var("WATCHDOG_PID").ok();
-    parse_watchdog_interval(usec.as_deref(), pid.as_deref(), std::process::id())
-}
-
-/// Pure part of [`watchdog_interval`]: the values of `WATCHDOG_USEC` and `WATCHDOG_PID`
-/// and this process's id.
-pub fn parse_watchdog_interval(
-    usec: Option<&str>,
-    pid: Option<&str>,
-    own_pid: u32,
-) -> Option<Duration> {
-    if let Some(pid) = pid
-        && pid.trim().parse::<u32>().ok()? != own_pid
-    {
-        return None;
-    }
-    let usec: u64 = usec?.trim().parse().ok()?;
-    (usec > 0).then(|| Duration::from_micros(usec))
+    // A zero interval would make every poll a ping; systemd never sets one.
+    sd_notify::watchdog_enabled().filter(|d| !d.is_zero())
 }
 
 /// Decides when to send `WATCHDOG=1`: at most every `ping_every` (half the watchdog
@@ -278,75 +191,31 @@ impl HeartbeatWatchdog {
 #[cfg(test)]
 mod tests {
     use super::*;
-    use std::path::PathBuf;
 
-    fn temp_socket_path(tag: &str) -> PathBuf {
-        std::env::temp_dir().join(format!("a1legd-sdnotify-{}-{tag}.sock", std::process::id()))
-    }
+    // Sending is tested against a fake systemd in tests/sdnotify.rs: it needs $NOTIFY_SOCKET
+    // set, which only a test binary of its own may do.
 
-    fn receive(systemd: &UnixDatagram) -> String {
-        let mut buf = [0u8; 4096];
-        let n = systemd.recv(&mut buf).expect("datagram from the notifier");
-        String::from_utf8(buf[..n].to_vec()).expect("utf-8 notification")
+    #[test]
+    fn only_absolute_socket_paths_are_usable() {
+        check_socket(OsStr::new("/run/systemd/notify")).unwrap();
+        let too_long = format!("/{}", "s".repeat(200));
+        for socket in [
+            "relative/notify.sock",
+            "@/org/freedesktop/systemd1/notify",
+            too_long.as_str(),
+        ] {
+            let err = check_socket(OsStr::new(socket)).unwrap_err();
+            assert!(err.to_string().contains(socket), "{err}");
+        }
     }
 
     #[test]
-    fn sends_ready_status_watchdog_stopping_to_a_path_socket() {
-        let path = temp_socket_path("path");
-        let _ = std::fs::remove_file(&path);
-        let systemd = UnixDatagram::bind(&path).unwrap();
-        systemd
-            .set_read_timeout(Some(Duration::from_secs(10)))
-            .unwrap();
-        let notifier = Notifier::for_socket(path.as_os_str()).unwrap();
-        assert!(notifier.is_enabled());
-
-        notifier.ready("tracking, proposed controller").unwrap();
-        assert_eq!(
-            receive(&systemd),
-            "READY=1\nSTATUS=tracking, proposed controller\n"
-        );
-        notifier.watchdog().unwrap();
-        assert_eq!(receive(&systemd), "WATCHDOG=1\n");
-        notifier
-            .notify(&[NotifyState::Reloading, NotifyState::Status("reloading")])
-            .unwrap();
-        assert_eq!(receive(&systemd), "RELOADING=1\nSTATUS=reloading\n");
-        notifier.stopping("damping").unwrap();
-        assert_eq!(receive(&systemd), "STOPPING=1\nSTATUS=damping\n");
-        std::fs::remove_file(&path).unwrap();
-    }
-
-    #[test]
-    fn sends_to_an_abstract_socket() {
-        let name = format!("a1legd-sdnotify-test-{}", std::process::id());
-        let address = abstract_address(name.as_bytes()).unwrap();
-        let systemd = UnixDatagram::bind_addr(&address).unwrap();
-        systemd
-            .set_read_timeout(Some(Duration::from_secs(10)))
-            .unwrap();
-        let notifier = Notifier::for_socket(OsStr::new(&format!("@{name}"))).unwrap();
-        notifier.status("connecting").unwrap();
-        assert_eq!(receive(&systemd), "STATUS=connecting\n");
-    }
-
-    #[test]
-    fn refuses_relative_socket_and_multi_line_status() {
-        let err = Notifier::for_socket(OsStr::new("relative/notify.sock")).unwrap_err();
-        assert!(err.to_string().contains("relative/notify.sock"), "{err}");
-        let path = temp_socket_path("newline");
-        let notifier = Notifier::for_socket(path.as_os_str()).unwrap();
+    fn refuses_a_multi_line_status_before_sending() {
+        let notifier = Notifier {
+            socket: Some("/nonexistent-a1legd/notify.sock".into()),
+        };
         let err = notifier.status("two\nlines").unwrap_err();
         assert!(matches!(err, NotifyError::NewlineInStatus(_)), "{err}");
-    }
-
-    #[test]
-    fn reports_a_missing_systemd_socket() {
-        let path = temp_socket_path("absent");
-        let _ = std::fs::remove_file(&path);
-        let notifier = Notifier::for_socket(path.as_os_str()).unwrap();
-        let err = notifier.watchdog().unwrap_err();
-        assert!(err.to_string().contains(&*path.to_string_lossy()), "{err}");
     }
 
     #[test]
@@ -355,25 +224,6 @@ mod tests {
         assert!(!notifier.is_enabled());
         notifier.ready("x").unwrap();
         notifier.watchdog().unwrap();
-    }
-
-    #[test]
-    fn watchdog_interval_follows_systemd_variables() {
-        assert_eq!(
-            parse_watchdog_interval(Some("3000000"), None, 42),
-            Some(Duration::from_secs(3))
-        );
-        assert_eq!(
-            parse_watchdog_interval(Some("3000000"), Some("42"), 42),
-            Some(Duration::from_secs(3))
-        );
-        assert_eq!(
-            parse_watchdog_interval(Some("3000000"), Some("7"), 42),
-            None
-        );
-        assert_eq!(parse_watchdog_interval(Some("0"), None, 42), None);
-        assert_eq!(parse_watchdog_interval(Some("soon"), None, 42), None);
-        assert_eq!(parse_watchdog_interval(None, None, 42), None);
     }
 
     #[test]
@@ -391,26 +241,5 @@ mod tests {
         assert!(!dog.should_ping(1200, t0 + Duration::from_secs(60)));
         // The loop resumes: pings again.
         assert!(dog.should_ping(1201, t0 + Duration::from_secs(61)));
-    }
-
-    #[test]
-    fn poll_sends_watchdog_through_the_notifier() {
-        let path = temp_socket_path("poll");
-        let _ = std::fs::remove_file(&path);
-        let systemd = UnixDatagram::bind(&path).unwrap();
-        systemd
-            .set_read_timeout(Some(Duration::from_secs(10)))
-            .unwrap();
-        systemd.set_nonblocking(false).unwrap();
-        let notifier = Notifier::for_socket(path.as_os_str()).unwrap();
-        let mut dog = HeartbeatWatchdog::for_interval(Duration::from_millis(100));
-        let t0 = Instant::now();
-        assert!(dog.poll(&notifier, 1, t0).unwrap());
-        assert_eq!(receive(&systemd), "WATCHDOG=1\n");
-        assert!(!dog.poll(&notifier, 1, t0 + Duration::from_secs(1)).unwrap());
-        systemd.set_nonblocking(true).unwrap();
-        let mut buf = [0u8; 64];
-        assert!(systemd.recv(&mut buf).is_err(), "no ping while stalled");
-        std::fs::remove_file(&path).unwrap();
     }
 }
