@@ -36,30 +36,6 @@ pub fn free_udp_port() -> u16 {
     s.local_addr().expect("local address").port()
 }
 
-/// A private directory for one test's files, removed on drop.
-pub struct TempDir(pub PathBuf);
-
-impl TempDir {
-    pub fn new(tag: &str) -> Self {
-        static N: std::sync::atomic::AtomicU32 = std::sync::atomic::AtomicU32::new(0);
-        let n = N.fetch_add(1, Ordering::Relaxed);
-        // Short: Unix socket paths are limited to 108 bytes.
-        let p = std::env::temp_dir().join(format!("a1hil-{}-{tag}-{n}", std::process::id()));
-        let _ = std::fs::remove_dir_all(&p);
-        std::fs::create_dir_all(&p).expect("create the test directory");
-        TempDir(p)
-    }
-    pub fn path(&self) -> &Path {
-        &self.0
-    }
-}
-
-impl Drop for TempDir {
-    fn drop(&mut self) {
-        let _ = std::fs::remove_dir_all(&self.0);
-    }
-}
-
 /// A daemon configuration for loopback tests: robot at `robot`, local port `local_port`,
 /// status socket in `dir`; `extra` is appended (e.g. a `[controller]` table).
 pub fn daemon_config(

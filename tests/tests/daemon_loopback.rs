@@ -13,7 +13,7 @@ const LONG: Duration = Duration::from_secs(30);
 static SERIAL: std::sync::Mutex<()> = std::sync::Mutex::new(());
 
 struct Rig {
-    dir: TempDir,
+    dir: tempfile::TempDir,
     config: std::path::PathBuf,
     socket: std::path::PathBuf,
     local_port: u16,
@@ -27,7 +27,7 @@ fn rig(tag: &str, robot: Option<SocketAddr>, timeout_ms: u32, extra: &str) -> Ri
     let serial = SERIAL
         .lock()
         .unwrap_or_else(std::sync::PoisonError::into_inner);
-    let dir = TempDir::new(tag);
+    let dir = tempfile::Builder::new().prefix(tag).tempdir().unwrap();
     let (robot, mock) = match robot {
         Some(a) => (a, None),
         None => {

@@ -10,7 +10,7 @@ use std::process::{Command, Output};
 use std::time::SystemTime;
 
 mod common;
-use common::{TempDir, repo_root};
+use common::repo_root;
 
 fn text(out: &Output) -> String {
     format!(
@@ -39,7 +39,7 @@ fn write_executable(path: &Path, body: &str) {
 /// Runs `systemd-analyze verify` on the unit with ExecStart pointing at `exec_start`;
 /// returns the diagnostics that concern the unit.
 fn verify_unit(unit_text: &str, exec_start: &Path) -> (bool, Vec<String>, String) {
-    let dir = TempDir::new("verify");
+    let dir = tempfile::tempdir().unwrap();
     let unit = dir.path().join("a1legd.service");
     let text_with_binary =
         unit_text.replace("/usr/local/bin/a1legd", &exec_start.to_string_lossy());
@@ -63,7 +63,7 @@ fn verify_unit(unit_text: &str, exec_start: &Path) -> (bool, Vec<String>, String
 #[test]
 fn unit_passes_systemd_analyze_verify() {
     let unit_text = std::fs::read_to_string(repo_root().join("deploy/a1legd.service")).unwrap();
-    let bin = TempDir::new("unit-bin");
+    let bin = tempfile::tempdir().unwrap();
     let daemon = bin.path().join("a1legd");
     write_executable(&daemon, "#!/bin/sh\nexit 0\n");
     let (ok, diagnostics, all) = verify_unit(&unit_text, &daemon);
@@ -83,7 +83,7 @@ fn verify_catches_a_broken_unit() {
         .unwrap()
         .replace("Type=notify", "Type=notifyy")
         .replace("WatchdogSec=", "WatchDogSec=");
-    let bin = TempDir::new("unit-bin-broken");
+    let bin = tempfile::tempdir().unwrap();
     let daemon = bin.path().join("a1legd");
     write_executable(&daemon, "#!/bin/sh\nexit 0\n");
     let (_, diagnostics, all) = verify_unit(&unit_text, &daemon);
@@ -153,8 +153,8 @@ fn unit_paths_agree_with_the_robot_config() {
 }
 
 /// Fake binaries (the installer copies whatever is there).
-fn fake_bin_dir() -> TempDir {
-    let dir = TempDir::new("bins");
+fn fake_bin_dir() -> tempfile::TempDir {
+    let dir = tempfile::tempdir().unwrap();
     for name in ["a1legd", "a1leg", "mock-motor"] {
         write_executable(
             &dir.path().join(name),
@@ -212,7 +212,7 @@ fn mode_of(path: &Path) -> u32 {
 #[test]
 fn install_into_destdir_lays_out_the_tree() {
     let bins = fake_bin_dir();
-    let stage = TempDir::new("stage");
+    let stage = tempfile::tempdir().unwrap();
     let root = stage.path();
     install(root, bins.path(), &[]);
     let repo = repo_root();
@@ -272,7 +272,7 @@ fn install_into_destdir_lays_out_the_tree() {
 #[test]
 fn second_install_changes_nothing() {
     let bins = fake_bin_dir();
-    let stage = TempDir::new("idempotent");
+    let stage = tempfile::tempdir().unwrap();
     install(stage.path(), bins.path(), &[]);
     let before = snapshot(stage.path());
     // mtimes need a visible step to prove nothing was rewritten.
@@ -293,7 +293,7 @@ fn second_install_changes_nothing() {
 #[test]
 fn an_edited_config_is_never_overwritten() {
     let bins = fake_bin_dir();
-    let stage = TempDir::new("edited");
+    let stage = tempfile::tempdir().unwrap();
     install(stage.path(), bins.path(), &[]);
     let config = stage.path().join("etc/a1legd/a1legd.toml");
     let edited = "# edited by the lab\n[controller]\nmode = \"hold\"\n";
@@ -321,7 +321,7 @@ fn an_edited_config_is_never_overwritten() {
 #[test]
 fn dry_run_writes_nothing() {
     let bins = fake_bin_dir();
-    let stage = TempDir::new("dry");
+    let stage = tempfile::tempdir().unwrap();
     let out = install(stage.path(), bins.path(), &["--dry-run"]);
     assert!(snapshot(stage.path()).is_empty(), "dry run wrote files");
     let stdout = String::from_utf8_lossy(&out.stdout);
@@ -342,7 +342,7 @@ fn dry_run_writes_nothing() {
 #[test]
 fn prefix_moves_binaries_and_the_units_exec_start() {
     let bins = fake_bin_dir();
-    let stage = TempDir::new("prefix");
+    let stage = tempfile::tempdir().unwrap();
     install(stage.path(), bins.path(), &["--prefix", "/opt/a1leg"]);
     assert!(stage.path().join("opt/a1leg/bin/a1legd").is_file());
     let unit =
@@ -362,8 +362,8 @@ fn prefix_moves_binaries_and_the_units_exec_start() {
 
 #[test]
 fn bad_arguments_and_missing_binaries_are_refused_clearly() {
-    let stage = TempDir::new("refuse");
-    let empty = TempDir::new("no-bins");
+    let stage = tempfile::tempdir().unwrap();
+    let empty = tempfile::tempdir().unwrap();
     let out = Command::new("bash")
         .arg(repo_root().join("deploy/install.sh"))
         .arg("--bin-dir")

@@ -3,9 +3,6 @@
 use std::path::Path;
 use std::process::{Command, ExitStatus, Output};
 
-mod common;
-use common::TempDir;
-
 /// Runs `a1leg experiment ARGS --out OUT`.
 fn run_experiment(args: &[&str], out: &Path) -> ExitStatus {
     Command::new(env!("CARGO_BIN_EXE_a1leg"))
@@ -37,7 +34,7 @@ fn identified(data: &Path, out: &Path) -> toml::Value {
 
 #[test]
 fn short_experiment_writes_metrics_csv_and_figures() {
-    let tmp = TempDir::new("experiment");
+    let tmp = tempfile::tempdir().unwrap();
     let dir = tmp.path();
     let status = run_experiment(
         &[
@@ -222,7 +219,7 @@ fn identify_from_recording_matches_csv(dir: &Path, csv: &str) {
 
 #[test]
 fn bad_arguments_are_reported() {
-    let tmp = TempDir::new("bad");
+    let tmp = tempfile::tempdir().unwrap();
     let dir = tmp.path().join("out");
     let out = Command::new(env!("CARGO_BIN_EXE_a1leg"))
         .args(["experiment", "--duration=-1", "--out"])
@@ -255,7 +252,7 @@ fn bad_arguments_are_reported() {
 /// emulated truth (the plant's viscous and dry friction per joint).
 #[test]
 fn identified_friction_matches_the_truth() {
-    let tmp = TempDir::new("identify-truth");
+    let tmp = tempfile::tempdir().unwrap();
     let dir = tmp.path();
     let status = run_experiment(
         &[

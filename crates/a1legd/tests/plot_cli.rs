@@ -7,9 +7,6 @@ use a1legd::telemetry::{self, ControllerMode, Event, EventKind, FaultReason, Sam
 use std::path::{Path, PathBuf};
 use std::process::{Command, Output};
 
-mod common;
-use common::TempDir;
-
 fn synthetic(k: u64) -> Sample {
     let t = k as f64 * 1e-3;
     let mut s = Sample {
@@ -132,7 +129,7 @@ fn crc32(data: &[u8]) -> u32 {
 
 #[test]
 fn plots_every_figure_from_a_recording() {
-    let dir = TempDir::new("ok");
+    let dir = tempfile::tempdir().unwrap();
     let recording = record(&dir.path().join("rec"), 4000);
     let out = dir.path().join("plots");
     let result = a1leg_plot(&recording, &out);
@@ -168,7 +165,7 @@ fn plots_every_figure_from_a_recording() {
 
 #[test]
 fn an_empty_recording_is_refused() {
-    let dir = TempDir::new("empty");
+    let dir = tempfile::tempdir().unwrap();
     let (_rt, consumer, _e) = telemetry::channel(4, 4);
     let recorder = Recorder::start(
         RecorderConfig {
@@ -187,7 +184,7 @@ fn an_empty_recording_is_refused() {
 
 #[test]
 fn a_missing_or_foreign_file_is_refused_naming_it() {
-    let dir = TempDir::new("bad");
+    let dir = tempfile::tempdir().unwrap();
     let missing = dir.path().join("nope.mcap");
     let result = a1leg_plot(&missing, &dir.path().join("plots"));
     assert_eq!(result.status.code(), Some(2));

@@ -12,7 +12,7 @@ use std::process::Command;
 use std::time::{Duration, Instant};
 
 mod common;
-use common::{TempDir, repo_root};
+use common::repo_root;
 
 const T0_NS: u64 = 5_000_000_000;
 const TICK_NS: u64 = 1_000_000;
@@ -182,7 +182,7 @@ fn approx(v: &Value, want: f64) -> bool {
 
 #[test]
 fn python_mcap_reads_channels_schemas_counts_and_values() {
-    let dir = TempDir::new("python");
+    let dir = tempfile::tempdir().unwrap();
     let path = record(dir.path());
     let r = read_with_python(&path);
     assert_eq!(r["problems"], serde_json::json!([]), "{}", r["problems"]);
@@ -285,7 +285,7 @@ fn python_mcap_reads_channels_schemas_counts_and_values() {
 
 #[test]
 fn rust_reader_reads_the_same_recording() {
-    let dir = TempDir::new("rust");
+    let dir = tempfile::tempdir().unwrap();
     let path = record(dir.path());
     let rec = read_recording(&path).unwrap();
     assert!(rec.has_summary);
@@ -333,7 +333,7 @@ fn rust_reader_reads_the_same_recording() {
 
 #[test]
 fn samples_dropped_by_a_full_ring_are_counted_and_recorded_as_such() {
-    let dir = TempDir::new("drops");
+    let dir = tempfile::tempdir().unwrap();
     // A ring of 16 filled before the recorder drains anything: the RT side keeps going and
     // drops the rest.
     let (mut rt, consumer, _events_tx) = telemetry::channel(16, 4);
@@ -358,7 +358,7 @@ fn samples_dropped_by_a_full_ring_are_counted_and_recorded_as_such() {
 
 #[test]
 fn recorder_finishes_on_its_own_when_the_rt_loop_is_gone() {
-    let dir = TempDir::new("abandoned");
+    let dir = tempfile::tempdir().unwrap();
     let (mut rt, consumer, events_tx) = telemetry::channel(4096, 8);
     let recorder = Recorder::start(config(dir.path()), consumer).unwrap();
     for k in 0..50 {
@@ -404,7 +404,7 @@ fn disabled_recording_still_drains_and_keeps_the_latest_sample() {
 
 #[test]
 fn two_runs_in_the_same_second_get_distinct_files() {
-    let dir = TempDir::new("names");
+    let dir = tempfile::tempdir().unwrap();
     let (_rt1, c1, _e1) = telemetry::channel(4, 4);
     let (_rt2, c2, _e2) = telemetry::channel(4, 4);
     let a = Recorder::start(config(dir.path()), c1).unwrap();
@@ -418,7 +418,7 @@ fn two_runs_in_the_same_second_get_distinct_files() {
 
 #[test]
 fn an_unwritable_directory_is_a_clear_error_at_start() {
-    let dir = TempDir::new("blocked");
+    let dir = tempfile::tempdir().unwrap();
     std::fs::create_dir_all(dir.path()).unwrap();
     let blocker = dir.path().join("not-a-dir");
     std::fs::write(&blocker, "file").unwrap();

@@ -19,7 +19,7 @@ fn remove_env(key: &str) {
     unsafe { std::env::remove_var(key) }
 }
 
-/// A bound datagram socket standing in for systemd's, removed on drop.
+/// A bound datagram socket standing in for systemd's.
 struct FakeSystemd {
     path: PathBuf,
     socket: UnixDatagram,
@@ -27,7 +27,6 @@ struct FakeSystemd {
 
 impl FakeSystemd {
     fn bind(path: &Path) -> FakeSystemd {
-        let _ = std::fs::remove_file(path);
         let socket = UnixDatagram::bind(path).expect("bind the fake systemd socket");
         socket
             .set_read_timeout(Some(Duration::from_secs(10)))
@@ -56,16 +55,6 @@ impl FakeSystemd {
     }
 }
 
-impl Drop for FakeSystemd {
-    fn drop(&mut self) {
-        let _ = std::fs::remove_file(&self.path);
-    }
-}
-
-fn socket_path(tag: &str) -> PathBuf {
-    std::env::temp_dir().join(format!("a1legd-sdnotify-{}-{tag}.sock", std::process::id()))
-}
-
 #[test]
 fn notifications_reach_a_fake_systemd() {
     // Not started by systemd: nothing is sent, nothing fails.
@@ -76,7 +65,8 @@ fn notifications_reach_a_fake_systemd() {
     notifier.watchdog().unwrap();
 
     // READY, STATUS, WATCHDOG, STOPPING, one datagram per call.
-    let systemd = FakeSystemd::bind(&socket_path("path"));
+    let dir = tempfile::tempdir().unwrap();
+    let systemd = FakeSystemd::bind(&dir.path().join("notify.sock"));
     set_env("NOTIFY_SOCKET", &systemd.path);
     let notifier = Notifier::from_env().unwrap();
     assert!(notifier.is_enabled());
@@ -105,8 +95,7 @@ fn notifications_reach_a_fake_systemd() {
     assert!(systemd.nothing_waiting(), "no ping while stalled");
 
     // systemd gone: the error names the socket.
-    let absent = socket_path("absent");
-    let _ = std::fs::remove_file(&absent);
+    let absent = dir.path().join("absent.sock");
     set_env("NOTIFY_SOCKET", &absent);
     let notifier = Notifier::from_env().unwrap();
     let err = notifier.watchdog().unwrap_err();

@@ -16,9 +16,6 @@ use std::sync::Arc;
 use std::sync::atomic::{AtomicU64, Ordering};
 use std::time::Duration;
 
-mod common;
-use common::TempDir;
-
 /// A provider whose snapshot changes with every call (so the test sees it is called per
 /// request, not cached).
 fn fake_provider(calls: Arc<AtomicU64>) -> StatusProvider {
@@ -51,11 +48,11 @@ struct Fixture {
     commands: crossbeam_channel::Receiver<Command>,
     calls: Arc<AtomicU64>,
     // Last: the directory goes after the server has shut down.
-    _dir: TempDir,
+    _dir: tempfile::TempDir,
 }
 
 fn start(tag: &str) -> Fixture {
-    let dir = TempDir::new(tag);
+    let dir = tempfile::Builder::new().prefix(tag).tempdir().unwrap();
     let socket = dir.path().join("status.sock");
     let calls = Arc::new(AtomicU64::new(0));
     let (tx, rx) = crossbeam_channel::bounded(4);
@@ -211,7 +208,7 @@ fn config_for(socket: &Path) -> StatusServerConfig {
 
 #[test]
 fn stale_socket_is_replaced_but_a_live_one_is_refused() {
-    let dir = TempDir::new("stale");
+    let dir = tempfile::tempdir().unwrap();
     let socket = dir.path().join("status.sock");
     // A socket file left by a crashed run: bound, then the listener closed.
     drop(UnixListener::bind(&socket).unwrap());
@@ -229,7 +226,7 @@ fn stale_socket_is_replaced_but_a_live_one_is_refused() {
 
 #[test]
 fn missing_directory_and_non_socket_files_are_clear_errors() {
-    let dir = TempDir::new("errors");
+    let dir = tempfile::tempdir().unwrap();
     let missing = dir.path().join("no-such-dir").join("status.sock");
     let err = StatusServer::start(config_for(&missing)).err().unwrap();
     assert!(matches!(err, StatusServerError::MissingDirectory { .. }));
@@ -317,7 +314,7 @@ fn a1leg_status_sends_rearm_and_estop() {
 
 #[test]
 fn a1leg_status_exits_2_naming_the_socket_when_the_daemon_is_not_running() {
-    let dir = TempDir::new("cli-absent");
+    let dir = tempfile::tempdir().unwrap();
     let socket = dir.path().join("status.sock");
     let out = a1leg()
         .args(["status", "--socket"])
