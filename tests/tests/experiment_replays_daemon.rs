@@ -14,7 +14,10 @@ use std::time::Duration;
 
 #[test]
 fn the_experiments_loop_sends_what_the_daemon_sent_for_the_same_states() {
-    let dir = TempDir::new("replay");
+    let dir = tempfile::Builder::new()
+        .prefix("replay")
+        .tempdir()
+        .expect("a temporary directory");
     let config = dir.path().join("a1legd.toml");
     std::fs::write(
         &config,
