@@ -4,9 +4,9 @@
 //! command it computes equals, bit for bit, the command the daemon sent. Timing only decides
 //! which ticks got a fresh state, and that is in the recording too.
 
-use a1legd::cli::experiment::runner::experiment_loop;
-use a1legd::config::Config;
-use a1legd::recorder::read_recording;
+use a1leg::cli::experiment::runner::experiment_loop;
+use a1legd_api::config::Config;
+use a1legd_api::recording::read_recording;
 use hil_tests::*;
 use leg_loop::links::{ScriptedLink, leg_state};
 use leg_loop::{Clock, ManualClock, SupervisorState};

@@ -3,9 +3,8 @@
 //! thousands of times over UDP against a loopback emulator (lockstep), through Run, a
 //! configuration switch, an e-stop and a re-arm.
 
-use a1legd::config::Config;
-use a1legd::daemon::{build_controller, loop_params};
 use a1legd::udp_link::UdpLink;
+use a1legd_api::config::Config;
 use leg_loop::supervisor::OperatorRequest;
 use leg_loop::{ControlLoop, ControllerMode, Handover, ManualClock, SupervisorState};
 use std::path::Path;
@@ -35,8 +34,8 @@ fn the_loop_body_does_not_allocate_after_warm_up() {
     let (status_tx, status) = leg_loop::status_channel();
     let mut rt_loop = ControlLoop::new(
         UdpLink(endpoint),
-        loop_params(&cfg, 1),
-        build_controller(&cfg).expect("controller"),
+        cfg.loop_params(1),
+        cfg.build_controller().expect("controller"),
     )
     .with_handover(handover_rx)
     .with_telemetry(rt_tel)
@@ -44,8 +43,8 @@ fn the_loop_body_does_not_allocate_after_warm_up() {
     let shared = rt_loop.shared().clone();
     // The handover is built here, off the loop's thread, like the control plane does.
     let handover = Box::new(Handover {
-        params: loop_params(&switched, 2),
-        controller: build_controller(&switched).expect("controller"),
+        params: switched.loop_params(2),
+        controller: switched.build_controller().expect("controller"),
         pushed_at_tick: 0,
     });
 

@@ -4,10 +4,9 @@
 //! the RT thread and hands them over, forwards operator commands, ends bounded runs and
 //! draws the live status line.
 
-use crate::config::Config;
-use crate::daemon::{build_controller, loop_params};
 use crate::sdnotify::{HeartbeatWatchdog, Notifier};
 use crate::status::Command;
+use a1legd_api::config::Config;
 use leg_loop::supervisor::OperatorRequest;
 use leg_loop::telemetry::{Event, EventKind, EventSender, FaultReason, SupervisorState};
 use leg_loop::{Handover, HandoverSender, LoopShared, LoopStatus, StatusReader};
@@ -95,13 +94,13 @@ impl Reloader {
                 fixed.join(", ")
             ));
         }
-        let controller = match build_controller(&new) {
+        let controller = match new.build_controller() {
             Ok(c) => c,
             Err(e) => return self.refuse(format!("{}: {e:#}", self.path.display())),
         };
         let generation = self.generation + 1;
         let handover = Box::new(Handover {
-            params: loop_params(&new, generation),
+            params: new.loop_params(generation),
             controller,
             pushed_at_tick: self.shared.heartbeat(),
         });

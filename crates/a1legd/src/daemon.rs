@@ -1,53 +1,22 @@
 //! Wiring of the daemon: the embedded emulator (if configured), the UDP endpoint, the RT
 //! loop thread, the control plane, telemetry and status; and the orderly end of a run.
 
-use crate::config::Config;
 use crate::control_plane::{self, PlaneInfo, PlaneOptions, Reloader};
 use crate::recorder::{Recorder, RecorderConfig};
 use crate::rt;
 use crate::status::{Command, StatusServer, StatusServerConfig};
 use crate::udp_link::UdpLink;
-use adaptive::Controller;
-use anyhow::{Context, bail};
-use leg_loop::telemetry::{
-    DropCounters, EstimatesSummary, LoopCounters, ProtocolCounters, RtStatus, StatusProvider,
-    StatusSnapshot,
+use a1legd_api::config::Config;
+use a1legd_api::status::{
+    EstimatesSummary, LoopCounters, ProtocolCounters, RtStatus, StatusProvider, StatusSnapshot,
 };
-use leg_loop::{ControlLoop, LoopParams, LoopShared, StatusReader};
+use anyhow::{Context, bail};
+use leg_loop::telemetry::DropCounters;
+use leg_loop::{ControlLoop, LoopShared, StatusReader};
 use std::net::SocketAddr;
 use std::path::PathBuf;
 use std::sync::{Arc, Mutex, PoisonError};
 use std::time::{Duration, Instant};
-
-/// The controller of a configuration, built from its nominal model (allocates: never on the
-/// RT thread).
-pub fn build_controller(cfg: &Config) -> anyhow::Result<Box<Controller>> {
-    let leg = cfg.robot.leg;
-    let model = match &cfg.urdf {
-        Some(p) => leg_dynamics::LegModel::from_urdf_path(p, leg)
-            .with_context(|| format!("model.urdf {}", p.display()))?,
-        None => leg_dynamics::LegModel::a1_nominal(leg),
-    };
-    let c = Controller::new(&cfg.controller, &model).context("controller")?;
-    Ok(Box::new(c))
-}
-
-/// The RT loop's parameters of a configuration.
-pub fn loop_params(cfg: &Config, generation: u64) -> LoopParams {
-    LoopParams {
-        generation,
-        mode: cfg.mode(),
-        period_ns: cfg.realtime.period_ns,
-        robot: cfg.robot.variant,
-        motors: cfg.robot.leg.motors(),
-        torque_limit: cfg.limits.torque,
-        supervisor: cfg.supervisor,
-        trajectory: cfg.trajectory.reference,
-        omega: cfg.trajectory.omega,
-        switch_ticks: cfg.controller.switching.ramp_ticks,
-        switch_max_step: cfg.controller.switching.max_torque_step,
-    }
-}
 
 /// Starts the embedded emulator; returns its handle and address.
 pub fn start_emulator(cfg: &Config) -> anyhow::Result<(mock_motor::MockMotorHandle, SocketAddr)> {
@@ -187,12 +156,12 @@ pub fn run(options: &RunOptions) -> anyhow::Result<()> {
         .with_context(|| format!("cannot bind robot.local {}", cfg.robot.local))?;
     tracing::info!(local = ?endpoint.local_addr().ok(), robot = %robot_addr, "UDP endpoint bound");
 
-    let controller = build_controller(&cfg)?;
+    let controller = cfg.build_controller()?;
     let (rt_tel, consumer, events) =
         leg_loop::telemetry::channel(cfg.telemetry.ring_capacity, 1024);
     let (handover_tx, handover_rx) = leg_loop::handover_channel();
     let (status_tx, status) = leg_loop::status_channel();
-    let mut rt_loop = ControlLoop::new(UdpLink(endpoint), loop_params(&cfg, 1), controller)
+    let mut rt_loop = ControlLoop::new(UdpLink(endpoint), cfg.loop_params(1), controller)
         .with_handover(handover_rx)
         .with_telemetry(rt_tel)
         .with_status(status_tx);

@@ -1,11 +1,10 @@
-//! a1legd: the real-time daemon for one Unitree A1 leg, and the library behind the `a1leg`
-//! command-line tools.
+//! a1legd: the real-time daemon for a Unitree A1 leg. It runs the control loop ([`leg_loop`])
+//! on a pinned real-time thread over UDP ([`udp_link`], [`rt`]), and around it the control
+//! plane (signals, config reloads, operator commands), the status socket, systemd
+//! notifications and the recorder. Its files and sockets are described in [`a1legd_api`].
 
-pub mod cli;
-pub mod config;
 pub mod control_plane;
 pub mod daemon;
-pub mod plotting;
 pub mod recorder;
 pub mod rt;
 pub mod sdnotify;

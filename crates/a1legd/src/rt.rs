@@ -51,7 +51,7 @@ impl Clock for MonotonicClock {
 // ---- real-time set-up of the current thread ----
 
 /// What the real-time set-up achieved.
-pub use leg_loop::telemetry::RtStatus;
+pub use a1legd_api::status::RtStatus;
 
 fn errno_text() -> String {
     std::io::Error::last_os_error().to_string()

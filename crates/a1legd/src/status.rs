@@ -1,11 +1,4 @@
-//! The status socket: a Unix domain socket answering one JSON request line with one JSON
-//! response line.
-//!
-//! Requests (one line each):
-//! - `{"cmd":"status"}` -> `{"ok":true,"status":{...},"recorder":{...}}`
-//! - `{"cmd":"rearm"}` -> `{"ok":true,"accepted":"rearm"}`
-//! - `{"cmd":"estop","reason":"..."}` -> `{"ok":true,"accepted":"estop"}`
-//! - anything else -> `{"ok":false,"error":"..."}`
+//! The status socket's server (the protocol is [`a1legd_api::status`]).
 //!
 //! Commands are forwarded on a channel to the daemon, which applies them on the RT loop;
 //! "accepted" means forwarded, and the next status shows the effect.
@@ -20,9 +13,10 @@
 //! socket file from a crashed run is removed at start, and a live one (another daemon
 //! serving it) is refused.
 
-use crate::recorder::{RecorderCounters, RecorderStats};
-use leg_loop::telemetry::{StatusProvider, StatusSnapshot};
-use serde::{Deserialize, Serialize};
+use crate::recorder::RecorderStats;
+use a1legd_api::status::{
+    IO_TIMEOUT, MAX_REQUEST_BYTES, Request, Response, SOCKET_MODE, StatusProvider, parse_request,
+};
 use std::io::{BufRead, BufReader, Read, Write};
 use std::os::fd::AsRawFd;
 use std::os::unix::fs::{FileTypeExt, PermissionsExt};
@@ -33,13 +27,6 @@ use std::sync::atomic::{AtomicBool, Ordering};
 use std::thread::JoinHandle;
 use std::time::Duration;
 
-/// Mode of the socket file: read-write for the daemon's user and group.
-pub const SOCKET_MODE: u32 = 0o660;
-/// Longest request line accepted.
-pub const MAX_REQUEST_BYTES: usize = 4096;
-/// Read and write timeout per connection.
-pub const IO_TIMEOUT: Duration = Duration::from_secs(2);
-
 /// A command for the daemon, forwarded from the socket.
 #[derive(Clone, Debug, PartialEq, Eq)]
 pub enum Command {
@@ -47,51 +34,6 @@ pub enum Command {
     Rearm,
     /// Latch a fault now (damping), with the operator's reason.
     Estop { reason: String },
-}
-
-/// A request line.
-#[derive(Clone, Debug, PartialEq, Eq, Serialize, Deserialize)]
-#[serde(tag = "cmd", rename_all = "snake_case", deny_unknown_fields)]
-pub enum Request {
-    Status,
-    Rearm,
-    Estop {
-        #[serde(default)]
-        reason: String,
-    },
-}
-
-/// A response line.
-#[derive(Clone, Debug, Default, PartialEq, Serialize, Deserialize)]
-pub struct Response {
-    pub ok: bool,
-    #[serde(default, skip_serializing_if = "Option::is_none")]
-    pub status: Option<StatusSnapshot>,
-    #[serde(default, skip_serializing_if = "Option::is_none")]
-    pub recorder: Option<RecorderCounters>,
-    /// The command that was forwarded.
-    #[serde(default, skip_serializing_if = "Option::is_none")]
-    pub accepted: Option<String>,
-    #[serde(default, skip_serializing_if = "Option::is_none")]
-    pub error: Option<String>,
-}
-
-impl Response {
-    fn error(text: impl Into<String>) -> Self {
-        Response {
-            ok: false,
-            error: Some(text.into()),
-            ..Response::default()
-        }
-    }
-
-    fn accepted(what: &str) -> Self {
-        Response {
-            ok: true,
-            accepted: Some(what.to_string()),
-            ..Response::default()
-        }
-    }
 }
 
 /// Why the status server could not start.
@@ -323,148 +265,5 @@ fn forward(config: &StatusServerConfig, command: Command, name: &str) -> Respons
         Err(crossbeam_channel::TrySendError::Disconnected(_)) => {
             Response::error(format!("{name} refused: the daemon is shutting down"))
         }
-    }
-}
-
-/// Parses a request line, with an error that names what was found and what is expected.
-pub fn parse_request(line: &[u8]) -> Result<Request, String> {
-    const EXPECTED: &str =
-        r#"expected one of {"cmd":"status"}, {"cmd":"rearm"}, {"cmd":"estop","reason":"..."}"#;
-    let text = match std::str::from_utf8(line) {
-        Ok(t) => t.trim(),
-        Err(_) => return Err(format!("request is not UTF-8; {EXPECTED}")),
-    };
-    if text.is_empty() {
-        return Err(format!("empty request; {EXPECTED}"));
-    }
-    let value: serde_json::Value = serde_json::from_str(text)
-        .map_err(|e| format!("request {text:?} is not JSON ({e}); {EXPECTED}"))?;
-    let allowed: &[&str] = match value.get("cmd").and_then(|c| c.as_str()) {
-        Some("status" | "rearm") => &["cmd"],
-        Some("estop") => &["cmd", "reason"],
-        Some(other) => return Err(format!("unknown command {other:?}; {EXPECTED}")),
-        None => return Err(format!("request {text} has no string \"cmd\"; {EXPECTED}")),
-    };
-    if let Some(fields) = value.as_object()
-        && let Some(extra) = fields.keys().find(|k| !allowed.contains(&k.as_str()))
-    {
-        return Err(format!(
-            "request {text} has an unknown field {extra:?}; {EXPECTED}"
-        ));
-    }
-    serde_json::from_value(value)
-        .map_err(|e| format!("request {text} is invalid ({e}); {EXPECTED}"))
-}
-
-/// Why a client request failed.
-#[derive(Debug, thiserror::Error)]
-pub enum ClientError {
-    #[error("the daemon is not running: nothing is serving the status socket {path} ({source})")]
-    NotRunning {
-        path: PathBuf,
-        #[source]
-        source: std::io::Error,
-    },
-    #[error("talking to the daemon over {path} failed: {source}")]
-    Io {
-        path: PathBuf,
-        #[source]
-        source: std::io::Error,
-    },
-    #[error("the daemon's answer on {path} is not a valid response ({source}): {text}")]
-    BadResponse {
-        path: PathBuf,
-        text: String,
-        #[source]
-        source: serde_json::Error,
-    },
-}
-
-/// Sends one request and returns the daemon's response (client side, `a1leg status`).
-pub fn request(path: &Path, request: &Request) -> Result<Response, ClientError> {
-    let text = request_raw(path, request)?;
-    serde_json::from_str(&text).map_err(|source| ClientError::BadResponse {
-        path: path.to_path_buf(),
-        text: text.trim_end().to_string(),
-        source,
-    })
-}
-
-/// Sends one request and returns the raw response line.
-pub fn request_raw(path: &Path, request: &Request) -> Result<String, ClientError> {
-    let stream = UnixStream::connect(path).map_err(|source| ClientError::NotRunning {
-        path: path.to_path_buf(),
-        source,
-    })?;
-    let io = |source| ClientError::Io {
-        path: path.to_path_buf(),
-        source,
-    };
-    stream.set_read_timeout(Some(IO_TIMEOUT * 2)).map_err(io)?;
-    stream.set_write_timeout(Some(IO_TIMEOUT)).map_err(io)?;
-    let mut line = serde_json::to_vec(request).map_err(|e| io(std::io::Error::other(e)))?;
-    line.push(b'\n');
-    (&stream).write_all(&line).map_err(io)?;
-    let mut response = String::new();
-    BufReader::new(&stream)
-        .take(64 * 1024 * 1024)
-        .read_line(&mut response)
-        .map_err(io)?;
-    if response.is_empty() {
-        return Err(io(std::io::Error::new(
-            std::io::ErrorKind::UnexpectedEof,
-            "the daemon closed the connection without answering",
-        )));
-    }
-    Ok(response)
-}
-
-#[cfg(test)]
-mod tests {
-    use super::*;
-
-    #[test]
-    fn parses_the_three_requests() {
-        assert_eq!(parse_request(br#"{"cmd":"status"}"#), Ok(Request::Status));
-        assert_eq!(parse_request(b"{\"cmd\":\"rearm\"}\n"), Ok(Request::Rearm));
-        assert_eq!(
-            parse_request(br#"{"cmd":"estop","reason":"hand in the way"}"#),
-            Ok(Request::Estop {
-                reason: "hand in the way".into()
-            })
-        );
-        assert_eq!(
-            parse_request(br#"{"cmd":"estop"}"#),
-            Ok(Request::Estop {
-                reason: String::new()
-            })
-        );
-    }
-
-    #[test]
-    fn bad_requests_name_what_was_wrong() {
-        let e = parse_request(br#"{"cmd":"launch"}"#).unwrap_err();
-        assert!(e.contains("unknown command \"launch\""), "{e}");
-        assert!(e.contains("rearm"), "{e}");
-        let e = parse_request(b"status").unwrap_err();
-        assert!(e.contains("not JSON"), "{e}");
-        let e = parse_request(br#"{"command":"status"}"#).unwrap_err();
-        assert!(e.contains("no string \"cmd\""), "{e}");
-        let e = parse_request(br#"{"cmd":"status","extra":1}"#).unwrap_err();
-        assert!(e.contains("extra"), "{e}");
-        let e = parse_request(b"  \n").unwrap_err();
-        assert!(e.contains("empty request"), "{e}");
-    }
-
-    #[test]
-    fn request_serializes_as_the_wire_form() {
-        assert_eq!(
-            serde_json::to_string(&Request::Estop { reason: "x".into() }).unwrap(),
-            r#"{"cmd":"estop","reason":"x"}"#
-        );
-        assert_eq!(
-            serde_json::to_string(&Request::Status).unwrap(),
-            r#"{"cmd":"status"}"#
-        );
     }
 }

@@ -6,7 +6,7 @@
 //! refused the same way. The README's rows must name exactly the keys found, and every default
 //! the README states as a TOML value must load to the same configuration as leaving it out.
 
-use a1legd::config::{Config, ConfigError};
+use a1legd_api::config::{Config, ConfigError};
 use std::collections::{BTreeMap, BTreeSet};
 use std::path::{Path, PathBuf};
 

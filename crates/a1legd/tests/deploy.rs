@@ -147,7 +147,7 @@ fn unit_paths_agree_with_the_robot_config() {
         "recordings must go to the unit's only ReadWritePaths"
     );
     assert_eq!(
-        a1legd::cli::status::DEFAULT_SOCKET,
+        a1legd_api::status::DEFAULT_SOCKET,
         "/run/a1legd/status.sock"
     );
 }

@@ -2,7 +2,8 @@
 //! through the real `Recorder` thread, the file is read back with the `mcap` package from
 //! PyPI (tests/py/read_recording.py, in the project's venv) and with the Rust reader.
 
-use a1legd::recorder::{Recorder, RecorderConfig, read_recording};
+use a1legd::recorder::{Recorder, RecorderConfig};
+use a1legd_api::recording::read_recording;
 use leg_loop::telemetry::{
     self, ControllerMode, Event, EventKind, FaultReason, Sample, SupervisorState,
 };

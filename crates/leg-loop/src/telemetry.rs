@@ -1,10 +1,9 @@
-//! Telemetry handed from the loop to the rest of the daemon, and the status it answers with.
+//! Telemetry handed from the loop to the rest of the daemon.
 //!
 //! The RT loop pushes one [`Sample`] per tick and occasional [`Event`]s into wait-free SPSC
 //! rings (rtrb); when a ring is full the item is dropped and counted, the loop never waits.
 //! Non-RT threads (control plane) send their events through a crossbeam channel. The recorder
-//! owns a [`TelemetryConsumer`] and drains both. The status socket serves a
-//! [`StatusSnapshot`] built on demand by a provider the daemon passes to it.
+//! owns a [`TelemetryConsumer`] and drains both.
 
 pub use crate::names::{ControllerMode, FaultReason, SupervisorState};
 use serde::{Deserialize, Serialize};
@@ -348,100 +347,6 @@ pub struct TimingSummary {
     /// Ticks whose work ended after the next deadline.
     pub deadline_misses: u64,
 }
-
-/// Real-time status of the loop thread.
-#[derive(Clone, Debug, Default, PartialEq, Serialize, Deserialize)]
-pub struct RtStatus {
-    /// SCHED_FIFO, pinned and memory locked as configured.
-    pub realtime: bool,
-    pub sched_fifo: bool,
-    pub priority: i32,
-    pub cpu: Option<usize>,
-    pub pinned: bool,
-    pub memory_locked: bool,
-    /// Timer slack set to 1 ns (the fallback when SCHED_FIFO is refused).
-    pub timer_slack_1ns: bool,
-    /// Human-readable reasons for each missing piece ("" when fully real-time).
-    pub degraded_reasons: Vec<String>,
-}
-
-/// UDP protocol counters.
-#[derive(Clone, Copy, Debug, Default, PartialEq, Serialize, Deserialize)]
-pub struct ProtocolCounters {
-    pub sent: u64,
-    pub send_errors: u64,
-    pub received_valid: u64,
-    /// Datagrams refused (bad length, head, CRC, source).
-    pub received_invalid: u64,
-    /// Valid states superseded by a newer one in the same tick.
-    pub superseded: u64,
-}
-
-/// Loop counters.
-#[derive(Clone, Copy, Debug, Default, PartialEq, Serialize, Deserialize)]
-pub struct LoopCounters {
-    pub ticks: u64,
-    /// Ticks without a fresh state.
-    pub stale_ticks: u64,
-    pub samples_dropped: u64,
-    pub events_dropped: u64,
-    /// Ticks whose torque the limiter clipped on at least one joint.
-    pub limited_ticks: u64,
-    /// Ticks between the hand-over of the last reloaded configuration and the loop running it.
-    #[serde(default)]
-    pub config_switch_latency_ticks: u64,
-    /// Largest torque change between consecutive ticks during the blend after that switch, N m.
-    #[serde(default)]
-    pub config_switch_max_torque_step: f64,
-    /// Largest joint tracking error |q - q_d| of the last controlled tick, rad.
-    #[serde(default)]
-    pub tracking_error: f64,
-}
-
-/// Parameter estimates, summarized.
-#[derive(Clone, Debug, Default, PartialEq, Serialize, Deserialize)]
-pub struct EstimatesSummary {
-    /// Number of estimated parameters.
-    pub count: usize,
-    /// Leading estimates (at most [`ESTIMATES_IN_SAMPLE`]).
-    pub leading: Vec<f64>,
-    pub prediction_error_norm: f64,
-    pub sigma_min: f64,
-}
-
-/// What the status socket answers. Built on demand (never on the RT thread).
-#[derive(Clone, Debug, Default, PartialEq, Serialize, Deserialize)]
-pub struct StatusSnapshot {
-    pub state: SupervisorState,
-    pub fault_reason: FaultReason,
-    /// Text for the fault (e.g. which joint, which value).
-    pub fault_detail: String,
-    pub controller_mode: ControllerMode,
-    /// Generation of the configuration the loop runs with (1 = the one loaded at start).
-    pub config_generation: u64,
-    /// Path of the configuration file.
-    pub config_path: String,
-    /// Error of the last refused reload, if the last reload attempt failed.
-    pub config_error: Option<String>,
-    pub protocol: ProtocolCounters,
-    pub loop_counters: LoopCounters,
-    pub timing: TimingSummary,
-    pub rt: RtStatus,
-    pub estimates: EstimatesSummary,
-    /// Latest joint positions, desired positions and commanded torques.
-    pub q: [f64; JOINTS],
-    pub q_d: [f64; JOINTS],
-    pub tau_cmd: [f64; JOINTS],
-    /// Seconds since the daemon started.
-    pub uptime_s: f64,
-    /// Whether a valid state has ever been received (systemd READY).
-    pub connected: bool,
-    /// RT loop heartbeat: increments every tick (systemd WATCHDOG only while it advances).
-    pub heartbeat: u64,
-}
-
-/// Builds a status snapshot on demand (called from the status server's thread).
-pub type StatusProvider = Arc<dyn Fn() -> StatusSnapshot + Send + Sync>;
 
 #[cfg(test)]
 mod tests {

@@ -7,12 +7,14 @@
 //! each is still checked against the controller's schema.
 
 mod controller;
+mod derived;
 mod emulator;
 mod process;
 mod robot;
 mod supervision;
 mod trajectory;
 
+pub use derived::ControllerBuildError;
 pub use emulator::EmulatorConfig;
 pub use process::{RealtimeConfig, RecordingConfig, TelemetryConfig};
 pub use robot::RobotConfig;

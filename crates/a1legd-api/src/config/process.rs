@@ -156,7 +156,7 @@ pub(super) struct RawStatus {
 impl Default for RawStatus {
     fn default() -> Self {
         Self {
-            socket: PathBuf::from("/run/a1legd/status.sock"),
+            socket: PathBuf::from(crate::status::DEFAULT_SOCKET),
         }
     }
 }

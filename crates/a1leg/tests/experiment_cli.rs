@@ -138,7 +138,7 @@ fn short_experiment_writes_metrics_csv_and_figures() {
 /// controller runs, the rest in torque mode), identifies from it and from the CSV rows of
 /// the controlled ticks, and compares.
 fn identify_from_recording_matches_csv(dir: &Path, csv: &str) {
-    use a1legd::recorder::{McapRecording, TimeBase};
+    use a1legd_api::recording::{McapRecording, TimeBase};
     use leg_loop::telemetry::{ControllerMode, Sample, SupervisorState};
     const CONNECTING: usize = 20;
     let mut lines = csv.lines();

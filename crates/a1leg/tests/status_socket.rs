@@ -1,12 +1,9 @@
 //! The status socket with a fake provider: requests and responses, command forwarding,
 //! socket mode, stale socket removal, refusals, and the `a1leg status` client.
 
-use a1legd::status::{
-    self, ClientError, Command, Request, StatusServer, StatusServerConfig, StatusServerError,
-};
-use leg_loop::telemetry::{
-    ControllerMode, FaultReason, StatusProvider, StatusSnapshot, SupervisorState,
-};
+use a1legd::status::{Command, StatusServer, StatusServerConfig, StatusServerError};
+use a1legd_api::status::{self, ClientError, Request, StatusProvider, StatusSnapshot};
+use leg_loop::{ControllerMode, FaultReason, SupervisorState};
 use std::io::{BufRead, BufReader, Write};
 use std::os::unix::fs::{FileTypeExt, PermissionsExt};
 use std::os::unix::net::{UnixListener, UnixStream};

@@ -1,15 +1,16 @@
 //! `a1leg status`: asks the daemon for its status over the status socket, or sends it a
 //! re-arm or e-stop command.
 
-use crate::recorder::RecorderCounters;
-use crate::status::{self, Request, Response};
+use a1legd_api::recording::RecorderCounters;
+use a1legd_api::status::StatusSnapshot;
+use a1legd_api::status::{self, Request, Response};
 use anyhow::{Context, bail};
-use leg_loop::telemetry::{FaultReason, Percentiles, StatusSnapshot, SupervisorState};
+use leg_loop::telemetry::{FaultReason, Percentiles, SupervisorState};
 use std::fmt::Write as _;
 use std::path::PathBuf;
 
 /// The daemon's status socket when it runs under systemd (`RuntimeDirectory=a1legd`).
-pub const DEFAULT_SOCKET: &str = "/run/a1legd/status.sock";
+pub use a1legd_api::status::DEFAULT_SOCKET;
 
 /// Arguments of `a1leg status`.
 #[derive(Debug, clap::Args)]

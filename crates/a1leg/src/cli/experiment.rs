@@ -162,7 +162,7 @@ pub fn run(args: &Args) -> anyhow::Result<()> {
         truth.payload_mass = p;
     }
     let daemon = match &args.daemon_config {
-        Some(path) => crate::config::Config::load(path)
+        Some(path) => a1legd_api::config::Config::load(path)
             .with_context(|| format!("--daemon-config {}", path.display()))?,
         None => runner::default_daemon_config(&base, &truth)?,
     };

@@ -3,23 +3,20 @@
 //! The RT loop pushes samples and events into wait-free SPSC rings and never waits; when the
 //! recorder falls behind, the rings fill and the loop drops and counts (see
 //! [`leg_loop::telemetry`]). This thread polls the rings every few milliseconds, writes each
-//! sample to four JSON channels and each event to `/events` ([`channels`]), closes a chunk
+//! sample to four JSON channels and each event to `/events` ([`a1legd_api::recording::channels`]), closes a chunk
 //! every `flush_interval` so the file on disk is never far behind, and on stop drains what
-//! is left and writes the summary and footer ([`writer`]). A write error (disk full) ends
+//! is left and writes the summary and footer ([`a1legd_api::recording::writer`]). A write error (disk full) ends
 //! the recording, not the daemon: the thread keeps draining so the RT loop's rings never
 //! stay full, and the error shows in the status.
 //!
 //! Each run writes one file, `<dir>/<prefix>-YYYYMMDDTHHMMSSZ.mcap`.
 
-pub mod channels;
-pub mod reader;
-pub mod writer;
-
-pub use reader::{Recording, RecordingReadError, parse_recording, read_recording};
-pub use writer::{McapRecording, RecordingError, RecordingSummary, TimeBase};
+use a1legd_api::recording::writer;
+pub use a1legd_api::recording::{
+    McapRecording, RecorderCounters, RecordingError, RecordingSummary, TimeBase,
+};
 
 use leg_loop::telemetry::{DropCounters, Event, Sample, TelemetryConsumer};
-use serde::{Deserialize, Serialize};
 use std::collections::BTreeMap;
 use std::path::PathBuf;
 use std::sync::atomic::{AtomicBool, AtomicU64, Ordering};
@@ -54,28 +51,6 @@ impl Default for RecorderConfig {
             metadata: BTreeMap::new(),
         }
     }
-}
-
-/// Recorder counters as the status socket reports them.
-#[derive(Clone, Debug, Default, PartialEq, Serialize, Deserialize)]
-pub struct RecorderCounters {
-    /// Whether samples are being written to a file now.
-    pub recording: bool,
-    /// The current (or last) recording file.
-    pub path: Option<String>,
-    /// Whether the file was finished (summary and footer written).
-    pub finished: bool,
-    pub samples_written: u64,
-    pub events_written: u64,
-    /// Bytes of the file on disk so far.
-    pub bytes_written: u64,
-    /// Samples the RT loop dropped because its ring was full (the recorder fell behind).
-    pub samples_dropped: u64,
-    pub events_dropped: u64,
-    /// Samples drained but not written (recording disabled or stopped by an error).
-    pub samples_not_recorded: u64,
-    /// The error that stopped the recording, if any.
-    pub error: Option<String>,
 }
 
 /// Counters shared between the recorder thread and status readers.

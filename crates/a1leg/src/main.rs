@@ -1,7 +1,7 @@
 //! `a1leg`: command-line tools around the A1 leg daemon (wire codec, model, experiments,
 //! identification, status, config check, plots).
 
-use a1legd::cli;
+use a1leg::cli;
 use clap::{Parser, Subcommand};
 use std::process::ExitCode;
 

@@ -6,9 +6,8 @@
 //! and runs the controller. Samples and metrics cover the Run phase, with time counted from
 //! its first tick; the ramp before it is reported as `ramp_s`.
 
-use crate::config::Config;
-use crate::daemon::loop_params;
 use a1_proto::Robot;
+use a1legd_api::config::Config;
 use adaptive::{Controller, ControllerConfig};
 use anyhow::Context;
 use leg_dynamics::{Leg, LegModel, Vec3};
@@ -111,7 +110,7 @@ pub fn experiment_loop<L: RobotLink>(
     let controller = Controller::new(&cfg.controller, nominal).context("controller")?;
     Ok(ControlLoop::new(
         link,
-        loop_params(cfg, 1),
+        cfg.loop_params(1),
         Box::new(controller),
     ))
 }

@@ -1,6 +1,6 @@
 //! `a1leg check-config`: validates a daemon configuration without running it.
 
-use crate::config::Config;
+use a1legd_api::config::Config;
 use std::path::PathBuf;
 
 /// Arguments of `a1leg check-config`.
@@ -13,7 +13,7 @@ pub struct Args {
 pub fn run(args: &Args) -> anyhow::Result<()> {
     let cfg = Config::load(&args.file)?;
     // Building the controller checks what only the model can tell (URDF, gains rule).
-    crate::daemon::build_controller(&cfg)?;
+    cfg.build_controller()?;
     println!(
         "{}: ok (robot {} leg {} via {} -> {}, mode {}, torque limit {:?} N m{})",
         args.file.display(),

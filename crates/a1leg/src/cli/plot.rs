@@ -2,7 +2,7 @@
 //! MCAP recording of the daemon.
 
 use crate::plotting::{self, Panel, Series};
-use crate::recorder::{Recording, read_recording};
+use a1legd_api::recording::{Recording, read_recording};
 use anyhow::{Context, bail};
 use leg_loop::telemetry::{EventKind, JOINTS};
 use serde_json::Value;

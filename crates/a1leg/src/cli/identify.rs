@@ -122,7 +122,7 @@ pub fn read_csv(text: &str, origin: &str) -> anyhow::Result<Vec<Record>> {
 /// or a stale state end a run: the torque that acted there is not known exactly. `bytes` is
 /// the file's content, `path` names it in errors.
 pub fn read_recording_records(path: &std::path::Path, bytes: &[u8]) -> anyhow::Result<Vec<Record>> {
-    use crate::recorder::parse_recording;
+    use a1legd_api::recording::parse_recording;
     use leg_loop::telemetry::SupervisorState;
     let origin = path.display();
     let rec = parse_recording(path, bytes)?;

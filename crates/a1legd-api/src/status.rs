@@ -1,0 +1,312 @@
+//! The status socket as both ends see it: a Unix domain socket answering one JSON request
+//! line with one JSON response line, and the status it reports.
+//!
+//! Requests (one line each):
+//! - `{"cmd":"status"}` -> `{"ok":true,"status":{...},"recorder":{...}}`
+//! - `{"cmd":"rearm"}` -> `{"ok":true,"accepted":"rearm"}`
+//! - `{"cmd":"estop","reason":"..."}` -> `{"ok":true,"accepted":"estop"}`
+//! - anything else -> `{"ok":false,"error":"..."}`
+//!
+//! "accepted" means forwarded to the loop; the next status shows the effect.
+
+use crate::recording::RecorderCounters;
+use leg_loop::telemetry::{JOINTS, TimingSummary};
+use leg_loop::{ControllerMode, FaultReason, SupervisorState};
+use serde::{Deserialize, Serialize};
+use std::io::{BufRead, BufReader, Read, Write};
+use std::os::unix::net::UnixStream;
+use std::path::{Path, PathBuf};
+use std::sync::Arc;
+use std::time::Duration;
+
+/// Where the daemon serves its status socket unless configured otherwise (systemd's
+/// RuntimeDirectory).
+pub const DEFAULT_SOCKET: &str = "/run/a1legd/status.sock";
+/// Mode of the socket file: read-write for the daemon's user and group.
+pub const SOCKET_MODE: u32 = 0o660;
+/// Longest request line accepted.
+pub const MAX_REQUEST_BYTES: usize = 4096;
+/// Read and write timeout per connection.
+pub const IO_TIMEOUT: Duration = Duration::from_secs(2);
+
+/// A request line.
+#[derive(Clone, Debug, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(tag = "cmd", rename_all = "snake_case", deny_unknown_fields)]
+pub enum Request {
+    Status,
+    Rearm,
+    Estop {
+        #[serde(default)]
+        reason: String,
+    },
+}
+
+/// A response line.
+#[derive(Clone, Debug, Default, PartialEq, Serialize, Deserialize)]
+pub struct Response {
+    pub ok: bool,
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub status: Option<StatusSnapshot>,
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub recorder: Option<RecorderCounters>,
+    /// The command that was forwarded.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub accepted: Option<String>,
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub error: Option<String>,
+}
+
+impl Response {
+    pub fn error(text: impl Into<String>) -> Self {
+        Response {
+            ok: false,
+            error: Some(text.into()),
+            ..Response::default()
+        }
+    }
+
+    pub fn accepted(what: &str) -> Self {
+        Response {
+            ok: true,
+            accepted: Some(what.to_string()),
+            ..Response::default()
+        }
+    }
+}
+
+/// Real-time status of the loop thread.
+#[derive(Clone, Debug, Default, PartialEq, Serialize, Deserialize)]
+pub struct RtStatus {
+    /// SCHED_FIFO, pinned and memory locked as configured.
+    pub realtime: bool,
+    pub sched_fifo: bool,
+    pub priority: i32,
+    pub cpu: Option<usize>,
+    pub pinned: bool,
+    pub memory_locked: bool,
+    /// Timer slack set to 1 ns (the fallback when SCHED_FIFO is refused).
+    pub timer_slack_1ns: bool,
+    /// Human-readable reasons for each missing piece ("" when fully real-time).
+    pub degraded_reasons: Vec<String>,
+}
+
+/// UDP protocol counters.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Serialize, Deserialize)]
+pub struct ProtocolCounters {
+    pub sent: u64,
+    pub send_errors: u64,
+    pub received_valid: u64,
+    /// Datagrams refused (bad length, head, CRC, source).
+    pub received_invalid: u64,
+    /// Valid states superseded by a newer one in the same tick.
+    pub superseded: u64,
+}
+
+/// Loop counters.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Serialize, Deserialize)]
+pub struct LoopCounters {
+    pub ticks: u64,
+    /// Ticks without a fresh state.
+    pub stale_ticks: u64,
+    pub samples_dropped: u64,
+    pub events_dropped: u64,
+    /// Ticks whose torque the limiter clipped on at least one joint.
+    pub limited_ticks: u64,
+    /// Ticks between the hand-over of the last reloaded configuration and the loop running it.
+    #[serde(default)]
+    pub config_switch_latency_ticks: u64,
+    /// Largest torque change between consecutive ticks during the blend after that switch, N m.
+    #[serde(default)]
+    pub config_switch_max_torque_step: f64,
+    /// Largest joint tracking error |q - q_d| of the last controlled tick, rad.
+    #[serde(default)]
+    pub tracking_error: f64,
+}
+
+/// Parameter estimates, summarized.
+#[derive(Clone, Debug, Default, PartialEq, Serialize, Deserialize)]
+pub struct EstimatesSummary {
+    /// Number of estimated parameters.
+    pub count: usize,
+    /// Leading estimates (at most [`ESTIMATES_IN_SAMPLE`]).
+    pub leading: Vec<f64>,
+    pub prediction_error_norm: f64,
+    pub sigma_min: f64,
+}
+
+/// What the status socket answers. Built on demand (never on the RT thread).
+#[derive(Clone, Debug, Default, PartialEq, Serialize, Deserialize)]
+pub struct StatusSnapshot {
+    pub state: SupervisorState,
+    pub fault_reason: FaultReason,
+    /// Text for the fault (e.g. which joint, which value).
+    pub fault_detail: String,
+    pub controller_mode: ControllerMode,
+    /// Generation of the configuration the loop runs with (1 = the one loaded at start).
+    pub config_generation: u64,
+    /// Path of the configuration file.
+    pub config_path: String,
+    /// Error of the last refused reload, if the last reload attempt failed.
+    pub config_error: Option<String>,
+    pub protocol: ProtocolCounters,
+    pub loop_counters: LoopCounters,
+    pub timing: TimingSummary,
+    pub rt: RtStatus,
+    pub estimates: EstimatesSummary,
+    /// Latest joint positions, desired positions and commanded torques.
+    pub q: [f64; JOINTS],
+    pub q_d: [f64; JOINTS],
+    pub tau_cmd: [f64; JOINTS],
+    /// Seconds since the daemon started.
+    pub uptime_s: f64,
+    /// Whether a valid state has ever been received (systemd READY).
+    pub connected: bool,
+    /// RT loop heartbeat: increments every tick (systemd WATCHDOG only while it advances).
+    pub heartbeat: u64,
+}
+
+/// Builds a status snapshot on demand (called from the status server's thread).
+pub type StatusProvider = Arc<dyn Fn() -> StatusSnapshot + Send + Sync>;
+
+/// Parses a request line, with an error that names what was found and what is expected.
+pub fn parse_request(line: &[u8]) -> Result<Request, String> {
+    const EXPECTED: &str =
+        r#"expected one of {"cmd":"status"}, {"cmd":"rearm"}, {"cmd":"estop","reason":"..."}"#;
+    let text = match std::str::from_utf8(line) {
+        Ok(t) => t.trim(),
+        Err(_) => return Err(format!("request is not UTF-8; {EXPECTED}")),
+    };
+    if text.is_empty() {
+        return Err(format!("empty request; {EXPECTED}"));
+    }
+    let value: serde_json::Value = serde_json::from_str(text)
+        .map_err(|e| format!("request {text:?} is not JSON ({e}); {EXPECTED}"))?;
+    let allowed: &[&str] = match value.get("cmd").and_then(|c| c.as_str()) {
+        Some("status" | "rearm") => &["cmd"],
+        Some("estop") => &["cmd", "reason"],
+        Some(other) => return Err(format!("unknown command {other:?}; {EXPECTED}")),
+        None => return Err(format!("request {text} has no string \"cmd\"; {EXPECTED}")),
+    };
+    if let Some(fields) = value.as_object()
+        && let Some(extra) = fields.keys().find(|k| !allowed.contains(&k.as_str()))
+    {
+        return Err(format!(
+            "request {text} has an unknown field {extra:?}; {EXPECTED}"
+        ));
+    }
+    serde_json::from_value(value)
+        .map_err(|e| format!("request {text} is invalid ({e}); {EXPECTED}"))
+}
+
+/// Why a client request failed.
+#[derive(Debug, thiserror::Error)]
+pub enum ClientError {
+    #[error("the daemon is not running: nothing is serving the status socket {path} ({source})")]
+    NotRunning {
+        path: PathBuf,
+        #[source]
+        source: std::io::Error,
+    },
+    #[error("talking to the daemon over {path} failed: {source}")]
+    Io {
+        path: PathBuf,
+        #[source]
+        source: std::io::Error,
+    },
+    #[error("the daemon's answer on {path} is not a valid response ({source}): {text}")]
+    BadResponse {
+        path: PathBuf,
+        text: String,
+        #[source]
+        source: serde_json::Error,
+    },
+}
+
+/// Sends one request and returns the daemon's response (client side, `a1leg status`).
+pub fn request(path: &Path, request: &Request) -> Result<Response, ClientError> {
+    let text = request_raw(path, request)?;
+    serde_json::from_str(&text).map_err(|source| ClientError::BadResponse {
+        path: path.to_path_buf(),
+        text: text.trim_end().to_string(),
+        source,
+    })
+}
+
+/// Sends one request and returns the raw response line.
+pub fn request_raw(path: &Path, request: &Request) -> Result<String, ClientError> {
+    let stream = UnixStream::connect(path).map_err(|source| ClientError::NotRunning {
+        path: path.to_path_buf(),
+        source,
+    })?;
+    let io = |source| ClientError::Io {
+        path: path.to_path_buf(),
+        source,
+    };
+    stream.set_read_timeout(Some(IO_TIMEOUT * 2)).map_err(io)?;
+    stream.set_write_timeout(Some(IO_TIMEOUT)).map_err(io)?;
+    let mut line = serde_json::to_vec(request).map_err(|e| io(std::io::Error::other(e)))?;
+    line.push(b'\n');
+    (&stream).write_all(&line).map_err(io)?;
+    let mut response = String::new();
+    BufReader::new(&stream)
+        .take(64 * 1024 * 1024)
+        .read_line(&mut response)
+        .map_err(io)?;
+    if response.is_empty() {
+        return Err(io(std::io::Error::new(
+            std::io::ErrorKind::UnexpectedEof,
+            "the daemon closed the connection without answering",
+        )));
+    }
+    Ok(response)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn parses_the_three_requests() {
+        assert_eq!(parse_request(br#"{"cmd":"status"}"#), Ok(Request::Status));
+        assert_eq!(parse_request(b"{\"cmd\":\"rearm\"}\n"), Ok(Request::Rearm));
+        assert_eq!(
+            parse_request(br#"{"cmd":"estop","reason":"hand in the way"}"#),
+            Ok(Request::Estop {
+                reason: "hand in the way".into()
+            })
+        );
+        assert_eq!(
+            parse_request(br#"{"cmd":"estop"}"#),
+            Ok(Request::Estop {
+                reason: String::new()
+            })
+        );
+    }
+
+    #[test]
+    fn bad_requests_name_what_was_wrong() {
+        let e = parse_request(br#"{"cmd":"launch"}"#).unwrap_err();
+        assert!(e.contains("unknown command \"launch\""), "{e}");
+        assert!(e.contains("rearm"), "{e}");
+        let e = parse_request(b"status").unwrap_err();
+        assert!(e.contains("not JSON"), "{e}");
+        let e = parse_request(br#"{"command":"status"}"#).unwrap_err();
+        assert!(e.contains("no string \"cmd\""), "{e}");
+        let e = parse_request(br#"{"cmd":"status","extra":1}"#).unwrap_err();
+        assert!(e.contains("extra"), "{e}");
+        let e = parse_request(b"  \n").unwrap_err();
+        assert!(e.contains("empty request"), "{e}");
+    }
+
+    #[test]
+    fn request_serializes_as_the_wire_form() {
+        assert_eq!(
+            serde_json::to_string(&Request::Estop { reason: "x".into() }).unwrap(),
+            r#"{"cmd":"estop","reason":"x"}"#
+        );
+        assert_eq!(
+            serde_json::to_string(&Request::Status).unwrap(),
+            r#"{"cmd":"status"}"#
+        );
+    }
+}
