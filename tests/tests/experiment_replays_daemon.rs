@@ -76,15 +76,14 @@ initial_q = [0.0, 0.9, -1.8]
     let motors = cfg.robot.leg.motors();
     let mut clock = ManualClock::new(0);
     let mut compared = 0;
+    let mut robot_tick = 0u32;
     for (s, c) in rec.states.iter().zip(&rec.commands) {
         if s.fresh_state {
-            replay.link_mut().push_state(leg_state(
-                cfg.robot.variant,
-                motors,
-                s.q,
-                s.dq,
-                s.tau_est,
-            ));
+            // The recording keeps the states the daemon used; each had a newer robot tick.
+            let mut state = leg_state(cfg.robot.variant, motors, s.q, s.dq, s.tau_est);
+            robot_tick += 1;
+            state.tick = robot_tick;
+            replay.link_mut().push_state(state);
         } else {
             replay.link_mut().push_silence(1);
         }

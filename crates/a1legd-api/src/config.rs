@@ -328,7 +328,7 @@ fn build(raw: RawConfig, cx: &Cx) -> Result<Config, ConfigError> {
     let limits = raw.limits.build(cx)?;
     let joint_limits = SupervisorParams::default().joint_limits;
     trajectory.check_inside_band(&joint_limits, limits.position_band, cx)?;
-    let state_timeout_ticks = raw.timeouts.build(period, cx)?;
+    let timeouts = raw.timeouts.build(period, cx)?;
     let ramp = raw.ramp.build(period, cx)?;
     let stopping = raw.stopping.build(period, cx)?;
     let estop_buttons = raw.safety.build(cx)?;
@@ -336,7 +336,7 @@ fn build(raw: RawConfig, cx: &Cx) -> Result<Config, ConfigError> {
         joint_limits,
         period,
         &limits,
-        state_timeout_ticks,
+        timeouts,
         ramp,
         stopping,
         estop_buttons,

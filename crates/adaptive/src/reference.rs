@@ -58,6 +58,27 @@ impl HarmonicReference {
         p
     }
 
+    /// The reference started softly: its clock eases in over `fade_in` s (a C2 time warp
+    /// tau(t) with tau'(0) = 0 rising to 1 at `fade_in`), so the path starts at rest whatever
+    /// its speed at t = 0, then runs at its own pace, `fade_in` / 2 behind. 0 is no fade-in.
+    pub fn faded_in(&self, t: f64, fade_in: f64) -> TrajectoryPoint {
+        // NaN and negative durations are no fade-in.
+        let fade_in = if fade_in > 0.0 { fade_in } else { 0.0 };
+        if t >= fade_in || fade_in == 0.0 {
+            return self.at(t - fade_in / 2.0);
+        }
+        let u = (t / fade_in).max(0.0);
+        let tau = fade_in * (u * u * u - 0.5 * u * u * u * u);
+        let rate = 3.0 * u * u - 2.0 * u * u * u;
+        let rate_dot = (6.0 * u - 6.0 * u * u) / fade_in;
+        let p = self.at(tau);
+        TrajectoryPoint {
+            q: p.q,
+            dq: p.dq * rate,
+            ddq: p.ddq * (rate * rate) + p.dq * rate_dot,
+        }
+    }
+
     /// Smallest and largest position each joint reaches.
     pub fn range(&self) -> [(f64, f64); 3] {
         [0, 1, 2].map(|j| {
@@ -257,5 +278,36 @@ mod tests {
         }
         // After 0.5 s (4 time constants) the model has nearly joined the reference.
         assert!((prev.q - r.at(4999.0 * period).q).norm() < 0.05);
+    }
+
+    #[test]
+    fn the_fade_in_starts_at_rest_and_joins_the_path_smoothly() {
+        let h = HarmonicReference::paper();
+        let fade = 1.0;
+        let p0 = h.faded_in(0.0, fade);
+        assert_eq!(p0.q, h.at(0.0).q);
+        assert_eq!(p0.dq, Vector3::zeros());
+        assert_eq!(p0.ddq, Vector3::zeros());
+        // Continuous at the end of the fade-in, in position, velocity and acceleration.
+        let (a, b) = (h.faded_in(fade - 1e-7, fade), h.faded_in(fade + 1e-7, fade));
+        assert!((a.q - b.q).amax() < 1e-6);
+        assert!((a.dq - b.dq).amax() < 1e-5);
+        assert!((a.ddq - b.ddq).amax() < 1e-3);
+        // The derivatives are the derivatives of the position (central differences).
+        for t in [0.1, 0.5, 0.9, 1.5] {
+            let e = 1e-6;
+            let (m, c, p) = (
+                h.faded_in(t - e, fade),
+                h.faded_in(t, fade),
+                h.faded_in(t + e, fade),
+            );
+            assert!(((p.q - m.q) / (2.0 * e) - c.dq).amax() < 1e-5, "dq at {t}");
+            assert!(
+                ((p.dq - m.dq) / (2.0 * e) - c.ddq).amax() < 1e-3,
+                "ddq at {t}"
+            );
+        }
+        // No fade-in: the path itself.
+        assert_eq!(h.faded_in(0.3, 0.0), h.at(0.3));
     }
 }

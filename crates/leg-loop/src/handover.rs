@@ -24,6 +24,8 @@ pub struct LoopParams {
     pub torque_limit: [f64; JOINTS],
     pub supervisor: SupervisorParams,
     pub trajectory: HarmonicReference,
+    /// The trajectory's clock eases in over this long at every start of Run, s (0: off).
+    pub fade_in_s: f64,
     pub omega: f64,
     /// Blend after a switch: ticks and largest torque change per tick, N m.
     pub switch_ticks: u32,

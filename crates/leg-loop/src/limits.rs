@@ -71,7 +71,10 @@ impl TorqueLimiter {
             let mut t = raw[j].clamp(-limit[j], limit[j]);
             if blending {
                 let s = self.blend_max_step;
-                t = t.clamp(self.last[j] - s, self.last[j] + s);
+                // The limit wins over the blend: a lowered limit holds from its first tick.
+                t = t
+                    .clamp(self.last[j] - s, self.last[j] + s)
+                    .clamp(-limit[j], limit[j]);
                 step = step.max((t - self.last[j]).abs());
             }
             out.clipped[j] = t != raw[j];
@@ -85,10 +88,38 @@ impl TorqueLimiter {
         out
     }
 
-    /// A tick that sent no controller torque: the next blend step starts from zero.
+    /// A tick that sent no controller torque (ramp, damping, stop): a blend in progress ends,
+    /// since the controller restarts when Run begins again.
     pub fn idle(&mut self) {
         self.last = [0.0; JOINTS];
+        self.blend_left = 0;
     }
+}
+
+/// The PD set-point (q_des, dq_des) moved toward the measured (q, dq) so that
+/// |kp (q_des - q) + kd (dq_des - dq)| <= `limit`: what a ramp or damping command may ask of
+/// a motor, whatever the measured state.
+pub fn bound_pd(
+    q_des: f64,
+    dq_des: f64,
+    kp: f64,
+    kd: f64,
+    q: f64,
+    dq: f64,
+    limit: f64,
+) -> (f64, f64) {
+    let implied = kp * (q_des - q) + kd * (dq_des - dq);
+    // An unknown measured state cannot be bounded against: the set-point stays as asked
+    // (the supervisor has tripped on it already).
+    if implied.abs() <= limit || !(q.is_finite() && dq.is_finite()) {
+        return (q_des, dq_des);
+    }
+    let s = if implied.is_finite() {
+        limit / implied.abs()
+    } else {
+        0.0
+    };
+    (q + s * (q_des - q), dq + s * (dq_des - dq))
 }
 
 #[cfg(test)]
@@ -116,5 +147,32 @@ mod tests {
         assert_eq!(l.blend_left(), 0);
         // Over: the raw torque passes.
         assert_eq!(l.limit([-5.0, 0.0, 0.0], [20.0; 3]).tau[0], -5.0);
+    }
+
+    #[test]
+    fn a_lowered_limit_holds_at_once_even_during_a_blend() {
+        let mut l = TorqueLimiter::default();
+        l.limit([15.0, 0.0, 0.0], [20.0; 3]);
+        l.begin_blend(100, 0.5);
+        let out = l.limit([15.0, 0.0, 0.0], [5.0; 3]);
+        assert_eq!(out.tau[0], 5.0);
+        assert!(out.clipped[0]);
+    }
+
+    /// Moves a PD set-point toward the measured state so that the torque it implies stays
+    /// within the bound; small errors pass unchanged.
+    #[test]
+    fn a_pd_set_point_is_pulled_in_to_the_torque_bound() {
+        // 40 x 0.5 rad = 20 N m asked; the bound is 5.
+        let (q, dq) = bound_pd(-1.0, 0.0, 40.0, 1.5, -1.5, 0.0, 5.0);
+        let implied = 40.0 * (q + 1.5) + 1.5 * dq;
+        assert!((implied - 5.0).abs() < 1e-12, "{implied}");
+        assert_eq!(
+            bound_pd(-1.49, 0.0, 40.0, 1.5, -1.5, 0.0, 5.0),
+            (-1.49, 0.0)
+        );
+        // Damping of a fast joint: the velocity target follows the joint part way.
+        let (_, dq) = bound_pd(0.0, 0.0, 0.0, 2.0, 0.0, 10.0, 5.0);
+        assert!((2.0 * (dq - 10.0) + 5.0).abs() < 1e-12, "{dq}");
     }
 }

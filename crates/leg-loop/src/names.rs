@@ -93,8 +93,13 @@ named_enum! {
     pub enum FaultReason {
         #[default]
         None = "none",
-        /// No valid state for longer than the configured state timeout.
+        /// No datagram from the robot for longer than the configured state timeout.
         StateTimeout = "state_timeout",
+        /// Datagrams keep arriving but the robot's state stopped changing (its tick did not
+        /// advance) for longer than the frozen timeout.
+        FrozenState = "frozen_state",
+        /// |q - q_d| stayed above the following-error limit for too long.
+        FollowingError = "following_error",
         /// A measured joint position left the protection band.
         PositionBand = "position_band",
         /// A measured joint velocity exceeded the limit.
@@ -131,7 +136,7 @@ mod tests {
         for f in FaultReason::ALL {
             assert_eq!(FaultReason::from_name(f.as_str()), Some(*f));
         }
-        assert_eq!(FaultReason::ALL.len(), 9);
+        assert_eq!(FaultReason::ALL.len(), 11);
         assert_eq!(FaultReason::StateTimeout.to_string(), "state_timeout");
     }
 

@@ -113,6 +113,10 @@ impl LoopShared {
 pub struct LoopCounts {
     /// Read: ticks without a fresh state.
     pub stale_ticks: u64,
+    /// Read: states whose robot tick had not advanced (repeats, a frozen robot).
+    pub duplicate_states: u64,
+    /// Read: states whose robot tick went back (late, out of order).
+    pub reordered_states: u64,
     /// Command: ticks whose torque the limiter clipped on at least one joint.
     pub limited_ticks: u64,
     /// Handover: ticks between the control plane's push of the last configuration and the

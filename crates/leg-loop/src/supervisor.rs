@@ -2,10 +2,11 @@
 //! of command goes to the motors. No sockets, clocks or allocation: the tick feeds it the
 //! measured state and operator requests and executes the [`Action`] it returns.
 //!
-//! Connecting (zero torque until the first valid state) -> Ramp (quintic, velocity-bounded
-//! PD move from the measured pose to the trajectory start) -> Run (the controller) -> Fault
-//! (latched damping) -> re-arm -> Ramp. Stop requests lead from any state to Stopping
-//! (damping for a configured time) -> Stopped (stop commands).
+//! Connecting (zero torque until `start_states` consecutive fresh states agree and lie inside
+//! the joint limits) -> Ramp (quintic, velocity-bounded PD move from the measured pose to the
+//! trajectory start) -> Run (the controller) -> Fault (latched damping) -> re-arm -> Ramp.
+//! Stop requests lead from any state to Stopping (damping for a configured time) -> Stopped
+//! (stop commands). Timeouts are wall time (the tick's clock), not tick counts.
 
 // Joint loops index several parallel fixed-size arrays at once.
 #![allow(clippy::needless_range_loop)]
@@ -26,8 +27,22 @@ pub struct SupervisorParams {
     pub power_limit: f64,
     /// ... for this many consecutive ticks.
     pub power_ticks: u32,
-    /// No valid state for more than this many ticks latches a state-timeout fault.
-    pub state_timeout_ticks: u32,
+    /// No datagram from the robot for longer than this latches a state-timeout fault, ns.
+    pub state_timeout_ns: u64,
+    /// States keep arriving but none is fresh (the robot's tick does not advance) for longer
+    /// than this: a frozen-state fault, ns.
+    pub frozen_timeout_ns: u64,
+    /// Consecutive fresh states that must agree before the first ramp (or the first damping).
+    pub start_states: u32,
+    /// Largest spread of each joint's position over those states, rad.
+    pub start_spread: f64,
+    /// Largest torque a PD command (ramp, damping) may imply on a motor,
+    /// |kp (q_des - q) + kd (dq_des - dq)|, N m.
+    pub pd_torque_limit: f64,
+    /// |q - q_d| above this on any joint in Run ...
+    pub following_error: f64,
+    /// ... for longer than this latches a following-error fault, ns.
+    pub following_ns: u64,
     /// Peak joint speed of the ramp, rad/s.
     pub ramp_max_velocity: f64,
     /// Shortest ramp, ticks.
@@ -62,7 +77,13 @@ impl Default for SupervisorParams {
             velocity_limit: 20.0,
             power_limit: 300.0,
             power_ticks: 6,
-            state_timeout_ticks: 20,
+            state_timeout_ns: 20_000_000,
+            frozen_timeout_ns: 50_000_000,
+            start_states: 10,
+            start_spread: 0.05,
+            pd_torque_limit: 5.0,
+            following_error: 0.5,
+            following_ns: 250_000_000,
             ramp_max_velocity: 0.5,
             ramp_min_ticks: 500,
             ramp_kp: [40.0; JOINTS],
@@ -98,8 +119,12 @@ pub enum OperatorRequest {
 /// Inputs of one tick.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct TickInput {
-    /// A new valid state arrived this tick.
+    /// The tick's time (the loop's clock), ns.
+    pub now_ns: u64,
+    /// A new valid state arrived this tick (the robot's tick advanced).
     pub fresh: Option<Measured>,
+    /// A valid datagram from the robot arrived this tick, fresh or not.
+    pub arrived: bool,
     pub operator: OperatorRequest,
     /// SIGTERM / SIGINT / end of a bounded run.
     pub stop: bool,
@@ -145,6 +170,45 @@ pub enum RearmRefusal {
     NoFreshState,
     /// The condition persists (e.g. outside the band, moving too fast).
     StillUnsafe(FaultReason),
+}
+
+/// The states seen while waiting for a trustworthy start: consecutive, finite, inside the
+/// joint limits, and within `start_spread` of each other.
+#[derive(Debug, Clone, Copy, PartialEq, Default)]
+struct StartWindow {
+    count: u32,
+    min: [f64; JOINTS],
+    max: [f64; JOINTS],
+}
+
+impl StartWindow {
+    /// Takes one fresh state; true once `start_states` of them agree.
+    fn admit(&mut self, m: &Measured, p: &SupervisorParams) -> bool {
+        let valid = (0..JOINTS).all(|j| {
+            let (lo, hi) = p.joint_limits[j];
+            m.q[j].is_finite() && m.dq[j].is_finite() && m.q[j] >= lo && m.q[j] <= hi
+        });
+        if !valid {
+            self.count = 0;
+            return false;
+        }
+        let spread_ok = self.count > 0
+            && (0..JOINTS)
+                .all(|j| m.q[j].max(self.max[j]) - m.q[j].min(self.min[j]) <= p.start_spread);
+        if spread_ok {
+            for j in 0..JOINTS {
+                self.min[j] = self.min[j].min(m.q[j]);
+                self.max[j] = self.max[j].max(m.q[j]);
+            }
+            self.count += 1;
+        } else {
+            // A glitch or a jump: the window starts again at this state.
+            self.count = 1;
+            self.min = m.q;
+            self.max = m.q;
+        }
+        self.count >= p.start_states.max(1)
+    }
 }
 
 #[derive(Debug, Clone, Copy, PartialEq)]
@@ -194,8 +258,14 @@ pub struct Supervisor {
     fault: FaultReason,
     fault_joint: Option<usize>,
     ticks_in_state: u32,
-    ticks_since_state: u32,
+    /// When the last fresh state and the last datagram of any kind arrived, ns.
+    last_fresh_ns: Option<u64>,
+    last_arrival_ns: Option<u64>,
+    /// A valid start was seen: damping (not zero torque) from then on.
     ever_connected: bool,
+    start_window: StartWindow,
+    /// Since when the following error has been over its limit, ns.
+    following_since_ns: Option<u64>,
     last: Option<Measured>,
     ramp: RampPlan,
     /// Joints that have been inside the band since the ramp began (a joint that starts
@@ -215,8 +285,11 @@ impl Supervisor {
             fault: FaultReason::None,
             fault_joint: None,
             ticks_in_state: 0,
-            ticks_since_state: 0,
+            last_fresh_ns: None,
+            last_arrival_ns: None,
             ever_connected: false,
+            start_window: StartWindow::default(),
+            following_since_ns: None,
             last: None,
             ramp: RampPlan {
                 from: trajectory_start,
@@ -362,11 +435,15 @@ impl Supervisor {
     /// One tick. Returns the action and, if the state changed, the transition.
     pub fn step(&mut self, input: &TickInput) -> (Action, Option<Transition>) {
         self.ticks_in_state = self.ticks_in_state.saturating_add(1);
+        if input.arrived || input.fresh.is_some() {
+            self.last_arrival_ns = Some(input.now_ns);
+        }
         if let Some(m) = input.fresh {
             self.last = Some(m);
-            self.ticks_since_state = 0;
-        } else {
-            self.ticks_since_state = self.ticks_since_state.saturating_add(1);
+            self.last_fresh_ns = Some(input.now_ns);
+            if !self.ever_connected && self.start_window.admit(&m, &self.params) {
+                self.ever_connected = true;
+            }
         }
         let mut transition = None;
 
@@ -391,20 +468,17 @@ impl Supervisor {
 
         match self.state {
             SupervisorState::Connecting => {
-                if let Some(m) = input.fresh {
-                    self.ever_connected = true;
-                    let valid = (0..JOINTS).all(|j| m.q[j].is_finite() && m.dq[j].is_finite());
-                    if valid {
-                        transition = Some(self.begin_ramp(m.q));
-                        return (self.ramp_action(), transition);
-                    }
-                    self.ever_connected = false;
+                if let Some(m) = input.fresh
+                    && self.ever_connected
+                {
+                    transition = Some(self.begin_ramp(m.q));
+                    return (self.ramp_action(), transition);
                 }
                 (Action::ZeroTorque, transition)
             }
             SupervisorState::Ramp | SupervisorState::Run => {
-                if self.ticks_since_state > self.params.state_timeout_ticks {
-                    transition = Some(self.trip(FaultReason::StateTimeout, None));
+                if let Some(reason) = self.timed_out(input.now_ns) {
+                    transition = Some(self.trip(reason, None));
                     return (self.damping_or_zero(), transition);
                 }
                 if let Some(m) = input.fresh {
@@ -429,7 +503,7 @@ impl Supervisor {
             }
             SupervisorState::Fault => {
                 if input.operator == OperatorRequest::Rearm {
-                    match self.rearm_check() {
+                    match self.rearm_check(input.now_ns) {
                         Ok(q) => {
                             self.last_rearm_refusal = None;
                             transition = Some(self.begin_ramp(q));
@@ -467,8 +541,49 @@ impl Supervisor {
         }
     }
 
-    fn rearm_check(&mut self) -> Result<[f64; JOINTS], RearmRefusal> {
-        if self.ticks_since_state > self.params.state_timeout_ticks {
+    /// Silence (no datagram for the state timeout) or a frozen stream (datagrams, none
+    /// fresh, for the frozen timeout), in wall time.
+    fn timed_out(&self, now_ns: u64) -> Option<FaultReason> {
+        let since = |t: Option<u64>| t.map_or(0, |t| now_ns.saturating_sub(t));
+        if since(self.last_arrival_ns) > self.params.state_timeout_ns {
+            Some(FaultReason::StateTimeout)
+        } else if since(self.last_fresh_ns) > self.params.frozen_timeout_ns {
+            Some(FaultReason::FrozenState)
+        } else {
+            None
+        }
+    }
+
+    /// Reports the largest |q - q_d| of a Run tick at `now_ns`: over the limit for longer
+    /// than `following_ns` latches a fault.
+    pub fn following(&mut self, error: f64, now_ns: u64) -> Option<Transition> {
+        if self.state != SupervisorState::Run
+            || error.is_nan()
+            || error <= self.params.following_error
+        {
+            self.following_since_ns = None;
+            return None;
+        }
+        let since = *self.following_since_ns.get_or_insert(now_ns);
+        if now_ns.saturating_sub(since) > self.params.following_ns {
+            self.following_since_ns = None;
+            return Some(self.trip(FaultReason::FollowingError, None));
+        }
+        None
+    }
+
+    /// The desired path moved (a reload): from Ramp or Run, ramp again from the measured pose
+    /// to the new trajectory's start; the controller restarts when Run begins.
+    pub fn reramp(&mut self) -> Option<Transition> {
+        if !matches!(self.state, SupervisorState::Ramp | SupervisorState::Run) {
+            return None;
+        }
+        let q = self.last?.q;
+        Some(self.begin_ramp(q))
+    }
+
+    fn rearm_check(&mut self, now_ns: u64) -> Result<[f64; JOINTS], RearmRefusal> {
+        if self.timed_out(now_ns).is_some() {
             return Err(RearmRefusal::NoFreshState);
         }
         let Some(m) = self.last else {
@@ -517,29 +632,46 @@ mod tests {
         }
     }
 
-    fn tick(s: &mut Supervisor, fresh: Option<Measured>) -> (Action, Option<Transition>) {
-        s.step(&TickInput {
+    const MS: u64 = 1_000_000;
+
+    thread_local! {
+        /// The test's clock: every input is one millisecond after the previous one.
+        static NOW: std::cell::Cell<u64> = const { std::cell::Cell::new(0) };
+    }
+
+    fn input(fresh: Option<Measured>, operator: OperatorRequest, stop: bool) -> TickInput {
+        let now_ns = NOW.with(|n| {
+            n.set(n.get() + MS);
+            n.get()
+        });
+        TickInput {
+            now_ns,
             fresh,
-            operator: OperatorRequest::None,
-            stop: false,
-        })
+            arrived: fresh.is_some(),
+            operator,
+            stop,
+        }
+    }
+
+    fn tick(s: &mut Supervisor, fresh: Option<Measured>) -> (Action, Option<Transition>) {
+        s.step(&input(fresh, OperatorRequest::None, false))
     }
 
     fn request(s: &mut Supervisor, m: Measured, operator: OperatorRequest) -> Action {
-        s.step(&TickInput {
-            fresh: Some(m),
-            operator,
-            stop: false,
-        })
-        .0
+        s.step(&input(Some(m), operator, false)).0
     }
 
     fn params() -> SupervisorParams {
         SupervisorParams {
             ramp_min_ticks: 10,
             ramp_max_velocity: 1.0,
+            start_states: 1,
             ..SupervisorParams::default()
         }
+    }
+
+    fn timeout_ticks(p: &SupervisorParams) -> u32 {
+        (p.state_timeout_ns / MS) as u32
     }
 
     /// Drives a fresh supervisor to Run at the trajectory start.
@@ -575,11 +707,7 @@ mod tests {
     #[test]
     fn operator_estop_before_connection_keeps_zero_torque() {
         let mut s = Supervisor::new(params(), START);
-        let (a, t) = s.step(&TickInput {
-            fresh: None,
-            operator: OperatorRequest::Estop,
-            stop: false,
-        });
+        let (a, t) = s.step(&input(None, OperatorRequest::Estop, false));
         assert_eq!(s.state(), SupervisorState::Fault);
         assert_eq!(t.map(|t| t.reason), Some(FaultReason::OperatorEstop));
         assert_eq!(a, Action::ZeroTorque);
@@ -633,7 +761,7 @@ mod tests {
     #[test]
     fn state_timeout_latches_damping_after_the_configured_ticks() {
         let mut s = running();
-        let timeout = s.params().state_timeout_ticks;
+        let timeout = timeout_ticks(s.params());
         for _ in 0..timeout {
             assert!(matches!(tick(&mut s, None).0, Action::Control { .. }));
         }
@@ -725,19 +853,13 @@ mod tests {
     #[test]
     fn rearm_ramps_again_only_with_a_fresh_safe_state() {
         let mut s = running();
-        let timeout = s.params().state_timeout_ticks;
+        let timeout = timeout_ticks(s.params());
         for _ in 0..=timeout {
             tick(&mut s, None);
         }
         assert_eq!(s.state(), SupervisorState::Fault);
         // Still blind: refused.
-        let a = s
-            .step(&TickInput {
-                fresh: None,
-                operator: OperatorRequest::Rearm,
-                stop: false,
-            })
-            .0;
+        let a = s.step(&input(None, OperatorRequest::Rearm, false)).0;
         assert!(matches!(a, Action::Damping { .. }));
         assert_eq!(s.last_rearm_refusal(), Some(RearmRefusal::NoFreshState));
         // Moving too fast: refused.
@@ -764,8 +886,8 @@ mod tests {
     #[test]
     fn a_joint_starting_outside_the_band_is_ramped_in_not_tripped() {
         let mut s = Supervisor::new(params(), START);
-        // Calf folded past the band (upper limit -0.916, band 0.087).
-        let outside = [0.0, 0.8, -0.9];
+        // Calf folded into the band, inside its range (upper limit -0.916, band 0.087).
+        let outside = [0.0, 0.8, -0.95];
         tick(&mut s, Some(measured(outside)));
         for _ in 0..5 {
             tick(&mut s, Some(measured(outside)));
@@ -782,11 +904,7 @@ mod tests {
     fn stop_damps_for_the_configured_time_then_sends_stop_then_exits() {
         let mut s = running();
         let p = *s.params();
-        let (a, t) = s.step(&TickInput {
-            fresh: Some(measured(START)),
-            operator: OperatorRequest::None,
-            stop: true,
-        });
+        let (a, t) = s.step(&input(Some(measured(START)), OperatorRequest::None, true));
         assert_eq!(t.map(|t| t.to), Some(SupervisorState::Stopping));
         assert!(matches!(a, Action::Damping { .. }));
         let mut damping = 1;
@@ -809,11 +927,7 @@ mod tests {
     #[test]
     fn stop_before_connection_never_sends_a_gain() {
         let mut s = Supervisor::new(params(), START);
-        let (a, _) = s.step(&TickInput {
-            fresh: None,
-            operator: OperatorRequest::None,
-            stop: true,
-        });
+        let (a, _) = s.step(&input(None, OperatorRequest::None, true));
         assert_eq!(a, Action::ZeroTorque);
         loop {
             match tick(&mut s, None).0 {
@@ -822,5 +936,127 @@ mod tests {
                 other => panic!("unexpected {other:?}"),
             }
         }
+    }
+
+    #[test]
+    fn the_start_waits_for_agreeing_states_inside_the_joint_limits() {
+        let p = SupervisorParams {
+            start_states: 5,
+            ..params()
+        };
+        let mut s = Supervisor::new(p, START);
+        // A glitched calf (outside its range) restarts the window every time.
+        for _ in 0..20 {
+            assert_eq!(
+                tick(&mut s, Some(measured([0.0, 0.8, -0.3]))).0,
+                Action::ZeroTorque
+            );
+        }
+        assert!(!s.connected());
+        // Jumping states never agree.
+        for k in 0..20 {
+            let q = [0.0, 0.8 + 0.1 * (k % 2) as f64, -1.5];
+            assert_eq!(tick(&mut s, Some(measured(q))).0, Action::ZeroTorque);
+        }
+        // Five in a row within the spread: the ramp starts from the last one.
+        for _ in 0..4 {
+            assert_eq!(tick(&mut s, Some(measured(POSE))).0, Action::ZeroTorque);
+        }
+        assert_eq!(s.state(), SupervisorState::Connecting);
+        let (a, t) = tick(&mut s, Some(measured(POSE)));
+        assert!(matches!(a, Action::Ramp { .. }), "{a:?}");
+        assert_eq!(t.map(|t| t.to), Some(SupervisorState::Ramp));
+    }
+
+    #[test]
+    fn an_operator_estop_before_the_start_still_damps_once_the_leg_is_seen() {
+        let mut s = Supervisor::new(params(), START);
+        s.step(&input(None, OperatorRequest::Estop, false));
+        assert_eq!(s.state(), SupervisorState::Fault);
+        assert_eq!(tick(&mut s, None).0, Action::ZeroTorque);
+        // A valid state arrives while in Fault: from now on faults and stops damp.
+        assert!(matches!(
+            tick(&mut s, Some(measured(POSE))).0,
+            Action::Damping { .. }
+        ));
+        let (a, _) = s.step(&input(Some(measured(POSE)), OperatorRequest::None, true));
+        assert!(matches!(a, Action::Damping { .. }), "{a:?}");
+    }
+
+    #[test]
+    fn timeouts_are_wall_time_and_a_frozen_stream_is_its_own_fault() {
+        // Skipped deadlines: 5 ms between ticks. The 20 ms timeout trips on the fifth silent
+        // tick, not the twenty-first.
+        let mut s = running();
+        let mut silent = 0;
+        while s.state() == SupervisorState::Run {
+            NOW.with(|n| n.set(n.get() + 4 * MS));
+            tick(&mut s, None);
+            silent += 1;
+            assert!(silent < 10);
+        }
+        assert_eq!(silent, 5);
+        assert_eq!(s.fault(), FaultReason::StateTimeout);
+
+        // Datagrams arrive every tick but none is fresh: a frozen state, after 50 ms.
+        let mut s = running();
+        let mut frozen = 0;
+        while s.state() == SupervisorState::Run {
+            let mut i = input(None, OperatorRequest::None, false);
+            i.arrived = true;
+            s.step(&i);
+            frozen += 1;
+            assert!(frozen < 1000);
+        }
+        assert_eq!(s.fault(), FaultReason::FrozenState);
+        assert_eq!(frozen, (s.params().frozen_timeout_ns / MS) as u32 + 1);
+    }
+
+    #[test]
+    fn a_following_error_trips_only_when_it_lasts() {
+        let mut s = running();
+        let p = *s.params();
+        let limit_ticks = p.following_ns / MS;
+        // Short excursions over the limit do not trip.
+        for _ in 0..3 {
+            for _ in 0..limit_ticks / 2 {
+                tick(&mut s, Some(measured(START)));
+                assert_eq!(
+                    s.following(p.following_error * 2.0, NOW.with(|n| n.get())),
+                    None
+                );
+            }
+            tick(&mut s, Some(measured(START)));
+            assert_eq!(s.following(0.0, NOW.with(|n| n.get())), None);
+        }
+        // A lasting one does.
+        let mut tripped = None;
+        for _ in 0..2 * limit_ticks {
+            tick(&mut s, Some(measured(START)));
+            if let Some(t) = s.following(p.following_error * 2.0, NOW.with(|n| n.get())) {
+                tripped = Some(t);
+                break;
+            }
+        }
+        assert_eq!(tripped.map(|t| t.reason), Some(FaultReason::FollowingError));
+        assert_eq!(s.state(), SupervisorState::Fault);
+    }
+
+    #[test]
+    fn a_reramp_from_run_starts_at_the_measured_pose() {
+        let mut s = running();
+        tick(&mut s, Some(measured(POSE)));
+        let t = s.reramp();
+        assert_eq!(
+            t.map(|t| (t.from, t.to)),
+            Some((SupervisorState::Run, SupervisorState::Ramp))
+        );
+        match tick(&mut s, Some(measured(POSE))).0 {
+            Action::Ramp { q, .. } => assert!((q[1] - POSE[1]).abs() < 1e-3, "{q:?}"),
+            other => panic!("expected a ramp, got {other:?}"),
+        }
+        // Outside Ramp and Run there is nothing to re-ramp.
+        s.step(&input(None, OperatorRequest::Estop, false));
+        assert_eq!(s.reramp(), None);
     }
 }

@@ -16,7 +16,7 @@
 #![allow(clippy::needless_range_loop)]
 
 use crate::handover::{HandoverReceiver, LoopParams};
-use crate::limits::TorqueLimiter;
+use crate::limits::{TorqueLimiter, bound_pd};
 use crate::names::{FaultReason, SupervisorState};
 use crate::seam::{Clock, RobotLink};
 use crate::shared::{LoopCounts, LoopShared, LoopStatus, StatusPublisher};
@@ -30,10 +30,61 @@ use adaptive::{ControlInput, Controller, Diagnostics};
 use leg_dynamics::Vec3;
 use std::sync::Arc;
 
-/// Read: the newest valid state of this tick, in joint order.
+/// Read: the newest valid state of this tick, in joint order, if the robot's clock says it
+/// is new.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct Reading {
     pub fresh: Option<Measured>,
+    /// A valid datagram arrived (fresh, duplicate or reordered).
+    pub arrived: bool,
+}
+
+/// How a valid state relates to the last one used.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+enum Arrival {
+    Fresh,
+    /// The robot's tick did not advance (a repeat or a frozen robot).
+    Duplicate,
+    /// The robot's tick went back (an older datagram arriving late).
+    Reordered,
+}
+
+/// Freshness from the robot's own clock: a state is used only if its `tick` advanced
+/// (wrap-aware). A robot that never fills `tick` (it stays 0) is judged by its motor records
+/// instead: a state is fresh if the leg's records changed.
+#[derive(Debug, Clone, Copy, Default, PartialEq)]
+struct Freshness {
+    last_tick: Option<u32>,
+    tick_filled: bool,
+    last_record: [u32; 9],
+}
+
+impl Freshness {
+    fn classify(&mut self, s: &LowState, motors: [usize; JOINTS]) -> Arrival {
+        let mut record = [0u32; 9];
+        for (j, &m) in motors.iter().enumerate() {
+            let r = &s.motor_state[m];
+            record[3 * j] = r.q.to_bits();
+            record[3 * j + 1] = r.dq.to_bits();
+            record[3 * j + 2] = r.tau_est.to_bits();
+        }
+        self.tick_filled |= s.tick != 0;
+        let arrival = match self.last_tick {
+            None => Arrival::Fresh,
+            Some(last) if self.tick_filled => match (s.tick.wrapping_sub(last) as i32).signum() {
+                1 => Arrival::Fresh,
+                0 => Arrival::Duplicate,
+                _ => Arrival::Reordered,
+            },
+            Some(_) if record != self.last_record => Arrival::Fresh,
+            Some(_) => Arrival::Duplicate,
+        };
+        if arrival == Arrival::Fresh {
+            self.last_tick = Some(s.tick);
+            self.last_record = record;
+        }
+        arrival
+    }
 }
 
 /// Supervise: what kind of command to send.
@@ -42,6 +93,7 @@ struct Supervised {
     action: Action,
     transition: Option<Transition>,
     prev_state: SupervisorState,
+    now_ns: u64,
 }
 
 /// The desired path of a controlled tick.
@@ -71,6 +123,9 @@ struct Commanded {
     tau: [f64; JOINTS],
     kp: [f64; JOINTS],
     kd: [f64; JOINTS],
+    /// The PD set-point sent (ramp, damping), after the torque bound.
+    q_des: [f64; JOINTS],
+    dq_des: [f64; JOINTS],
     limited: [bool; JOINTS],
     exit: bool,
 }
@@ -117,6 +172,7 @@ pub struct ControlLoop<L: RobotLink> {
     status: Option<StatusPublisher>,
     shared: Arc<LoopShared>,
     counts: LoopCounts,
+    freshness: Freshness,
     tracking_error: f64,
     tick: u64,
 }
@@ -150,6 +206,7 @@ impl<L: RobotLink> ControlLoop<L> {
             status: None,
             shared: Arc::new(LoopShared::new()),
             counts: LoopCounts::default(),
+            freshness: Freshness::default(),
             tracking_error: 0.0,
             tick: 0,
         }
@@ -209,6 +266,11 @@ impl<L: RobotLink> ControlLoop<L> {
         self.tick
     }
 
+    /// The counters as the last published status has them.
+    pub fn status_counts(&self) -> LoopCounts {
+        self.counts
+    }
+
     /// Runs the periodic loop until the supervisor has sent its stop commands. Absolute
     /// deadlines (next += period); a tick that ends past the next deadline skips the missed
     /// ones (counted), never a burst to catch up.
@@ -246,7 +308,7 @@ impl<L: RobotLink> ControlLoop<L> {
         let wake_ns = clock.now_ns();
         self.apply_handover(wake_ns);
         let reading = self.read();
-        let supervised = self.supervise(&reading);
+        let supervised = self.supervise(&reading, wake_ns);
         let controlled = self.control(supervised);
         let commanded = self.command(&controlled);
         self.link.send(&self.cmd);
@@ -267,23 +329,37 @@ impl<L: RobotLink> ControlLoop<L> {
 
     fn read(&mut self) -> Reading {
         let motors = self.params.motors;
-        let fresh = self.link.recv_latest().map(|s| measured(&s, motors));
+        let state = self.link.recv_latest();
+        let arrival = state.as_ref().map(|s| self.freshness.classify(s, motors));
+        match arrival {
+            Some(Arrival::Duplicate) => self.counts.duplicate_states += 1,
+            Some(Arrival::Reordered) => self.counts.reordered_states += 1,
+            _ => {}
+        }
+        let fresh = state
+            .filter(|_| arrival == Some(Arrival::Fresh))
+            .map(|s| measured(&s, motors));
         if fresh.is_none() {
             self.counts.stale_ticks += 1;
         }
-        Reading { fresh }
+        Reading {
+            fresh,
+            arrived: arrival.is_some(),
+        }
     }
 
     // ---- supervise ----
 
-    fn supervise(&mut self, reading: &Reading) -> Supervised {
+    fn supervise(&mut self, reading: &Reading, now_ns: u64) -> Supervised {
         let operator = self.shared.take_request();
         if operator == crate::supervisor::OperatorRequest::Rearm {
             self.supervisor.refuse_if_not_fault();
         }
         let prev_state = self.supervisor.state();
         let (action, transition) = self.supervisor.step(&TickInput {
+            now_ns,
             fresh: reading.fresh,
+            arrived: reading.arrived,
             operator,
             stop: self.shared.stop_requested(),
         });
@@ -291,6 +367,7 @@ impl<L: RobotLink> ControlLoop<L> {
             action,
             transition,
             prev_state,
+            now_ns,
         }
     }
 
@@ -316,7 +393,7 @@ impl<L: RobotLink> ControlLoop<L> {
         };
         let c = &mut self.control;
         let (q, dq) = (v3(&m.q), v3(&m.dq));
-        let r = self.params.trajectory.at(t);
+        let r = self.params.trajectory.faded_in(t, self.params.fade_in_s);
         if start || !c.live {
             c.controller.reset(&q, &dq);
             c.reference.reset(&q, &dq, &r);
@@ -345,6 +422,13 @@ impl<L: RobotLink> ControlLoop<L> {
                 self.tracking_error = (0..JOINTS)
                     .map(|j| (m.q[j] - d.q[j]).abs())
                     .fold(0.0, f64::max);
+                if let Some(t) = self.supervisor.following(self.tracking_error, s.now_ns) {
+                    out.transition = Some(t);
+                    out.action = Action::Damping {
+                        kd: self.supervisor.params().damping_kd,
+                    };
+                    c.live = false;
+                }
             }
             _ => {
                 out.transition = self.supervisor.controller_failed(FaultReason::NonFinite);
@@ -361,10 +445,15 @@ impl<L: RobotLink> ControlLoop<L> {
 
     fn command(&mut self, c: &Controlled) -> Commanded {
         let motors = self.params.motors;
+        let pd_limit = self.supervisor.params().pd_torque_limit;
+        // Damping and the ramp only ever run after a valid state.
+        let m = self.supervisor.last_measured().copied();
         let mut out = Commanded {
             tau: [0.0; JOINTS],
             kp: [0.0; JOINTS],
             kd: [0.0; JOINTS],
+            q_des: [0.0; JOINTS],
+            dq_des: [0.0; JOINTS],
             limited: [false; JOINTS],
             exit: false,
         };
@@ -378,17 +467,31 @@ impl<L: RobotLink> ControlLoop<L> {
                 }
             }
             Action::Damping { kd } => {
-                for (j, &m) in motors.iter().enumerate() {
-                    self.cmd.motor_cmd[m] = MotorCmd::damping(kd[j] as f32);
+                for (j, &slot) in motors.iter().enumerate() {
+                    // Velocity target 0, pulled toward the joint's speed so the braking torque
+                    // stays within the bound.
+                    let dq = m.map_or(0.0, |m| m.dq[j]);
+                    let (_, dq_des) = bound_pd(0.0, 0.0, 0.0, kd[j], 0.0, dq, pd_limit);
+                    self.cmd.motor_cmd[slot] = MotorCmd {
+                        dq: dq_des as f32,
+                        ..MotorCmd::damping(kd[j] as f32)
+                    };
                     out.kd[j] = kd[j];
+                    out.dq_des[j] = dq_des;
                 }
             }
             Action::Ramp { q, dq, kp, kd } => {
-                for (j, &m) in motors.iter().enumerate() {
-                    self.cmd.motor_cmd[m] =
-                        MotorCmd::pd(q[j] as f32, dq[j] as f32, kp[j] as f32, kd[j] as f32, 0.0);
+                for (j, &slot) in motors.iter().enumerate() {
+                    let (q_des, dq_des) = match m {
+                        Some(m) => bound_pd(q[j], dq[j], kp[j], kd[j], m.q[j], m.dq[j], pd_limit),
+                        None => (q[j], dq[j]),
+                    };
+                    self.cmd.motor_cmd[slot] =
+                        MotorCmd::pd(q_des as f32, dq_des as f32, kp[j] as f32, kd[j] as f32, 0.0);
                     out.kp[j] = kp[j];
                     out.kd[j] = kd[j];
+                    out.q_des[j] = q_des;
+                    out.dq_des[j] = dq_des;
                 }
             }
             Action::Control { .. } => {
@@ -482,9 +585,9 @@ impl<L: RobotLink> ControlLoop<L> {
             sample.dq_d = d.dq;
             sample.q_r = d.q_r;
         }
-        if let Action::Ramp { q, dq, .. } = c.action {
-            sample.q_d = q;
-            sample.dq_d = dq;
+        if let Action::Ramp { .. } | Action::Damping { .. } = c.action {
+            sample.q_d = cmd.q_des;
+            sample.dq_d = cmd.dq_des;
         }
         if let Some(d) = c.diagnostics {
             sample.prediction_error_norm = d.prediction_error_norm;
@@ -565,16 +668,30 @@ impl<L: RobotLink> ControlLoop<L> {
         if self.params.omega != old.omega || self.params.period_ns != old.period_ns {
             c.reference =
                 ReferenceModel::new(self.params.omega, self.params.period_ns as f64 * 1e-9);
-            c.live = false;
         }
-        if self.params.trajectory != old.trajectory {
-            // Restart the trajectory from where the leg is (next Run tick resets).
+        let path_moved = self.params.trajectory != old.trajectory
+            || self.params.omega != old.omega
+            || self.params.fade_in_s != old.fade_in_s;
+        let mut reramped = None;
+        if path_moved {
+            // Never a re-seeded reference: the ramp takes the leg from where it is to the new
+            // path's start, and the controller restarts when Run begins.
             c.live = false;
+            reramped = self.supervisor.reramp();
         }
         if c.live
             && let Some(m) = self.supervisor.last_measured()
         {
             c.controller.reset(&v3(&m.q), &v3(&m.dq));
+        }
+        if let Some(t) = reramped {
+            self.event(
+                now,
+                EventKind::StateChange {
+                    from: t.from,
+                    to: t.to,
+                },
+            );
         }
         self.limiter
             .begin_blend(self.params.switch_ticks, self.params.switch_max_step);

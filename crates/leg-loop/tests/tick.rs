@@ -15,7 +15,8 @@ use leg_loop::{
     SupervisorState, TickOutcome, handover_channel,
 };
 
-const PERIOD_NS: u64 = 1_000_000;
+const MS: u64 = 1_000_000;
+const PERIOD_NS: u64 = MS;
 const MOTORS: [usize; 3] = [0, 1, 2];
 const ESTOP: Buttons = Buttons(Buttons::L2.0 | Buttons::B.0);
 
@@ -30,13 +31,16 @@ fn params() -> LoopParams {
         supervisor: SupervisorParams {
             ramp_min_ticks: 20,
             ramp_max_velocity: 1.0,
-            state_timeout_ticks: 20,
+            state_timeout_ns: 20 * MS,
+            frozen_timeout_ns: 50 * MS,
+            start_states: 3,
             stop_damping_ticks: 30,
             stop_command_ticks: 5,
             estop_buttons: ESTOP.bits(),
             ..SupervisorParams::default()
         },
         trajectory: HarmonicReference::paper(),
+        fade_in_s: 0.2,
         omega: 8.0,
         switch_ticks: 200,
         switch_max_step: 0.05,
@@ -73,6 +77,8 @@ struct Harness {
     lp: ControlLoop<ScriptedLink>,
     clock: ManualClock,
     handover: HandoverSender,
+    /// The scripted robot's own clock, stamped on every state it sends.
+    robot_tick: u32,
 }
 
 impl Harness {
@@ -84,11 +90,22 @@ impl Harness {
             lp,
             clock: ManualClock::new(0),
             handover,
+            robot_tick: 0,
         }
     }
 
-    /// One tick that receives `state` (or nothing).
+    /// One tick that receives `state` (or nothing), stamped with the robot's next tick.
     fn tick(&mut self, state: Option<LowState>) -> TickOutcome {
+        let stamped = state.map(|mut s| {
+            self.robot_tick = self.robot_tick.wrapping_add(1);
+            s.tick = self.robot_tick;
+            s
+        });
+        self.tick_as_is(stamped)
+    }
+
+    /// One tick that receives `state` exactly as given (its robot tick untouched).
+    fn tick_as_is(&mut self, state: Option<LowState>) -> TickOutcome {
         match state {
             Some(s) => self.lp.link_mut().push_state(s),
             None => self.lp.link_mut().push_silence(1),
@@ -153,8 +170,15 @@ fn connecting_then_ramp_then_run() {
         assert_eq!(out.sample.state, SupervisorState::Connecting);
         assert!(h.leg_cmd().iter().all(is_zero_torque));
     }
-    // The first state starts the ramp: PD toward the measured pose first.
+    // Three agreeing states start the ramp: PD toward the measured pose first.
     let pose = [0.0, 0.9, -1.8];
+    for _ in 0..2 {
+        assert_eq!(
+            h.tick(Some(state_at(pose))).sample.state,
+            SupervisorState::Connecting
+        );
+        assert!(h.leg_cmd().iter().all(is_zero_torque));
+    }
     let out = h.tick(Some(state_at(pose)));
     assert_eq!(out.sample.state, SupervisorState::Ramp);
     let c = h.leg_cmd();
@@ -197,7 +221,7 @@ fn connecting_then_ramp_then_run() {
 fn a_state_timeout_latches_damping() {
     let mut h = Harness::new();
     h.drive_to_run();
-    let timeout = params().supervisor.state_timeout_ticks;
+    let timeout = params().supervisor.state_timeout_ns / PERIOD_NS;
     for _ in 0..timeout {
         h.tick(None);
         assert_eq!(h.state(), SupervisorState::Run);
@@ -304,7 +328,9 @@ fn a_reload_applies_at_the_next_tick_in_every_state() {
                 h.tick(None);
             }
             SupervisorState::Ramp => {
-                h.tick(Some(state_at([0.0, 0.9, -1.8])));
+                for _ in 0..3 {
+                    h.tick(Some(state_at([0.0, 0.9, -1.8])));
+                }
             }
             SupervisorState::Run => h.drive_to_run(),
             SupervisorState::Fault => {
@@ -329,15 +355,18 @@ fn a_reload_applies_at_the_next_tick_in_every_state() {
 fn a_switch_in_run_blends_the_torque() {
     let mut h = Harness::new();
     h.drive_to_run();
-    let mut last = [0.0; 3];
+    // The scripted leg tracks perfectly: each state is where the last tick wanted it.
+    let mut out = h.tick(Some(state_at(start())));
     for _ in 0..300 {
-        last = h.tick(Some(state_at(start()))).sample.tau_cmd;
+        out = h.tick(Some(state_at(out.sample.q_d)));
     }
+    let mut last = out.sample.tau_cmd;
     h.push_config(Mode::Damping, 2);
     let max_step = params().switch_max_step;
     let mut limited = 0;
     for _ in 0..params().switch_ticks {
-        let out = h.tick(Some(state_at(start())));
+        out = h.tick(Some(state_at(out.sample.q_d)));
+        assert_eq!(out.sample.state, SupervisorState::Run);
         for j in 0..3 {
             assert!(
                 (out.sample.tau_cmd[j] - last[j]).abs() <= max_step + 1e-12,
@@ -364,7 +393,9 @@ fn a_stop_in_every_state_damps_then_stops_then_ends() {
         match target {
             SupervisorState::Connecting => {}
             SupervisorState::Ramp => {
-                h.tick(Some(state_at([0.0, 0.9, -1.8])));
+                for _ in 0..3 {
+                    h.tick(Some(state_at([0.0, 0.9, -1.8])));
+                }
             }
             SupervisorState::Run => h.drive_to_run(),
             SupervisorState::Fault => {
@@ -405,4 +436,261 @@ fn a_stop_in_every_state_damps_then_stops_then_ends() {
         assert_eq!(stops, p.stop_command_ticks, "{target:?}");
         assert_eq!(h.state(), SupervisorState::Stopped);
     }
+}
+
+/// The torque a PD command implies on a motor at the measured state, N m.
+fn implied(c: &MotorCmd, q: f64, dq: f64) -> f64 {
+    let kp_term = if c.kp == 0.0 {
+        0.0
+    } else {
+        f64::from(c.kp) * (f64::from(c.q) - q)
+    };
+    f64::from(c.tau) + kp_term + f64::from(c.kd) * (f64::from(c.dq) - dq)
+}
+
+#[test]
+fn only_states_whose_robot_tick_advanced_are_used() {
+    let mut h = Harness::new();
+    // The robot's clock wraps around during the start: its states stay fresh.
+    h.robot_tick = u32::MAX - 2;
+    h.drive_to_run();
+    assert!(h.robot_tick < 1000, "the robot's tick did not wrap");
+    let fresh = h.tick(Some(state_at(start())));
+    assert!(fresh.sample.fresh_state);
+    // The same robot tick again (a repeated datagram) and an older one (reordered).
+    let mut repeat = state_at(start());
+    repeat.tick = h.robot_tick;
+    let out = h.tick_as_is(Some(repeat));
+    assert!(!out.sample.fresh_state);
+    let mut old = state_at([0.3, 0.3, -2.0]);
+    old.tick = h.robot_tick.wrapping_sub(5);
+    let out = h.tick_as_is(Some(old));
+    assert!(!out.sample.fresh_state);
+    assert_ne!(out.sample.q, [0.3, 0.3, -2.0], "a reordered state was used");
+    let counts = h.lp.status_counts();
+    assert_eq!((counts.duplicate_states, counts.reordered_states), (1, 1));
+    assert!(h.tick(Some(state_at(start()))).sample.fresh_state);
+    assert_eq!(h.state(), SupervisorState::Run);
+}
+
+#[test]
+fn a_frozen_robot_ends_in_damping_within_the_frozen_timeout() {
+    let mut h = Harness::new();
+    h.drive_to_run();
+    // The robot keeps sending, but its tick (and state) stopped changing.
+    let mut frozen = state_at(start());
+    frozen.tick = h.robot_tick;
+    let frozen_at = h.clock.now_ns();
+    while h.state() == SupervisorState::Run {
+        h.tick_as_is(Some(frozen));
+        assert!(
+            h.clock.now_ns() - frozen_at < 100 * MS,
+            "still in Run after 100 ms"
+        );
+    }
+    assert_eq!(h.lp.supervisor().fault(), FaultReason::FrozenState);
+    assert!(h.clock.now_ns() - frozen_at <= params().supervisor.frozen_timeout_ns + PERIOD_NS);
+    assert!(h.leg_cmd().iter().all(is_damping));
+}
+
+#[test]
+fn a_robot_that_never_fills_its_tick_is_judged_by_its_records() {
+    let mut h = Harness::new();
+    let mut q = start();
+    // tick stays 0: states are fresh while the records change.
+    for _ in 0..2000 {
+        q[2] += 1e-6;
+        h.tick_as_is(Some(state_at(q)));
+        if h.state() == SupervisorState::Run {
+            break;
+        }
+    }
+    assert_eq!(h.state(), SupervisorState::Run);
+    // The same record again and again: frozen.
+    for _ in 0..100 {
+        h.tick_as_is(Some(state_at(q)));
+    }
+    assert_eq!(h.lp.supervisor().fault(), FaultReason::FrozenState);
+}
+
+#[test]
+fn timeouts_count_wall_time_when_deadlines_are_skipped() {
+    let mut h = Harness::new();
+    h.drive_to_run();
+    // The loop only gets to run every 5 ms (skipped deadlines): 20 ms of silence is 4 ticks.
+    let mut silent = 0;
+    while h.state() == SupervisorState::Run {
+        h.clock.advance(4 * PERIOD_NS);
+        h.tick(None);
+        silent += 1;
+        assert!(silent < 20);
+    }
+    assert_eq!(silent, 5);
+    assert_eq!(h.lp.supervisor().fault(), FaultReason::StateTimeout);
+}
+
+#[test]
+fn a_glitched_first_sample_cannot_make_the_start_push_the_leg() {
+    let mut h = Harness::new();
+    let limit = params().supervisor.pd_torque_limit;
+    // The calf reads -0.3 rad (outside its range; the leg hangs at -1.5): refused.
+    for _ in 0..20 {
+        h.tick(Some(state_at([0.0, 0.8, -0.3])));
+        assert_eq!(h.state(), SupervisorState::Connecting);
+        assert!(h.leg_cmd().iter().all(is_zero_torque));
+    }
+    // One glitch among good states restarts the count; the ramp begins from the good pose.
+    let pose = [0.0, 0.8, -1.5];
+    h.tick(Some(state_at(pose)));
+    h.tick(Some(state_at([0.0, 0.8, -0.95])));
+    h.tick(Some(state_at(pose)));
+    h.tick(Some(state_at(pose)));
+    assert_eq!(h.state(), SupervisorState::Connecting);
+    // Through the whole ramp, whatever the leg reads, no command implies more than the bound:
+    // here the leg lags 0.3 rad behind the set-point from the start.
+    let mut q = pose;
+    let mut worst: f64 = 0.0;
+    for _ in 0..3000 {
+        h.tick(Some(state_at(q)));
+        let c = h.leg_cmd();
+        for j in 0..3 {
+            worst = worst.max(implied(&c[j], q[j], 0.0).abs());
+        }
+        if h.state() == SupervisorState::Ramp {
+            q = [0.0, 1.1, -1.2];
+        } else if h.state() != SupervisorState::Connecting {
+            break;
+        }
+    }
+    assert!(worst > 0.5 * limit, "the bound never mattered ({worst})");
+    assert!(worst <= limit * 1.001, "a ramp command implied {worst} N m");
+}
+
+#[test]
+fn damping_a_fast_joint_stays_within_the_bound() {
+    let mut h = Harness::new();
+    h.drive_to_run();
+    h.lp.shared().request(OperatorRequest::Estop);
+    let mut s = state_at(start());
+    s.motor_state[MOTORS[1]].dq = 15.0;
+    h.tick(Some(s));
+    h.tick(Some(s));
+    let c = h.leg_cmd();
+    assert!(c.iter().all(|m| m.kp == 0.0 && m.tau == 0.0));
+    let worst = implied(&c[1], 0.0, 15.0).abs();
+    let limit = params().supervisor.pd_torque_limit;
+    assert!((worst - limit).abs() < 0.05, "damping implied {worst} N m");
+    // A slow joint gets the plain damping command.
+    assert!(is_damping(&c[0]));
+}
+
+#[test]
+fn a_reload_that_moves_the_path_goes_through_the_ramp() {
+    let mut h = Harness::new();
+    h.drive_to_run();
+    let mut out = h.tick(Some(state_at(start())));
+    for _ in 0..200 {
+        out = h.tick(Some(state_at(out.sample.q_d)));
+    }
+    let here = out.sample.q_d;
+    let mut p = params();
+    p.generation = 2;
+    p.trajectory.offset[1] += 0.6;
+    p.omega = 50.0;
+    let handover = Handover {
+        params: p,
+        controller: controller(Mode::Proposed),
+        pushed_at_tick: h.lp.ticks(),
+    };
+    assert!(h.handover.tx.push(Box::new(handover)).is_ok());
+    let out = h.tick(Some(state_at(here)));
+    assert_eq!(out.sample.state, SupervisorState::Ramp);
+    // The ramp starts where the leg is, not at the new path.
+    let c = h.leg_cmd();
+    for j in 0..3 {
+        assert!(
+            (f64::from(c[j].q) - here[j]).abs() < 0.01,
+            "{c:?} vs {here:?}"
+        );
+    }
+}
+
+#[test]
+fn a_live_reload_of_offset_and_omega_keeps_the_torque_near_its_running_peak() {
+    // The in-process plant: the real tick against the emulated leg, lockstep.
+    let robot = leg_plant::EmulatedRobot::new(
+        &leg_plant::Truth::a1_2022(),
+        Leg::FR,
+        Robot::A1,
+        leg_dynamics::Vec3::new(0.0, 0.9, -1.8),
+        1,
+        std::time::Duration::from_millis(1),
+    )
+    .expect("the emulated leg");
+    let mut p = params();
+    p.trajectory.offset[2] = -1.7;
+    let mut lp = ControlLoop::new(
+        leg_loop::links::PlantLink::new(robot, Robot::A1),
+        p,
+        controller(Mode::Proposed),
+    );
+    let (mut tx, rx) = handover_channel();
+    lp = lp.with_handover(rx);
+    let mut clock = ManualClock::new(0);
+    let mut step = |lp: &mut ControlLoop<_>| {
+        clock.advance(PERIOD_NS);
+        lp.tick(&clock, clock.now_ns()).sample
+    };
+    let mut run_ticks = 0;
+    let mut peak: f64 = 0.0;
+    while run_ticks < 4000 {
+        let s = step(&mut lp);
+        if s.state == SupervisorState::Run {
+            run_ticks += 1;
+            if run_ticks > 3000 {
+                peak = s.tau_raw.iter().fold(peak, |a, t| a.max(t.abs()));
+            }
+        }
+        assert_ne!(s.state, SupervisorState::Fault);
+    }
+    let mut reloaded = p;
+    reloaded.generation = 2;
+    reloaded.trajectory.offset[1] += 0.6;
+    reloaded.omega = 50.0;
+    let h = Handover {
+        params: reloaded,
+        controller: controller(Mode::Proposed),
+        pushed_at_tick: lp.ticks(),
+    };
+    assert!(tx.tx.push(Box::new(h)).is_ok());
+    let (mut after, mut limited) = (0.0f64, 0);
+    for _ in 0..4000 {
+        let s = step(&mut lp);
+        assert_ne!(s.state, SupervisorState::Fault, "{:?}", s.fault);
+        after = s.tau_raw.iter().fold(after, |a, t| a.max(t.abs()));
+        limited += usize::from(s.limited.iter().any(|&l| l));
+    }
+    assert_eq!(limited, 0, "torque-limited ticks after the reload");
+    assert!(
+        after <= 3.0 * peak,
+        "raw torque {after} N m after, {peak} N m before"
+    );
+}
+
+#[test]
+fn a_blocked_leg_trips_the_following_error() {
+    let mut h = Harness::new();
+    h.drive_to_run();
+    // The leg does not move while the path does.
+    let mut tripped_after = None;
+    for k in 0..2000 {
+        let out = h.tick(Some(state_at(start())));
+        if out.sample.state == SupervisorState::Fault {
+            tripped_after = Some(k);
+            break;
+        }
+    }
+    assert_eq!(h.lp.supervisor().fault(), FaultReason::FollowingError);
+    assert!(tripped_after.is_some());
+    assert!(h.leg_cmd().iter().all(is_damping));
 }

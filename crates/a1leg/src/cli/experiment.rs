@@ -221,6 +221,7 @@ pub fn run(args: &Args) -> anyhow::Result<()> {
             "seed": args.seed,
             "start_pose_rad": runner::START_POSE,
             "reference_omega_rad_s": scenario.daemon.trajectory.omega,
+            "fade_in_s": scenario.daemon.trajectory.fade_in_s,
             "reference": scenario.daemon.trajectory.reference,
             "torque_limit_nm": scenario.daemon.limits.torque,
             "ramp": {

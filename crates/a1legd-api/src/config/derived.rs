@@ -55,6 +55,7 @@ impl Config {
             torque_limit: self.limits.torque,
             supervisor: self.supervisor,
             trajectory: self.trajectory.reference,
+            fade_in_s: self.trajectory.fade_in_s,
             omega: self.trajectory.omega,
             switch_ticks: self.controller.switching.ramp_ticks,
             switch_max_step: self.controller.switching.max_torque_step,

@@ -1,5 +1,6 @@
 //! The sections the supervisor runs on: `[limits]`, `[timeouts]`, `[ramp]`, `[stopping]` and
-//! `[safety]`. Each checks its keys and converts times to ticks of the loop's period;
+//! `[safety]`. Each checks its keys; sequencing times become ticks of the loop's period,
+//! timeouts stay wall time (ns);
 //! [`supervisor_params`] puts them together.
 
 use super::{ConfigError, Cx, MAX_TORQUE, MAX_VELOCITY};
@@ -15,6 +16,8 @@ pub(super) struct RawLimits {
     velocity: f64,
     power: f64,
     power_ticks: u32,
+    following_error: f64,
+    following_ms: f64,
 }
 
 #[derive(Debug, Deserialize, Clone, Copy)]
@@ -32,6 +35,8 @@ impl Default for RawLimits {
             velocity: 20.0,
             power: 300.0,
             power_ticks: 6,
+            following_error: 0.5,
+            following_ms: 250.0,
         }
     }
 }
@@ -48,6 +53,8 @@ pub(super) struct Limits {
     velocity: f64,
     power: f64,
     power_ticks: u32,
+    following_error: f64,
+    following_ns: u64,
 }
 
 impl RawLimits {
@@ -75,12 +82,28 @@ impl RawLimits {
         if self.power_ticks == 0 {
             return Err(cx.err("limits.power_ticks", 0, "expected at least 1 tick"));
         }
+        cx.in_range(
+            "limits.following_error",
+            self.following_error,
+            0.01,
+            3.0,
+            "rad",
+        )?;
+        cx.in_range(
+            "limits.following_ms",
+            self.following_ms,
+            1.0,
+            10_000.0,
+            "ms",
+        )?;
         Ok(Limits {
             config: LimitsConfig { torque },
             position_band: self.position_band,
             velocity: self.velocity,
             power: self.power,
             power_ticks: self.power_ticks,
+            following_error: self.following_error,
+            following_ns: ms_to_ns(self.following_ms),
         })
     }
 }
@@ -89,27 +112,44 @@ impl RawLimits {
 #[serde(deny_unknown_fields, default)]
 pub(super) struct RawTimeouts {
     state_timeout_ms: f64,
+    frozen_ms: f64,
 }
 
 impl Default for RawTimeouts {
     fn default() -> Self {
         Self {
             state_timeout_ms: 20.0,
+            frozen_ms: 50.0,
         }
     }
 }
 
+/// `[timeouts]` checked, in wall time (ns): the loop measures them on its clock.
+pub(super) struct Timeouts {
+    state_timeout_ns: u64,
+    frozen_ns: u64,
+}
+
+fn ms_to_ns(ms: f64) -> u64 {
+    (ms * 1e6).round() as u64
+}
+
 impl RawTimeouts {
-    /// The state timeout in ticks of `period` (s); at least 2 periods are asked for.
-    pub(super) fn build(self, period: f64, cx: &Cx) -> Result<u32, ConfigError> {
-        let timeout_ms = cx.in_range(
+    /// At least 2 periods (s) are asked for each.
+    pub(super) fn build(self, period: f64, cx: &Cx) -> Result<Timeouts, ConfigError> {
+        let min_ms = 2.0 * period * 1e3;
+        cx.in_range(
             "timeouts.state_timeout_ms",
             self.state_timeout_ms,
-            2.0 * period * 1e3,
+            min_ms,
             1000.0,
             "ms",
         )?;
-        Ok(((timeout_ms * 1e-3 / period).round() as u32).max(1))
+        cx.in_range("timeouts.frozen_ms", self.frozen_ms, min_ms, 1000.0, "ms")?;
+        Ok(Timeouts {
+            state_timeout_ns: ms_to_ns(self.state_timeout_ms),
+            frozen_ns: ms_to_ns(self.frozen_ms),
+        })
     }
 }
 
@@ -120,6 +160,9 @@ pub(super) struct RawRamp {
     min_duration_s: f64,
     kp: [f64; 3],
     kd: [f64; 3],
+    torque_limit: f64,
+    start_states: u32,
+    start_spread: f64,
 }
 
 impl Default for RawRamp {
@@ -129,6 +172,9 @@ impl Default for RawRamp {
             min_duration_s: 0.5,
             kp: [40.0; 3],
             kd: [1.5; 3],
+            torque_limit: 5.0,
+            start_states: 10,
+            start_spread: 0.05,
         }
     }
 }
@@ -139,6 +185,9 @@ pub(super) struct Ramp {
     min_ticks: u32,
     kp: [f64; 3],
     kd: [f64; 3],
+    torque_limit: f64,
+    start_states: u32,
+    start_spread: f64,
 }
 
 impl RawRamp {
@@ -147,11 +196,29 @@ impl RawRamp {
         cx.in_range("ramp.min_duration_s", self.min_duration_s, 0.0, 60.0, "s")?;
         cx.gains("ramp.kp", self.kp, 200.0)?;
         cx.gains("ramp.kd", self.kd, 20.0)?;
+        cx.in_range(
+            "ramp.torque_limit",
+            self.torque_limit,
+            0.1,
+            MAX_TORQUE,
+            "N m",
+        )?;
+        if !(1..=1000).contains(&self.start_states) {
+            return Err(cx.err(
+                "ramp.start_states",
+                self.start_states,
+                "expected 1 to 1000 states",
+            ));
+        }
+        cx.in_range("ramp.start_spread", self.start_spread, 0.0, 0.5, "rad")?;
         Ok(Ramp {
             max_velocity: self.max_velocity,
             min_ticks: (self.min_duration_s / period).round() as u32,
             kp: self.kp,
             kd: self.kd,
+            torque_limit: self.torque_limit,
+            start_states: self.start_states,
+            start_spread: self.start_spread,
         })
     }
 }
@@ -237,7 +304,7 @@ pub(super) fn supervisor_params(
     joint_limits: [(f64, f64); JOINTS],
     period: f64,
     limits: &Limits,
-    state_timeout_ticks: u32,
+    timeouts: Timeouts,
     ramp: Ramp,
     stopping: Stopping,
     estop_buttons: u16,
@@ -248,7 +315,13 @@ pub(super) fn supervisor_params(
         velocity_limit: limits.velocity,
         power_limit: limits.power,
         power_ticks: limits.power_ticks,
-        state_timeout_ticks,
+        state_timeout_ns: timeouts.state_timeout_ns,
+        frozen_timeout_ns: timeouts.frozen_ns,
+        start_states: ramp.start_states,
+        start_spread: ramp.start_spread,
+        pd_torque_limit: ramp.torque_limit,
+        following_error: limits.following_error,
+        following_ns: limits.following_ns,
         ramp_max_velocity: ramp.max_velocity,
         ramp_min_ticks: ramp.min_ticks,
         ramp_kp: ramp.kp,

@@ -12,6 +12,8 @@ pub(super) struct RawTrajectory {
     frequency_hz: [f64; 3],
     /// Natural frequency of the critically damped reference model, rad/s.
     omega: f64,
+    /// The path's clock eases in over this long at every start of Run, s.
+    fade_in_s: f64,
 }
 
 impl Default for RawTrajectory {
@@ -24,6 +26,7 @@ impl Default for RawTrajectory {
             amplitude: h.amplitude,
             frequency_hz: h.frequency_hz,
             omega: 8.0,
+            fade_in_s: 0.2,
         }
     }
 }
@@ -32,6 +35,8 @@ impl Default for RawTrajectory {
 pub struct TrajectoryConfig {
     pub reference: HarmonicReference,
     pub omega: f64,
+    /// Soft start of the path at every start of Run, s (0: none).
+    pub fade_in_s: f64,
 }
 
 impl RawTrajectory {
@@ -60,6 +65,7 @@ impl RawTrajectory {
             )?;
         }
         cx.in_range("trajectory.omega", self.omega, 0.1, 200.0, "rad/s")?;
+        cx.in_range("trajectory.fade_in_s", self.fade_in_s, 0.0, 10.0, "s")?;
         Ok(TrajectoryConfig {
             reference: HarmonicReference {
                 offset: self.offset,
@@ -67,6 +73,7 @@ impl RawTrajectory {
                 frequency_hz: self.frequency_hz,
             },
             omega: self.omega,
+            fade_in_s: self.fade_in_s,
         })
     }
 }

@@ -79,12 +79,14 @@ pub struct Scenario {
 /// The daemon's built-in configuration for the experiment: its defaults for the ramp,
 /// timeouts, stopping, the protection band and the trajectory (the paper's path with the calf
 /// centred at -1.7 rad: with the paper's moved centre, -1.6, the calf reaches the band during
-/// every law's transient and the supervisor trips), the paper's reference model, and the
-/// motor's own torque limit.
+/// every law's transient and the supervisor trips), the paper's reference model and start
+/// (no fade-in: the reference model is the only smoothing, as in the paper), and the motor's
+/// own torque limit.
 pub fn default_daemon_config(base: &ControllerConfig, truth: &Truth) -> anyhow::Result<Config> {
     let mut cfg = Config::parse("[robot]\n", std::path::Path::new("experiment.toml"))
         .context("the daemon's built-in configuration")?;
     cfg.trajectory.omega = REFERENCE_OMEGA;
+    cfg.trajectory.fade_in_s = 0.0;
     cfg.limits.torque = [truth.motor.torque_limit; 3];
     cfg.realtime.period_ns = (base.period * 1e9).round() as u64;
     cfg.supervisor.period = base.period;
