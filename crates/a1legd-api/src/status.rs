@@ -108,6 +108,12 @@ pub struct LoopCounters {
     pub ticks: u64,
     /// Ticks without a fresh state.
     pub stale_ticks: u64,
+    /// States not used because the robot's tick had not advanced (repeats, a frozen robot).
+    #[serde(default)]
+    pub duplicate_states: u64,
+    /// States not used because the robot's tick went back (late, out of order).
+    #[serde(default)]
+    pub reordered_states: u64,
     pub samples_dropped: u64,
     pub events_dropped: u64,
     /// Ticks whose torque the limiter clipped on at least one joint.

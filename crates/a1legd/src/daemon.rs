@@ -108,6 +108,8 @@ pub fn status_provider(
             loop_counters: LoopCounters {
                 ticks: s.ticks,
                 stale_ticks: s.counts.stale_ticks,
+                duplicate_states: s.counts.duplicate_states,
+                reordered_states: s.counts.reordered_states,
                 samples_dropped: dropped.samples.load(std::sync::atomic::Ordering::Relaxed),
                 events_dropped: dropped.events.load(std::sync::atomic::Ordering::Relaxed),
                 limited_ticks: s.counts.limited_ticks,
