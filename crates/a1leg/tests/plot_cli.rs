@@ -28,6 +28,7 @@ fn synthetic(k: u64) -> Sample {
         s.tau_cmd[j] = 5.0 * (std::f64::consts::TAU * 0.8 * t + phase).cos();
         s.tau_raw[j] = s.tau_cmd[j] * 1.05;
         s.tau_est[j] = s.tau_cmd[j] * 0.97;
+        s.temperature[j] = 30.0 + 10.0 * j as f64 + t;
     }
     for i in 0..12 {
         s.estimates[i] = (i as f64 + 1.0) * (1.0 - (-t * (i as f64 + 1.0) * 0.3).exp());
@@ -148,19 +149,20 @@ fn plots_every_figure_from_a_recording() {
         "torque.png",
         "estimates.png",
         "timing.png",
+        "temperature.png",
     ] {
         let path = out.join(name);
         assert!(path.is_file(), "{name} missing");
         assert!(stdout.contains(&*path.to_string_lossy()), "{stdout}");
         let (w, h, idat) = check_png(&path);
-        assert!(w >= 1000 && h >= 700, "{name}: {w}x{h}");
+        assert!(w >= 1000 && h >= 500, "{name}: {w}x{h}");
         // A blank white canvas of this size compresses to a few kB; lines, labels and
         // legends make tens of kB.
         assert!(idat > 20_000, "{name}: only {idat} bytes of image data");
         sizes.push(std::fs::metadata(&path).unwrap().len());
     }
     sizes.dedup();
-    assert_eq!(sizes.len(), 5, "the figures differ from each other");
+    assert_eq!(sizes.len(), 6, "the figures differ from each other");
 }
 
 #[test]

@@ -18,7 +18,7 @@ pub use derived::ControllerBuildError;
 pub use emulator::EmulatorConfig;
 pub use process::{RealtimeConfig, RecordingConfig, TelemetryConfig};
 pub use robot::RobotConfig;
-pub use supervision::LimitsConfig;
+pub use supervision::{LimitsConfig, OtherMotors};
 pub use trajectory::TrajectoryConfig;
 
 use controller::controller_config;
@@ -111,6 +111,8 @@ pub struct Config {
     pub trajectory: TrajectoryConfig,
     pub limits: LimitsConfig,
     pub supervisor: SupervisorParams,
+    /// What the motors the loop does not drive are sent.
+    pub other_motors: OtherMotors,
     pub realtime: RealtimeConfig,
     pub recording: RecordingConfig,
     pub telemetry: TelemetryConfig,
@@ -331,7 +333,7 @@ fn build(raw: RawConfig, cx: &Cx) -> Result<Config, ConfigError> {
     let timeouts = raw.timeouts.build(period, cx)?;
     let ramp = raw.ramp.build(period, cx)?;
     let stopping = raw.stopping.build(period, cx)?;
-    let estop_buttons = raw.safety.build(cx)?;
+    let safety = raw.safety.build(cx)?;
     let supervisor = supervisor_params(
         joint_limits,
         period,
@@ -339,7 +341,7 @@ fn build(raw: RawConfig, cx: &Cx) -> Result<Config, ConfigError> {
         timeouts,
         ramp,
         stopping,
-        estop_buttons,
+        &safety,
     );
     let controller = controller_config(&raw.controller, &trajectory.reference, period, cx)?;
     let recording = raw.recording.build(cx);
@@ -354,6 +356,7 @@ fn build(raw: RawConfig, cx: &Cx) -> Result<Config, ConfigError> {
         trajectory,
         limits: limits.config,
         supervisor,
+        other_motors: safety.other_motors,
         realtime,
         recording,
         telemetry,

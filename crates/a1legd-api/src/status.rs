@@ -163,12 +163,22 @@ pub struct StatusSnapshot {
     pub q: [f64; JOINTS],
     pub q_d: [f64; JOINTS],
     pub tau_cmd: [f64; JOINTS],
+    /// Motor winding temperatures, deg C.
+    #[serde(default)]
+    pub temperature: [f64; JOINTS],
+    /// Share of the torque limit the hottest motor leaves (1: not derated).
+    #[serde(default = "full_torque")]
+    pub torque_derating: f64,
     /// Seconds since the daemon started.
     pub uptime_s: f64,
     /// Whether a valid state has ever been received (systemd READY).
     pub connected: bool,
     /// RT loop heartbeat: increments every tick (systemd WATCHDOG only while it advances).
     pub heartbeat: u64,
+}
+
+fn full_torque() -> f64 {
+    1.0
 }
 
 /// Builds a status snapshot on demand (called from the status server's thread).

@@ -128,6 +128,8 @@ pub fn status_provider(
             q: s.q,
             q_d: s.q_d,
             tau_cmd: s.tau_cmd,
+            temperature: s.temperature,
+            torque_derating: s.torque_derating,
             uptime_s: started.elapsed().as_secs_f64(),
             connected: s.connected,
             heartbeat: shared.heartbeat(),

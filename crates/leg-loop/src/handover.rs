@@ -9,7 +9,7 @@
 use crate::names::ControllerMode;
 use crate::supervisor::SupervisorParams;
 use crate::telemetry::JOINTS;
-use a1_proto::Robot;
+use a1_proto::{MotorCmd, Robot};
 use adaptive::Controller;
 use adaptive::reference::HarmonicReference;
 
@@ -21,6 +21,8 @@ pub struct LoopParams {
     pub period_ns: u64,
     pub robot: Robot,
     pub motors: [usize; JOINTS],
+    /// What the motors the loop does not drive are sent every tick (passive or brake).
+    pub other_motors: MotorCmd,
     pub torque_limit: [f64; JOINTS],
     pub supervisor: SupervisorParams,
     pub trajectory: HarmonicReference,

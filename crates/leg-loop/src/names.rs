@@ -100,6 +100,8 @@ named_enum! {
         FrozenState = "frozen_state",
         /// |q - q_d| stayed above the following-error limit for too long.
         FollowingError = "following_error",
+        /// A motor's winding temperature reached the fault threshold.
+        Overheat = "overheat",
         /// A measured joint position left the protection band.
         PositionBand = "position_band",
         /// A measured joint velocity exceeded the limit.
@@ -136,7 +138,7 @@ mod tests {
         for f in FaultReason::ALL {
             assert_eq!(FaultReason::from_name(f.as_str()), Some(*f));
         }
-        assert_eq!(FaultReason::ALL.len(), 11);
+        assert_eq!(FaultReason::ALL.len(), 12);
         assert_eq!(FaultReason::StateTimeout.to_string(), "state_timeout");
     }
 

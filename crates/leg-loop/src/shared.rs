@@ -144,6 +144,10 @@ pub struct LoopStatus {
     pub q: [f64; JOINTS],
     pub q_d: [f64; JOINTS],
     pub tau_cmd: [f64; JOINTS],
+    /// Motor winding temperatures, deg C.
+    pub temperature: [f64; JOINTS],
+    /// Share of the torque limit left by hot motors (1: none derated).
+    pub torque_derating: f64,
     /// Leading estimates; `estimates_count` is the controller's full count.
     pub estimates: [f64; ESTIMATES_IN_SAMPLE],
     pub estimates_count: usize,
@@ -168,6 +172,8 @@ impl Default for LoopStatus {
             q: [0.0; JOINTS],
             q_d: [0.0; JOINTS],
             tau_cmd: [0.0; JOINTS],
+            temperature: [0.0; JOINTS],
+            torque_derating: 1.0,
             estimates: [0.0; ESTIMATES_IN_SAMPLE],
             estimates_count: 0,
             prediction_error_norm: 0.0,

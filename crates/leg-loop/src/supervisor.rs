@@ -43,6 +43,11 @@ pub struct SupervisorParams {
     pub following_error: f64,
     /// ... for longer than this latches a following-error fault, ns.
     pub following_ns: u64,
+    /// Motor winding temperatures, deg C: a warning above `temperature_warn`; the torque limit
+    /// falls linearly from `temperature_derate` to zero at `temperature_fault`, which trips.
+    pub temperature_warn: f64,
+    pub temperature_derate: f64,
+    pub temperature_fault: f64,
     /// Peak joint speed of the ramp, rad/s.
     pub ramp_max_velocity: f64,
     /// Shortest ramp, ticks.
@@ -84,6 +89,9 @@ impl Default for SupervisorParams {
             pd_torque_limit: 5.0,
             following_error: 0.5,
             following_ns: 250_000_000,
+            temperature_warn: 60.0,
+            temperature_derate: 65.0,
+            temperature_fault: 80.0,
             ramp_max_velocity: 0.5,
             ramp_min_ticks: 500,
             ramp_kp: [40.0; JOINTS],
@@ -103,6 +111,8 @@ pub struct Measured {
     pub q: [f64; JOINTS],
     pub dq: [f64; JOINTS],
     pub tau_est: [f64; JOINTS],
+    /// Motor winding temperature, deg C.
+    pub temperature: [f64; JOINTS],
     /// Wireless-remote buttons (bit mask).
     pub buttons: u16,
 }
@@ -409,6 +419,11 @@ impl Supervisor {
                 return Some((FaultReason::Velocity, Some(j)));
             }
         }
+        for j in 0..JOINTS {
+            if m.temperature[j] >= self.params.temperature_fault {
+                return Some((FaultReason::Overheat, Some(j)));
+            }
+        }
         let power: f64 = (0..JOINTS).map(|j| (m.tau_est[j] * m.dq[j]).abs()).sum();
         if power > self.params.power_limit {
             self.power_over += 1;
@@ -554,6 +569,23 @@ impl Supervisor {
         }
     }
 
+    /// The share of the torque limit hot motors leave: 1 below `temperature_derate`, falling
+    /// linearly to 0 at `temperature_fault` (the hottest joint decides).
+    pub fn torque_derating(&self) -> f64 {
+        let Some(m) = self.last else {
+            return 1.0;
+        };
+        let hottest = m.temperature.iter().copied().fold(f64::MIN, f64::max);
+        let (start, end) = (
+            self.params.temperature_derate,
+            self.params.temperature_fault,
+        );
+        if hottest <= start || !hottest.is_finite() {
+            return 1.0;
+        }
+        ((end - hottest) / (end - start).max(1e-9)).clamp(0.0, 1.0)
+    }
+
     /// Reports the largest |q - q_d| of a Run tick at `now_ns`: over the limit for longer
     /// than `following_ns` latches a fault.
     pub fn following(&mut self, error: f64, now_ns: u64) -> Option<Transition> {
@@ -628,6 +660,7 @@ mod tests {
             q,
             dq: [0.0; 3],
             tau_est: [0.0; 3],
+            temperature: [30.0; 3],
             buttons: 0,
         }
     }
@@ -1058,5 +1091,27 @@ mod tests {
         // Outside Ramp and Run there is nothing to re-ramp.
         s.step(&input(None, OperatorRequest::Estop, false));
         assert_eq!(s.reramp(), None);
+    }
+
+    #[test]
+    fn hot_motors_derate_the_torque_then_trip() {
+        let mut s = running();
+        let p = *s.params();
+        let at = |t: f64| Measured {
+            temperature: [30.0, t, 30.0],
+            ..measured(START)
+        };
+        tick(&mut s, Some(at(p.temperature_derate - 1.0)));
+        assert_eq!(s.torque_derating(), 1.0);
+        let mid = 0.5 * (p.temperature_derate + p.temperature_fault);
+        tick(&mut s, Some(at(mid)));
+        assert!((s.torque_derating() - 0.5).abs() < 1e-12);
+        assert_eq!(s.state(), SupervisorState::Run);
+        let (a, t) = tick(&mut s, Some(at(p.temperature_fault)));
+        assert!(matches!(a, Action::Damping { .. }));
+        assert_eq!(
+            t.map(|t| (t.reason, t.joint)),
+            Some((FaultReason::Overheat, Some(1)))
+        );
     }
 }

@@ -48,6 +48,9 @@ pub struct Sample {
     pub kd_cmd: [f64; JOINTS],
     /// Torque estimated by the motors, N m.
     pub tau_est: [f64; JOINTS],
+    /// Motor winding temperatures, deg C.
+    #[serde(default)]
+    pub temperature: [f64; JOINTS],
     /// Joints whose torque the limiter clipped this tick.
     pub limited: [bool; JOINTS],
     pub fault: FaultReason,
@@ -84,6 +87,7 @@ impl Default for Sample {
             kp_cmd: [0.0; JOINTS],
             kd_cmd: [0.0; JOINTS],
             tau_est: [0.0; JOINTS],
+            temperature: [0.0; JOINTS],
             limited: [false; JOINTS],
             fault: FaultReason::None,
             wake_latency_ns: 0,
@@ -221,6 +225,9 @@ pub enum EventKind {
     Estop { reason: FaultReason },
     /// Shutdown began (signal or end of a bounded run).
     Stopping,
+    /// A motor's temperature passed the warning threshold (the torque limit derates above
+    /// the derating threshold).
+    TemperatureWarning { joint: u8, celsius: f64 },
 }
 
 /// An event with its time and text.

@@ -173,6 +173,7 @@ pub struct ControlLoop<L: RobotLink> {
     shared: Arc<LoopShared>,
     counts: LoopCounts,
     freshness: Freshness,
+    temperature_warned: [bool; JOINTS],
     tracking_error: f64,
     tick: u64,
 }
@@ -207,6 +208,7 @@ impl<L: RobotLink> ControlLoop<L> {
             shared: Arc::new(LoopShared::new()),
             counts: LoopCounts::default(),
             freshness: Freshness::default(),
+            temperature_warned: [false; JOINTS],
             tracking_error: 0.0,
             tick: 0,
         }
@@ -458,6 +460,9 @@ impl<L: RobotLink> ControlLoop<L> {
             exit: false,
         };
         for m in 0..NUM_MOTORS {
+            self.cmd.motor_cmd[m] = self.params.other_motors;
+        }
+        for &m in &motors {
             self.cmd.motor_cmd[m] = MotorCmd::init();
         }
         match c.action {
@@ -495,7 +500,10 @@ impl<L: RobotLink> ControlLoop<L> {
                 }
             }
             Action::Control { .. } => {
-                let limited = self.limiter.limit(c.tau_raw, self.params.torque_limit);
+                // Hot motors get a lower limit (the hottest joint derates all three).
+                let derate = self.supervisor.torque_derating();
+                let limit = self.params.torque_limit.map(|l| l * derate);
+                let limited = self.limiter.limit(c.tau_raw, limit);
                 if limited.any_clipped() {
                     self.counts.limited_ticks += 1;
                 }
@@ -537,6 +545,7 @@ impl<L: RobotLink> ControlLoop<L> {
         if let Some(t) = c.transition {
             self.transition_events(times.done_ns, t, c.prev_state);
         }
+        self.temperature_events(times.done_ns, &sample);
         let timing = &self.shared.timing;
         timing.wake_latency.record(sample.wake_latency_ns);
         timing.compute.record(sample.compute_ns);
@@ -579,6 +588,7 @@ impl<L: RobotLink> ControlLoop<L> {
             sample.q = m.q;
             sample.dq = m.dq;
             sample.tau_est = m.tau_est;
+            sample.temperature = m.temperature;
         }
         if let Some(d) = c.desired {
             sample.q_d = d.q;
@@ -612,6 +622,8 @@ impl<L: RobotLink> ControlLoop<L> {
             q: sample.q,
             q_d: sample.q_d,
             tau_cmd: sample.tau_cmd,
+            temperature: sample.temperature,
+            torque_derating: self.supervisor.torque_derating(),
             estimates: sample.estimates,
             estimates_count: self.control.controller.estimates().len(),
             prediction_error_norm: sample.prediction_error_norm,
@@ -630,6 +642,24 @@ impl<L: RobotLink> ControlLoop<L> {
                 kind,
                 message: EventMessage::EMPTY,
             });
+        }
+    }
+
+    /// One warning each time a motor passes the warning threshold (re-armed 2 deg C below).
+    fn temperature_events(&mut self, now: u64, sample: &Sample) {
+        let warn = self.supervisor.params().temperature_warn;
+        for j in 0..JOINTS {
+            let t = sample.temperature[j];
+            if t >= warn && !self.temperature_warned[j] {
+                self.temperature_warned[j] = true;
+                let kind = EventKind::TemperatureWarning {
+                    joint: j as u8,
+                    celsius: t,
+                };
+                self.event(now, kind);
+            } else if t < warn - 2.0 {
+                self.temperature_warned[j] = false;
+            }
         }
     }
 
@@ -714,6 +744,7 @@ fn measured(s: &LowState, motors: [usize; JOINTS]) -> Measured {
         q: motors.map(|m| f64::from(s.motor_state[m].q)),
         dq: motors.map(|m| f64::from(s.motor_state[m].dq)),
         tau_est: motors.map(|m| f64::from(s.motor_state[m].tau_est)),
+        temperature: motors.map(|m| f64::from(s.motor_state[m].temperature)),
         buttons: remote.buttons.bits(),
     }
 }

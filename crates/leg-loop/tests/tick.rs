@@ -27,6 +27,7 @@ fn params() -> LoopParams {
         period_ns: PERIOD_NS,
         robot: Robot::A1,
         motors: MOTORS,
+        other_motors: MotorCmd::init(),
         torque_limit: [33.5; 3],
         supervisor: SupervisorParams {
             ramp_min_ticks: 20,
@@ -693,4 +694,85 @@ fn a_blocked_leg_trips_the_following_error() {
     assert_eq!(h.lp.supervisor().fault(), FaultReason::FollowingError);
     assert!(tripped_after.is_some());
     assert!(h.leg_cmd().iter().all(is_damping));
+}
+
+#[test]
+fn the_other_motors_get_the_configured_command_on_the_wire() {
+    for (other, mode) in [
+        (MotorCmd::init(), MODE_SERVO),
+        (MotorCmd::stop(), MODE_STOP),
+    ] {
+        let mut p = params();
+        p.other_motors = other;
+        let mut h = Harness::new();
+        h.lp = ControlLoop::new(ScriptedLink::new(), p, controller(Mode::Proposed));
+        h.drive_to_run();
+        h.tick(Some(state_at(start())));
+        // Encoded and decoded as the robot would: the leg's slots carry torque, the others
+        // the configured record.
+        let mut wire = [0u8; a1_proto::MAX_DATAGRAM_LEN];
+        let sent = *h.lp.link().last_sent().expect("sent");
+        a1_proto::encode_cmd(&sent, Robot::A1, &mut wire).expect("encode");
+        let got = a1_proto::decode_cmd(Robot::A1, &wire[..Robot::A1.cmd_len()]).expect("decode");
+        for (slot, m) in got
+            .motor_cmd
+            .iter()
+            .enumerate()
+            .take(a1_proto::NUM_LEG_MOTORS)
+        {
+            if MOTORS.contains(&slot) {
+                assert_eq!(m.mode, MODE_SERVO);
+            } else {
+                assert_eq!(m.mode, mode, "slot {slot}");
+                assert_eq!((m.tau, m.kp, m.kd), (0.0, 0.0, 0.0), "slot {slot}");
+            }
+        }
+    }
+}
+
+#[test]
+fn hot_motors_warn_then_derate_then_trip() {
+    let (tel, mut consumer, _events) = leg_loop::telemetry::channel(1 << 14, 64);
+    let mut h = Harness::new();
+    // A low limit, so that the derated one is below what the controller asks.
+    let mut lp = params();
+    lp.torque_limit = [1.0; 3];
+    h.lp =
+        ControlLoop::new(ScriptedLink::new(), lp, controller(Mode::Proposed)).with_telemetry(tel);
+    let p = params().supervisor;
+    let hot = |q: [f64; 3], t: f64| {
+        let mut s = state_at(q);
+        s.motor_state[MOTORS[1]].temperature = t as i8;
+        s
+    };
+    h.drive_to_run();
+    let mut out = h.tick(Some(state_at(start())));
+    for _ in 0..100 {
+        out = h.tick(Some(hot(out.sample.q_d, p.temperature_warn + 1.0)));
+    }
+    assert_eq!(out.sample.temperature[1], p.temperature_warn + 1.0);
+    // Halfway between derating and the fault: half the torque limit.
+    let mid = 0.5 * (p.temperature_derate + p.temperature_fault);
+    let (mut worst, mut clipped): (f64, usize) = (0.0, 0);
+    for _ in 0..100 {
+        out = h.tick(Some(hot(out.sample.q_d, mid.floor())));
+        worst = out.sample.tau_cmd.iter().fold(worst, |a, t| a.max(t.abs()));
+        clipped += usize::from(out.sample.limited.iter().any(|&l| l));
+    }
+    let derated =
+        (p.temperature_fault - mid.floor()) / (p.temperature_fault - p.temperature_derate);
+    assert!(worst <= derated + 1e-9, "{worst} > {derated}");
+    assert!(clipped > 0, "the derated limit never acted");
+    assert_eq!(h.state(), SupervisorState::Run);
+    let out = h.tick(Some(hot(out.sample.q_d, p.temperature_fault)));
+    assert_eq!(out.sample.fault, FaultReason::Overheat);
+    assert!(h.leg_cmd().iter().all(is_damping));
+    let mut warnings = 0;
+    while let Ok(e) = consumer.rt_events.pop() {
+        if let leg_loop::telemetry::EventKind::TemperatureWarning { joint, .. } = e.kind {
+            assert_eq!(joint, 1);
+            warnings += 1;
+        }
+    }
+    assert_eq!(warnings, 1, "one warning per crossing");
 }

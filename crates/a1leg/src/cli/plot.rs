@@ -141,6 +141,24 @@ pub fn write_plots(
         .collect();
     written.push(save(out, "torque.png", "Joint torque", &torque, SIZE_3)?);
 
+    // Motor temperatures, one panel: derating and the fault act on the hottest.
+    let mut heat = Panel::new("motor temperature", time_axis, "deg C");
+    for (j, name) in JOINT_NAMES.iter().enumerate() {
+        let pts = recording
+            .states
+            .iter()
+            .map(|m| (seconds(m.time_ns), m.temperature[j]))
+            .collect();
+        heat = heat.with(line(name, pts));
+    }
+    written.push(save(
+        out,
+        "temperature.png",
+        "Motor temperature",
+        std::slice::from_ref(&heat),
+        (1400, 500),
+    )?);
+
     // Estimates: the parameters, the prediction error and the excitation.
     let count = recording
         .estimates

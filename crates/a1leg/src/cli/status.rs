@@ -204,6 +204,19 @@ pub fn format_summary(s: &StatusSnapshot, recorder: Option<&RecorderCounters>) -
         joints(&s.q_d),
         joints(&s.tau_cmd)
     );
+    let derating = if s.torque_derating < 1.0 {
+        format!(
+            "  torque limit derated to {:.0} %",
+            100.0 * s.torque_derating
+        )
+    } else {
+        String::new()
+    };
+    let _ = writeln!(
+        o,
+        "motors:       {:.0} / {:.0} / {:.0} deg C{derating}",
+        s.temperature[0], s.temperature[1], s.temperature[2]
+    );
     let e = &s.estimates;
     let shown: Vec<String> = e
         .leading

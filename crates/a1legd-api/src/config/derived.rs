@@ -52,6 +52,7 @@ impl Config {
             period_ns: self.realtime.period_ns,
             robot: self.robot.variant,
             motors: self.robot.leg.motors(),
+            other_motors: self.other_motors.command(),
             torque_limit: self.limits.torque,
             supervisor: self.supervisor,
             trajectory: self.trajectory.reference,

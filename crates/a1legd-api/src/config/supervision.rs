@@ -18,6 +18,9 @@ pub(super) struct RawLimits {
     power_ticks: u32,
     following_error: f64,
     following_ms: f64,
+    temperature_warn: f64,
+    temperature_derate: f64,
+    temperature_fault: f64,
 }
 
 #[derive(Debug, Deserialize, Clone, Copy)]
@@ -37,6 +40,9 @@ impl Default for RawLimits {
             power_ticks: 6,
             following_error: 0.5,
             following_ms: 250.0,
+            temperature_warn: 60.0,
+            temperature_derate: 65.0,
+            temperature_fault: 80.0,
         }
     }
 }
@@ -55,6 +61,7 @@ pub(super) struct Limits {
     power_ticks: u32,
     following_error: f64,
     following_ns: u64,
+    temperature: [f64; 3],
 }
 
 impl RawLimits {
@@ -96,6 +103,29 @@ impl RawLimits {
             10_000.0,
             "ms",
         )?;
+        cx.in_range(
+            "limits.temperature_fault",
+            self.temperature_fault,
+            30.0,
+            120.0,
+            "deg C",
+        )?;
+        let below_fault = |key: &str, v: f64| {
+            if v.is_finite() && v >= 0.0 && v < self.temperature_fault {
+                Ok(())
+            } else {
+                Err(cx.err(
+                    key,
+                    v,
+                    format!(
+                        "expected a temperature in [0, limits.temperature_fault = {}) deg C",
+                        self.temperature_fault
+                    ),
+                ))
+            }
+        };
+        below_fault("limits.temperature_warn", self.temperature_warn)?;
+        below_fault("limits.temperature_derate", self.temperature_derate)?;
         Ok(Limits {
             config: LimitsConfig { torque },
             position_band: self.position_band,
@@ -104,6 +134,11 @@ impl RawLimits {
             power_ticks: self.power_ticks,
             following_error: self.following_error,
             following_ns: ms_to_ns(self.following_ms),
+            temperature: [
+                self.temperature_warn,
+                self.temperature_derate,
+                self.temperature_fault,
+            ],
         })
     }
 }
@@ -272,19 +307,64 @@ impl RawStopping {
 pub(super) struct RawSafety {
     /// Remote buttons that together trigger an e-stop ("" disables), e.g. "L2+B".
     estop_buttons: String,
+    /// What the motors the loop does not drive are sent: "passive" or "brake".
+    other_motors: String,
 }
 
 impl Default for RawSafety {
     fn default() -> Self {
         Self {
             estop_buttons: "L2+B".into(),
+            other_motors: "passive".into(),
+        }
+    }
+}
+
+/// `[safety]` checked.
+pub(super) struct Safety {
+    /// The e-stop chord as the remote's button mask; 0 disables it.
+    pub(super) estop_buttons: u16,
+    pub(super) other_motors: OtherMotors,
+}
+
+/// The command of the motors the loop does not drive.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum OtherMotors {
+    /// Servo mode, no gains, zero torque: the joints move freely.
+    Passive,
+    /// Mode 0: the drivers short the windings, the joints resist motion.
+    Brake,
+}
+
+impl OtherMotors {
+    pub fn command(self) -> a1_proto::MotorCmd {
+        match self {
+            OtherMotors::Passive => a1_proto::MotorCmd::init(),
+            OtherMotors::Brake => a1_proto::MotorCmd::stop(),
         }
     }
 }
 
 impl RawSafety {
-    /// The e-stop chord as the remote's button mask; 0 disables it.
-    pub(super) fn build(self, cx: &Cx) -> Result<u16, ConfigError> {
+    pub(super) fn build(self, cx: &Cx) -> Result<Safety, ConfigError> {
+        let other_motors = match self.other_motors.as_str() {
+            "passive" => OtherMotors::Passive,
+            "brake" => OtherMotors::Brake,
+            other => {
+                return Err(cx.err(
+                    "safety.other_motors",
+                    format!("{other:?}"),
+                    "expected \"passive\" (zero torque) or \"brake\"",
+                ));
+            }
+        };
+        Ok(Safety {
+            estop_buttons: self.estop_chord(cx)?,
+            other_motors,
+        })
+    }
+
+    fn estop_chord(&self, cx: &Cx) -> Result<u16, ConfigError> {
         if self.estop_buttons.trim().is_empty() {
             return Ok(0);
         }
@@ -307,7 +387,7 @@ pub(super) fn supervisor_params(
     timeouts: Timeouts,
     ramp: Ramp,
     stopping: Stopping,
-    estop_buttons: u16,
+    safety: &Safety,
 ) -> SupervisorParams {
     SupervisorParams {
         joint_limits,
@@ -322,6 +402,9 @@ pub(super) fn supervisor_params(
         pd_torque_limit: ramp.torque_limit,
         following_error: limits.following_error,
         following_ns: limits.following_ns,
+        temperature_warn: limits.temperature[0],
+        temperature_derate: limits.temperature[1],
+        temperature_fault: limits.temperature[2],
         ramp_max_velocity: ramp.max_velocity,
         ramp_min_ticks: ramp.min_ticks,
         ramp_kp: ramp.kp,
@@ -329,7 +412,7 @@ pub(super) fn supervisor_params(
         damping_kd: stopping.damping_kd,
         stop_damping_ticks: stopping.damping_ticks,
         stop_command_ticks: stopping.stop_commands,
-        estop_buttons,
+        estop_buttons: safety.estop_buttons,
         period,
     }
 }

@@ -38,6 +38,9 @@ pub struct StateMessage {
     pub dq: [f64; JOINTS],
     #[serde(with = "nullable_array")]
     pub tau_est: [f64; JOINTS],
+    /// Motor winding temperatures, deg C (absent in recordings made before it was recorded).
+    #[serde(default)]
+    pub temperature: [f64; JOINTS],
 }
 
 /// References and commands at one tick.
@@ -101,6 +104,7 @@ impl StateMessage {
             q: s.q,
             dq: s.dq,
             tau_est: s.tau_est,
+            temperature: s.temperature,
         }
     }
 }
@@ -271,6 +275,7 @@ pub fn state_schema() -> Value {
             "q": per_joint("measured joint position, rad"),
             "dq": per_joint("measured joint velocity, rad/s"),
             "tau_est": per_joint("torque estimated by the motors, N m"),
+            "temperature": per_joint("motor winding temperature, deg C"),
         })),
         &[
             "tick",
@@ -283,6 +288,7 @@ pub fn state_schema() -> Value {
             "q",
             "dq",
             "tau_est",
+            "temperature",
         ],
     )
 }
@@ -372,6 +378,7 @@ pub fn event_schema() -> Value {
         "rearm",
         "estop",
         "stopping",
+        "temperature_warning",
     ];
     object(
         "a1legd.Event",
@@ -388,6 +395,9 @@ pub fn event_schema() -> Value {
                     "description": "new supervisor state (state_change)" },
             "reason": { "type": "string", "enum": fault_reason_enum(),
                         "description": "fault or e-stop reason (fault, estop)" },
+            "joint": counter("joint index, 0 hip, 1 thigh, 2 calf (temperature_warning)"),
+            "celsius": { "type": "number",
+                         "description": "motor temperature, deg C (temperature_warning)" },
         })),
         &["tick", "time_ns", "kind", "message"],
     )
@@ -560,6 +570,10 @@ mod tests {
                 reason: FaultReason::OperatorEstop,
             },
             EventKind::Stopping,
+            EventKind::TemperatureWarning {
+                joint: 1,
+                celsius: 61.0,
+            },
         ];
         let schema = event_schema();
         let allowed = schema["properties"]["kind"]["enum"].as_array().unwrap();
