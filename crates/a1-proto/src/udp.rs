@@ -19,6 +19,14 @@ use std::time::{Duration, Instant};
 /// Receive buffer: longer than any valid datagram, so an oversized one shows up as a wrong
 /// length instead of being truncated to a valid one.
 const RX_BUF_LEN: usize = 2048;
+/// Most datagrams one [`PcEndpoint::recv_latest`] reads: a flood cannot stretch a tick
+/// without bound; what is left waits for the next call.
+pub const MAX_DATAGRAMS_PER_POLL: usize = 64;
+/// Longest one [`PcEndpoint::recv_latest`] keeps reading, checked every few datagrams.
+pub const RECV_BUDGET: Duration = Duration::from_micros(200);
+/// The kernel's receive queue of the PC side: room for a few ticks' worth of a full-rate
+/// burst, so the robot's next state is not the datagram the kernel has to drop.
+const PC_RECV_BUFFER_BYTES: usize = 1 << 20;
 
 /// Traffic counters of one endpoint (monotonic since bind).
 #[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Serialize)]
@@ -43,6 +51,9 @@ pub struct Counters {
     pub recv_errors: u64,
     /// Sends in which at least one value was limited.
     pub limited_sends: u64,
+    /// PC side: `recv_latest` calls that stopped at the datagram or time bound with more
+    /// possibly queued (a flood).
+    pub recv_bound_hits: u64,
 }
 
 impl Counters {
@@ -122,8 +133,11 @@ impl PcEndpoint {
     /// Binds `local` (e.g. 0.0.0.0:8080 or 127.0.0.1:0) to talk to `robot` (e.g.
     /// 192.168.123.10:8007). Only datagrams whose source is exactly `robot` are accepted.
     pub fn bind(local: SocketAddr, robot: SocketAddr, robot_kind: Robot) -> io::Result<Self> {
+        let socket = bind_socket(local)?;
+        // Best effort: the kernel caps it at net.core.rmem_max (unprivileged).
+        let _ = socket2::SockRef::from(&socket).set_recv_buffer_size(PC_RECV_BUFFER_BYTES);
         Ok(PcEndpoint {
-            socket: bind_socket(local)?,
+            socket,
             robot,
             robot_kind,
             counters: Counters::default(),
@@ -155,19 +169,25 @@ impl PcEndpoint {
         Ok(report)
     }
 
-    /// Drains every queued datagram and returns the newest valid state from the robot, or
-    /// `None` (counted in `missed_states`) if none arrived since the last call. Invalid and
-    /// foreign datagrams are counted and dropped.
+    /// Reads the queued datagrams, at most [`MAX_DATAGRAMS_PER_POLL`] and for at most
+    /// [`RECV_BUDGET`], and returns the newest valid state from the robot, or `None`
+    /// (counted in `missed_states`) if none arrived since the last call. Foreign datagrams are
+    /// dropped before decoding; invalid ones are counted and dropped.
     pub fn recv_latest(&mut self) -> Option<LowState> {
         let mut newest = None;
-        loop {
+        let started = Instant::now();
+        for n in 0.. {
+            if n == MAX_DATAGRAMS_PER_POLL || (n % 8 == 7 && started.elapsed() > RECV_BUDGET) {
+                self.counters.recv_bound_hits += 1;
+                break;
+            }
             match self.socket.recv_from(&mut self.rx) {
-                Ok((n, from)) => {
+                Ok((len, from)) => {
                     if from != self.robot {
                         self.counters.foreign_source += 1;
                         continue;
                     }
-                    match decode_state(self.robot_kind, &self.rx[..n]) {
+                    match decode_state(self.robot_kind, &self.rx[..len]) {
                         Ok(s) => {
                             self.counters.received += 1;
                             newest = Some(s);

@@ -217,3 +217,46 @@ fn counters_serialize_with_their_names() {
         assert_eq!(json[key], 0, "{key}");
     }
 }
+
+#[test]
+fn a_flood_is_read_in_bounded_portions_and_the_robots_newest_state_still_arrives() {
+    let robot = Robot::A1;
+    let (mut pc, mut r) = pair(robot);
+    let pc_addr = pc.local_addr().expect("pc addr");
+    let stranger = UdpSocket::bind(any_port()).expect("bind stranger");
+    let flood = 300;
+    for _ in 0..flood {
+        stranger
+            .send_to(&[0xAB; 900], pc_addr)
+            .expect("stranger send");
+    }
+    let state = state_with_tick(robot, 4242);
+    let mut bytes = vec![0u8; robot.state_len()];
+    encode_state(&state, robot, &mut bytes).expect("encode");
+    r.send_raw(&bytes, pc_addr).expect("send");
+
+    // Each call reads at most the bound; the robot's state comes through after the flood.
+    let start = Instant::now();
+    let mut got = None;
+    let mut calls = 0;
+    while got.is_none() && start.elapsed() < WAIT {
+        let before = pc.counters();
+        got = pc.recv_latest();
+        let after = pc.counters();
+        let read =
+            (after.foreign_source - before.foreign_source) + (after.received - before.received);
+        assert!(
+            read as usize <= a1_proto::udp::MAX_DATAGRAMS_PER_POLL,
+            "{read} in one call"
+        );
+        calls += 1;
+    }
+    assert_eq!(got.map(|s| s.tick), Some(4242));
+    let c = pc.counters();
+    assert_eq!(c.foreign_source, flood);
+    assert!(c.recv_bound_hits >= 1, "{c:?}");
+    assert!(
+        calls as u64 > flood / a1_proto::udp::MAX_DATAGRAMS_PER_POLL as u64,
+        "{calls} calls"
+    );
+}

@@ -100,6 +100,9 @@ pub struct ProtocolCounters {
     pub received_invalid: u64,
     /// Valid states superseded by a newer one in the same tick.
     pub superseded: u64,
+    /// Ticks whose read stopped at the per-tick bound (a flood); the rest waited a tick.
+    #[serde(default)]
+    pub recv_bound_hits: u64,
 }
 
 /// Loop counters.

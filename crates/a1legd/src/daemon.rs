@@ -104,6 +104,7 @@ pub fn status_provider(
                 received_valid: s.link.received_valid,
                 received_invalid: s.link.received_invalid + s.link.foreign_source,
                 superseded: 0,
+                recv_bound_hits: s.link.recv_bound_hits,
             },
             loop_counters: LoopCounters {
                 ticks: s.ticks,

@@ -18,6 +18,8 @@ pub struct LinkCounters {
     pub received_invalid: u64,
     /// Datagrams from an address other than the robot's.
     pub foreign_source: u64,
+    /// Reads that stopped at the per-tick bound with more possibly queued (a flood).
+    pub recv_bound_hits: u64,
 }
 
 /// What the tick needs of the robot. Implementations must not block, allocate or lock in
