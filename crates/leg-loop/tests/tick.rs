@@ -137,6 +137,26 @@ impl Harness {
         panic!("never reached Run");
     }
 
+    /// Ticks into `target` (Connecting, Ramp, Run or Fault by operator e-stop).
+    fn drive_to(&mut self, target: SupervisorState) {
+        match target {
+            SupervisorState::Connecting => {}
+            SupervisorState::Ramp => {
+                for _ in 0..3 {
+                    self.tick(Some(state_at([0.0, 0.9, -1.8])));
+                }
+            }
+            SupervisorState::Run => self.drive_to_run(),
+            SupervisorState::Fault => {
+                self.drive_to_run();
+                self.lp.shared().request(OperatorRequest::Estop);
+                self.tick(Some(state_at(start())));
+            }
+            other => panic!("no path to {other:?} here"),
+        }
+        assert_eq!(self.state(), target);
+    }
+
     fn push_config(&mut self, mode: Mode, generation: u64) {
         let mut p = params();
         p.mode = mode;
@@ -324,24 +344,8 @@ fn a_reload_applies_at_the_next_tick_in_every_state() {
         SupervisorState::Fault,
     ] {
         let mut h = Harness::new();
-        match target {
-            SupervisorState::Connecting => {
-                h.tick(None);
-            }
-            SupervisorState::Ramp => {
-                for _ in 0..3 {
-                    h.tick(Some(state_at([0.0, 0.9, -1.8])));
-                }
-            }
-            SupervisorState::Run => h.drive_to_run(),
-            SupervisorState::Fault => {
-                h.drive_to_run();
-                h.lp.shared().request(OperatorRequest::Estop);
-                h.tick(Some(state_at(start())));
-            }
-            _ => unreachable!(),
-        }
-        assert_eq!(h.state(), target);
+        h.tick(None);
+        h.drive_to(target);
         h.push_config(Mode::Composite, 2);
         let state = (target != SupervisorState::Connecting).then(|| state_at(start()));
         let out = h.tick(state);
@@ -391,21 +395,7 @@ fn a_stop_in_every_state_damps_then_stops_then_ends() {
         SupervisorState::Fault,
     ] {
         let mut h = Harness::new();
-        match target {
-            SupervisorState::Connecting => {}
-            SupervisorState::Ramp => {
-                for _ in 0..3 {
-                    h.tick(Some(state_at([0.0, 0.9, -1.8])));
-                }
-            }
-            SupervisorState::Run => h.drive_to_run(),
-            SupervisorState::Fault => {
-                h.drive_to_run();
-                h.lp.shared().request(OperatorRequest::Estop);
-                h.tick(Some(state_at(start())));
-            }
-            _ => unreachable!(),
-        }
+        h.drive_to(target);
         let connected = target != SupervisorState::Connecting;
         h.lp.shared().request_stop();
         let (mut damping, mut stops, mut zero) = (0, 0, 0);
