@@ -16,7 +16,7 @@ mod trajectory;
 
 pub use derived::ControllerBuildError;
 pub use emulator::EmulatorConfig;
-pub use process::{RealtimeConfig, RecordingConfig, TelemetryConfig};
+pub use process::{RealtimeConfig, RecordingConfig, TelemetryConfig, UnixGroup};
 pub use robot::RobotConfig;
 pub use supervision::LimitsConfig;
 pub use trajectory::TrajectoryConfig;
@@ -115,6 +115,9 @@ pub struct Config {
     pub recording: RecordingConfig,
     pub telemetry: TelemetryConfig,
     pub status_socket: PathBuf,
+    /// Members of this group may re-arm over the status socket (besides the daemon's own
+    /// user and root); `None`: nobody else.
+    pub status_rearm_group: Option<UnixGroup>,
     pub emulator: EmulatorConfig,
 }
 
@@ -168,6 +171,9 @@ impl Config {
         }
         if self.status_socket != other.status_socket {
             out.push("status.socket");
+        }
+        if self.status_rearm_group != other.status_rearm_group {
+            out.push("status.rearm_group");
         }
         if self.emulator != other.emulator {
             out.push("emulator");
@@ -344,7 +350,7 @@ fn build(raw: RawConfig, cx: &Cx) -> Result<Config, ConfigError> {
     let controller = controller_config(&raw.controller, &trajectory.reference, period, cx)?;
     let recording = raw.recording.build(cx);
     let telemetry = raw.telemetry.build(cx)?;
-    let status_socket = raw.status.build(cx)?;
+    let status = raw.status.build(cx)?;
     let emulator = raw.emulator.build(&joint_limits, cx)?;
     Ok(Config {
         path: cx.file.to_path_buf(),
@@ -357,7 +363,8 @@ fn build(raw: RawConfig, cx: &Cx) -> Result<Config, ConfigError> {
         realtime,
         recording,
         telemetry,
-        status_socket,
+        status_socket: status.socket,
+        status_rearm_group: status.rearm_group,
         emulator,
     })
 }
@@ -505,6 +512,32 @@ mod tests {
         assert_eq!(
             a.restart_only_differences(&c),
             vec!["controller.parameters"]
+        );
+    }
+
+    #[test]
+    fn rearm_group_is_resolved_at_load_and_a_missing_one_is_named() {
+        assert_eq!(parse(MINIMAL).unwrap().status_rearm_group, None);
+        let empty = parse(&format!("{MINIMAL}[status]\nrearm_group = \"\"\n")).unwrap();
+        assert_eq!(empty.status_rearm_group, None);
+        let root = parse(&format!("{MINIMAL}[status]\nrearm_group = \"root\"\n")).unwrap();
+        assert_eq!(
+            root.status_rearm_group,
+            Some(UnixGroup {
+                name: "root".into(),
+                gid: 0
+            })
+        );
+        let (key, value, reason) = invalid(&format!(
+            "{MINIMAL}[status]\nrearm_group = \"no-such-group-a1legd\"\n"
+        ));
+        assert_eq!(key, "status.rearm_group");
+        assert!(value.contains("no-such-group-a1legd"), "{value}");
+        assert!(reason.contains("no such group"), "{reason}");
+        // Who may re-arm is fixed for the daemon's life: the server reads it at start.
+        assert_eq!(
+            parse(MINIMAL).unwrap().restart_only_differences(&root),
+            vec!["status.rearm_group"]
         );
     }
 

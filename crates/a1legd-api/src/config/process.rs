@@ -3,6 +3,7 @@
 
 use super::{ConfigError, Cx, resolve};
 use serde::Deserialize;
+use std::ffi::{CStr, CString};
 use std::path::PathBuf;
 
 #[derive(Debug, Deserialize)]
@@ -151,19 +152,37 @@ impl RawTelemetry {
 #[serde(deny_unknown_fields, default)]
 pub(super) struct RawStatus {
     socket: PathBuf,
+    /// Group whose members may re-arm over the status socket ("" = nobody beyond the
+    /// daemon's own user and root).
+    rearm_group: String,
 }
 
 impl Default for RawStatus {
     fn default() -> Self {
         Self {
             socket: PathBuf::from(crate::status::DEFAULT_SOCKET),
+            rearm_group: String::new(),
         }
     }
 }
 
+/// A Unix group, resolved to its id when the configuration is loaded.
+#[derive(Debug, Clone, PartialEq, Eq)]
+pub struct UnixGroup {
+    pub name: String,
+    pub gid: u32,
+}
+
+/// `[status]`, validated.
+#[derive(Debug, Clone, PartialEq)]
+pub(super) struct StatusConfig {
+    pub(super) socket: PathBuf,
+    pub(super) rearm_group: Option<UnixGroup>,
+}
+
 impl RawStatus {
-    /// The status socket's path, resolved.
-    pub(super) fn build(self, cx: &Cx) -> Result<PathBuf, ConfigError> {
+    /// The status socket's path, resolved, and the re-arm group, looked up.
+    pub(super) fn build(self, cx: &Cx) -> Result<StatusConfig, ConfigError> {
         let socket = resolve(cx.base, &self.socket);
         if socket.as_os_str().len() > 100 {
             return Err(cx.err(
@@ -172,6 +191,78 @@ impl RawStatus {
                 "Unix socket paths must be shorter than 108 bytes",
             ));
         }
-        Ok(socket)
+        let rearm_group = if self.rearm_group.is_empty() {
+            None
+        } else {
+            let key = "status.rearm_group";
+            let value = format!("{:?}", self.rearm_group);
+            let name = CString::new(self.rearm_group.as_str())
+                .map_err(|_| cx.err(key, &value, "a group name cannot contain a NUL byte"))?;
+            match group_id(&name) {
+                Ok(Some(gid)) => Some(UnixGroup {
+                    name: self.rearm_group,
+                    gid,
+                }),
+                Ok(None) => {
+                    return Err(cx.err(
+                        key,
+                        &value,
+                        "no such group on this machine (expected a group name from the \
+                         group database, e.g. /etc/group, or \"\" for only the daemon's user \
+                         and root)",
+                    ));
+                }
+                Err(e) => {
+                    return Err(cx.err(key, &value, format!("cannot look the group up: {e}")));
+                }
+            }
+        };
+        Ok(StatusConfig {
+            socket,
+            rearm_group,
+        })
+    }
+}
+
+/// The id of the group called `name`; `None` if there is no such group.
+fn group_id(name: &CStr) -> std::io::Result<Option<u32>> {
+    // The group record's strings live in `buf`; a group with many members needs more.
+    let mut buf: Vec<libc::c_char> = vec![0; 1024];
+    loop {
+        // SAFETY: `group` is plain old data (integers and pointers); all-zero is a valid
+        // value, and getgrnam_r fills it.
+        let mut group: libc::group = unsafe { std::mem::zeroed() };
+        let mut found: *mut libc::group = std::ptr::null_mut();
+        // SAFETY: every pointer is valid for the call and `buf.len()` is its real length;
+        // the strings written into `buf` are not read after it.
+        let rc = unsafe {
+            libc::getgrnam_r(
+                name.as_ptr(),
+                &mut group,
+                buf.as_mut_ptr(),
+                buf.len(),
+                &mut found,
+            )
+        };
+        match rc {
+            0 if found.is_null() => return Ok(None),
+            0 => return Ok(Some(group.gr_gid)),
+            libc::ERANGE if buf.len() < 1 << 20 => buf.resize(buf.len() * 2, 0),
+            // Some NSS back ends report "not found" as an error.
+            libc::ENOENT | libc::ESRCH => return Ok(None),
+            e => return Err(std::io::Error::from_raw_os_error(e)),
+        }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn root_group_resolves_and_a_missing_one_does_not() {
+        // Group 0 is "root" on Linux; its name is looked up rather than assumed.
+        assert_eq!(group_id(c"root").unwrap(), Some(0));
+        assert_eq!(group_id(c"no-such-group-a1legd-test").unwrap(), None);
     }
 }
