@@ -1,13 +1,21 @@
 //! The status socket as both ends see it: a Unix domain socket answering one JSON request
 //! line with one JSON response line, and the status it reports.
 //!
-//! Requests (one line each):
+//! One request per connection: the client connects, writes one line (at most
+//! [`MAX_REQUEST_BYTES`], within [`IO_TIMEOUT`] of connecting), reads one line, and the
+//! daemon closes the connection. Requests:
 //! - `{"cmd":"status"}` -> `{"ok":true,"status":{...},"recorder":{...}}`
-//! - `{"cmd":"rearm"}` -> `{"ok":true,"accepted":"rearm"}`
+//! - `{"cmd":"rearm"}` -> `{"ok":true,"accepted":"rearm"}`, or
+//!   `{"ok":false,"error":"re-arm refused: uid N is not ..."}` for a client that may not
 //! - `{"cmd":"estop","reason":"..."}` -> `{"ok":true,"accepted":"estop"}`
 //! - anything else -> `{"ok":false,"error":"..."}`
 //!
-//! "accepted" means forwarded to the loop; the next status shows the effect.
+//! At most [`MAX_CLIENTS`] connections are served at once; one more gets
+//! `{"ok":false,"error":"too many clients"}` ([`TOO_MANY_CLIENTS`]) and is closed, having
+//! done nothing, so the request may be sent again.
+//!
+//! "accepted" means requested from the loop, which applies it at its next tick; the next
+//! status shows the effect.
 
 use crate::recording::RecorderCounters;
 use leg_loop::telemetry::{JOINTS, TimingSummary};
@@ -26,8 +34,13 @@ pub const DEFAULT_SOCKET: &str = "/run/a1legd/status.sock";
 pub const SOCKET_MODE: u32 = 0o660;
 /// Longest request line accepted.
 pub const MAX_REQUEST_BYTES: usize = 4096;
-/// Read and write timeout per connection.
+/// Read and write timeout per connection: the request line must arrive within it of
+/// connecting, and the answer be taken within it.
 pub const IO_TIMEOUT: Duration = Duration::from_secs(2);
+/// Connections served at once.
+pub const MAX_CLIENTS: usize = 32;
+/// The error answered to a connection beyond [`MAX_CLIENTS`].
+pub const TOO_MANY_CLIENTS: &str = "too many clients";
 
 /// A request line.
 #[derive(Clone, Debug, PartialEq, Eq, Serialize, Deserialize)]
@@ -238,8 +251,25 @@ pub fn request(path: &Path, request: &Request) -> Result<Response, ClientError> 
     })
 }
 
-/// Sends one request and returns the raw response line.
+/// Sends one request and returns the raw response line. A daemon at its connection limit
+/// answers [`TOO_MANY_CLIENTS`] without reading the request, and frees a slot within
+/// [`IO_TIMEOUT`]; the request is sent again until then (and a little longer), so an e-stop
+/// gets through a crowd of idle clients.
 pub fn request_raw(path: &Path, request: &Request) -> Result<String, ClientError> {
+    let until = std::time::Instant::now() + IO_TIMEOUT + Duration::from_secs(1);
+    loop {
+        let line = request_once(path, request)?;
+        let busy = serde_json::from_str::<Response>(&line)
+            .is_ok_and(|r| !r.ok && r.error.as_deref() == Some(TOO_MANY_CLIENTS));
+        if !busy || std::time::Instant::now() >= until {
+            return Ok(line);
+        }
+        std::thread::sleep(Duration::from_millis(20));
+    }
+}
+
+/// One connection, one request line, one response line.
+fn request_once(path: &Path, request: &Request) -> Result<String, ClientError> {
     let stream = UnixStream::connect(path).map_err(|source| ClientError::NotRunning {
         path: path.to_path_buf(),
         source,
@@ -252,12 +282,17 @@ pub fn request_raw(path: &Path, request: &Request) -> Result<String, ClientError
     stream.set_write_timeout(Some(IO_TIMEOUT)).map_err(io)?;
     let mut line = serde_json::to_vec(request).map_err(|e| io(std::io::Error::other(e)))?;
     line.push(b'\n');
-    (&stream).write_all(&line).map_err(io)?;
+    // A daemon that answers without reading (too many clients, a request too long) may
+    // close before the request is written: its answer is still there to read.
+    let written = (&stream).write_all(&line);
     let mut response = String::new();
-    BufReader::new(&stream)
+    let read = BufReader::new(&stream)
         .take(64 * 1024 * 1024)
-        .read_line(&mut response)
-        .map_err(io)?;
+        .read_line(&mut response);
+    if response.is_empty() {
+        written.map_err(io)?;
+    }
+    read.map_err(io)?;
     if response.is_empty() {
         return Err(io(std::io::Error::new(
             std::io::ErrorKind::UnexpectedEof,
