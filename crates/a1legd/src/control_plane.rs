@@ -1,13 +1,12 @@
 //! The control plane: a tokio current-thread runtime on its own thread that handles signals
 //! (SIGHUP reload, SIGTERM / SIGINT stop), watches the configuration's directory (editors
 //! replace files by rename, so the file itself cannot be watched), validates new files off
-//! the RT thread and hands them over, forwards operator commands, ends bounded runs and
-//! draws the live status line.
+//! the RT thread and hands them over, records operator e-stops (the status server applies
+//! them), ends bounded runs and draws the live status line.
 
 use crate::sdnotify::{HeartbeatWatchdog, Notifier};
 use crate::status::Command;
 use a1legd_api::config::Config;
-use leg_loop::supervisor::OperatorRequest;
 use leg_loop::telemetry::{Event, EventKind, EventSender, FaultReason, SupervisorState};
 use leg_loop::{Handover, HandoverSender, LoopShared, LoopStatus, StatusReader};
 use std::io::IsTerminal;
@@ -177,18 +176,20 @@ pub fn run(
         let shared = reloader.shared.clone();
         let status = reloader.status.clone();
         let events = reloader.events.clone();
-        let deadline = options
-            .duration
-            .map(|d| tokio::time::Instant::now() + d);
+        let deadline = options.duration.map(|d| tokio::time::Instant::now() + d);
         let mut poll = tokio::time::interval(Duration::from_millis(5));
         let mut line = tokio::time::interval(Duration::from_millis(200));
         let status_line = options.status_line && std::io::stderr().is_terminal();
         let notifier = options.notifier;
-        let mut watchdog = crate::sdnotify::watchdog_interval().map(HeartbeatWatchdog::for_interval);
+        let mut watchdog =
+            crate::sdnotify::watchdog_interval().map(HeartbeatWatchdog::for_interval);
         let mut ready_sent = false;
         let mut notify_status = tokio::time::interval(Duration::from_secs(1));
         let mut stopping = false;
-        let mut last_seen = { let s = status.latest(); (s.state, s.fault) };
+        let mut last_seen = {
+            let s = status.latest();
+            (s.state, s.fault)
+        };
         let stop = |why: &str, stopping: &mut bool| {
             if !*stopping {
                 *stopping = true;
@@ -228,23 +229,22 @@ pub fn run(
                         log_state_change(last_seen, &now);
                         last_seen = seen;
                     }
+                    // The status server has already requested these from the loop and
+                    // logged who sent them; the e-stop's reason goes into the recording here
+                    // (the loop records its own re-arm event when it leaves the fault).
                     while let Ok(c) = commands.try_recv() {
-                        match c {
-                            Command::Rearm => {
-                                tracing::info!("operator: re-arm");
-                                shared.request(OperatorRequest::Rearm);
-                            }
-                            Command::Estop { reason } => {
-                                tracing::warn!("operator: e-stop ({reason})");
-                                shared.request(OperatorRequest::Estop);
-                                let tick = shared.heartbeat();
-                                let _ = events.try_send(Event::new(
-                                    tick,
-                                    crate::rt::monotonic_ns(),
-                                    EventKind::Estop { reason: leg_loop::telemetry::FaultReason::OperatorEstop },
-                                    &reason,
-                                ));
-                            }
+                        if let Command::Estop { reason, by } = c {
+                            let who = by.map_or_else(
+                                || "unknown client".to_string(),
+                                |p| p.to_string(),
+                            );
+                            let tick = shared.heartbeat();
+                            let _ = events.try_send(Event::new(
+                                tick,
+                                crate::rt::monotonic_ns(),
+                                EventKind::Estop { reason: FaultReason::OperatorEstop },
+                                &format!("{reason} ({who})"),
+                            ));
                         }
                     }
                     if deadline.is_some_and(|d| tokio::time::Instant::now() >= d) {

@@ -4,7 +4,7 @@
 use crate::control_plane::{self, PlaneInfo, PlaneOptions, Reloader};
 use crate::recorder::{Recorder, RecorderConfig};
 use crate::rt;
-use crate::status::{Command, StatusServer, StatusServerConfig};
+use crate::status::{Command, RearmPolicy, StatusServer, StatusServerConfig};
 use crate::udp_link::UdpLink;
 use a1legd_api::config::Config;
 use a1legd_api::status::{
@@ -254,7 +254,9 @@ pub fn run(options: &RunOptions) -> anyhow::Result<()> {
     let status_server = match StatusServer::start(StatusServerConfig {
         socket_path: cfg.status_socket.clone(),
         provider: provider.clone(),
+        shared: shared.clone(),
         commands: cmd_tx,
+        rearm: RearmPolicy::for_this_process(cfg.status_rearm_group.clone()),
         recorder: Some(recorder.stats()),
     }) {
         Ok(s) => Some(s),

@@ -1,39 +1,60 @@
 //! The status socket's server (the protocol is [`a1legd_api::status`]).
 //!
-//! Commands are forwarded on a channel to the daemon, which applies them on the RT loop;
-//! "accepted" means forwarded, and the next status shows the effect.
+//! One request line per connection, one response line, then the server closes it (what
+//! `a1leg status` and `socat` clients expect; bytes after the first line are ignored).
 //!
-//! The server runs on its own thread with a blocking std `UnixListener`, independent of the
-//! control plane's runtime: a status query must work even when the control plane is busy
-//! reloading a configuration, and the server's work (one snapshot, one line) is too small
-//! for async to help. Connections are served one at a time with short I/O timeouts, so a
-//! stuck client delays others by at most the timeout.
+//! Clients are served concurrently: a listener thread accepts and hands each connection to
+//! its own short-lived thread, at most [`MAX_CLIENTS`] at once; beyond that a new connection
+//! gets `{"ok":false,"error":"too many clients"}` at once and is closed. A connection must
+//! deliver its request line within [`IO_TIMEOUT`] of being accepted (a total, so a client
+//! trickling bytes cannot hold its slot longer) and take the answer within [`IO_TIMEOUT`];
+//! an idle or stuck client holds only its own thread and slot, never another request.
+//!
+//! Re-arm and e-stop are applied here, on the connection's thread, straight into the loop's
+//! wait-free [`LoopShared`]: the loop sees them at its next tick, whatever the control plane
+//! is doing. The control plane is only notified (it records the e-stop's reason). Who sent a
+//! command comes from the kernel (SO_PEERCRED, [`peer`]); every command is logged with it, and
+//! a re-arm is refused unless [`RearmPolicy`] allows that peer.
+//!
+//! The server runs on plain threads with blocking std sockets, independent of the control
+//! plane's runtime: a status query and an e-stop must work even when the control plane is
+//! busy reloading a configuration, and the work (one snapshot, one line) is too small for
+//! async to help.
 //!
 //! The socket is created with mode 0660 (owner and group: the operators' group), a stale
 //! socket file from a crashed run is removed at start, and a live one (another daemon
 //! serving it) is refused.
 
+pub mod peer;
+
 use crate::recorder::RecorderStats;
 use a1legd_api::status::{
-    IO_TIMEOUT, MAX_REQUEST_BYTES, Request, Response, SOCKET_MODE, StatusProvider, parse_request,
+    IO_TIMEOUT, MAX_CLIENTS, MAX_REQUEST_BYTES, Request, Response, SOCKET_MODE, StatusProvider,
+    TOO_MANY_CLIENTS, parse_request,
 };
-use std::io::{BufRead, BufReader, Read, Write};
+use leg_loop::LoopShared;
+use leg_loop::supervisor::OperatorRequest;
+pub use peer::{Peer, RearmGrant, RearmPolicy, RearmRefused};
+use std::collections::HashMap;
+use std::io::{Read, Write};
+use std::net::Shutdown;
 use std::os::fd::AsRawFd;
 use std::os::unix::fs::{FileTypeExt, PermissionsExt};
 use std::os::unix::net::{UnixListener, UnixStream};
 use std::path::{Path, PathBuf};
-use std::sync::Arc;
 use std::sync::atomic::{AtomicBool, Ordering};
+use std::sync::{Arc, Condvar, Mutex, MutexGuard, PoisonError};
 use std::thread::JoinHandle;
-use std::time::Duration;
+use std::time::{Duration, Instant};
 
-/// A command for the daemon, forwarded from the socket.
+/// A command that was applied, for the control plane to record.
 #[derive(Clone, Debug, PartialEq, Eq)]
 pub enum Command {
     /// Leave a latched fault (the supervisor ramps back to the trajectory).
-    Rearm,
-    /// Latch a fault now (damping), with the operator's reason.
-    Estop { reason: String },
+    Rearm { by: Peer },
+    /// Latch a fault now (damping), with the operator's reason; `by` is `None` when the
+    /// peer's credentials could not be read (an e-stop is applied anyway).
+    Estop { reason: String, by: Option<Peer> },
 }
 
 /// Why the status server could not start.
@@ -75,19 +96,59 @@ pub enum StatusServerError {
 #[derive(Clone)]
 pub struct StatusServerConfig {
     pub socket_path: PathBuf,
-    /// Builds the snapshot for a status request (called on the server's thread).
+    /// Builds the snapshot for a status request (called on the connection's thread).
     pub provider: StatusProvider,
-    /// Where re-arm and e-stop commands go.
+    /// The loop's atomics: re-arm and e-stop are requested here directly.
+    pub shared: Arc<LoopShared>,
+    /// Told of every applied command (the control plane records them); a full or closed
+    /// channel does not stop a command.
     pub commands: crossbeam_channel::Sender<Command>,
+    /// Who may re-arm.
+    pub rearm: RearmPolicy,
     /// The recorder's counters, reported next to the snapshot.
     pub recorder: Option<Arc<RecorderStats>>,
 }
 
-/// The running server. Dropping it (or [`StatusServer::shutdown`]) stops the thread and
+/// The connections being served, so that shutdown can end them and wait for their threads.
+#[derive(Default)]
+struct Open {
+    next_id: u64,
+    streams: HashMap<u64, Arc<UnixStream>>,
+}
+
+/// What the listener and the connection threads share.
+struct Inner {
+    config: StatusServerConfig,
+    shutdown: AtomicBool,
+    open: Mutex<Open>,
+    /// Signalled whenever a connection ends.
+    closed: Condvar,
+}
+
+impl Inner {
+    fn open(&self) -> MutexGuard<'_, Open> {
+        self.open.lock().unwrap_or_else(PoisonError::into_inner)
+    }
+}
+
+/// A connection's place among the open ones; freed when its thread ends (also on a panic).
+struct Slot {
+    inner: Arc<Inner>,
+    id: u64,
+}
+
+impl Drop for Slot {
+    fn drop(&mut self) {
+        self.inner.open().streams.remove(&self.id);
+        self.inner.closed.notify_all();
+    }
+}
+
+/// The running server. Dropping it (or [`StatusServer::shutdown`]) stops the threads and
 /// removes the socket file.
 pub struct StatusServer {
     path: PathBuf,
-    shutdown: Arc<AtomicBool>,
+    inner: Arc<Inner>,
     /// The listening socket, kept to wake the blocking accept on shutdown.
     listener: UnixListener,
     thread: Option<JoinHandle<()>>,
@@ -104,18 +165,28 @@ impl StatusServer {
                 path: path.clone(),
                 source,
             })?;
-        let shutdown = Arc::new(AtomicBool::new(false));
-        let flag = shutdown.clone();
+        let inner = Arc::new(Inner {
+            config,
+            shutdown: AtomicBool::new(false),
+            open: Mutex::new(Open::default()),
+            closed: Condvar::new(),
+        });
+        let served = inner.clone();
         let thread = std::thread::Builder::new()
             .name("a1legd-status".into())
-            .spawn(move || serve(listener, config, flag))
+            .spawn(move || serve(listener, served))
             .map_err(StatusServerError::Thread)?;
         Ok(StatusServer {
             path,
-            shutdown,
+            inner,
             listener: waker,
             thread: Some(thread),
         })
+    }
+
+    /// Connections being served now.
+    pub fn open_connections(&self) -> usize {
+        self.inner.open().streams.len()
     }
 
     /// The socket path.
@@ -130,7 +201,7 @@ impl StatusServer {
 
     fn stop(&mut self) {
         if let Some(thread) = self.thread.take() {
-            self.shutdown.store(true, Ordering::Release);
+            self.inner.shutdown.store(true, Ordering::Release);
             // Wake the blocking accept: shutting the listening socket down makes accept
             // fail at once (the socket file may already be gone, so connecting to it
             // would not do).
@@ -139,6 +210,31 @@ impl StatusServer {
                 libc::shutdown(self.listener.as_raw_fd(), libc::SHUT_RDWR);
             }
             let _ = thread.join();
+            // End the connections still open (their reads and writes return at once), and
+            // wait for their threads, so nothing is served after shutdown returns. The wait
+            // is bounded in case a provider call hangs.
+            let mut open = self.inner.open();
+            for stream in open.streams.values() {
+                let _ = stream.shutdown(Shutdown::Both);
+            }
+            let until = Instant::now() + 2 * IO_TIMEOUT;
+            while !open.streams.is_empty() {
+                let left = until.saturating_duration_since(Instant::now());
+                if left.is_zero() {
+                    tracing::warn!(
+                        open = open.streams.len(),
+                        "status connections still open at shutdown"
+                    );
+                    break;
+                }
+                open = self
+                    .inner
+                    .closed
+                    .wait_timeout(open, left)
+                    .unwrap_or_else(PoisonError::into_inner)
+                    .0;
+            }
+            drop(open);
             let _ = std::fs::remove_file(&self.path);
         }
     }
@@ -191,18 +287,15 @@ fn bind_socket(path: &Path) -> Result<UnixListener, StatusServerError> {
     Ok(listener)
 }
 
-fn serve(listener: UnixListener, config: StatusServerConfig, shutdown: Arc<AtomicBool>) {
+fn serve(listener: UnixListener, inner: Arc<Inner>) {
     for stream in listener.incoming() {
-        if shutdown.load(Ordering::Acquire) {
+        if inner.shutdown.load(Ordering::Acquire) {
             break;
         }
         match stream {
-            Ok(stream) => {
-                if let Err(e) = handle_connection(stream, &config) {
-                    tracing::debug!(error = %e, "status client");
-                }
-            }
+            Ok(stream) => admit(stream, &inner),
             Err(e) => {
+                // E.g. out of descriptors: back off instead of spinning.
                 tracing::warn!(error = %e, "status socket accept failed");
                 std::thread::sleep(Duration::from_millis(50));
             }
@@ -210,29 +303,151 @@ fn serve(listener: UnixListener, config: StatusServerConfig, shutdown: Arc<Atomi
     }
 }
 
-fn handle_connection(stream: UnixStream, config: &StatusServerConfig) -> std::io::Result<()> {
-    stream.set_read_timeout(Some(IO_TIMEOUT))?;
-    stream.set_write_timeout(Some(IO_TIMEOUT))?;
-    let mut line = Vec::new();
-    let mut reader = BufReader::new((&stream).take(MAX_REQUEST_BYTES as u64 + 1));
-    reader.read_until(b'\n', &mut line)?;
-    let response = if line.len() > MAX_REQUEST_BYTES {
-        Response::error(format!(
-            "request longer than {MAX_REQUEST_BYTES} bytes; expected one JSON line"
-        ))
-    } else {
-        answer(&line, config)
+/// Hands a new connection to its own thread, or refuses it when too many are open.
+fn admit(stream: UnixStream, inner: &Arc<Inner>) {
+    let stream = Arc::new(stream);
+    let id = {
+        let mut open = inner.open();
+        if open.streams.len() >= MAX_CLIENTS {
+            None
+        } else {
+            let id = open.next_id;
+            open.next_id += 1;
+            open.streams.insert(id, stream.clone());
+            Some(id)
+        }
     };
-    let mut text = serde_json::to_vec(&response).unwrap_or_else(|e| {
+    let Some(id) = id else {
+        tracing::warn!(
+            limit = MAX_CLIENTS,
+            "status connection refused: too many clients"
+        );
+        refuse(&stream, TOO_MANY_CLIENTS);
+        return;
+    };
+    let slot = Slot {
+        inner: inner.clone(),
+        id,
+    };
+    let conn = stream.clone();
+    let spawned = std::thread::Builder::new()
+        .name("a1legd-status-conn".into())
+        .stack_size(256 * 1024)
+        .spawn(move || {
+            if let Err(e) = serve_connection(&conn, &slot.inner.config) {
+                tracing::debug!(error = %e, "status client");
+            }
+            drop(slot);
+        });
+    if let Err(e) = spawned {
+        // The closure, and with it the slot, is gone: only the answer is left to give.
+        tracing::warn!(error = %e, "cannot start a status connection thread");
+        refuse(
+            &stream,
+            "the status server cannot take a connection now, try again",
+        );
+    }
+}
+
+/// Answers an error and closes, without ever blocking the listener.
+fn refuse(stream: &UnixStream, error: &str) {
+    // A fresh connection's buffer is empty, so the short line fits; non-blocking all the same.
+    let _ = stream.set_nonblocking(true);
+    let _ = (&*stream).write_all(&encode(&Response::error(error)));
+    // The client reads the line, then the end; its request is never read.
+    let _ = stream.shutdown(Shutdown::Write);
+}
+
+/// What the client sent before the connection's deadline.
+enum Received {
+    /// A line (with its newline), or everything sent before the client closed.
+    Line(Vec<u8>),
+    TooLong,
+    TimedOut,
+}
+
+/// Reads one request line; the whole line must arrive by `deadline`.
+fn read_request(mut stream: &UnixStream, deadline: Instant) -> std::io::Result<Received> {
+    let mut line = Vec::new();
+    let mut chunk = [0u8; 1024];
+    loop {
+        let left = deadline.saturating_duration_since(Instant::now());
+        if left.is_zero() {
+            return Ok(Received::TimedOut);
+        }
+        stream.set_read_timeout(Some(left))?;
+        let n = match stream.read(&mut chunk) {
+            Ok(n) => n,
+            Err(e) if e.kind() == std::io::ErrorKind::Interrupted => continue,
+            Err(e)
+                if matches!(
+                    e.kind(),
+                    std::io::ErrorKind::WouldBlock | std::io::ErrorKind::TimedOut
+                ) =>
+            {
+                return Ok(Received::TimedOut);
+            }
+            Err(e) => return Err(e),
+        };
+        if n == 0 {
+            return Ok(Received::Line(line));
+        }
+        let got = &chunk[..n];
+        if let Some(end) = got.iter().position(|&b| b == b'\n') {
+            line.extend_from_slice(&got[..=end]);
+            return Ok(if line.len() > MAX_REQUEST_BYTES {
+                Received::TooLong
+            } else {
+                Received::Line(line)
+            });
+        }
+        line.extend_from_slice(got);
+        if line.len() > MAX_REQUEST_BYTES {
+            return Ok(Received::TooLong);
+        }
+    }
+}
+
+fn serve_connection(stream: &UnixStream, config: &StatusServerConfig) -> std::io::Result<()> {
+    let deadline = Instant::now() + IO_TIMEOUT;
+    let peer = peer_credentials_or_log(stream);
+    stream.set_write_timeout(Some(IO_TIMEOUT))?;
+    let response = match read_request(stream, deadline)? {
+        Received::Line(line) => answer(&line, peer, config),
+        Received::TooLong => Response::error(format!(
+            "request longer than {MAX_REQUEST_BYTES} bytes; expected one JSON line"
+        )),
+        Received::TimedOut => Response::error(format!(
+            "no complete request line within {} s; expected one JSON line",
+            IO_TIMEOUT.as_secs_f64()
+        )),
+    };
+    let mut out = stream;
+    out.write_all(&encode(&response))?;
+    out.flush()
+}
+
+fn peer_credentials_or_log(stream: &UnixStream) -> Option<Peer> {
+    match peer::peer_credentials(stream) {
+        Ok(p) => Some(p),
+        Err(e) => {
+            tracing::warn!(error = %e, "cannot read the status client's credentials");
+            None
+        }
+    }
+}
+
+fn encode(response: &Response) -> Vec<u8> {
+    let mut text = serde_json::to_vec(response).unwrap_or_else(|e| {
         format!("{{\"ok\":false,\"error\":\"cannot encode the response: {e}\"}}").into_bytes()
     });
     text.push(b'\n');
-    (&stream).write_all(&text)?;
-    (&stream).flush()
+    text
 }
 
-/// The response to one request line.
-pub fn answer(line: &[u8], config: &StatusServerConfig) -> Response {
+/// The response to one request line from `peer` (`None`: its credentials are unknown).
+/// Commands take effect here: an e-stop is requested from the loop before anything else.
+pub fn answer(line: &[u8], peer: Option<Peer>, config: &StatusServerConfig) -> Response {
     let request = match parse_request(line) {
         Ok(r) => r,
         Err(e) => return Response::error(e),
@@ -244,26 +459,66 @@ pub fn answer(line: &[u8], config: &StatusServerConfig) -> Response {
             recorder: config.recorder.as_ref().map(|r| r.counters()),
             ..Response::default()
         },
-        Request::Rearm => forward(config, Command::Rearm, "rearm"),
-        Request::Estop { reason } => {
-            let reason = if reason.trim().is_empty() {
-                "operator e-stop".to_string()
-            } else {
-                reason
-            };
-            forward(config, Command::Estop { reason }, "estop")
-        }
+        Request::Estop { reason } => estop(reason, peer, config),
+        Request::Rearm => rearm(peer, config),
     }
 }
 
-fn forward(config: &StatusServerConfig, command: Command, name: &str) -> Response {
-    match config.commands.try_send(command) {
-        Ok(()) => Response::accepted(name),
-        Err(crossbeam_channel::TrySendError::Full(_)) => Response::error(format!(
-            "{name} refused: too many commands pending, try again"
-        )),
-        Err(crossbeam_channel::TrySendError::Disconnected(_)) => {
-            Response::error(format!("{name} refused: the daemon is shutting down"))
+fn estop(reason: String, peer: Option<Peer>, config: &StatusServerConfig) -> Response {
+    // First, before logging or answering: nothing may delay the stop.
+    config.shared.request(OperatorRequest::Estop);
+    let reason = if reason.trim().is_empty() {
+        "operator e-stop".to_string()
+    } else {
+        reason
+    };
+    match peer {
+        Some(p) => {
+            tracing::warn!(uid = p.uid, gid = p.gid, pid = p.pid, %reason, "operator e-stop")
         }
+        None => tracing::warn!(%reason, "operator e-stop from a client of unknown credentials"),
+    }
+    if config.shared.finished() {
+        return Response::error(
+            "estop refused: the control loop has ended (the daemon is shutting down)",
+        );
+    }
+    notify(config, Command::Estop { reason, by: peer });
+    Response::accepted("estop")
+}
+
+fn rearm(peer: Option<Peer>, config: &StatusServerConfig) -> Response {
+    let Some(p) = peer else {
+        tracing::warn!("operator re-arm refused: the client's credentials could not be read");
+        return Response::error("re-arm refused: the client's credentials could not be read");
+    };
+    let grant = match config.rearm.authorize(&p, peer::user_groups) {
+        Ok(g) => g,
+        Err(refused) => {
+            tracing::warn!(uid = p.uid, gid = p.gid, pid = p.pid, "operator {refused}");
+            return Response::error(refused.to_string());
+        }
+    };
+    if config.shared.finished() {
+        return Response::error(
+            "rearm refused: the control loop has ended (the daemon is shutting down)",
+        );
+    }
+    config.shared.request(OperatorRequest::Rearm);
+    tracing::info!(
+        uid = p.uid,
+        gid = p.gid,
+        pid = p.pid,
+        allowed = grant.as_str(),
+        "operator re-arm"
+    );
+    notify(config, Command::Rearm { by: p });
+    Response::accepted("rearm")
+}
+
+fn notify(config: &StatusServerConfig, command: Command) {
+    if let Err(e) = config.commands.try_send(command) {
+        // Already applied; only the control plane's record of it is lost.
+        tracing::debug!(error = %e, "control plane not told of an operator command");
     }
 }
