@@ -462,6 +462,31 @@ mod tests {
     }
 
     #[test]
+    fn the_watchdog_time_is_bounded_and_spans_five_periods() {
+        assert_eq!(parse(MINIMAL).unwrap().realtime.watchdog_ns, 50_000_000);
+        let c = parse(&format!("{MINIMAL}[realtime]\nwatchdog_ms = 5\n")).unwrap();
+        assert_eq!(c.realtime.watchdog_ns, 5_000_000);
+        for ms in [4, 1001] {
+            let (key, value, reason) =
+                invalid(&format!("{MINIMAL}[realtime]\nwatchdog_ms = {ms}\n"));
+            assert_eq!(key, "realtime.watchdog_ms");
+            assert_eq!(value, ms.to_string());
+            assert!(reason.contains("[5, 1000]"), "{reason}");
+        }
+        // 20 ms periods: 50 ms is two and a half periods, a late tick or two.
+        let slow = format!("{MINIMAL}[timeouts]\nstate_timeout_ms = 100.0\nfrozen_ms = 100.0\n");
+        let (key, _, reason) = invalid(&format!(
+            "{slow}[realtime]\nperiod_us = 20000\nwatchdog_ms = 50\n"
+        ));
+        assert_eq!(key, "realtime.watchdog_ms");
+        assert!(reason.contains("100 ms"), "{reason}");
+        parse(&format!(
+            "{slow}[realtime]\nperiod_us = 20000\nwatchdog_ms = 100\n"
+        ))
+        .unwrap();
+    }
+
+    #[test]
     fn missing_files_are_refused() {
         let (key, _, reason) = invalid(&format!("{MINIMAL}[model]\nurdf = \"nope/a1.urdf\"\n"));
         assert_eq!(key, "model.urdf");

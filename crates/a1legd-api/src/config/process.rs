@@ -13,6 +13,7 @@ pub(super) struct RawRealtime {
     priority: i32,
     require_rt: bool,
     lock_memory: bool,
+    watchdog_ms: u64,
 }
 
 impl Default for RawRealtime {
@@ -23,6 +24,7 @@ impl Default for RawRealtime {
             priority: 80,
             require_rt: false,
             lock_memory: true,
+            watchdog_ms: 50,
         }
     }
 }
@@ -34,6 +36,8 @@ pub struct RealtimeConfig {
     pub priority: i32,
     pub require_rt: bool,
     pub lock_memory: bool,
+    /// The last-gasp watchdog fires when the loop's heartbeat has not changed for this long.
+    pub watchdog_ns: u64,
 }
 
 impl RawRealtime {
@@ -58,12 +62,25 @@ impl RawRealtime {
                 return Err(cx.err("realtime.cpu", cpu, "expected a CPU index of this machine"));
             }
         }
+        // Five periods at least: a late wake or one overrun tick must not pass for a dead loop.
+        let min_watchdog_ms = (5 * self.period_us).div_ceil(1000).max(5);
+        if !(min_watchdog_ms..=1000).contains(&self.watchdog_ms) {
+            return Err(cx.err(
+                "realtime.watchdog_ms",
+                self.watchdog_ms,
+                format!(
+                    "expected a time in [5, 1000] ms and at least 5 loop periods \
+                     ({min_watchdog_ms} ms here)"
+                ),
+            ));
+        }
         Ok(RealtimeConfig {
             period_ns: self.period_us * 1000,
             cpu: self.cpu,
             priority: self.priority,
             require_rt: self.require_rt,
             lock_memory: self.lock_memory,
+            watchdog_ns: self.watchdog_ms * 1_000_000,
         })
     }
 }
