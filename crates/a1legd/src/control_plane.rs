@@ -151,7 +151,7 @@ impl Reloader {
 /// Options of the control plane.
 pub struct PlaneOptions {
     /// systemd notifications (READY after the first valid state, STATUS, WATCHDOG while the
-    /// loop's heartbeat advances).
+    /// loop keeps at least 90 % of its ticks).
     pub notifier: Notifier,
     /// End the run after this long, like SIGTERM.
     pub duration: Option<Duration>,
@@ -184,7 +184,9 @@ pub fn run(
         let mut line = tokio::time::interval(Duration::from_millis(200));
         let status_line = options.status_line && std::io::stderr().is_terminal();
         let notifier = options.notifier;
-        let mut watchdog = crate::sdnotify::watchdog_interval().map(HeartbeatWatchdog::for_interval);
+        let period = Duration::from_nanos(reloader.current.realtime.period_ns);
+        let mut watchdog = crate::sdnotify::watchdog_interval()
+            .map(|interval| HeartbeatWatchdog::for_interval(interval, period));
         let mut ready_sent = false;
         let mut notify_status = tokio::time::interval(Duration::from_secs(1));
         let mut stopping = false;

@@ -2,8 +2,8 @@
 //! to ping the watchdog.
 //!
 //! The daemon tells systemd when it is ready (after the first valid robot state), what it is
-//! doing (`STATUS=`), that it is alive (`WATCHDOG=1`, only while the real-time loop's
-//! heartbeat advances) and that it is stopping. Without `$NOTIFY_SOCKET` (not started by
+//! doing (`STATUS=`), that it is alive (`WATCHDOG=1`, only while the real-time loop keeps
+//! at least 90 % of its ticks) and that it is stopping. Without `$NOTIFY_SOCKET` (not started by
 //! systemd) every call is a no-op, so the same code runs from a terminal.
 
 use std::ffi::OsStr;
@@ -130,23 +130,26 @@ pub fn watchdog_interval() -> Option<Duration> {
 }
 
 /// Decides when to send `WATCHDOG=1`: at most every `ping_every` (half the watchdog
-/// interval, as systemd recommends) and only if the real-time loop's heartbeat counter
-/// advanced since the previous ping. A stalled loop therefore stops the pings and systemd
-/// restarts the service.
+/// interval, as systemd recommends) and only while the real-time loop keeps its rate: since
+/// the previous ping its heartbeat must have advanced by at least 90 % of the ticks the
+/// elapsed time holds. A stalled loop, or one that ticks far too slowly, therefore
+/// stops the pings and systemd restarts the service.
 #[derive(Debug, Clone)]
 pub struct HeartbeatWatchdog {
     ping_every: Duration,
-    last_ping: Option<Instant>,
-    last_heartbeat: Option<u64>,
+    period: Duration,
+    /// Time and heartbeat of the last ping (the first poll only sets this reference).
+    last: Option<(Instant, u64)>,
 }
 
 impl HeartbeatWatchdog {
-    /// A watchdog helper for systemd's `interval` (pings at half of it).
-    pub fn for_interval(interval: Duration) -> Self {
+    /// A watchdog helper for systemd's `interval` (pings at half of it) and a loop ticking
+    /// every `period`.
+    pub fn for_interval(interval: Duration, period: Duration) -> Self {
         HeartbeatWatchdog {
             ping_every: interval / 2,
-            last_ping: None,
-            last_heartbeat: None,
+            period,
+            last: None,
         }
     }
 
@@ -156,15 +159,22 @@ impl HeartbeatWatchdog {
     }
 
     /// Whether to ping now, given the current heartbeat counter and time. Records the ping
-    /// when it returns `true`.
+    /// when it returns `true`. The first call only takes the reference: a ping needs ticks
+    /// seen over a known time.
     pub fn should_ping(&mut self, heartbeat: u64, now: Instant) -> bool {
-        let advanced = self.last_heartbeat.is_none_or(|last| heartbeat != last);
-        let due = self
-            .last_ping
-            .is_none_or(|last| now.saturating_duration_since(last) >= self.ping_every);
-        if advanced && due {
-            self.last_ping = Some(now);
-            self.last_heartbeat = Some(heartbeat);
+        let Some((last_ping, last_heartbeat)) = self.last else {
+            self.last = Some((now, heartbeat));
+            return false;
+        };
+        let elapsed = now.saturating_duration_since(last_ping);
+        if elapsed < self.ping_every {
+            return false;
+        }
+        // advanced >= 0.9 elapsed / period, in integers: exact at the threshold.
+        let advanced = u128::from(heartbeat.saturating_sub(last_heartbeat));
+        let period_ns = self.period.as_nanos().max(1);
+        if advanced > 0 && advanced * period_ns * 10 >= elapsed.as_nanos() * 9 {
+            self.last = Some((now, heartbeat));
             true
         } else {
             false
@@ -226,20 +236,57 @@ mod tests {
         notifier.watchdog().unwrap();
     }
 
+    const MS: Duration = Duration::from_millis(1);
+
     #[test]
-    fn pings_only_while_the_heartbeat_advances() {
-        let mut dog = HeartbeatWatchdog::for_interval(Duration::from_secs(2));
+    fn pings_only_while_the_loop_keeps_its_rate() {
+        let mut dog = HeartbeatWatchdog::for_interval(Duration::from_secs(2), MS);
         assert_eq!(dog.ping_every(), Duration::from_secs(1));
         let t0 = Instant::now();
-        assert!(dog.should_ping(10, t0), "first ping");
-        // Not due yet, even though the heartbeat advanced.
-        assert!(!dog.should_ping(11, t0 + Duration::from_millis(500)));
-        // Due and advanced.
-        assert!(dog.should_ping(1200, t0 + Duration::from_millis(1000)));
+        assert!(
+            !dog.should_ping(10, t0),
+            "the first poll takes the reference"
+        );
+        // Not due yet, even though the loop ticks at full rate.
+        assert!(!dog.should_ping(510, t0 + 500 * MS));
+        // Due, full rate.
+        assert!(dog.should_ping(1010, t0 + 1000 * MS));
         // Due but the loop is stalled: no ping, however long it waits.
-        assert!(!dog.should_ping(1200, t0 + Duration::from_millis(2500)));
-        assert!(!dog.should_ping(1200, t0 + Duration::from_secs(60)));
-        // The loop resumes: pings again.
-        assert!(dog.should_ping(1201, t0 + Duration::from_secs(61)));
+        assert!(!dog.should_ping(1010, t0 + 2500 * MS));
+        assert!(!dog.should_ping(1010, t0 + Duration::from_secs(60)));
+        // One tick after the stall is far from 90 % of the time since the last ping.
+        assert!(!dog.should_ping(1011, t0 + Duration::from_secs(61)));
+    }
+
+    #[test]
+    fn a_loop_at_one_hertz_gets_no_ping_and_one_at_full_rate_always_does() {
+        let t0 = Instant::now();
+        let mut slow = HeartbeatWatchdog::for_interval(Duration::from_secs(2), MS);
+        let mut fast = HeartbeatWatchdog::for_interval(Duration::from_secs(2), MS);
+        assert!(!slow.should_ping(0, t0));
+        assert!(!fast.should_ping(0, t0));
+        for s in 1..=30u64 {
+            let now = t0 + Duration::from_secs(s);
+            assert!(!slow.should_ping(s, now), "1 Hz loop pinged at {s} s");
+            // Full rate less one tick per second of jitter.
+            assert!(
+                fast.should_ping(s * 1000 - 1, now),
+                "1 kHz loop not pinged at {s} s"
+            );
+        }
+    }
+
+    #[test]
+    fn the_rate_threshold_is_ninety_percent_of_the_elapsed_ticks() {
+        let t0 = Instant::now();
+        // 4 ms period: 1 s holds 250 ticks, 225 of them must have run.
+        let mut dog = HeartbeatWatchdog::for_interval(Duration::from_secs(2), 4 * MS);
+        assert!(!dog.should_ping(1000, t0));
+        assert!(!dog.should_ping(1224, t0 + Duration::from_secs(1)));
+        assert!(dog.should_ping(1225, t0 + Duration::from_secs(1)));
+        // The window runs from the last ping: a slow second after it is not hidden by it.
+        assert!(!dog.should_ping(1325, t0 + Duration::from_secs(2)));
+        // Full rate again: after 2 s since the last ping, 450 of 500 ticks are needed.
+        assert!(dog.should_ping(1675, t0 + Duration::from_secs(3)));
     }
 }

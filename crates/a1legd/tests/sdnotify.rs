@@ -87,11 +87,22 @@ fn notifications_reach_a_fake_systemd() {
     assert_eq!(systemd.receive(), "STOPPING=1\nSTATUS=damping\n");
 
     // The heartbeat policy pings through the notifier, and not while the loop is stalled.
-    let mut dog = HeartbeatWatchdog::for_interval(Duration::from_millis(100));
+    let mut dog =
+        HeartbeatWatchdog::for_interval(Duration::from_millis(100), Duration::from_millis(1));
     let t0 = Instant::now();
-    assert!(dog.poll(&notifier, 1, t0).unwrap());
+    assert!(
+        !dog.poll(&notifier, 1, t0).unwrap(),
+        "the first poll takes the reference"
+    );
+    assert!(
+        dog.poll(&notifier, 51, t0 + Duration::from_millis(50))
+            .unwrap()
+    );
     assert_eq!(systemd.receive(), "WATCHDOG=1\n");
-    assert!(!dog.poll(&notifier, 1, t0 + Duration::from_secs(1)).unwrap());
+    assert!(
+        !dog.poll(&notifier, 51, t0 + Duration::from_secs(1))
+            .unwrap()
+    );
     assert!(systemd.nothing_waiting(), "no ping while stalled");
 
     // systemd gone: the error names the socket.
