@@ -42,7 +42,7 @@ const ESTOP: u8 = 2;
 #[derive(Default)]
 pub struct LoopShared {
     pub timing: LoopTiming,
-    /// Increments every tick (the systemd watchdog is pinged only while it advances).
+    /// Increments every tick: the last-gasp watchdog and the systemd pings watch it.
     heartbeat: AtomicU64,
     operator: AtomicU8,
     stop: AtomicBool,
@@ -142,6 +142,8 @@ pub struct LoopStatus {
     /// Whether a valid state has ever arrived.
     pub connected: bool,
     pub q: [f64; JOINTS],
+    /// Measured joint speeds: what damping commands are bounded against.
+    pub dq: [f64; JOINTS],
     pub q_d: [f64; JOINTS],
     pub tau_cmd: [f64; JOINTS],
     /// Leading estimates; `estimates_count` is the controller's full count.
@@ -166,6 +168,7 @@ impl Default for LoopStatus {
             generation: 0,
             connected: false,
             q: [0.0; JOINTS],
+            dq: [0.0; JOINTS],
             q_d: [0.0; JOINTS],
             tau_cmd: [0.0; JOINTS],
             estimates: [0.0; ESTIMATES_IN_SAMPLE],

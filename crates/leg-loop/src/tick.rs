@@ -610,6 +610,7 @@ impl<L: RobotLink> ControlLoop<L> {
             generation: self.params.generation,
             connected: self.supervisor.connected(),
             q: sample.q,
+            dq: sample.dq,
             q_d: sample.q_d,
             tau_cmd: sample.tau_cmd,
             estimates: sample.estimates,
