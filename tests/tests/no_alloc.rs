@@ -33,7 +33,7 @@ fn the_loop_body_does_not_allocate_after_warm_up() {
     let (mut handover_tx, handover_rx) = leg_loop::handover_channel();
     let (status_tx, status) = leg_loop::status_channel();
     let mut rt_loop = ControlLoop::new(
-        UdpLink(endpoint),
+        UdpLink::new(endpoint),
         cfg.loop_params(1),
         cfg.build_controller().expect("controller"),
     )

@@ -4,6 +4,7 @@
 //! the RT thread and hands them over, forwards operator commands, ends bounded runs and
 //! draws the live status line.
 
+use crate::last_gasp::{Plan, PlanSlot};
 use crate::sdnotify::{HeartbeatWatchdog, Notifier};
 use crate::status::Command;
 use a1legd_api::config::Config;
@@ -37,6 +38,7 @@ pub struct Reloader {
     status: StatusReader,
     events: EventSender,
     info: Arc<Mutex<PlaneInfo>>,
+    last_gasp: Option<Arc<PlanSlot>>,
 }
 
 impl Reloader {
@@ -60,7 +62,14 @@ impl Reloader {
             status,
             events,
             info,
+            last_gasp: None,
         }
+    }
+
+    /// Keeps the last-gasp watchdog's plan in step with the configuration handed to the loop.
+    pub fn with_last_gasp_plan(mut self, plan: Arc<PlanSlot>) -> Self {
+        self.last_gasp = Some(plan);
+        self
     }
 
     fn event(&self, kind: EventKind, message: &str) {
@@ -99,13 +108,17 @@ impl Reloader {
             Err(e) => return self.refuse(format!("{}: {e:#}", self.path.display())),
         };
         let generation = self.generation + 1;
+        let params = new.loop_params(generation);
         let handover = Box::new(Handover {
-            params: new.loop_params(generation),
+            params,
             controller,
             pushed_at_tick: self.shared.heartbeat(),
         });
         if self.handover.tx.push(handover).is_err() {
             return self.refuse("the loop has not taken the previous configuration yet".into());
+        }
+        if let Some(slot) = &self.last_gasp {
+            slot.set(Plan::of(&params));
         }
         self.generation = generation;
         let mode = new.mode();

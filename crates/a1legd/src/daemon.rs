@@ -2,6 +2,7 @@
 //! loop thread, the control plane, telemetry and status; and the orderly end of a run.
 
 use crate::control_plane::{self, PlaneInfo, PlaneOptions, Reloader};
+use crate::last_gasp::{EndFlag, Plan, PlanSlot, Watchdog};
 use crate::recorder::{Recorder, RecorderConfig};
 use crate::rt;
 use crate::status::{Command, StatusServer, StatusServerConfig};
@@ -15,6 +16,7 @@ use leg_loop::telemetry::DropCounters;
 use leg_loop::{ControlLoop, LoopShared, StatusReader};
 use std::net::SocketAddr;
 use std::path::PathBuf;
+use std::sync::atomic::AtomicBool;
 use std::sync::{Arc, Mutex, PoisonError};
 use std::time::{Duration, Instant};
 
@@ -157,17 +159,26 @@ pub fn run(options: &RunOptions) -> anyhow::Result<()> {
     let endpoint = a1_proto::udp::PcEndpoint::bind(cfg.robot.local, robot_addr, cfg.robot.variant)
         .with_context(|| format!("cannot bind robot.local {}", cfg.robot.local))?;
     tracing::info!(local = ?endpoint.local_addr().ok(), robot = %robot_addr, "UDP endpoint bound");
+    // The last gasp's own socket, bound now: a dead loop's watchdog opens nothing.
+    let gasp_local = SocketAddr::new(cfg.robot.local.ip(), 0);
+    let gasp_endpoint = a1_proto::udp::PcEndpoint::bind(gasp_local, robot_addr, cfg.robot.variant)
+        .with_context(|| format!("cannot bind the last-gasp socket on {gasp_local}"))?;
 
     let controller = cfg.build_controller()?;
     let (rt_tel, consumer, events) =
         leg_loop::telemetry::channel(cfg.telemetry.ring_capacity, 1024);
     let (handover_tx, handover_rx) = leg_loop::handover_channel();
     let (status_tx, status) = leg_loop::status_channel();
-    let mut rt_loop = ControlLoop::new(UdpLink(endpoint), cfg.loop_params(1), controller)
+    let link = UdpLink::new(endpoint);
+    let silencer = link.silencer();
+    let params = cfg.loop_params(1);
+    let gasp_plan = Arc::new(PlanSlot::new(Plan::of(&params)));
+    let mut rt_loop = ControlLoop::new(link, params, controller)
         .with_handover(handover_rx)
         .with_telemetry(rt_tel)
         .with_status(status_tx);
     let shared = rt_loop.shared().clone();
+    let rt_ended = Arc::new(AtomicBool::new(false));
 
     let rt_status = Arc::new(Mutex::new(RtStatus::default()));
     let info = Arc::new(Mutex::new(PlaneInfo {
@@ -188,9 +199,12 @@ pub fn run(options: &RunOptions) -> anyhow::Result<()> {
     let (setup_tx, setup_rx) = crossbeam_channel::bounded::<RtStatus>(1);
     let (go_tx, go_rx) = crossbeam_channel::bounded::<bool>(1);
     let rtc = cfg.realtime.clone();
+    let ended = EndFlag(rt_ended.clone());
     let rt_thread = std::thread::Builder::new()
         .name("a1legd-rt".into())
         .spawn(move || {
+            // Dropped last, also when the loop panics: the watchdog sees the thread's end.
+            let _ended = ended;
             let st = rt::setup_current_thread(rtc.cpu, rtc.priority, rtc.lock_memory);
             let _ = setup_tx.send(st);
             if go_rx.recv().unwrap_or(false) {
@@ -202,6 +216,24 @@ pub fn run(options: &RunOptions) -> anyhow::Result<()> {
     let st = setup_rx
         .recv()
         .context("the RT thread ended during set-up")?;
+    let watchdog = Watchdog {
+        shared: shared.clone(),
+        thread_ended: rt_ended,
+        silencer,
+        status: status.clone(),
+        plan: gasp_plan.clone(),
+        endpoint: gasp_endpoint,
+        timeout_ns: cfg.realtime.watchdog_ns,
+    }
+    .spawn(cfg.realtime.priority);
+    let watchdog = match watchdog {
+        Ok(w) => w,
+        Err(e) => {
+            let _ = go_tx.send(false);
+            let _ = rt_thread.join();
+            return Err(anyhow::Error::new(e).context("cannot start the last-gasp watchdog"));
+        }
+    };
     if st.realtime {
         tracing::info!(priority = st.priority, cpu = ?st.cpu, "RT loop: SCHED_FIFO, memory locked");
     } else {
@@ -240,6 +272,7 @@ pub fn run(options: &RunOptions) -> anyhow::Result<()> {
         Err(e) => {
             shared.request_stop();
             let _ = rt_thread.join();
+            let _ = watchdog.join();
             return Err(anyhow::Error::new(e).context("cannot start the recording"));
         }
     };
@@ -277,7 +310,8 @@ pub fn run(options: &RunOptions) -> anyhow::Result<()> {
         (shared.clone(), status.clone()),
         events,
         info,
-    );
+    )
+    .with_last_gasp_plan(gasp_plan);
     let plane = control_plane::run(
         reloader,
         cmd_rx,
@@ -288,6 +322,8 @@ pub fn run(options: &RunOptions) -> anyhow::Result<()> {
         },
     );
     let _ = rt_thread.join();
+    // Returns once it saw the loop finish; after a dead loop it ends the process itself.
+    let _ = watchdog.join();
     match recorder.stop() {
         Ok(Some(summary)) => tracing::info!("recording finished: {summary:?}"),
         Ok(None) => {}

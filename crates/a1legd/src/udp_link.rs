@@ -4,23 +4,52 @@
 use a1_proto::udp::PcEndpoint;
 use a1_proto::{LowCmd, LowState};
 use leg_loop::{LinkCounters, RobotLink};
+use std::sync::Arc;
+use std::sync::atomic::{AtomicBool, Ordering};
 
 /// The PC's endpoint: non-blocking socket, newest valid state per tick, foreign and malformed
 /// datagrams counted and dropped.
 #[derive(Debug)]
-pub struct UdpLink(pub PcEndpoint);
+pub struct UdpLink {
+    endpoint: PcEndpoint,
+    silenced: Arc<AtomicBool>,
+}
+
+impl UdpLink {
+    pub fn new(endpoint: PcEndpoint) -> Self {
+        UdpLink {
+            endpoint,
+            silenced: Arc::new(AtomicBool::new(false)),
+        }
+    }
+
+    pub fn endpoint(&self) -> &PcEndpoint {
+        &self.endpoint
+    }
+
+    /// The flag that silences this link for good once set. The last-gasp watchdog sets it
+    /// before it commands the robot, so a loop that wakes up after all cannot send torque
+    /// between the watchdog's damping commands.
+    pub fn silencer(&self) -> Arc<AtomicBool> {
+        self.silenced.clone()
+    }
+}
 
 impl RobotLink for UdpLink {
     fn recv_latest(&mut self) -> Option<LowState> {
-        self.0.recv_latest()
+        self.endpoint.recv_latest()
     }
 
+    /// `false`, and nothing sent, once silenced.
     fn send(&mut self, cmd: &LowCmd) -> bool {
-        self.0.send(cmd).is_ok()
+        if self.silenced.load(Ordering::Acquire) {
+            return false;
+        }
+        self.endpoint.send(cmd).is_ok()
     }
 
     fn counters(&self) -> LinkCounters {
-        let c = self.0.counters();
+        let c = self.endpoint.counters();
         LinkCounters {
             sent: c.sent,
             send_errors: c.send_errors,

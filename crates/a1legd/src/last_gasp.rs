@@ -1,0 +1,649 @@
+//! The last-gasp watchdog: a plain thread (neither the RT thread nor the control plane) that
+//! watches the loop's heartbeat. When the loop stops ticking before it finished (a stall
+//! longer than `realtime.watchdog_ms`, or the RT thread's end without `finished`, e.g. a
+//! panic) it silences the loop's link, commands the robot on a socket of its own (damping for
+//! `stopping.damping_s`, then `stopping.stop_commands` stop commands, paced at the loop
+//! period) and ends the process with [`EXIT_LOOP_DEAD`] so systemd restarts it.
+//!
+//! A stalled loop cannot be trusted to stop the leg: the robot keeps applying the last
+//! command it received, torque included. The watchdog never fires before the first tick
+//! (start-up) nor after the loop finished (the orderly stop sends its own damping and stop
+//! commands).
+
+use a1_proto::udp::PcEndpoint;
+use a1_proto::{LowCmd, MotorCmd, Robot};
+use leg_loop::limits::bound_pd;
+use leg_loop::{Clock, LoopParams, LoopShared, StatusReader};
+use std::sync::atomic::{AtomicBool, Ordering};
+use std::sync::{Arc, Mutex, PoisonError};
+use std::thread::JoinHandle;
+
+/// Exit status after the last gasp (EX_SOFTWARE): not 0, so `Restart=on-failure` applies.
+pub const EXIT_LOOP_DEAD: i32 = 70;
+
+const JOINTS: usize = 3;
+
+/// What the last gasp sends: the loop's robot, leg and period, and its stopping settings.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Plan {
+    pub robot: Robot,
+    /// The driven leg's motor slots, in joint order.
+    pub motors: [usize; JOINTS],
+    pub period_ns: u64,
+    /// `stopping.damping_kd`.
+    pub damping_kd: [f64; JOINTS],
+    /// Damping commands before the stop commands (`stopping.damping_s` / period).
+    pub damping_commands: u32,
+    /// `stopping.stop_commands`.
+    pub stop_commands: u32,
+    /// `ramp.torque_limit`: what a damping command may imply on a motor.
+    pub pd_torque_limit: f64,
+}
+
+impl Plan {
+    pub fn of(params: &LoopParams) -> Plan {
+        let s = &params.supervisor;
+        Plan {
+            robot: params.robot,
+            motors: params.motors,
+            period_ns: params.period_ns,
+            damping_kd: s.damping_kd,
+            damping_commands: s.stop_damping_ticks,
+            stop_commands: s.stop_command_ticks,
+            pd_torque_limit: s.pd_torque_limit,
+        }
+    }
+}
+
+/// The plan of the configuration last handed to the loop (a reload may change the stopping
+/// settings). Locked only for a copy.
+#[derive(Debug)]
+pub struct PlanSlot(Mutex<Plan>);
+
+impl PlanSlot {
+    pub fn new(plan: Plan) -> PlanSlot {
+        PlanSlot(Mutex::new(plan))
+    }
+
+    pub fn set(&self, plan: Plan) {
+        *self.0.lock().unwrap_or_else(PoisonError::into_inner) = plan;
+    }
+
+    pub fn get(&self) -> Plan {
+        *self.0.lock().unwrap_or_else(PoisonError::into_inner)
+    }
+}
+
+/// Sets its flag when dropped: the RT thread holds one, so its end is seen whether it returned
+/// or unwound from a panic.
+#[derive(Debug)]
+pub struct EndFlag(pub Arc<AtomicBool>);
+
+impl Drop for EndFlag {
+    fn drop(&mut self) {
+        self.0.store(true, Ordering::Release);
+    }
+}
+
+/// What the detector makes of one look at the loop.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Verdict {
+    /// Ticking, or not started yet.
+    Alive,
+    /// The loop ended normally: nothing to do.
+    Finished,
+    /// No heartbeat change for `silent_ns` (at least the timeout).
+    Stalled { heartbeat: u64, silent_ns: u64 },
+    /// The RT thread ended without the loop finishing (it panicked).
+    Died { heartbeat: u64 },
+}
+
+/// One look at the loop, in the order it must be read (see [`Detector::judge`]).
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub struct Look {
+    pub heartbeat: u64,
+    pub thread_ended: bool,
+    pub finished: bool,
+}
+
+impl Look {
+    /// Reads the thread's end before `finished`: the RT thread sets `finished` before it ends,
+    /// so an ended thread is never taken for a dead one because `finished` was read first.
+    pub fn take(shared: &LoopShared, thread_ended: &AtomicBool) -> Look {
+        let ended = thread_ended.load(Ordering::Acquire);
+        Look {
+            heartbeat: shared.heartbeat(),
+            thread_ended: ended,
+            finished: shared.finished(),
+        }
+    }
+}
+
+/// Decides from successive looks whether the loop is dead. Pure: times are passed in.
+#[derive(Debug, Clone)]
+pub struct Detector {
+    timeout_ns: u64,
+    last_heartbeat: u64,
+    /// When the heartbeat last changed; `None` before the first tick.
+    changed_at_ns: Option<u64>,
+}
+
+impl Detector {
+    pub fn new(timeout_ns: u64) -> Detector {
+        Detector {
+            timeout_ns,
+            last_heartbeat: 0,
+            changed_at_ns: None,
+        }
+    }
+
+    pub fn judge(&mut self, look: Look, now_ns: u64) -> Verdict {
+        if look.finished {
+            return Verdict::Finished;
+        }
+        if look.thread_ended {
+            return Verdict::Died {
+                heartbeat: look.heartbeat,
+            };
+        }
+        if look.heartbeat != self.last_heartbeat {
+            self.last_heartbeat = look.heartbeat;
+            self.changed_at_ns = Some(now_ns);
+            return Verdict::Alive;
+        }
+        // Start-up (no tick yet: set-up, mlockall) is not a stall.
+        let Some(changed_at) = self.changed_at_ns else {
+            return Verdict::Alive;
+        };
+        let silent_ns = now_ns.saturating_sub(changed_at);
+        if silent_ns >= self.timeout_ns {
+            Verdict::Stalled {
+                heartbeat: look.heartbeat,
+                silent_ns,
+            }
+        } else {
+            Verdict::Alive
+        }
+    }
+}
+
+/// A damping command as the loop sends it in Fault and Stopping: the leg's motors damp with
+/// `kd`, the velocity target pulled toward the joint's speed `dq` (when known) so the braking
+/// torque stays within the limit; the other motors as the loop leaves them.
+pub fn damping_command(plan: &Plan, dq: Option<[f64; JOINTS]>) -> LowCmd {
+    let mut cmd = LowCmd::init(plan.robot);
+    for (j, &slot) in plan.motors.iter().enumerate() {
+        let kd = plan.damping_kd[j];
+        let dq_des = match dq {
+            Some(dq) => bound_pd(0.0, 0.0, 0.0, kd, 0.0, dq[j], plan.pd_torque_limit).1,
+            None => 0.0,
+        };
+        cmd.motor_cmd[slot] = MotorCmd {
+            dq: dq_des as f32,
+            ..MotorCmd::damping(kd as f32)
+        };
+    }
+    cmd
+}
+
+/// Mode 0 on all 20 motors.
+pub fn stop_command(robot: Robot) -> LowCmd {
+    let mut cmd = LowCmd::init(robot);
+    cmd.set_all(MotorCmd::stop());
+    cmd
+}
+
+/// What the last gasp sent.
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq)]
+pub struct Report {
+    pub damping_sent: u32,
+    pub stops_sent: u32,
+    pub send_errors: u32,
+    /// States that came back on the watchdog's socket (each bounds the next damping command).
+    pub states_received: u32,
+    /// Clock time of the first and the last command.
+    pub first_ns: u64,
+    pub last_ns: u64,
+}
+
+/// Sends the damping commands, then the stop commands, one per period on absolute deadlines.
+/// `dq` is the leg's last known speed; states the robot sends back to this socket replace it.
+pub fn send_last_gasp<C: Clock>(
+    endpoint: &mut PcEndpoint,
+    plan: &Plan,
+    mut dq: Option<[f64; JOINTS]>,
+    clock: &mut C,
+) -> Report {
+    let mut report = Report {
+        first_ns: clock.now_ns(),
+        ..Report::default()
+    };
+    let period = plan.period_ns.max(1);
+    let mut deadline = report.first_ns;
+    let total = u64::from(plan.damping_commands) + u64::from(plan.stop_commands);
+    for i in 0..total {
+        clock.sleep_until_ns(deadline);
+        let damping = i < u64::from(plan.damping_commands);
+        let cmd = if damping {
+            if let Some(s) = endpoint.recv_latest() {
+                report.states_received += 1;
+                let measured = plan.motors.map(|m| f64::from(s.motor_state[m].dq));
+                if measured.iter().all(|v| v.is_finite()) {
+                    dq = Some(measured);
+                }
+            }
+            damping_command(plan, dq)
+        } else {
+            stop_command(plan.robot)
+        };
+        match endpoint.send(&cmd) {
+            Ok(_) if damping => report.damping_sent += 1,
+            Ok(_) => report.stops_sent += 1,
+            Err(_) => report.send_errors += 1,
+        }
+        report.last_ns = clock.now_ns();
+        deadline += period;
+    }
+    report
+}
+
+/// Why the watchdog fired, and what it sent.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub struct Fired {
+    pub verdict: Verdict,
+    pub detected_ns: u64,
+    pub report: Report,
+}
+
+/// Everything the watchdog needs; built on the main thread before the loop starts, so the
+/// last gasp itself opens nothing.
+pub struct Watchdog {
+    pub shared: Arc<LoopShared>,
+    /// Set when the RT thread ends (see [`EndFlag`]).
+    pub thread_ended: Arc<AtomicBool>,
+    /// The loop link's [`crate::udp_link::UdpLink::silencer`].
+    pub silencer: Arc<AtomicBool>,
+    pub status: StatusReader,
+    pub plan: Arc<PlanSlot>,
+    /// Its own socket to the robot, bound on an ephemeral port.
+    pub endpoint: PcEndpoint,
+    pub timeout_ns: u64,
+}
+
+impl Watchdog {
+    /// How often the heartbeat is looked at: a tenth of the timeout, 1 to 10 ms.
+    pub fn poll_ns(&self) -> u64 {
+        (self.timeout_ns / 10).clamp(1_000_000, 10_000_000)
+    }
+
+    /// Watches until the loop finishes (`None`) or dies: then silences the loop's link, sends
+    /// the last gasp and returns what it did.
+    pub fn watch<C: Clock>(&mut self, clock: &mut C) -> Option<Fired> {
+        let mut detector = Detector::new(self.timeout_ns);
+        let poll = self.poll_ns();
+        loop {
+            let now = clock.now_ns();
+            match detector.judge(Look::take(&self.shared, &self.thread_ended), now) {
+                Verdict::Finished => return None,
+                Verdict::Alive => clock.sleep_until_ns(now + poll),
+                verdict => {
+                    self.silencer.store(true, Ordering::SeqCst);
+                    let plan = self.plan.get();
+                    let last = self.status.latest();
+                    let dq = last.connected.then_some(last.dq);
+                    let report = send_last_gasp(&mut self.endpoint, &plan, dq, clock);
+                    return Some(Fired {
+                        verdict,
+                        detected_ns: now,
+                        report,
+                    });
+                }
+            }
+        }
+    }
+
+    /// Runs [`Self::watch`] on a thread of its own, SCHED_FIFO one step above the loop when
+    /// allowed (so a loop spinning at its priority cannot starve it). If the loop dies, the
+    /// thread logs what happened and ends the process with [`EXIT_LOOP_DEAD`]; it returns
+    /// only after the loop finished normally.
+    pub fn spawn(mut self, loop_priority: i32) -> std::io::Result<JoinHandle<()>> {
+        std::thread::Builder::new()
+            .name("a1legd-lastgasp".into())
+            .spawn(move || {
+                let priority = (loop_priority + 1).min(99);
+                let param = libc::sched_param {
+                    sched_priority: priority,
+                };
+                // SAFETY: valid sched_param; 0 = this thread.
+                let fifo = unsafe { libc::sched_setscheduler(0, libc::SCHED_FIFO, &param) } == 0;
+                tracing::info!(
+                    timeout_ms = self.timeout_ns / 1_000_000,
+                    sched_fifo = fifo,
+                    priority = fifo.then_some(priority),
+                    "last-gasp watchdog watching the loop's heartbeat"
+                );
+                let mut clock = crate::rt::MonotonicClock;
+                if let Some(fired) = self.watch(&mut clock) {
+                    log_fired(&fired);
+                    std::process::exit(EXIT_LOOP_DEAD);
+                }
+            })
+    }
+}
+
+/// Logged after the commands went out: a log call may block on a full stderr pipe.
+fn log_fired(f: &Fired) {
+    let r = &f.report;
+    let why = match f.verdict {
+        Verdict::Stalled {
+            heartbeat,
+            silent_ns,
+        } => format!(
+            "the RT loop stalled: no tick for {} ms after tick {heartbeat}",
+            silent_ns / 1_000_000
+        ),
+        Verdict::Died { heartbeat } => {
+            format!("the RT thread ended without finishing the loop after tick {heartbeat}")
+        }
+        Verdict::Alive | Verdict::Finished => "the loop stopped".to_string(),
+    };
+    tracing::error!(
+        damping_sent = r.damping_sent,
+        stops_sent = r.stops_sent,
+        send_errors = r.send_errors,
+        states_received = r.states_received,
+        first_command_after_us = r.first_ns.saturating_sub(f.detected_ns) / 1000,
+        last_command_after_ms = r.last_ns.saturating_sub(f.detected_ns) / 1_000_000,
+        "LAST GASP: {why}; the leg was damped and its motors stopped from the watchdog's own \
+         socket; exiting with status {EXIT_LOOP_DEAD} (the recording is not finished)"
+    );
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use a1_proto::udp::RobotEndpoint;
+    use a1_proto::{LowState, MODE_SERVO, MODE_STOP};
+    use std::net::SocketAddr;
+    use std::time::Duration;
+
+    const MS: u64 = 1_000_000;
+
+    fn look(heartbeat: u64) -> Look {
+        Look {
+            heartbeat,
+            thread_ended: false,
+            finished: false,
+        }
+    }
+
+    #[test]
+    fn a_loop_that_keeps_ticking_is_alive() {
+        let mut d = Detector::new(50 * MS);
+        for t in 0..1000 {
+            assert_eq!(d.judge(look(t + 1), t * MS), Verdict::Alive);
+        }
+    }
+
+    #[test]
+    fn no_tick_for_the_timeout_is_a_stall() {
+        let mut d = Detector::new(50 * MS);
+        assert_eq!(d.judge(look(7), 100 * MS), Verdict::Alive);
+        assert_eq!(d.judge(look(7), 149 * MS), Verdict::Alive);
+        assert_eq!(
+            d.judge(look(7), 150 * MS),
+            Verdict::Stalled {
+                heartbeat: 7,
+                silent_ns: 50 * MS
+            }
+        );
+    }
+
+    #[test]
+    fn start_up_before_the_first_tick_is_never_a_stall() {
+        let mut d = Detector::new(50 * MS);
+        for t in [0, 60, 10_000, 3_600_000] {
+            assert_eq!(d.judge(look(0), t * MS), Verdict::Alive);
+        }
+        // The timeout counts from the first tick, not from the start.
+        assert_eq!(d.judge(look(1), 3_600_001 * MS), Verdict::Alive);
+        assert_eq!(d.judge(look(1), 3_600_040 * MS), Verdict::Alive);
+        assert!(matches!(
+            d.judge(look(1), 3_600_051 * MS),
+            Verdict::Stalled { .. }
+        ));
+    }
+
+    #[test]
+    fn a_finished_loop_is_never_a_stall_and_an_ended_thread_without_it_is_dead() {
+        let mut d = Detector::new(50 * MS);
+        assert_eq!(d.judge(look(5), 0), Verdict::Alive);
+        let done = Look {
+            heartbeat: 5,
+            thread_ended: true,
+            finished: true,
+        };
+        // The orderly stop: the heartbeat stops for good once the loop finished.
+        assert_eq!(d.judge(done, 10_000 * MS), Verdict::Finished);
+        let panicked = Look {
+            finished: false,
+            ..done
+        };
+        // At once, without waiting for the timeout.
+        assert_eq!(
+            Detector::new(50 * MS).judge(panicked, 0),
+            Verdict::Died { heartbeat: 5 }
+        );
+        let before_the_first_tick = Look {
+            heartbeat: 0,
+            ..panicked
+        };
+        assert_eq!(
+            Detector::new(50 * MS).judge(before_the_first_tick, 0),
+            Verdict::Died { heartbeat: 0 }
+        );
+    }
+
+    #[test]
+    fn reading_the_end_flag_first_never_takes_a_finished_loop_for_a_dead_one() {
+        let shared = LoopShared::new();
+        let ended = AtomicBool::new(false);
+        assert_eq!(Look::take(&shared, &ended), look(0));
+        shared.beat();
+        shared.set_finished();
+        ended.store(true, Ordering::Release);
+        let l = Look::take(&shared, &ended);
+        assert!(l.finished && l.thread_ended);
+        assert_eq!(Detector::new(MS).judge(l, 0), Verdict::Finished);
+    }
+
+    fn plan() -> Plan {
+        Plan {
+            robot: Robot::A1,
+            motors: a1_proto::Leg::FL.motors(),
+            period_ns: MS,
+            damping_kd: [2.0, 3.0, 4.0],
+            damping_commands: 12,
+            stop_commands: 5,
+            pd_torque_limit: 5.0,
+        }
+    }
+
+    #[test]
+    fn damping_commands_damp_the_leg_within_the_torque_bound_and_leave_the_rest() {
+        let p = plan();
+        let cmd = damping_command(&p, None);
+        for (j, &m) in p.motors.iter().enumerate() {
+            let c = cmd.motor_cmd[m];
+            assert_eq!(c.mode, MODE_SERVO);
+            assert_eq!((c.tau, c.kp, c.dq), (0.0, 0.0, 0.0));
+            assert_eq!(f64::from(c.kd), p.damping_kd[j]);
+        }
+        for m in (0..a1_proto::NUM_MOTORS).filter(|m| !p.motors.contains(m)) {
+            assert_eq!(cmd.motor_cmd[m], MotorCmd::init(), "motor {m}");
+        }
+        // At 4 rad/s, kd 2 would brake with 8 N m: the target follows the joint to keep 5.
+        let cmd = damping_command(&p, Some([4.0, 0.5, -4.0]));
+        for (j, dq) in [4.0, 0.5, -4.0].into_iter().enumerate() {
+            let c = cmd.motor_cmd[p.motors[j]];
+            let implied = p.damping_kd[j] * (f64::from(c.dq) - dq);
+            assert!(implied.abs() <= 5.0 + 1e-5, "joint {j}: {implied} N m");
+            assert!(f64::from(c.kd) > 0.0);
+        }
+        let stop = stop_command(Robot::A1);
+        assert!(stop.motor_cmd.iter().all(|c| *c == MotorCmd::stop()));
+    }
+
+    /// The robot's side of the watchdog's socket: answers every command with a moving leg.
+    fn robot() -> (RobotEndpoint, SocketAddr) {
+        let ep = RobotEndpoint::bind("127.0.0.1:0".parse().unwrap(), Robot::A1).unwrap();
+        let addr = ep.local_addr().unwrap();
+        (ep, addr)
+    }
+
+    fn received(robot: &mut RobotEndpoint, answer_dq: f32) -> Vec<LowCmd> {
+        let mut out = Vec::new();
+        let mut state = LowState::default_for(Robot::A1);
+        for m in plan().motors {
+            state.motor_state[m].dq = answer_dq;
+        }
+        while let Ok(Some((cmd, from))) = robot.recv_cmd(Some(Duration::from_millis(200))) {
+            let _ = robot.send_state(&state, from);
+            out.push(cmd);
+        }
+        out
+    }
+
+    /// A clock that moves only in sleeps, and calls `at` with the time after each one.
+    struct Scripted<F: FnMut(u64)> {
+        now: u64,
+        at: F,
+    }
+
+    impl<F: FnMut(u64)> Clock for Scripted<F> {
+        fn now_ns(&self) -> u64 {
+            self.now
+        }
+        fn sleep_until_ns(&mut self, deadline_ns: u64) {
+            self.now = self.now.max(deadline_ns);
+            (self.at)(self.now);
+        }
+    }
+
+    fn watchdog(robot_addr: SocketAddr) -> Watchdog {
+        let link = PcEndpoint::bind("127.0.0.1:0".parse().unwrap(), robot_addr, Robot::A1);
+        let (_, status) = leg_loop::status_channel();
+        Watchdog {
+            shared: Arc::new(LoopShared::new()),
+            thread_ended: Arc::new(AtomicBool::new(false)),
+            silencer: Arc::new(AtomicBool::new(false)),
+            status,
+            plan: Arc::new(PlanSlot::new(plan())),
+            endpoint: link.unwrap(),
+            timeout_ns: 50 * MS,
+        }
+    }
+
+    #[test]
+    fn a_stalled_loop_gets_silenced_damped_and_stopped() {
+        let (mut robot, addr) = robot();
+        let mut dog = watchdog(addr);
+        let shared = dog.shared.clone();
+        // A reload changed the damping: the last gasp uses the newest plan.
+        dog.plan.set(Plan {
+            damping_kd: [1.0, 1.5, 2.5],
+            ..plan()
+        });
+        // The loop ticks every ms up to 200 ms, then stops.
+        let mut clock = Scripted {
+            now: 0,
+            at: |now: u64| {
+                if now <= 200 * MS {
+                    shared.beat();
+                }
+            },
+        };
+        let fired = dog.watch(&mut clock).expect("fired");
+        let Verdict::Stalled { silent_ns, .. } = fired.verdict else {
+            panic!("{fired:?}");
+        };
+        assert!(
+            (50 * MS..=60 * MS).contains(&silent_ns),
+            "{silent_ns} ns silent"
+        );
+        assert!(
+            dog.silencer.load(Ordering::SeqCst),
+            "the loop's link stays silent"
+        );
+        let r = fired.report;
+        assert_eq!((r.damping_sent, r.stops_sent, r.send_errors), (12, 5, 0));
+        assert_eq!(
+            r.first_ns, fired.detected_ns,
+            "the first command goes out at once"
+        );
+        assert_eq!(r.last_ns - r.first_ns, 16 * MS, "paced at the period");
+
+        let cmds = received(&mut robot, 0.0);
+        assert_eq!(cmds.len(), 17);
+        for c in &cmds[..12] {
+            let p = Plan {
+                damping_kd: [1.0, 1.5, 2.5],
+                ..plan()
+            };
+            assert_eq!(c.motor_cmd, damping_command(&p, Some([0.0; 3])).motor_cmd);
+        }
+        for c in &cmds[12..] {
+            assert!(c.motor_cmd.iter().all(|m| m.mode == MODE_STOP));
+        }
+    }
+
+    #[test]
+    fn a_finished_loop_ends_the_watch_without_a_command() {
+        let (mut robot, addr) = robot();
+        let mut dog = watchdog(addr);
+        let shared = dog.shared.clone();
+        let ended = dog.thread_ended.clone();
+        // Start-up for 10 s without a tick, 1 s of ticks, then the orderly end and silence.
+        let mut clock = Scripted {
+            now: 0,
+            at: |now: u64| {
+                if (10_000 * MS..11_000 * MS).contains(&now) {
+                    shared.beat();
+                } else if now >= 11_000 * MS && !shared.finished() {
+                    shared.set_finished();
+                    ended.store(true, Ordering::Release);
+                }
+            },
+        };
+        assert_eq!(dog.watch(&mut clock), None);
+        assert!(!dog.silencer.load(Ordering::SeqCst));
+        assert!(received(&mut robot, 0.0).is_empty());
+    }
+
+    #[test]
+    fn a_panicked_loop_is_damped_at_once_and_states_bound_the_damping() {
+        let (mut robot, addr) = robot();
+        let mut dog = watchdog(addr);
+        dog.shared.beat();
+        dog.thread_ended.store(true, Ordering::Release);
+        // The robot answers on the watchdog's socket: its leg moves at 6 rad/s.
+        let answering = std::thread::spawn(move || received(&mut robot, 6.0));
+        let mut clock = Scripted {
+            now: 0,
+            // Time for each answer to come back before the next command.
+            at: |_| std::thread::sleep(Duration::from_millis(2)),
+        };
+        let fired = dog.watch(&mut clock).expect("fired");
+        assert_eq!(fired.verdict, Verdict::Died { heartbeat: 1 });
+        assert_eq!(fired.detected_ns, 0);
+        let cmds = answering.join().unwrap();
+        assert_eq!(cmds.len(), 17);
+        assert!(fired.report.states_received >= 5, "{:?}", fired.report);
+        // The first command knew no speed; the last damping ones are bounded against 6 rad/s.
+        let last = &cmds[11];
+        for (j, &m) in plan().motors.iter().enumerate() {
+            let implied = plan().damping_kd[j] * (f64::from(last.motor_cmd[m].dq) - 6.0);
+            assert!(implied.abs() <= 5.0 + 1e-5, "joint {j}: {implied} N m");
+        }
+    }
+}
