@@ -163,6 +163,12 @@ pub fn run(options: &RunOptions) -> anyhow::Result<()> {
     let gasp_local = SocketAddr::new(cfg.robot.local.ip(), 0);
     let gasp_endpoint = a1_proto::udp::PcEndpoint::bind(gasp_local, robot_addr, cfg.robot.variant)
         .with_context(|| format!("cannot bind the last-gasp socket on {gasp_local}"))?;
+    #[cfg(feature = "stall-injection")]
+    let stall = crate::stall::Stall::from_env()?;
+    #[cfg(feature = "stall-injection")]
+    if let Some(s) = stall {
+        tracing::warn!("stall injection armed (test build): {s:?}");
+    }
 
     let controller = cfg.build_controller()?;
     let (rt_tel, consumer, events) =
@@ -208,7 +214,11 @@ pub fn run(options: &RunOptions) -> anyhow::Result<()> {
             let st = rt::setup_current_thread(rtc.cpu, rtc.priority, rtc.lock_memory);
             let _ = setup_tx.send(st);
             if go_rx.recv().unwrap_or(false) {
-                rt_loop.run(&mut rt::MonotonicClock);
+                #[cfg(feature = "stall-injection")]
+                let mut clock = crate::stall::StallClock::new(rt::MonotonicClock, stall);
+                #[cfg(not(feature = "stall-injection"))]
+                let mut clock = rt::MonotonicClock;
+                rt_loop.run(&mut clock);
             }
             rt_loop.shared().set_finished();
         })

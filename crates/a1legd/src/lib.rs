@@ -9,5 +9,7 @@ pub mod last_gasp;
 pub mod recorder;
 pub mod rt;
 pub mod sdnotify;
+#[cfg(feature = "stall-injection")]
+pub mod stall;
 pub mod status;
 pub mod udp_link;
