@@ -95,8 +95,14 @@ pub struct Proc {
 
 impl Proc {
     pub fn spawn(bin: &str, args: &[String]) -> Proc {
+        Self::spawn_with_env(bin, args, &[])
+    }
+
+    /// Like [`Proc::spawn`], with extra environment variables.
+    pub fn spawn_with_env(bin: &str, args: &[String], env: &[(&str, &str)]) -> Proc {
         let child = Command::new(bin_path(bin))
             .args(args)
+            .envs(env.iter().copied())
             .stdin(Stdio::null())
             .stdout(Stdio::null())
             .stderr(Stdio::inherit())
@@ -162,9 +168,14 @@ pub fn spawn_mock_motor(port: u16, extra: &[&str]) -> Proc {
 
 /// `a1legd --config FILE` with optional extra arguments.
 pub fn spawn_daemon(config: &Path, extra: &[&str]) -> Proc {
+    spawn_daemon_with_env(config, extra, &[])
+}
+
+/// [`spawn_daemon`] with extra environment variables.
+pub fn spawn_daemon_with_env(config: &Path, extra: &[&str], env: &[(&str, &str)]) -> Proc {
     let mut args = vec!["--config".to_string(), config.display().to_string()];
     args.extend(extra.iter().map(|s| s.to_string()));
-    Proc::spawn("a1legd", &args)
+    Proc::spawn_with_env("a1legd", &args, env)
 }
 
 /// One request line to the status socket; the parsed answer.
@@ -216,6 +227,9 @@ pub struct SeenCmd {
     pub all_stop: bool,
     /// Received while the spy was silent.
     pub blind: bool,
+    /// The sender's address (the loop's socket, or another one).
+    pub from: SocketAddr,
+    pub at: Instant,
 }
 
 impl SeenCmd {
@@ -259,6 +273,7 @@ impl SpyRobot {
                 let Ok(Some((cmd, from))) = ep.recv_cmd(Some(Duration::from_millis(50))) else {
                     continue;
                 };
+                let at = Instant::now();
                 let blind = q2.load(Ordering::Relaxed);
                 let m = motors;
                 s2.lock()
@@ -270,6 +285,8 @@ impl SpyRobot {
                         kd: m.map(|i| cmd.motor_cmd[i].kd),
                         all_stop: cmd.motor_cmd.iter().all(|c| c.mode == MODE_STOP),
                         blind,
+                        from,
+                        at,
                     });
                 if !blind {
                     state.tick = state.tick.wrapping_add(1);

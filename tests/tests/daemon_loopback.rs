@@ -357,4 +357,9 @@ fn sigterm_damps_then_stops_and_exits_zero() {
     );
     assert!(tail[first_stop..].iter().all(|c| c.all_stop));
     assert!(tail[first_stop..].len() >= 20);
+    // The orderly stop is the loop's own: the last-gasp watchdog never fired.
+    assert!(
+        seen.iter().all(|c| c.from.port() == r.local_port),
+        "a command from another socket than the loop's"
+    );
 }

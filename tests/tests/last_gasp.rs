@@ -1,0 +1,183 @@
+//! The last-gasp path with a real `a1legd` process: its RT loop is stalled (or panics) in
+//! Run by the test build's stall injection, and the spying robot must then see damping from
+//! the watchdog's own socket, then stop commands, and nothing with torque or stiffness; the
+//! daemon must end non-zero. Timing bounds are generous (a loaded two-core machine).
+
+use a1legd::last_gasp::EXIT_LOOP_DEAD;
+use a1legd::stall::{PANIC_VAR, STALL_VAR};
+use hil_tests::*;
+use std::process::ExitStatus;
+use std::time::{Duration, Instant};
+
+/// One daemon at a time (see daemon_loopback.rs).
+static SERIAL: std::sync::Mutex<()> = std::sync::Mutex::new(());
+
+const STALL_AFTER_TICKS: usize = 1500;
+/// From the daemon_config: 0.3 s of damping at 1 ms, 20 stop commands, kd 2.
+const DAMPING_COMMANDS: usize = 300;
+const STOP_COMMANDS: usize = 20;
+const DAMPING_KD: f32 = 2.0;
+
+/// A Run command: torque only, no gains.
+fn is_torque(c: &SeenCmd) -> bool {
+    (0..3).all(|j| c.kp[j] == 0.0 && c.kd[j] == 0.0) && c.tau.iter().any(|t| *t != 0.0)
+}
+
+/// Polls for the daemon's exit; `None` after `timeout`.
+fn wait_exit(daemon: &mut Proc, timeout: Duration) -> Option<(ExitStatus, Instant)> {
+    let end = Instant::now() + timeout;
+    let child = daemon.child.as_mut().expect("running");
+    while Instant::now() < end {
+        if let Some(st) = child.try_wait().expect("wait for a1legd") {
+            return Some((st, Instant::now()));
+        }
+        std::thread::sleep(Duration::from_millis(5));
+    }
+    None
+}
+
+/// How the loop is made to die, and how long the watchdog waits for a silent heartbeat.
+struct Death {
+    var: &'static str,
+    watchdog_ms: u64,
+    env: &'static [(&'static str, &'static str)],
+}
+
+fn last_gasp_after(death: Death) -> Duration {
+    let var = death.var;
+    let _serial = SERIAL
+        .lock()
+        .unwrap_or_else(std::sync::PoisonError::into_inner);
+    let spy = SpyRobot::start([0.0, 0.8, -1.5]);
+    let dir = tempfile::Builder::new()
+        .prefix("lastgasp")
+        .tempdir()
+        .unwrap();
+    let local_port = free_udp_port();
+    // The spy's leg does not move: without a wide following-error bound the loop would trip
+    // to Fault (damping) before the stall, and the state timeout is wide so that a spy thread
+    // the machine delays does not trip it either. The stall must find the loop in Run.
+    let extra = "[limits]\nfollowing_error = 3.0\nfollowing_ms = 10000.0\n";
+    let config = dir.path().join("a1legd.toml");
+    let text = daemon_config(dir.path(), local_port, spy.addr, 1000, extra).replace(
+        "[realtime]\n",
+        &format!("[realtime]\nwatchdog_ms = {}\n", death.watchdog_ms),
+    );
+    std::fs::write(&config, text).unwrap();
+    let ticks = STALL_AFTER_TICKS.to_string();
+    let mut env = vec![(var, ticks.as_str())];
+    env.extend_from_slice(death.env);
+    let mut daemon = spawn_daemon_with_env(&config, &[], &env);
+    let Some((status, exited_at)) = wait_exit(&mut daemon, Duration::from_secs(60)) else {
+        panic!(
+            "{var}={ticks}: a1legd still runs after 60 s, so its loop never stalled: the \
+             binary under test lacks the `stall-injection` feature (cargo test --workspace \
+             builds it with the feature through hil-tests; a1legd built alone does not)"
+        );
+    };
+    assert_eq!(
+        status.code(),
+        Some(EXIT_LOOP_DEAD),
+        "{var}: the daemon must end with the last-gasp status, got {status:?}"
+    );
+    // Commands still in flight when the process ended.
+    std::thread::sleep(Duration::from_millis(100));
+    let seen = spy.seen();
+
+    let from_loop = |c: &SeenCmd| c.from.port() == local_port;
+    let first_gasp = seen
+        .iter()
+        .position(|c| !from_loop(c))
+        .unwrap_or_else(|| panic!("{var}: no command from another socket than the loop's"));
+    let (before, after) = seen.split_at(first_gasp);
+    assert!(before.iter().all(from_loop));
+    let loop_cmds = before.len();
+    assert!(
+        (STALL_AFTER_TICKS * 9 / 10..=STALL_AFTER_TICKS).contains(&loop_cmds),
+        "{var}: {loop_cmds} commands from the loop, expected up to {STALL_AFTER_TICKS}: it stalls \
+         after that many ticks and the watchdog must not fire before"
+    );
+    let last_loop = before.last().expect("loop commands");
+    assert!(
+        is_torque(last_loop),
+        "{var}: the loop was not in Run at the stall: {last_loop:?}"
+    );
+
+    // After the watchdog took over: only its socket, damping then stops, no torque, no kp.
+    let gasp_port = after[0].from.port();
+    for c in after {
+        assert_eq!(
+            c.from.port(),
+            gasp_port,
+            "{var}: a second sender after the stall: {c:?}"
+        );
+        assert!(
+            !c.has_torque_or_stiffness(),
+            "{var}: torque or stiffness after the stall: {c:?}"
+        );
+    }
+    let damping = after.iter().take_while(|c| !c.all_stop).count();
+    for c in &after[..damping] {
+        assert!(c.is_damping(), "{var}: not a damping command: {c:?}");
+        assert_eq!(c.kd, [DAMPING_KD; 3], "{var}: stopping.damping_kd");
+    }
+    let stops = &after[damping..];
+    assert!(
+        stops.iter().all(|c| c.all_stop),
+        "{var}: damping after the stops"
+    );
+    // Loopback may drop a few datagrams if the spy's thread is descheduled; none are added.
+    assert!(
+        (DAMPING_COMMANDS * 5 / 6..=DAMPING_COMMANDS).contains(&damping),
+        "{var}: {damping} damping commands, expected {DAMPING_COMMANDS}"
+    );
+    assert!(
+        (STOP_COMMANDS * 3 / 4..=STOP_COMMANDS).contains(&stops.len()),
+        "{var}: {} stop commands, expected {STOP_COMMANDS}",
+        stops.len()
+    );
+
+    let stalled = last_loop.at;
+    let to_damping = after[0].at - stalled;
+    let to_stop = stops.first().map(|c| c.at - stalled);
+    let to_exit = exited_at - stalled;
+    eprintln!(
+        "{var}: last loop command -> first damping {to_damping:?}, first stop {to_stop:?}, \
+         exit seen {to_exit:?} ({damping} damping, {} stops)",
+        stops.len()
+    );
+    assert!(
+        to_damping < Duration::from_secs(3),
+        "{var}: damping after {to_damping:?}"
+    );
+    assert!(
+        to_exit < Duration::from_secs(10),
+        "{var}: exit after {to_exit:?}"
+    );
+    to_damping
+}
+
+#[test]
+fn a_stalled_loop_is_damped_and_stopped_from_the_watchdog_and_the_daemon_exits() {
+    last_gasp_after(Death {
+        var: STALL_VAR,
+        watchdog_ms: 50,
+        env: &[],
+    });
+}
+
+/// The RT thread's end is seen at once, not after the heartbeat's timeout: with a 1 s
+/// watchdog, damping well before 1 s after the loop's last command can only come from it.
+#[test]
+fn a_panicked_loop_is_damped_and_stopped_from_the_watchdog_and_the_daemon_exits() {
+    let to_damping = last_gasp_after(Death {
+        var: PANIC_VAR,
+        watchdog_ms: 1000,
+        // A symbolised backtrace can take longer than the unwinding it follows.
+        env: &[("RUST_BACKTRACE", "0")],
+    });
+    assert!(
+        to_damping < Duration::from_millis(700),
+        "damping {to_damping:?} after the panic: the thread's end was not seen"
+    );
+}
