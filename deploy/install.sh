@@ -4,7 +4,7 @@
 # existing /etc/a1legd/a1legd.toml is never overwritten (a differing shipped version is put
 # next to it as a1legd.toml.new).
 #
-#   cargo build --release --workspace --bins
+#   cargo build --release -p a1legd -p a1leg -p mock-motor
 #   sudo deploy/install.sh                       # into /usr/local, creates user a1legd
 #   deploy/install.sh --dry-run                  # show what would change, change nothing
 #   DESTDIR=/tmp/stage deploy/install.sh         # staged install (packaging, CI)
@@ -47,8 +47,13 @@ fi
 
 binaries=(a1legd a1leg mock-motor)
 for b in "${binaries[@]}"; do
-  [ -x "$bin_dir/$b" ] || die "binary '$bin_dir/$b' not found or not executable (run 'cargo build --release --workspace --bins' first, or pass --bin-dir)"
+  [ -x "$bin_dir/$b" ] || die "binary '$bin_dir/$b' not found or not executable (run 'cargo build --release -p a1legd -p a1leg -p mock-motor' first, or pass --bin-dir)"
 done
+# A workspace-wide build (cargo build --workspace, cargo test) unifies features and gives
+# a1legd the test-only stall injection of the loopback tests: never install that.
+if grep -qa A1LEGD_STALL_AFTER_TICKS "$bin_dir/a1legd"; then
+  die "'$bin_dir/a1legd' is a test build with the stall-injection feature; build it with 'cargo build --release -p a1legd -p a1leg -p mock-motor'"
+fi
 [ -f "$repo/config/robot.toml" ] || die "'$repo/config/robot.toml' not found"
 [ -f "$repo/deploy/a1legd.service" ] || die "'$repo/deploy/a1legd.service' not found"
 

@@ -379,6 +379,24 @@ fn bad_arguments_and_missing_binaries_are_refused_clearly() {
     );
     assert!(snapshot(stage.path()).is_empty());
 
+    // A test build of the daemon (stall injection compiled in) is never installed.
+    let test_build = fake_bin_dir();
+    write_executable(
+        &test_build.path().join("a1legd"),
+        "#!/bin/sh\n# reads A1LEGD_STALL_AFTER_TICKS\n",
+    );
+    let out = Command::new("bash")
+        .arg(repo_root().join("deploy/install.sh"))
+        .arg("--bin-dir")
+        .arg(test_build.path())
+        .env("DESTDIR", stage.path())
+        .output()
+        .unwrap();
+    assert!(!out.status.success());
+    let stderr = String::from_utf8_lossy(&out.stderr);
+    assert!(stderr.contains("stall-injection"), "{stderr}");
+    assert!(snapshot(stage.path()).is_empty());
+
     let out = Command::new("bash")
         .arg(repo_root().join("deploy/install.sh"))
         .arg("--frobnicate")
