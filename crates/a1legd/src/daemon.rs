@@ -331,6 +331,11 @@ pub fn run(options: &RunOptions) -> anyhow::Result<()> {
             status_line: cfg.telemetry.status_line,
         },
     );
+    if plane.is_err() {
+        // The control plane failed (e.g. signal set-up): nothing would ever stop the loop, and
+        // the join below would wait for ever while the leg runs unattended.
+        shared.request_stop();
+    }
     let _ = rt_thread.join();
     // Returns once it saw the loop finish; after a dead loop it ends the process itself.
     let _ = watchdog.join();
