@@ -63,6 +63,10 @@ fn last_gasp_after(death: Death) -> Duration {
         "[realtime]\n",
         &format!("[realtime]\nwatchdog_ms = {}\n", death.watchdog_ms),
     );
+    assert!(
+        text.contains("watchdog_ms"),
+        "no [realtime] table to set watchdog_ms in"
+    );
     std::fs::write(&config, text).unwrap();
     let ticks = STALL_AFTER_TICKS.to_string();
     let mut env = vec![(var, ticks.as_str())];
