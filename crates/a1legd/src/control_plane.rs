@@ -4,6 +4,7 @@
 //! the RT thread and hands them over, records operator e-stops (the status server applies
 //! them), ends bounded runs and draws the live status line.
 
+use crate::last_gasp::{Plan, PlanSlot};
 use crate::sdnotify::{HeartbeatWatchdog, Notifier};
 use crate::status::Command;
 use a1legd_api::config::Config;
@@ -36,6 +37,7 @@ pub struct Reloader {
     status: StatusReader,
     events: EventSender,
     info: Arc<Mutex<PlaneInfo>>,
+    last_gasp: Option<Arc<PlanSlot>>,
 }
 
 impl Reloader {
@@ -59,7 +61,14 @@ impl Reloader {
             status,
             events,
             info,
+            last_gasp: None,
         }
+    }
+
+    /// Keeps the last-gasp watchdog's plan in step with the configuration handed to the loop.
+    pub fn with_last_gasp_plan(mut self, plan: Arc<PlanSlot>) -> Self {
+        self.last_gasp = Some(plan);
+        self
     }
 
     fn event(&self, kind: EventKind, message: &str) {
@@ -98,13 +107,17 @@ impl Reloader {
             Err(e) => return self.refuse(format!("{}: {e:#}", self.path.display())),
         };
         let generation = self.generation + 1;
+        let params = new.loop_params(generation);
         let handover = Box::new(Handover {
-            params: new.loop_params(generation),
+            params,
             controller,
             pushed_at_tick: self.shared.heartbeat(),
         });
         if self.handover.tx.push(handover).is_err() {
             return self.refuse("the loop has not taken the previous configuration yet".into());
+        }
+        if let Some(slot) = &self.last_gasp {
+            slot.set(Plan::of(&params));
         }
         self.generation = generation;
         let mode = new.mode();
@@ -150,7 +163,7 @@ impl Reloader {
 /// Options of the control plane.
 pub struct PlaneOptions {
     /// systemd notifications (READY after the first valid state, STATUS, WATCHDOG while the
-    /// loop's heartbeat advances).
+    /// loop keeps at least 90 % of its ticks).
     pub notifier: Notifier,
     /// End the run after this long, like SIGTERM.
     pub duration: Option<Duration>,
@@ -181,8 +194,9 @@ pub fn run(
         let mut line = tokio::time::interval(Duration::from_millis(200));
         let status_line = options.status_line && std::io::stderr().is_terminal();
         let notifier = options.notifier;
-        let mut watchdog =
-            crate::sdnotify::watchdog_interval().map(HeartbeatWatchdog::for_interval);
+        let period = Duration::from_nanos(reloader.current.realtime.period_ns);
+        let mut watchdog = crate::sdnotify::watchdog_interval()
+            .map(|interval| HeartbeatWatchdog::for_interval(interval, period));
         let mut ready_sent = false;
         let mut notify_status = tokio::time::interval(Duration::from_secs(1));
         let mut stopping = false;
