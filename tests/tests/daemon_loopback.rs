@@ -221,15 +221,23 @@ fn blackout_latches_damping_and_rearm_recovers() {
         matches!(text(s, "state"), "ramp" | "run")
     });
     assert_eq!(text(&s, "fault_reason"), "none");
-    let after = spy.seen();
-    assert!(
-        after
-            .iter()
-            .rev()
-            .take(5)
-            .all(|c| c.has_torque_or_stiffness()),
-        "no ramp commands after re-arm"
-    );
+    // The status is published as the command leaves; the spy records it when its thread runs
+    // next, which on a loaded machine can be a while.
+    let end = std::time::Instant::now() + LONG;
+    let ramping = loop {
+        let after = spy.seen();
+        let ramping = after.len() >= 5
+            && after
+                .iter()
+                .rev()
+                .take(5)
+                .all(|c| c.has_torque_or_stiffness());
+        if ramping || std::time::Instant::now() > end {
+            break ramping;
+        }
+        std::thread::sleep(Duration::from_millis(10));
+    };
+    assert!(ramping, "no ramp commands after re-arm");
 }
 
 /// (e) Garbage datagrams at >= 20,000/s from another loopback socket: all counted and
