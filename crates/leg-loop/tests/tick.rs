@@ -137,6 +137,16 @@ impl Harness {
         panic!("never reached Run");
     }
 
+    /// `ticks` ticks of a leg that tracks perfectly: each state is where the last tick wanted
+    /// the leg (from the trajectory's start). Returns the last tick's outcome.
+    fn track(&mut self, ticks: usize) -> TickOutcome {
+        let mut out = self.tick(Some(state_at(start())));
+        for _ in 0..ticks {
+            out = self.tick(Some(state_at(out.sample.q_d)));
+        }
+        out
+    }
+
     /// Ticks into `target` (Connecting, Ramp, Run or Fault by operator e-stop).
     fn drive_to(&mut self, target: SupervisorState) {
         match target {
@@ -360,11 +370,7 @@ fn a_reload_applies_at_the_next_tick_in_every_state() {
 fn a_switch_in_run_blends_the_torque() {
     let mut h = Harness::new();
     h.drive_to_run();
-    // The scripted leg tracks perfectly: each state is where the last tick wanted it.
-    let mut out = h.tick(Some(state_at(start())));
-    for _ in 0..300 {
-        out = h.tick(Some(state_at(out.sample.q_d)));
-    }
+    let mut out = h.track(300);
     let mut last = out.sample.tau_cmd;
     h.push_config(Mode::Damping, 2);
     let max_step = params().switch_max_step;
@@ -579,11 +585,7 @@ fn damping_a_fast_joint_stays_within_the_bound() {
 fn a_reload_that_moves_the_path_goes_through_the_ramp() {
     let mut h = Harness::new();
     h.drive_to_run();
-    let mut out = h.tick(Some(state_at(start())));
-    for _ in 0..200 {
-        out = h.tick(Some(state_at(out.sample.q_d)));
-    }
-    let here = out.sample.q_d;
+    let here = h.track(200).sample.q_d;
     let mut p = params();
     p.generation = 2;
     p.trajectory.offset[1] += 0.6;
