@@ -13,6 +13,8 @@ use std::sync::{Arc, Mutex, PoisonError};
 use std::thread::JoinHandle;
 use std::time::{Duration, Instant};
 
+pub mod tap;
+
 /// A binary of the workspace, next to the test executable (target/<profile>/).
 pub fn bin_path(name: &str) -> PathBuf {
     let exe = std::env::current_exe().expect("the test executable has a path");
@@ -122,6 +124,44 @@ impl Proc {
         // SAFETY: kill with our own child's pid.
         unsafe {
             libc::kill(self.pid(), sig);
+        }
+    }
+
+    /// Like [`Proc::spawn_with_env`], with writes to files limited to `bytes` (RLIMIT_FSIZE:
+    /// past it a write fails as on a full disk).
+    pub fn spawn_with_file_limit(
+        bin: &str,
+        args: &[String],
+        env: &[(&str, &str)],
+        bytes: u64,
+    ) -> Proc {
+        use std::os::unix::process::CommandExt;
+        let mut cmd = Command::new(bin_path(bin));
+        cmd.args(args)
+            .envs(env.iter().copied())
+            .stdin(Stdio::null())
+            .stdout(Stdio::null())
+            .stderr(Stdio::inherit());
+        let limit = libc::rlimit {
+            rlim_cur: bytes,
+            rlim_max: bytes,
+        };
+        // SAFETY: setrlimit is async-signal-safe and touches only the child's own limits.
+        unsafe {
+            cmd.pre_exec(move || {
+                if libc::setrlimit(libc::RLIMIT_FSIZE, &limit) == 0 {
+                    Ok(())
+                } else {
+                    Err(std::io::Error::last_os_error())
+                }
+            });
+        }
+        let child = cmd
+            .spawn()
+            .unwrap_or_else(|e| panic!("cannot start {bin}: {e}"));
+        Proc {
+            child: Some(child),
+            name: bin.to_string(),
         }
     }
 

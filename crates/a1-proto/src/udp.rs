@@ -54,6 +54,9 @@ pub struct Counters {
     /// PC side: `recv_latest` calls that stopped at the datagram or time bound with more
     /// possibly queued (a flood).
     pub recv_bound_hits: u64,
+    /// PC side: valid states read but not returned because a newer one (by the robot's
+    /// `tick`, or by arrival where the robot does not fill it) came in the same call.
+    pub superseded: u64,
 }
 
 impl Counters {
@@ -171,8 +174,9 @@ impl PcEndpoint {
 
     /// Reads the queued datagrams, at most [`MAX_DATAGRAMS_PER_POLL`] and for at most
     /// [`RECV_BUDGET`], and returns the newest valid state from the robot, or `None`
-    /// (counted in `missed_states`) if none arrived since the last call. Foreign datagrams are
-    /// dropped before decoding; invalid ones are counted and dropped.
+    /// (counted in `missed_states`) if none arrived since the last call. Newest is by the
+    /// robot's own clock: a late or replayed state read after a newer one does not hide it.
+    /// Foreign datagrams are dropped before decoding; invalid ones are counted and dropped.
     pub fn recv_latest(&mut self) -> Option<LowState> {
         let mut newest = None;
         let started = Instant::now();
@@ -190,7 +194,16 @@ impl PcEndpoint {
                     match decode_state(self.robot_kind, &self.rx[..len]) {
                         Ok(s) => {
                             self.counters.received += 1;
-                            newest = Some(s);
+                            match &newest {
+                                Some(kept) if !is_at_least_as_new(&s, kept) => {
+                                    self.counters.superseded += 1
+                                }
+                                Some(_) => {
+                                    self.counters.superseded += 1;
+                                    newest = Some(s);
+                                }
+                                None => newest = Some(s),
+                            }
                         }
                         Err(e) => self.counters.count_decode_error(&e),
                     }
@@ -223,6 +236,12 @@ impl PcEndpoint {
     pub fn robot_kind(&self) -> Robot {
         self.robot_kind
     }
+}
+
+/// Whether `s` is at least as new as `kept` by the robot's `tick` (wrap-aware); a robot that
+/// leaves `tick` at zero is judged by arrival, so the later one wins.
+fn is_at_least_as_new(s: &LowState, kept: &LowState) -> bool {
+    (s.tick == 0 && kept.tick == 0) || s.tick.wrapping_sub(kept.tick) as i32 >= 0
 }
 
 /// The robot side (emulators, simulators, tests): receives commands and answers with states.

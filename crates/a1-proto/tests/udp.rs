@@ -86,6 +86,45 @@ fn recv_latest_never_goes_back_in_time_and_counts_misses() {
 }
 
 #[test]
+fn a_late_state_read_after_a_newer_one_does_not_hide_it() {
+    let robot = Robot::A1;
+    let (mut pc, mut r) = pair(robot);
+    let pc_addr = pc.local_addr().expect("pc addr");
+    // 7, then a late 5 and a replayed 3: the newest by the robot's clock is 7.
+    for tick in [7, 5, 3] {
+        r.send_state(&state_with_tick(robot, tick), pc_addr)
+            .expect("send");
+    }
+    std::thread::sleep(Duration::from_millis(100));
+    let ticks = poll_until_received(&mut pc, 3);
+    assert_eq!(ticks, [7], "one poll reads all three on an idle loopback");
+    assert_eq!(pc.counters().superseded, 2);
+    // Wrap-aware: u32::MAX then 0 (which came after it) ...
+    for tick in [u32::MAX, 1] {
+        r.send_state(&state_with_tick(robot, tick), pc_addr)
+            .expect("send");
+    }
+    std::thread::sleep(Duration::from_millis(100));
+    assert_eq!(poll_until_received(&mut pc, 5), [1]);
+    // ... and a robot that never fills its tick: the later arrival wins.
+    for q in [0.5f32, 0.75] {
+        let mut s = state_with_tick(robot, 0);
+        s.motor_state[0].q = q;
+        r.send_state(&s, pc_addr).expect("send");
+    }
+    std::thread::sleep(Duration::from_millis(100));
+    let start = Instant::now();
+    let got = loop {
+        if let Some(s) = pc.recv_latest() {
+            break s;
+        }
+        assert!(start.elapsed() < WAIT);
+        std::thread::sleep(Duration::from_millis(1));
+    };
+    assert_eq!(got.motor_state[0].q, 0.75);
+}
+
+#[test]
 fn foreign_and_invalid_datagrams_are_counted_and_dropped() {
     let robot = Robot::Go1;
     let (mut pc, mut r) = pair(robot);

@@ -108,7 +108,7 @@ pub fn status_provider(
                 send_errors: s.link.send_errors,
                 received_valid: s.link.received_valid,
                 received_invalid: s.link.received_invalid + s.link.foreign_source,
-                superseded: 0,
+                superseded: s.link.superseded,
                 recv_bound_hits: s.link.recv_bound_hits,
             },
             loop_counters: LoopCounters {

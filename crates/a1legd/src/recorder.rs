@@ -365,7 +365,7 @@ impl Worker {
         match f(recording) {
             Ok(()) => true,
             Err(e) => {
-                let text = e.to_string();
+                let text = with_causes(&e);
                 tracing::error!(error = %text, "recording stopped");
                 if let Some(r) = self.recording.take() {
                     // Best effort: a summary makes whatever reached the disk readable.
@@ -379,4 +379,20 @@ impl Worker {
             }
         }
     }
+}
+
+/// An error and its causes, outermost first: the OS's reason (no space left, file too large)
+/// is what the operator needs, and the MCAP writer's own message does not carry it.
+fn with_causes(e: &dyn std::error::Error) -> String {
+    let mut text = e.to_string();
+    let mut cause = e.source();
+    while let Some(c) = cause {
+        let more = c.to_string();
+        if !text.contains(&more) {
+            text.push_str(": ");
+            text.push_str(&more);
+        }
+        cause = c.source();
+    }
+    text
 }

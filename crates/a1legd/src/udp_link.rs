@@ -57,6 +57,7 @@ impl RobotLink for UdpLink {
             received_invalid: c.wrong_length + c.bad_crc + c.bad_flag + c.bad_head,
             foreign_source: c.foreign_source,
             recv_bound_hits: c.recv_bound_hits,
+            superseded: c.superseded,
         }
     }
 }

@@ -379,6 +379,28 @@ fn recorder_finishes_on_its_own_when_the_rt_loop_is_gone() {
 }
 
 #[test]
+fn a_recording_cut_short_keeps_what_reached_the_disk() {
+    let dir = tempfile::tempdir().unwrap();
+    let path = record(dir.path());
+    let whole = std::fs::read(&path).unwrap();
+    // Cut inside the data (a full disk, a power cut): no footer, a partial last record.
+    for keep in [whole.len() / 2, whole.len() - 100] {
+        std::fs::write(&path, &whole[..keep]).unwrap();
+        let rec = read_recording(&path).unwrap();
+        assert!(!rec.has_summary);
+        let why = rec.truncated.as_deref().expect("the cut is reported");
+        assert!(!why.is_empty());
+        // What was read is a prefix of the run, tick by tick.
+        for (k, s) in rec.states.iter().enumerate() {
+            assert_eq!(s.tick, k as u64);
+        }
+    }
+    // Not MCAP at all is still an error, not an empty recording.
+    std::fs::write(&path, b"not a recording").unwrap();
+    assert!(read_recording(&path).is_err());
+}
+
+#[test]
 fn disabled_recording_still_drains_and_keeps_the_latest_sample() {
     let (mut rt, consumer, _events_tx) = telemetry::channel(64, 4);
     let recorder = Recorder::start(RecorderConfig::default(), consumer).unwrap();

@@ -20,6 +20,8 @@ pub struct LinkCounters {
     pub foreign_source: u64,
     /// Reads that stopped at the per-tick bound with more possibly queued (a flood).
     pub recv_bound_hits: u64,
+    /// Valid states not used because a newer one came in the same tick.
+    pub superseded: u64,
 }
 
 /// What the tick needs of the robot. Implementations must not block, allocate or lock in

@@ -274,6 +274,12 @@ pub fn describe(recording: &Recording, path: &Path) -> String {
             " (no summary: the recording was not finished)"
         }
     );
+    if let Some(why) = &recording.truncated {
+        let _ = writeln!(
+            o,
+            "  the file ends early ({why}): what follows is what it holds"
+        );
+    }
     if let Some(dropped) = recording.timing.last().map(|t| t.samples_dropped)
         && dropped > 0
     {

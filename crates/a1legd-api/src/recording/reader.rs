@@ -58,6 +58,9 @@ pub struct Recording {
     pub has_summary: bool,
     /// Messages on topics this reader does not know (kept as a count).
     pub unknown_messages: u64,
+    /// Why reading stopped before the end of the file, if it did: a recording cut short (a
+    /// full disk, a power cut) keeps every message of the chunks that reached the disk.
+    pub truncated: Option<String>,
 }
 
 /// Reads the whole recording at `path`.
@@ -75,8 +78,13 @@ pub fn parse_recording(path: &Path, bytes: &[u8]) -> Result<Recording, Recording
         path: path.to_path_buf(),
         source,
     };
+    // Only a file that begins as MCAP may be read as one cut short.
+    if !bytes.starts_with(mcap::MAGIC) {
+        return Err(mcap_err(mcap::McapError::BadMagic));
+    }
     let mut recording = Recording::default();
-    if let Some(summary) = mcap::Summary::read(bytes).map_err(mcap_err)? {
+    // A file cut short has no footer to find its summary by: read it as unfinished.
+    if let Ok(Some(summary)) = mcap::Summary::read(bytes) {
         recording.has_summary = true;
         for index in &summary.metadata_indexes {
             if index.name == "a1legd" {
@@ -86,7 +94,13 @@ pub fn parse_recording(path: &Path, bytes: &[u8]) -> Result<Recording, Recording
         }
     }
     for message in mcap::MessageStream::new(bytes).map_err(mcap_err)? {
-        let message = message.map_err(mcap_err)?;
+        let message = match message {
+            Ok(m) => m,
+            Err(e) => {
+                recording.truncated = Some(e.to_string());
+                break;
+            }
+        };
         let topic = message.channel.topic.as_str();
         let known = [
             STATE_TOPIC,

@@ -36,6 +36,12 @@ fn default_config() -> PathBuf {
 
 fn main() -> ExitCode {
     let args = Args::parse();
+    // A file size limit (ulimit -f, systemd's LimitFSIZE=) must end the recording like a full
+    // disk does, with an error the recorder reports, not kill the process that holds the leg.
+    // SAFETY: sets this process's disposition of one signal before any thread exists.
+    unsafe {
+        libc::signal(libc::SIGXFSZ, libc::SIG_IGN);
+    }
     let filter = tracing_subscriber::EnvFilter::try_from_default_env()
         .unwrap_or_else(|_| tracing_subscriber::EnvFilter::new("info"));
     tracing_subscriber::fmt()

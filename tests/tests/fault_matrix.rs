@@ -1,0 +1,1009 @@
+//! The fault matrix over the wire: a real `a1legd` process, the `mock-motor` emulator (lockstep
+//! physics) and, between them, a wire tap that records every command with the torque it
+//! implies on the true leg and can falsify the states the daemon is shown. One test per
+//! fault: each injects it, checks the state the daemon reaches, the largest torque its
+//! commands imply from the fault on, the time from the fault to damping, and that the
+//! recording lost nothing; then writes its row of the README's safety table
+//! (`scripts/fault-matrix` prints the table).
+//!
+//! The daemon runs the product's defaults (state timeout 20 ms, frozen timeout 50 ms, ramp
+//! torque limit 5 N m, torque limit 20 N m) with recording on. Timing bounds are generous:
+//! the tap, the emulator and the daemon share two cores with the test.
+
+use hil_tests::tap::{CmdKind, StateFault, TappedCmd, WireTap};
+use hil_tests::*;
+use serde_json::{Value, json};
+use std::net::SocketAddr;
+use std::path::{Path, PathBuf};
+use std::time::{Duration, Instant};
+
+const LONG: Duration = Duration::from_secs(30);
+/// The product's default state timeout, ms.
+const STATE_TIMEOUT_MS: f64 = 20.0;
+/// The product's default frozen-state timeout, ms.
+const FROZEN_MS: f64 = 50.0;
+/// The product's default ramp and damping bound, N m.
+const RAMP_TORQUE_LIMIT: f64 = 5.0;
+/// The product's default torque limit, N m.
+const TORQUE_LIMIT: f64 = 20.0;
+/// Slack for a loaded machine on top of a timeout: the tap and the daemon may each be
+/// scheduled late by a few milliseconds.
+const SCHEDULING_SLACK_MS: f64 = 30.0;
+/// A command's implied torque is computed at the last true state the tap saw, up to a tick
+/// (or a scheduling delay) older than the motor's: the joint moves meanwhile.
+const IMPLIED_SLACK: f64 = 1.0;
+
+/// One daemon at a time (see daemon_loopback.rs).
+static SERIAL: std::sync::Mutex<()> = std::sync::Mutex::new(());
+
+/// The path of the base configuration (the product's default path, written out so that a
+/// reload can move it).
+const TRAJECTORY: &str = "[trajectory]\noffset = [-0.1, 0.64, -1.7]\n";
+/// The reload of issue-sized proportions: the thigh's offset +0.6 rad and omega 8 -> 50.
+const MOVED_TRAJECTORY: &str = "[trajectory]\noffset = [-0.1, 1.24, -1.7]\nomega = 50.0\n";
+
+struct Rig {
+    name: &'static str,
+    dir: tempfile::TempDir,
+    config: PathBuf,
+    base: String,
+    socket: PathBuf,
+    daemon: Proc,
+    tap: WireTap,
+    _mock: Proc,
+    _serial: std::sync::MutexGuard<'static, ()>,
+}
+
+/// The daemon behind a tap in front of mock-motor with `faults`; `extra` is appended to the
+/// configuration. `fault` is what the tap does to the states from the start.
+fn rig(name: &'static str, faults: &str, fault: StateFault, extra: &str) -> Rig {
+    rig_with_file_limit(name, faults, fault, extra, None)
+}
+
+/// [`rig`] with the daemon's file writes limited to `file_limit` bytes (a disk that fills).
+fn rig_with_file_limit(
+    name: &'static str,
+    faults: &str,
+    fault: StateFault,
+    extra: &str,
+    file_limit: Option<u64>,
+) -> Rig {
+    let serial = SERIAL
+        .lock()
+        .unwrap_or_else(std::sync::PoisonError::into_inner);
+    let dir = tempfile::Builder::new().prefix(name).tempdir().unwrap();
+    let mock_port = free_udp_port();
+    let mock = spawn_mock_motor(mock_port, &["--faults", faults, "--seed", "7"]);
+    let tap = WireTap::start(
+        SocketAddr::from(([127, 0, 0, 1], mock_port)),
+        a1_proto::Leg::FR,
+    );
+    tap.set_fault(fault);
+    let recordings = dir.path().join("recordings");
+    let base = daemon_config(
+        dir.path(),
+        free_udp_port(),
+        tap.addr,
+        STATE_TIMEOUT_MS as u32,
+        &format!("{TRAJECTORY}\n{extra}"),
+    )
+    .replace(
+        "[recording]\nenabled = false",
+        &format!(
+            "[recording]\nenabled = true\ndir = \"{}\"",
+            recordings.display()
+        ),
+    );
+    let config = dir.path().join("a1legd.toml");
+    std::fs::write(&config, &base).unwrap();
+    let args = ["--config".to_string(), config.display().to_string()];
+    let daemon = match file_limit {
+        Some(bytes) => Proc::spawn_with_file_limit("a1legd", &args, &[], bytes),
+        None => Proc::spawn("a1legd", &args),
+    };
+    let socket = dir.path().join("status.sock");
+    Rig {
+        name,
+        dir,
+        config,
+        base,
+        socket,
+        daemon,
+        tap,
+        _mock: mock,
+        _serial: serial,
+    }
+}
+
+fn state_is(s: &Value, state: &str) -> bool {
+    text(s, "state") == state
+}
+
+impl Rig {
+    fn wait_for(&self, state: &'static str) -> Value {
+        wait_status(&self.socket, LONG, state, |s| state_is(s, state))
+    }
+
+    /// Waits for Run, then lets it run for `settle`.
+    fn run_for(&self, settle: Duration) -> Value {
+        self.wait_for("run");
+        std::thread::sleep(settle);
+        let s = status(&self.socket).expect("status");
+        assert!(state_is(&s, "run"), "{}: left Run: {s:#}", self.name);
+        s
+    }
+
+    fn recorder(&self) -> Value {
+        status_request(&self.socket, r#"{"cmd":"status"}"#).expect("status")["recorder"].clone()
+    }
+
+    /// SIGTERM, exit 0; the recording's path and when the signal went.
+    fn stop(&mut self) -> (PathBuf, Instant) {
+        let path = text(&self.recorder(), "path").to_string();
+        assert!(!path.is_empty(), "{}: no recording", self.name);
+        let signalled = Instant::now();
+        self.daemon.signal(libc::SIGTERM);
+        let st = self.daemon.wait(LONG);
+        assert_eq!(st.code(), Some(0), "{}: exit status {st:?}", self.name);
+        (PathBuf::from(path), signalled)
+    }
+}
+
+/// What the tap saw from the fault's onset on.
+struct AfterOnset {
+    cmds: Vec<TappedCmd>,
+    /// The first command that damps (or, never connected, stops), ms after the onset.
+    to_safe_ms: Option<f64>,
+}
+
+impl AfterOnset {
+    fn of(tap: &WireTap, onset: Instant) -> AfterOnset {
+        let cmds: Vec<TappedCmd> = tap
+            .commands()
+            .into_iter()
+            .filter(|c| c.at >= onset)
+            .collect();
+        let to_safe_ms = cmds
+            .iter()
+            .find(|c| matches!(c.kind, CmdKind::Damping | CmdKind::Stop))
+            .map(|c| c.at.duration_since(onset).as_secs_f64() * 1e3);
+        AfterOnset { cmds, to_safe_ms }
+    }
+
+    fn peak(&self) -> f64 {
+        self.cmds.iter().fold(0.0_f64, |a, c| a.max(c.peak()))
+    }
+
+    /// Largest implied torque before `end` (the stop at the end of a scenario, whose damping
+    /// is not the fault's).
+    fn peak_before(&self, end: Instant) -> f64 {
+        self.cmds
+            .iter()
+            .take_while(|c| c.at < end)
+            .fold(0.0_f64, |a, c| a.max(c.peak()))
+    }
+
+    /// Largest implied torque from the first damping command on.
+    fn peak_once_safe(&self) -> f64 {
+        self.cmds
+            .iter()
+            .skip_while(|c| !matches!(c.kind, CmdKind::Damping | CmdKind::Stop))
+            .fold(0.0_f64, |a, c| a.max(c.peak()))
+    }
+
+    /// No command with torque or stiffness once damping began.
+    fn assert_stays_safe(&self, name: &str) {
+        let tail: Vec<&TappedCmd> = self
+            .cmds
+            .iter()
+            .skip_while(|c| !matches!(c.kind, CmdKind::Damping | CmdKind::Stop))
+            .collect();
+        assert!(!tail.is_empty(), "{name}: never damped");
+        for c in tail {
+            assert!(
+                !c.kind.drives(),
+                "{name}: torque or stiffness after damping began: {c:?}"
+            );
+        }
+    }
+}
+
+/// What the recording holds: finished, and every tick from its first to its last.
+struct RecordingCheck {
+    finished: bool,
+    states: usize,
+    lost: u64,
+    /// The supervisor states it went through, in order, without repeats.
+    path: Vec<String>,
+}
+
+fn check_recording(path: &Path) -> RecordingCheck {
+    let r = a1legd_api::recording::reader::read_recording(path)
+        .unwrap_or_else(|e| panic!("{}: {e}", path.display()));
+    let first = r.states.first().map_or(0, |s| s.tick);
+    let last = r.states.last().map_or(0, |s| s.tick);
+    let expected = if r.states.is_empty() {
+        0
+    } else {
+        last - first + 1
+    };
+    let mut states: Vec<String> = Vec::new();
+    for s in &r.states {
+        let name = s.state.to_string();
+        if states.last() != Some(&name) {
+            states.push(name);
+        }
+    }
+    RecordingCheck {
+        finished: r.has_summary,
+        states: r.states.len(),
+        lost: expected - r.states.len() as u64,
+        path: states,
+    }
+}
+
+/// One row of the safety table, written for `scripts/fault-matrix`.
+struct Row<'a> {
+    test: &'a str,
+    fault: &'a str,
+    reached: String,
+    peak: f64,
+    to_safe_ms: Option<f64>,
+    recording: String,
+}
+
+fn write_row(row: &Row) {
+    let dir = Path::new(env!("CARGO_TARGET_TMPDIR")).join("fault-matrix");
+    std::fs::create_dir_all(&dir).expect("report folder");
+    let v = json!({
+        "group": group_of(row.test),
+        "test": row.test,
+        "fault": row.fault,
+        "reached": row.reached,
+        "peak_implied_nm": (row.peak * 100.0).round() / 100.0,
+        "to_damping_ms": row.to_safe_ms.map(|m| (m * 10.0).round() / 10.0),
+        "recording": row.recording,
+    });
+    std::fs::write(dir.join(format!("{}.json", row.test)), v.to_string()).expect("write the row");
+    eprintln!("{v}");
+}
+
+/// Where a row goes in the table: network, robot, start, stop, reload, recording.
+fn group_of(test: &str) -> u32 {
+    let groups: [(&[&str], u32); 5] = [
+        (&["blackout", "exit", "estop", "frozen"], 1),
+        (&["glitched"], 2),
+        (&["sigterm"], 3),
+        (&["reload", "restart"], 4),
+        (&["disk"], 5),
+    ];
+    groups
+        .iter()
+        .find(|(words, _)| words.iter().any(|w| test.contains(w)))
+        .map_or(0, |(_, g)| *g)
+}
+
+fn reached(s: &Value) -> String {
+    match text(s, "fault_reason") {
+        "none" | "" => text(s, "state").to_string(),
+        reason => format!("{} ({reason})", text(s, "state")),
+    }
+}
+
+fn recording_text(rec: &RecordingCheck) -> String {
+    if rec.finished && rec.lost == 0 {
+        format!("complete ({} ticks)", rec.states)
+    } else {
+        format!(
+            "{} ticks, {} lost, {}",
+            rec.states,
+            rec.lost,
+            if rec.finished {
+                "finished"
+            } else {
+                "unfinished"
+            }
+        )
+    }
+}
+
+/// Finishes a scenario: stops the daemon, checks the recording is whole, writes the row (with
+/// the time to damping if the fault is one that must damp).
+fn finish(
+    mut r: Rig,
+    fault: &str,
+    onset: Instant,
+    seen: &Value,
+    damps: bool,
+) -> (AfterOnset, RecordingCheck) {
+    let (path, stopped) = r.stop();
+    let after = AfterOnset::of(&r.tap, onset);
+    let rec = check_recording(&path);
+    assert!(rec.finished, "{}: the recording was not finished", r.name);
+    assert_eq!(rec.lost, 0, "{}: ticks missing from the recording", r.name);
+    write_row(&Row {
+        test: r.name,
+        fault,
+        reached: reached(seen),
+        peak: after.peak_before(stopped),
+        to_safe_ms: after.to_safe_ms.filter(|_| damps),
+        recording: recording_text(&rec),
+    });
+    drop(r.dir);
+    (after, rec)
+}
+
+/// A fault the loop must ride through: Run for 1.5 s under it, never a trip, the torque within
+/// its limit; `evidence` names the status counter that proves the fault happened.
+fn tolerated(name: &'static str, faults: &str, evidence: &str) {
+    let r = rig(name, faults, StateFault::None, "");
+    let before = r.run_for(Duration::from_millis(200));
+    let onset = Instant::now();
+    let end = onset + Duration::from_millis(1500);
+    let mut last = before.clone();
+    while Instant::now() < end {
+        last = status(&r.socket).expect("status");
+        assert!(state_is(&last, "run"), "{name}: left Run: {last:#}");
+        std::thread::sleep(Duration::from_millis(50));
+    }
+    assert!(
+        num(&last, evidence) > num(&before, evidence),
+        "{name}: {evidence} did not grow: the fault was not seen"
+    );
+    assert!(
+        num(&last, "loop_counters.tracking_error") < 0.05,
+        "{name}: tracking lost: {last:#}"
+    );
+    let (after, _) = finish(r, &format!("mock-motor `{faults}`"), onset, &last, false);
+    // Until SIGTERM: Run torque, limited.
+    let run_peak = after
+        .cmds
+        .iter()
+        .take_while(|c| c.kind.drives())
+        .fold(0.0_f64, |a, c| a.max(c.peak()));
+    assert!(
+        run_peak <= TORQUE_LIMIT + 1e-3,
+        "{name}: {run_peak} N m in Run"
+    );
+}
+
+#[test]
+fn drop_of_5_percent_is_ridden_through() {
+    tolerated(
+        "drop_of_5_percent_is_ridden_through",
+        "drop=0.05",
+        "loop_counters.stale_ticks",
+    );
+}
+
+#[test]
+fn bursts_of_10_lost_states_are_ridden_through() {
+    tolerated(
+        "bursts_of_10_lost_states_are_ridden_through",
+        "burst=0.005:10",
+        "loop_counters.stale_ticks",
+    );
+}
+
+#[test]
+fn a_2ms_delay_is_ridden_through() {
+    // Lockstep: each state comes 2 ms after its command, so the loop sees it two ticks on.
+    tolerated(
+        "a_2ms_delay_is_ridden_through",
+        "delay=2ms",
+        "loop_counters.stale_ticks",
+    );
+}
+
+#[test]
+fn a_1ms_jitter_is_ridden_through() {
+    tolerated(
+        "a_1ms_jitter_is_ridden_through",
+        "jitter=1ms",
+        "loop_counters.stale_ticks",
+    );
+}
+
+#[test]
+fn duplicated_states_are_counted_and_not_used() {
+    tolerated(
+        "duplicated_states_are_counted_and_not_used",
+        "duplicate=0.05",
+        "protocol.superseded",
+    );
+}
+
+#[test]
+fn reordered_states_are_counted_and_not_used() {
+    tolerated(
+        "reordered_states_are_counted_and_not_used",
+        "reorder=0.05",
+        "protocol.superseded",
+    );
+}
+
+#[test]
+fn corrupted_states_are_counted_and_dropped() {
+    tolerated(
+        "corrupted_states_are_counted_and_dropped",
+        "corrupt=0.05",
+        "protocol.received_invalid",
+    );
+}
+
+#[test]
+fn truncated_states_are_counted_and_dropped() {
+    tolerated(
+        "truncated_states_are_counted_and_dropped",
+        "truncate=0.05",
+        "protocol.received_invalid",
+    );
+}
+
+#[test]
+fn an_old_state_replayed_after_each_new_one_does_not_hide_it() {
+    let name = "an_old_state_replayed_after_each_new_one_does_not_hide_it";
+    let r = rig(name, "", StateFault::None, "");
+    let before = r.run_for(Duration::from_millis(200));
+    let onset = r.tap.set_fault(StateFault::ReplayOld);
+    std::thread::sleep(Duration::from_millis(1500));
+    let s = status(&r.socket).expect("status");
+    assert!(state_is(&s, "run"), "{name}: {s:#}");
+    let delta = |key: &str| num(&s, key) - num(&before, key);
+    let (ticks, stale) = (
+        delta("loop_counters.ticks"),
+        delta("loop_counters.stale_ticks"),
+    );
+    // A replayed state read after the new one it follows is set aside; one read alone in the
+    // next tick is not used (stale), and the loop keeps running on the new ones.
+    eprintln!(
+        "{name}: {stale} stale ticks of {ticks}, {} superseded",
+        delta("protocol.superseded")
+    );
+    assert!(delta("protocol.superseded") >= 0.5 * ticks, "{name}: {s:#}");
+    assert!(
+        stale <= 0.05 * ticks,
+        "{name}: {stale} stale ticks of {ticks}"
+    );
+    finish(
+        r,
+        &format!(
+            "tap: after each state, the one from {} states before it",
+            hil_tests::tap::REPLAY_AGE
+        ),
+        onset,
+        &s,
+        false,
+    );
+}
+
+/// A fault that must end in latched damping with `reason` within `bound_ms` of its onset.
+fn trips(
+    r: Rig,
+    fault: &str,
+    onset: Instant,
+    reason: &str,
+    bound_ms: f64,
+) -> (AfterOnset, RecordingCheck) {
+    let name = r.name;
+    let s = wait_status(&r.socket, LONG, "fault", |s| state_is(s, "fault"));
+    assert_eq!(text(&s, "fault_reason"), reason, "{name}: {s:#}");
+    // Latched: still damping a while later.
+    std::thread::sleep(Duration::from_millis(300));
+    let s = status(&r.socket).expect("status");
+    assert!(state_is(&s, "fault"), "{name}: {s:#}");
+    let (after, rec) = finish(r, fault, onset, &s, true);
+    let to_safe = after.to_safe_ms.expect("damping after the fault");
+    assert!(
+        to_safe <= bound_ms + SCHEDULING_SLACK_MS,
+        "{name}: damping {to_safe:.1} ms after the fault"
+    );
+    after.assert_stays_safe(name);
+    assert!(
+        rec.path.iter().any(|s| s == "fault"),
+        "{name}: the recording never shows the fault: {:?}",
+        rec.path
+    );
+    (after, rec)
+}
+
+/// The onset of a silence: the last state the daemon was sent before it began damping.
+fn silence_onset(tap: &WireTap, since: Instant) -> Instant {
+    let first_damping = tap
+        .commands()
+        .into_iter()
+        .find(|c| c.at >= since && c.kind == CmdKind::Damping)
+        .map(|c| c.at)
+        .expect("damping after the silence");
+    tap.forwarded()
+        .into_iter()
+        .rfind(|s| s.at < first_damping)
+        .map_or(since, |s| s.at)
+}
+
+/// Emulator times are simulated (one tick per command): Run begins ~1 s in; the faults
+/// start at 3 s.
+#[test]
+fn a_blackout_latches_damping_within_the_state_timeout() {
+    let name = "a_blackout_latches_damping_within_the_state_timeout";
+    let faults = "blackout=3s+0.3s";
+    let r = rig(name, faults, StateFault::None, "");
+    let start = Instant::now();
+    r.wait_for("run");
+    let s = wait_status(&r.socket, LONG, "fault", |s| state_is(s, "fault"));
+    assert_eq!(text(&s, "fault_reason"), "state_timeout");
+    let onset = silence_onset(&r.tap, start);
+    trips(
+        r,
+        &format!("mock-motor `{faults}`"),
+        onset,
+        "state_timeout",
+        STATE_TIMEOUT_MS,
+    );
+}
+
+#[test]
+fn an_emulator_exit_latches_damping_within_the_state_timeout() {
+    let name = "an_emulator_exit_latches_damping_within_the_state_timeout";
+    let faults = "exit=3s";
+    let r = rig(name, faults, StateFault::None, "");
+    let start = Instant::now();
+    r.wait_for("run");
+    wait_status(&r.socket, LONG, "fault", |s| state_is(s, "fault"));
+    let onset = silence_onset(&r.tap, start);
+    let (after, _) = trips(
+        r,
+        &format!("mock-motor `{faults}`"),
+        onset,
+        "state_timeout",
+        STATE_TIMEOUT_MS,
+    );
+    // Blind: damping against the last speed seen; bounded by what that implies.
+    assert!(after.peak_once_safe() <= TORQUE_LIMIT);
+}
+
+#[test]
+fn the_remote_estop_chord_latches_damping() {
+    let name = "the_remote_estop_chord_latches_damping";
+    let faults = "estop_at=3s";
+    let r = rig(name, faults, StateFault::None, "");
+    r.wait_for("run");
+    wait_status(&r.socket, LONG, "fault", |s| state_is(s, "fault"));
+    let chord = a1_proto::Buttons(a1_proto::Buttons::L2.0 | a1_proto::Buttons::B.0);
+    let onset = r
+        .tap
+        .forwarded()
+        .into_iter()
+        .find(|s| s.buttons.0 & chord.0 == chord.0)
+        .map(|s| s.at)
+        .expect("a state with the chord pressed");
+    let (after, _) = trips(
+        r,
+        &format!("mock-motor `{faults}`"),
+        onset,
+        "remote_estop",
+        1.0,
+    );
+    assert!(after.peak_once_safe() <= RAMP_TORQUE_LIMIT + IMPLIED_SLACK);
+}
+
+#[test]
+fn a_frozen_state_latches_damping_within_100ms() {
+    let name = "a_frozen_state_latches_damping_within_100ms";
+    let r = rig(name, "", StateFault::None, "");
+    r.run_for(Duration::from_millis(300));
+    let onset = r.tap.set_fault(StateFault::Freeze);
+    let (after, _) = trips(
+        r,
+        "tap: the same state (same tick, same values) again and again",
+        onset,
+        "frozen_state",
+        FROZEN_MS,
+    );
+    let to_safe = after.to_safe_ms.unwrap_or(f64::INFINITY);
+    assert!(to_safe <= 100.0, "{name}: {to_safe} ms (goal 100 ms)");
+}
+
+#[test]
+fn an_operator_estop_latches_damping() {
+    let name = "an_operator_estop_latches_damping";
+    let r = rig(name, "", StateFault::None, "");
+    r.run_for(Duration::from_millis(300));
+    let onset = Instant::now();
+    let ans = status_request(&r.socket, r#"{"cmd":"estop","reason":"matrix"}"#).expect("answer");
+    assert_eq!(ans["ok"], true, "{ans}");
+    let (after, _) = trips(
+        r,
+        "operator e-stop (status socket)",
+        onset,
+        "operator_estop",
+        10.0,
+    );
+    assert!(after.peak_once_safe() <= RAMP_TORQUE_LIMIT + IMPLIED_SLACK);
+}
+
+#[test]
+fn glitched_first_states_cannot_make_the_start_push_the_leg() {
+    let name = "glitched_first_states_cannot_make_the_start_push_the_leg";
+    // The calf reads -0.3 rad (the real leg is near -1.5) for the first 0.5 s.
+    let r = rig(name, "", StateFault::Glitch, "");
+    let onset = Instant::now();
+    std::thread::sleep(Duration::from_millis(500));
+    let s = status(&r.socket).expect("status");
+    assert!(state_is(&s, "connecting"), "{name}: {s:#}");
+    let glitch_end = r.tap.set_fault(StateFault::None);
+    let s = r.run_for(Duration::from_millis(300));
+    let (after, rec) = finish(
+        r,
+        "tap: the calf reads -0.3 rad for the first 0.5 s",
+        onset,
+        &s,
+        false,
+    );
+    let glitched: Vec<&TappedCmd> = after.cmds.iter().filter(|c| c.at < glitch_end).collect();
+    assert!(glitched.len() > 100, "{name}: {} commands", glitched.len());
+    assert!(
+        glitched.iter().all(|c| c.kind == CmdKind::Zero),
+        "{name}: a gain or torque while the states were glitched"
+    );
+    // The ramp that follows: bounded by the ramp torque limit at the true state.
+    let ramp_peak = after
+        .cmds
+        .iter()
+        .filter(|c| c.at >= glitch_end)
+        .filter(|c| c.kind == CmdKind::Pd)
+        .fold(0.0_f64, |a, c| a.max(c.peak()));
+    assert!(
+        ramp_peak <= RAMP_TORQUE_LIMIT + IMPLIED_SLACK,
+        "{name}: the ramp implied {ramp_peak} N m"
+    );
+    assert_eq!(
+        rec.path[..3],
+        ["connecting", "ramp", "run"],
+        "{:?}",
+        rec.path
+    );
+}
+
+/// SIGTERM with the daemon in `state`: damping (zero torque if it never had a valid state),
+/// then stop commands, exit 0, the recording finished.
+fn sigterm_in(name: &'static str, r: Rig, state: &'static str, connected: bool) {
+    let s = r.wait_for(state);
+    std::thread::sleep(Duration::from_millis(200));
+    let onset = Instant::now();
+    r.daemon.signal(libc::SIGTERM);
+    let mut r = r;
+    let st = r.daemon.wait(LONG);
+    assert_eq!(st.code(), Some(0), "{name}: exit status {st:?}");
+    let after = AfterOnset::of(&r.tap, onset);
+    let kinds: Vec<CmdKind> = after.cmds.iter().map(|c| c.kind).collect();
+    let safe = if connected {
+        CmdKind::Damping
+    } else {
+        CmdKind::Zero
+    };
+    let first_stop = kinds
+        .iter()
+        .position(|k| *k == CmdKind::Stop)
+        .expect("stop commands");
+    // The commands already under way when the signal arrived, then the safe kind only.
+    let first_safe = kinds.iter().position(|k| *k == safe).unwrap_or(first_stop);
+    assert!(
+        first_safe <= 40,
+        "{name}: {first_safe} commands before {safe:?}"
+    );
+    assert!(
+        kinds[first_safe..first_stop].iter().all(|k| *k == safe),
+        "{name}: {:?}",
+        &kinds[first_safe..first_stop]
+    );
+    assert!(kinds[first_stop..].iter().all(|k| *k == CmdKind::Stop));
+    assert!(
+        kinds.len() - first_stop >= 20,
+        "{name}: too few stop commands"
+    );
+    let dir = r.dir.path().join("recordings");
+    let file = std::fs::read_dir(&dir)
+        .expect("recordings")
+        .filter_map(Result::ok)
+        .map(|e| e.path())
+        .find(|p| p.extension().is_some_and(|e| e == "mcap"))
+        .expect("a recording");
+    let rec = check_recording(&file);
+    assert!(rec.finished && rec.lost == 0, "{name}: recording damaged");
+    let safe_at = after.cmds[first_safe].at;
+    let peak_safe = after.cmds[first_safe..]
+        .iter()
+        .fold(0.0_f64, |a, c| a.max(c.peak()));
+    assert!(
+        peak_safe <= RAMP_TORQUE_LIMIT + IMPLIED_SLACK,
+        "{name}: damping implies {peak_safe} N m"
+    );
+    write_row(&Row {
+        test: name,
+        fault: &format!("SIGTERM in {state}"),
+        reached: format!("{} then exit 0", rec.path.join(" -> ")),
+        peak: after.peak(),
+        to_safe_ms: Some(safe_at.duration_since(onset).as_secs_f64() * 1e3),
+        recording: recording_text(&rec),
+    });
+    let _ = s;
+}
+
+#[test]
+fn sigterm_in_connecting_sends_zero_torque_then_stops() {
+    let name = "sigterm_in_connecting_sends_zero_torque_then_stops";
+    sigterm_in(
+        name,
+        rig(name, "", StateFault::Withhold, ""),
+        "connecting",
+        false,
+    );
+}
+
+#[test]
+fn sigterm_in_ramp_damps_then_stops() {
+    let name = "sigterm_in_ramp_damps_then_stops";
+    // A ramp of at least 5 s, so the signal finds it under way.
+    let extra = "[ramp]\nmin_duration_s = 5.0\n";
+    sigterm_in(name, rig(name, "", StateFault::None, extra), "ramp", true);
+}
+
+#[test]
+fn sigterm_in_run_damps_then_stops() {
+    let name = "sigterm_in_run_damps_then_stops";
+    sigterm_in(name, rig(name, "", StateFault::None, ""), "run", true);
+}
+
+#[test]
+fn sigterm_in_fault_keeps_damping_then_stops() {
+    let name = "sigterm_in_fault_keeps_damping_then_stops";
+    let r = rig(name, "", StateFault::None, "");
+    r.wait_for("run");
+    let ans = status_request(&r.socket, r#"{"cmd":"estop","reason":"matrix"}"#).expect("answer");
+    assert_eq!(ans["ok"], true, "{ans}");
+    sigterm_in(name, r, "fault", true);
+}
+
+/// Reloads the moved path in `state` and returns the status once the daemon took it.
+fn reload_moved_path(r: &Rig) -> (Instant, Value) {
+    let moved = r.base.replace(TRAJECTORY, MOVED_TRAJECTORY);
+    assert_ne!(moved, r.base);
+    let onset = Instant::now();
+    replace_file(&r.config, &moved);
+    let s = wait_status(&r.socket, LONG, "generation 2", |s| {
+        num(s, "config_generation") >= 2.0
+    });
+    (onset, s)
+}
+
+#[test]
+fn a_path_reload_in_connecting_waits_for_a_valid_start() {
+    let name = "a_path_reload_in_connecting_waits_for_a_valid_start";
+    let r = rig(name, "", StateFault::Withhold, "");
+    r.wait_for("connecting");
+    let (onset, s) = reload_moved_path(&r);
+    assert!(state_is(&s, "connecting"), "{name}: {s:#}");
+    std::thread::sleep(Duration::from_millis(200));
+    r.tap.set_fault(StateFault::None);
+    let s = r.run_for(Duration::from_millis(300));
+    let (after, rec) = finish(
+        r,
+        "path reload (offset +0.6 rad, omega 50) in connecting",
+        onset,
+        &s,
+        false,
+    );
+    assert_eq!(
+        rec.path[..3],
+        ["connecting", "ramp", "run"],
+        "{:?}",
+        rec.path
+    );
+    // Ramp torques are bounded; Run's by its limit.
+    assert!(after.peak() <= TORQUE_LIMIT + 1e-3);
+}
+
+#[test]
+fn a_path_reload_in_ramp_ramps_to_the_new_path() {
+    let name = "a_path_reload_in_ramp_ramps_to_the_new_path";
+    let extra = "[ramp]\nmin_duration_s = 2.0\n";
+    let r = rig(name, "", StateFault::None, extra);
+    r.wait_for("ramp");
+    std::thread::sleep(Duration::from_millis(300));
+    let (onset, s) = reload_moved_path(&r);
+    assert!(state_is(&s, "ramp"), "{name}: {s:#}");
+    let s = r.run_for(Duration::from_millis(300));
+    let (after, rec) = finish(
+        r,
+        "path reload (offset +0.6 rad, omega 50) in ramp",
+        onset,
+        &s,
+        false,
+    );
+    assert!(!rec.path.iter().any(|s| s == "fault"), "{:?}", rec.path);
+    let ramp_peak = after
+        .cmds
+        .iter()
+        .take_while(|c| c.at < onset + Duration::from_millis(1500))
+        .fold(0.0_f64, |a, c| a.max(c.peak()));
+    assert!(
+        ramp_peak <= RAMP_TORQUE_LIMIT + IMPLIED_SLACK,
+        "{name}: the ramp implied {ramp_peak} N m"
+    );
+}
+
+#[test]
+fn a_path_reload_in_run_ramps_from_where_the_leg_is() {
+    let name = "a_path_reload_in_run_ramps_from_where_the_leg_is";
+    let r = rig(name, "", StateFault::None, "");
+    let before = r.run_for(Duration::from_millis(1500));
+    let run_peak = r
+        .tap
+        .commands()
+        .iter()
+        .rev()
+        .take(1000)
+        .fold(0.0_f64, |a, c| a.max(c.peak()));
+    let (onset, _) = reload_moved_path(&r);
+    // Ramp (bounded PD) to the new start, then Run again.
+    wait_status(&r.socket, LONG, "ramp", |s| state_is(s, "ramp"));
+    let s = r.run_for(Duration::from_millis(1000));
+    let limited =
+        num(&s, "loop_counters.limited_ticks") - num(&before, "loop_counters.limited_ticks");
+    let (after, rec) = finish(
+        r,
+        "path reload (offset +0.6 rad, omega 50) in run",
+        onset,
+        &s,
+        false,
+    );
+    assert!(!rec.path.iter().any(|s| s == "fault"), "{:?}", rec.path);
+    assert_eq!(
+        limited, 0.0,
+        "{name}: torque-limited ticks after the reload"
+    );
+    let ramp_peak = after
+        .cmds
+        .iter()
+        .filter(|c| c.kind == CmdKind::Pd)
+        .fold(0.0_f64, |a, c| a.max(c.peak()));
+    assert!(
+        ramp_peak <= RAMP_TORQUE_LIMIT + IMPLIED_SLACK,
+        "{name}: the ramp implied {ramp_peak} N m"
+    );
+    // Run on the new path, until the stop.
+    let new_run_peak = after
+        .cmds
+        .iter()
+        .skip_while(|c| c.kind != CmdKind::Pd)
+        .filter(|c| c.kind == CmdKind::Torque)
+        .fold(0.0_f64, |a, c| a.max(c.peak()));
+    eprintln!(
+        "{name}: run peak {run_peak:.2} N m before, {new_run_peak:.2} after, ramp {ramp_peak:.2}"
+    );
+    assert!(new_run_peak <= TORQUE_LIMIT, "{name}: {new_run_peak} N m");
+}
+
+#[test]
+fn a_path_reload_in_fault_stays_latched() {
+    let name = "a_path_reload_in_fault_stays_latched";
+    let r = rig(name, "", StateFault::None, "");
+    r.run_for(Duration::from_millis(200));
+    let ans = status_request(&r.socket, r#"{"cmd":"estop","reason":"matrix"}"#).expect("answer");
+    assert_eq!(ans["ok"], true, "{ans}");
+    r.wait_for("fault");
+    let (onset, _) = reload_moved_path(&r);
+    std::thread::sleep(Duration::from_millis(300));
+    let s = status(&r.socket).expect("status");
+    assert!(state_is(&s, "fault"), "{name}: {s:#}");
+    let (after, _) = finish(
+        r,
+        "path reload (offset +0.6 rad, omega 50) in fault",
+        onset,
+        &s,
+        false,
+    );
+    assert!(
+        after
+            .cmds
+            .iter()
+            .all(|c| matches!(c.kind, CmdKind::Damping | CmdKind::Stop)),
+        "{name}: a reload in Fault sent something else than damping"
+    );
+}
+
+#[test]
+fn a_restart_only_key_is_refused_in_run_and_named() {
+    let name = "a_restart_only_key_is_refused_in_run_and_named";
+    let r = rig(name, "", StateFault::None, "");
+    let before = r.run_for(Duration::from_millis(200));
+    let local = text(&before, "config_path").to_string();
+    assert!(local.ends_with("a1legd.toml"));
+    let changed = r.base.replace("period_us = 1000", "period_us = 500");
+    assert_ne!(changed, r.base);
+    let onset = Instant::now();
+    replace_file(&r.config, &changed);
+    let s = wait_status(&r.socket, LONG, "config error", |s| {
+        s["config_error"].is_string()
+    });
+    let err = text(&s, "config_error").to_string();
+    assert!(err.contains("realtime") && err.contains("restart"), "{err}");
+    std::thread::sleep(Duration::from_millis(200));
+    let s = status(&r.socket).expect("status");
+    assert!(state_is(&s, "run"), "{name}: {s:#}");
+    assert_eq!(num(&s, "config_generation"), 1.0);
+    let (after, _) = finish(
+        r,
+        "reload changing realtime.period_us in run",
+        onset,
+        &s,
+        false,
+    );
+    assert!(after.peak() <= TORQUE_LIMIT + 1e-3);
+}
+
+#[test]
+fn a_full_disk_ends_the_recording_not_the_run() {
+    let name = "a_full_disk_ends_the_recording_not_the_run";
+    // 256 KiB of file: the header and the first chunks fit, then writes fail (EFBIG, as
+    // ENOSPC on a full disk).
+    const LIMIT: u64 = 256 * 1024;
+    let mut r = rig_with_file_limit(name, "", StateFault::None, "", Some(LIMIT));
+    r.wait_for("run");
+    let onset = Instant::now();
+    let rec = loop {
+        let rec = r.recorder();
+        if rec["error"].is_string() {
+            break rec;
+        }
+        assert!(
+            onset.elapsed() < LONG,
+            "{name}: the recording never failed: {rec:#}"
+        );
+        std::thread::sleep(Duration::from_millis(50));
+    };
+    let err = text(&rec, "error").to_string();
+    assert!(err.to_lowercase().contains("too large"), "{name}: {err}");
+    std::thread::sleep(Duration::from_millis(500));
+    let s = status(&r.socket).expect("status");
+    assert!(
+        state_is(&s, "run"),
+        "{name}: the run ended with the disk: {s:#}"
+    );
+    let rec = r.recorder();
+    let not_recorded = num(&rec, "samples_not_recorded");
+    assert!(not_recorded > 0.0, "{name}: {rec:#}");
+    let (path, stopped) = r.stop();
+    assert!(std::fs::metadata(&path).unwrap().len() <= LIMIT);
+    // What reached the disk is readable: every tick from the start, up to where it ends.
+    let got = a1legd_api::recording::reader::read_recording(&path).expect("readable");
+    assert!(
+        got.truncated.is_some() || !got.has_summary,
+        "{name}: cut short yet whole?"
+    );
+    assert!(
+        got.states.len() > 100,
+        "{name}: {} states kept",
+        got.states.len()
+    );
+    let first = got.states[0].tick;
+    for (k, st) in got.states.iter().enumerate() {
+        assert_eq!(st.tick, first + k as u64, "{name}: a gap in what was kept");
+    }
+    let after = AfterOnset::of(&r.tap, onset);
+    write_row(&Row {
+        test: name,
+        fault: "recorder's file limited to 256 KiB (a full disk)",
+        reached: reached(&s),
+        peak: after.peak_before(stopped),
+        to_safe_ms: None,
+        recording: format!(
+            "stopped with \"{}\" in the status; the first {} ticks readable, the {} after \
+             counted as not recorded",
+            err.rsplit(": ").next().unwrap_or(&err),
+            got.states.len(),
+            not_recorded
+        ),
+    });
+}
