@@ -144,6 +144,7 @@ pub fn of_run(run: &Run, duration: f64) -> Value {
     obj.insert("identifiable_rank".into(), json!(run.identifiable_rank));
     obj.insert("parameter_count".into(), json!(run.parameter_count));
     obj.insert("ramp_s".into(), json!(run.ramp_s));
+    obj.insert("torque_limited_ticks".into(), json!(run.limited_ticks));
     obj.insert("completed".into(), json!(completed));
     obj.insert("failure".into(), json!(run.failure));
     obj.insert(

@@ -62,6 +62,9 @@ pub struct Run {
     pub final_estimates: Vec<(String, f64, f64)>,
     /// Connecting and ramp before the first Run tick, s.
     pub ramp_s: f64,
+    /// Ticks whose controller torque the loop's limiter clipped (torque limit or switch
+    /// blend) on at least one joint.
+    pub limited_ticks: u64,
 }
 
 /// Everything that defines the scenario (the same for every controller).
@@ -248,5 +251,6 @@ pub fn run(
         parameter_count: c.parameter_count(),
         final_estimates,
         ramp_s: run_start.map_or(k, |r| r - 1) as f64 * period,
+        limited_ticks: lp.status_counts().limited_ticks,
     })
 }
