@@ -25,9 +25,9 @@ RUN_SECONDS = 10.0
 # Adaptation and the reference model's transient: tracking is judged after this much RUN.
 SETTLE_SECONDS = 3.0
 # The bounds both robots must meet after settling, rad, over all joints: RMS and largest
-# |q - q_d|. Measured (several runs each, this machine, busy): RMS 0.005 to 0.010, largest
-# 0.027 to 0.083 against either robot; the bounds leave about 2x for timing on a loaded
-# machine.
+# |q - q_d|. Measured (tuned preset, lambda 12, five runs each, this machine): RMS 0.004 to
+# 0.006, largest 0.020 to 0.048 against either robot; the bounds leave about 3x for timing on
+# a loaded machine.
 TRACKING_RMS_BOUND = 0.02
 TRACKING_MAX_BOUND = 0.15
 
