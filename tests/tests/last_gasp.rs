@@ -1,11 +1,16 @@
 //! The last-gasp path with a real `a1legd` process: its RT loop is stalled (or panics) in
 //! Run by the test build's stall injection, and the spying robot must then see damping from
 //! the watchdog's own socket, then stop commands, and nothing with torque or stiffness; the
-//! daemon must end non-zero. Timing bounds are generous (a loaded two-core machine).
+//! daemon must end non-zero. Timing bounds are generous (a loaded two-core machine). The run
+//! is recorded: after the last gasp the MCAP file must be finished (summary and footer) and
+//! hold the loop's samples up to the stall and the `last_gasp` event.
 
 use a1legd::last_gasp::EXIT_LOOP_DEAD;
 use a1legd::stall::{PANIC_VAR, STALL_VAR};
+use a1legd_api::recording::read_recording;
 use hil_tests::*;
+use leg_loop::telemetry::EventKind;
+use std::path::{Path, PathBuf};
 use std::process::ExitStatus;
 use std::time::{Duration, Instant};
 
@@ -36,6 +41,72 @@ fn wait_exit(daemon: &mut Proc, timeout: Duration) -> Option<(ExitStatus, Instan
     None
 }
 
+/// The one recording in `dir`.
+fn the_recording(dir: &Path) -> PathBuf {
+    let files: Vec<PathBuf> = std::fs::read_dir(dir)
+        .unwrap_or_else(|e| panic!("no recordings folder {}: {e}", dir.display()))
+        .filter_map(|e| e.ok().map(|e| e.path()))
+        .filter(|p| p.extension().is_some_and(|x| x == "mcap"))
+        .collect();
+    assert_eq!(
+        files.len(),
+        1,
+        "one recording expected in {}: {files:?}",
+        dir.display()
+    );
+    files[0].clone()
+}
+
+/// The recording after the last gasp: finished, the samples of every tick up to the stall,
+/// and the watchdog's event last.
+fn check_recording(var: &str, dir: &Path) {
+    let path = the_recording(dir);
+    let rec = read_recording(&path)
+        .unwrap_or_else(|e| panic!("{var}: the recording is not readable: {e}"));
+    assert!(
+        rec.has_summary,
+        "{var}: the recording {} has no summary: it was not finished",
+        path.display()
+    );
+    let ticks: Vec<u64> = rec.states.iter().map(|m| m.tick).collect();
+    let last_tick = ticks.last().copied().unwrap_or(0);
+    // The loop stalls in the sleep after its STALL_AFTER_TICKS-th tick (samples count ticks
+    // from 0): every tick up to it is recorded (the rings hold 8192 samples, none dropped).
+    assert!(
+        ticks.len() >= STALL_AFTER_TICKS && last_tick + 1 >= STALL_AFTER_TICKS as u64,
+        "{var}: {} samples up to tick {last_tick}, expected the {STALL_AFTER_TICKS} ticks \
+         before the stall",
+        ticks.len()
+    );
+    assert!(
+        ticks.windows(2).all(|w| w[1] == w[0] + 1),
+        "{var}: ticks missing from the recording"
+    );
+    assert!(
+        rec.states
+            .iter()
+            .any(|m| m.state == leg_loop::telemetry::SupervisorState::Run),
+        "{var}: the recording never shows Run"
+    );
+    let gasp = rec
+        .events
+        .iter()
+        .find(|e| e.kind == EventKind::LastGasp)
+        .unwrap_or_else(|| panic!("{var}: no last_gasp event in {:?}", rec.events));
+    assert!(
+        gasp.message.as_str().contains("stop commands sent"),
+        "{var}: {gasp:?}"
+    );
+    eprintln!(
+        "{var}: recording finished with {} samples (ticks {}..={last_tick}), {} events; \
+         last gasp: {:?}",
+        ticks.len(),
+        ticks.first().copied().unwrap_or(0),
+        rec.events.len(),
+        gasp.message
+    );
+}
+
 /// How the loop is made to die, and how long the watchdog waits for a silent heartbeat.
 struct Death {
     var: &'static str,
@@ -59,13 +130,26 @@ fn last_gasp_after(death: Death) -> Duration {
     // the machine delays does not trip it either. The stall must find the loop in Run.
     let extra = "[limits]\nfollowing_error = 3.0\nfollowing_ms = 10000.0\n";
     let config = dir.path().join("a1legd.toml");
-    let text = daemon_config(dir.path(), local_port, spy.addr, 1000, extra).replace(
-        "[realtime]\n",
-        &format!("[realtime]\nwatchdog_ms = {}\n", death.watchdog_ms),
-    );
+    let recordings = dir.path().join("recordings");
+    let text = daemon_config(dir.path(), local_port, spy.addr, 1000, extra)
+        .replace(
+            "[realtime]\n",
+            &format!("[realtime]\nwatchdog_ms = {}\n", death.watchdog_ms),
+        )
+        .replace(
+            "[recording]\nenabled = false\n",
+            &format!(
+                "[recording]\nenabled = true\ndir = \"{}\"\n",
+                recordings.display()
+            ),
+        );
     assert!(
         text.contains("watchdog_ms"),
         "no [realtime] table to set watchdog_ms in"
+    );
+    assert!(
+        text.contains("[recording]\nenabled = true"),
+        "no [recording] table to enable recording in"
     );
     std::fs::write(&config, text).unwrap();
     let ticks = STALL_AFTER_TICKS.to_string();
@@ -158,6 +242,7 @@ fn last_gasp_after(death: Death) -> Duration {
         to_exit < Duration::from_secs(10),
         "{var}: exit after {to_exit:?}"
     );
+    check_recording(var, &recordings);
     to_damping
 }
 

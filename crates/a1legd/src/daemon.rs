@@ -17,7 +17,7 @@ use leg_loop::{ControlLoop, LoopShared, StatusReader};
 use std::net::SocketAddr;
 use std::path::PathBuf;
 use std::sync::atomic::AtomicBool;
-use std::sync::{Arc, Mutex, PoisonError};
+use std::sync::{Arc, Mutex, OnceLock, PoisonError};
 use std::time::{Duration, Instant};
 
 /// The last-gasp timeout at least, when the loop runs without real-time scheduling.
@@ -245,7 +245,11 @@ pub fn run(options: &RunOptions) -> anyhow::Result<()> {
             timeout_ns / 1_000_000
         );
     }
+    // Filled once the recorder runs (after the loop started): the last gasp finishes it.
+    let gasp_recording = Arc::new(OnceLock::new());
     let watchdog = Watchdog {
+        recording: gasp_recording.clone(),
+        events: events.clone(),
         shared: shared.clone(),
         thread_ended: rt_ended,
         silencer,
@@ -305,6 +309,7 @@ pub fn run(options: &RunOptions) -> anyhow::Result<()> {
             return Err(anyhow::Error::new(e).context("cannot start the recording"));
         }
     };
+    let _ = gasp_recording.set(recorder.finish_handle());
     if let Some(p) = recorder.path() {
         tracing::info!(path = %p.display(), "recording");
     }

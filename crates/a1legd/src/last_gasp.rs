@@ -3,23 +3,34 @@
 //! longer than `realtime.watchdog_ms`, or the RT thread's end without `finished`, e.g. a
 //! panic) it silences the loop's link, commands the robot on a socket of its own (damping for
 //! `stopping.damping_s`, then `stopping.stop_commands` stop commands, paced at the loop
-//! period) and ends the process with [`EXIT_LOOP_DEAD`] so systemd restarts it.
+//! period). Only then, the leg's commands sent, it writes a `last_gasp` event and asks the
+//! recorder to finish the file (drain the rings, write the summary and footer), waiting for
+//! it at most [`RECORDING_FINISH_TIMEOUT`]; it logs whether the recording was finished and
+//! ends the process with [`EXIT_LOOP_DEAD`] so systemd restarts it.
 //!
 //! A stalled loop cannot be trusted to stop the leg: the robot keeps applying the last
 //! command it received, torque included. The watchdog never fires before the first tick
 //! (start-up) nor after the loop finished (the orderly stop sends its own damping and stop
 //! commands).
 
+use crate::recorder::{FinishHandle, FinishOutcome};
 use a1_proto::udp::PcEndpoint;
 use a1_proto::{LowCmd, MotorCmd, Robot};
 use leg_loop::limits::bound_pd;
+use leg_loop::telemetry::{Event, EventKind, EventSender};
 use leg_loop::{Clock, LoopParams, LoopShared, StatusReader};
 use std::sync::atomic::{AtomicBool, Ordering};
-use std::sync::{Arc, Mutex, PoisonError};
+use std::sync::{Arc, Mutex, OnceLock, PoisonError};
 use std::thread::JoinHandle;
+use std::time::Duration;
 
 /// Exit status after the last gasp (EX_SOFTWARE): not 0, so `Restart=on-failure` applies.
 pub const EXIT_LOOP_DEAD: i32 = 70;
+
+/// The longest the last gasp waits for the recorder to finish the file, after the leg's
+/// commands went out. Past it the daemon exits with the file unfinished (the samples in
+/// closed chunks stay readable by a reader that tolerates a missing summary).
+pub const RECORDING_FINISH_TIMEOUT: Duration = Duration::from_secs(1);
 
 const JOINTS: usize = 3;
 
@@ -268,6 +279,10 @@ pub struct Watchdog {
     /// Its own socket to the robot, bound on an ephemeral port.
     pub endpoint: PcEndpoint,
     pub timeout_ns: u64,
+    /// Set once the recorder runs: the last gasp finishes the recording through it.
+    pub recording: Arc<OnceLock<FinishHandle>>,
+    /// Events into the recording (the `last_gasp` event).
+    pub events: EventSender,
 }
 
 impl Watchdog {
@@ -302,6 +317,30 @@ impl Watchdog {
         }
     }
 
+    /// After the last gasp went out: writes the `last_gasp` event and asks the recorder to
+    /// finish the file, waiting at most [`RECORDING_FINISH_TIMEOUT`]. `None` when the
+    /// recorder had not started yet.
+    pub fn finish_recording(&self, fired: &Fired, now_ns: u64) -> Option<FinishOutcome> {
+        let recorder = self.recording.get()?;
+        let r = &fired.report;
+        let message = format!(
+            "{}; {} damping and {} stop commands sent ({} send errors); exiting with \
+             status {EXIT_LOOP_DEAD}",
+            fired.verdict.text(),
+            r.damping_sent,
+            r.stops_sent,
+            r.send_errors
+        );
+        // Best effort: a full event channel loses the event, not the recording.
+        let _ = self.events.try_send(Event::new(
+            fired.verdict.heartbeat(),
+            now_ns,
+            EventKind::LastGasp,
+            &message,
+        ));
+        Some(recorder.finish_within(RECORDING_FINISH_TIMEOUT))
+    }
+
     /// Runs [`Self::watch`] on a thread of its own, SCHED_FIFO one step above the loop when
     /// allowed (so a loop spinning at its priority cannot starve it). If the loop dies, the
     /// thread logs what happened and ends the process with [`EXIT_LOOP_DEAD`]; it returns
@@ -324,29 +363,67 @@ impl Watchdog {
                 );
                 let mut clock = crate::rt::MonotonicClock;
                 if let Some(fired) = self.watch(&mut clock) {
-                    log_fired(&fired);
+                    let recording = self.finish_recording(&fired, clock.now_ns());
+                    log_fired(&fired, recording.as_ref());
                     std::process::exit(EXIT_LOOP_DEAD);
                 }
             })
     }
 }
 
-/// Logged after the commands went out: a log call may block on a full stderr pipe.
-fn log_fired(f: &Fired) {
-    let r = &f.report;
-    let why = match f.verdict {
-        Verdict::Stalled {
-            heartbeat,
-            silent_ns,
-        } => format!(
-            "the RT loop stalled: no tick for {} ms after tick {heartbeat}",
-            silent_ns / 1_000_000
-        ),
-        Verdict::Died { heartbeat } => {
-            format!("the RT thread ended without finishing the loop after tick {heartbeat}")
+impl Verdict {
+    /// The last tick the loop made (0 for `Alive` and `Finished`).
+    pub fn heartbeat(&self) -> u64 {
+        match *self {
+            Verdict::Stalled { heartbeat, .. } | Verdict::Died { heartbeat } => heartbeat,
+            Verdict::Alive | Verdict::Finished => 0,
         }
-        Verdict::Alive | Verdict::Finished => "the loop stopped".to_string(),
-    };
+    }
+
+    /// Why the watchdog fired, in words.
+    pub fn text(&self) -> String {
+        match *self {
+            Verdict::Stalled {
+                heartbeat,
+                silent_ns,
+            } => format!(
+                "the RT loop stalled: no tick for {} ms after tick {heartbeat}",
+                silent_ns / 1_000_000
+            ),
+            Verdict::Died { heartbeat } => {
+                format!("the RT thread ended without finishing the loop after tick {heartbeat}")
+            }
+            Verdict::Alive | Verdict::Finished => "the loop stopped".to_string(),
+        }
+    }
+}
+
+/// What became of the recording, in words (`None`: the recorder had not started).
+pub fn recording_text(outcome: Option<&FinishOutcome>) -> String {
+    match outcome {
+        None => "no recording: the recorder had not started".to_string(),
+        Some(FinishOutcome::Finished(s)) => format!(
+            "the recording {} was finished ({} samples, {} events)",
+            s.path.display(),
+            s.samples,
+            s.events
+        ),
+        Some(FinishOutcome::NotRecording) => "recording is disabled".to_string(),
+        Some(FinishOutcome::Failed(e)) => format!("the recording is not finished: {e}"),
+        Some(FinishOutcome::TimedOut) => format!(
+            "the recording is not finished: the recorder did not finish it within {} ms",
+            RECORDING_FINISH_TIMEOUT.as_millis()
+        ),
+    }
+}
+
+/// Logged after the commands went out and the recording was dealt with: a log call may
+/// block on a full stderr pipe.
+fn log_fired(f: &Fired, recording: Option<&FinishOutcome>) {
+    let r = &f.report;
+    let why = f.verdict.text();
+    let recording_finished = matches!(recording, Some(FinishOutcome::Finished(_)));
+    let recording = recording_text(recording);
     tracing::error!(
         damping_sent = r.damping_sent,
         stops_sent = r.stops_sent,
@@ -354,8 +431,9 @@ fn log_fired(f: &Fired) {
         states_received = r.states_received,
         first_command_after_us = r.first_ns.saturating_sub(f.detected_ns) / 1000,
         last_command_after_ms = r.last_ns.saturating_sub(f.detected_ns) / 1_000_000,
+        recording_finished,
         "LAST GASP: {why}; the leg was damped and its motors stopped from the watchdog's own \
-         socket; exiting with status {EXIT_LOOP_DEAD} (the recording is not finished)"
+         socket; {recording}; exiting with status {EXIT_LOOP_DEAD}"
     );
 }
 
@@ -541,6 +619,8 @@ mod tests {
             plan: Arc::new(PlanSlot::new(plan())),
             endpoint: link.unwrap(),
             timeout_ns: 50 * MS,
+            recording: Arc::new(OnceLock::new()),
+            events: leg_loop::telemetry::channel(4, 4).2,
         }
     }
 
@@ -595,6 +675,64 @@ mod tests {
         for c in &cmds[12..] {
             assert!(c.motor_cmd.iter().all(|m| m.mode == MODE_STOP));
         }
+    }
+
+    fn fired() -> Fired {
+        Fired {
+            verdict: Verdict::Stalled {
+                heartbeat: 1500,
+                silent_ns: 50 * MS,
+            },
+            detected_ns: 0,
+            report: Report {
+                damping_sent: 300,
+                stops_sent: 20,
+                ..Report::default()
+            },
+        }
+    }
+
+    #[test]
+    fn after_the_last_gasp_the_recording_gets_its_event_and_is_finished() {
+        use crate::recorder::{Recorder, RecorderConfig};
+        use leg_loop::telemetry::Sample;
+        let dir = tempfile::tempdir().unwrap();
+        let (mut rt, consumer, events) = leg_loop::telemetry::channel(4096, 64);
+        let config = RecorderConfig {
+            dir: Some(dir.path().to_path_buf()),
+            ..RecorderConfig::default()
+        };
+        let recorder = Recorder::start(config, consumer).unwrap();
+        let (robot, _addr) = robot();
+        let mut dog = watchdog(robot.local_addr().unwrap());
+        dog.events = events;
+        // Before the recorder is known: nothing to finish.
+        assert_eq!(dog.finish_recording(&fired(), 0), None);
+        assert!(dog.recording.set(recorder.finish_handle()).is_ok());
+        // The loop stalled with its producer alive: the rings are never abandoned.
+        for k in 1..=1500 {
+            assert!(rt.push_sample(Sample {
+                tick: k,
+                time_ns: k * MS,
+                ..Sample::default()
+            }));
+        }
+        let outcome = dog.finish_recording(&fired(), 1600 * MS);
+        let Some(FinishOutcome::Finished(summary)) = &outcome else {
+            panic!("{outcome:?}");
+        };
+        assert_eq!(summary.samples, 1500);
+        assert!(recording_text(outcome.as_ref()).contains("was finished"));
+        let rec = a1legd_api::recording::read_recording(&summary.path).unwrap();
+        assert!(rec.has_summary);
+        assert_eq!(rec.states.len(), 1500);
+        let last = rec.events.last().expect("the last-gasp event");
+        assert_eq!((last.kind, last.tick), (EventKind::LastGasp, 1500));
+        assert!(last.message.as_str().contains("300 damping"), "{last:?}");
+        // Asking again (a second look) reports the same end at once.
+        assert_eq!(dog.finish_recording(&fired(), 0), outcome);
+        drop(rt);
+        assert!(recorder.stop().is_ok());
     }
 
     #[test]

@@ -7,7 +7,9 @@
 //! every `flush_interval` so the file on disk is never far behind, and on stop drains what
 //! is left and writes the summary and footer ([`a1legd_api::recording::writer`]). A write error (disk full) ends
 //! the recording, not the daemon: the thread keeps draining so the RT loop's rings never
-//! stay full, and the error shows in the status.
+//! stay full, and the error shows in the status. When the loop is dead and the orderly stop
+//! never comes, the last-gasp watchdog ends the recording the same way through a
+//! [`FinishHandle`], with a bounded wait.
 //!
 //! Each run writes one file, `<dir>/<prefix>-YYYYMMDDTHHMMSSZ.mcap`.
 
@@ -20,7 +22,7 @@ use leg_loop::telemetry::{DropCounters, Event, Sample, TelemetryConsumer};
 use std::collections::BTreeMap;
 use std::path::PathBuf;
 use std::sync::atomic::{AtomicBool, AtomicU64, Ordering};
-use std::sync::{Arc, Mutex, PoisonError};
+use std::sync::{Arc, Condvar, Mutex, PoisonError};
 use std::thread::JoinHandle;
 use std::time::{Duration, Instant};
 
@@ -124,9 +126,67 @@ impl RecorderStats {
     }
 }
 
+/// How the recorder thread ended, as [`FinishHandle::finish_within`] reports it.
+#[derive(Debug, Clone, PartialEq, Eq)]
+pub enum FinishOutcome {
+    /// The rings were drained and the summary and footer written (and synced).
+    Finished(RecordingSummary),
+    /// Recording is disabled: the thread only drained the rings.
+    NotRecording,
+    /// The file could not be finished, or recording had already stopped on an error.
+    Failed(String),
+    /// The thread was still draining or writing when the wait ended.
+    TimedOut,
+}
+
+/// Where the recorder thread leaves its [`FinishOutcome`].
+#[derive(Debug, Default)]
+struct Ended {
+    outcome: Mutex<Option<FinishOutcome>>,
+    changed: Condvar,
+}
+
+/// Lets a thread other than the [`Recorder`]'s owner end the recording: the last-gasp
+/// watchdog, when the loop is dead and the orderly [`Recorder::stop`] will never run.
+#[derive(Debug, Clone)]
+pub struct FinishHandle {
+    stop: Arc<AtomicBool>,
+    ended: Arc<Ended>,
+}
+
+impl FinishHandle {
+    /// Asks the recorder thread to drain the rings and finish the file, and waits at most
+    /// `timeout` for it. Samples the RT loop pushes after the request may be left out.
+    pub fn finish_within(&self, timeout: Duration) -> FinishOutcome {
+        self.stop.store(true, Ordering::Release);
+        let deadline = Instant::now() + timeout;
+        let mut outcome = self
+            .ended
+            .outcome
+            .lock()
+            .unwrap_or_else(PoisonError::into_inner);
+        loop {
+            if let Some(o) = outcome.as_ref() {
+                return o.clone();
+            }
+            let left = deadline.saturating_duration_since(Instant::now());
+            if left.is_zero() {
+                return FinishOutcome::TimedOut;
+            }
+            outcome = self
+                .ended
+                .changed
+                .wait_timeout(outcome, left)
+                .unwrap_or_else(PoisonError::into_inner)
+                .0;
+        }
+    }
+}
+
 /// The running recorder thread.
 pub struct Recorder {
     stop: Arc<AtomicBool>,
+    ended: Arc<Ended>,
     stats: Arc<RecorderStats>,
     path: Option<PathBuf>,
     thread: Option<JoinHandle<Result<Option<RecordingSummary>, RecordingError>>>,
@@ -167,11 +227,13 @@ impl Recorder {
             });
         }
         let stop = Arc::new(AtomicBool::new(false));
+        let ended = Arc::new(Ended::default());
         let worker = Worker {
             telemetry,
             recording,
             stats: stats.clone(),
             stop: stop.clone(),
+            ended: ended.clone(),
             flush_interval: config.flush_interval,
             poll_interval: config.poll_interval,
             samples: Vec::with_capacity(1024),
@@ -186,6 +248,7 @@ impl Recorder {
             })?;
         Ok(Recorder {
             stop,
+            ended,
             stats,
             path,
             thread: Some(thread),
@@ -195,6 +258,14 @@ impl Recorder {
     /// Shared counters, for the status socket.
     pub fn stats(&self) -> Arc<RecorderStats> {
         self.stats.clone()
+    }
+
+    /// A handle that can finish the recording from another thread.
+    pub fn finish_handle(&self) -> FinishHandle {
+        FinishHandle {
+            stop: self.stop.clone(),
+            ended: self.ended.clone(),
+        }
     }
 
     /// The recording file, when recording is enabled.
@@ -227,6 +298,7 @@ struct Worker {
     recording: Option<McapRecording>,
     stats: Arc<RecorderStats>,
     stop: Arc<AtomicBool>,
+    ended: Arc<Ended>,
     flush_interval: Duration,
     poll_interval: Duration,
     samples: Vec<Sample>,
@@ -259,14 +331,27 @@ impl Worker {
             Some(r) => r.finish().map(Some),
             None => Ok(None),
         };
-        match &result {
-            Ok(Some(_)) => self.stats.set_info(|i| i.finished = true),
-            Ok(None) => {}
+        let outcome = match &result {
+            Ok(Some(summary)) => {
+                self.stats.set_info(|i| i.finished = true);
+                FinishOutcome::Finished(summary.clone())
+            }
+            Ok(None) => match self.stats.counters().error {
+                Some(text) => FinishOutcome::Failed(text),
+                None => FinishOutcome::NotRecording,
+            },
             Err(e) => {
                 let text = e.to_string();
-                self.stats.set_info(|i| i.error = Some(text));
+                self.stats.set_info(|i| i.error = Some(text.clone()));
+                FinishOutcome::Failed(text)
             }
-        }
+        };
+        *self
+            .ended
+            .outcome
+            .lock()
+            .unwrap_or_else(PoisonError::into_inner) = Some(outcome);
+        self.ended.changed.notify_all();
         result
     }
 

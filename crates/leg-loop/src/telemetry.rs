@@ -228,6 +228,10 @@ pub enum EventKind {
     /// A motor's temperature passed the warning threshold (the torque limit derates above
     /// the derating threshold).
     TemperatureWarning { joint: u8, celsius: f64 },
+    /// The loop died (stalled or its thread ended) and the last-gasp watchdog damped and
+    /// stopped the leg from its own socket (what it sent in the message); the recording ends
+    /// here and the daemon exits.
+    LastGasp,
 }
 
 /// An event with its time and text.

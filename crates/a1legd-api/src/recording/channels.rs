@@ -379,6 +379,7 @@ pub fn event_schema() -> Value {
         "estop",
         "stopping",
         "temperature_warning",
+        "last_gasp",
     ];
     object(
         "a1legd.Event",
@@ -574,6 +575,7 @@ mod tests {
                 joint: 1,
                 celsius: 61.0,
             },
+            EventKind::LastGasp,
         ];
         let schema = event_schema();
         let allowed = schema["properties"]["kind"]["enum"].as_array().unwrap();
