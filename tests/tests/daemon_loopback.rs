@@ -293,17 +293,13 @@ fn garbage_flood_is_counted_and_dropped_without_disturbing_the_loop() {
     std::thread::sleep(Duration::from_millis(300));
     let s = status(&r.socket).unwrap();
     let counted = num(&s, "protocol.received_invalid") - invalid0;
-    // Every datagram is either counted by the daemon or dropped by the kernel because the
-    // socket's receive buffer was full while the loop slept (visible in /proc/net/udp).
+    // Every datagram is either counted by the daemon or dropped by the kernel: its source
+    // filter refuses foreign datagrams before they are queued (visible in /proc/net/udp).
     let kernel_drops = udp_drops(r.local_port) - drops0;
     assert!(counted <= sent as f64, "counted {counted} of {sent}");
     assert!(
         counted + kernel_drops as f64 >= sent as f64,
         "counted {counted} + kernel drops {kernel_drops} < sent {sent}"
-    );
-    assert!(
-        counted >= 0.5 * sent as f64,
-        "counted only {counted} of {sent}"
     );
     let ticks = num(&s, "loop_counters.ticks") - ticks0;
     let misses = num(&s, "timing.deadline_misses") - misses0;

@@ -1,10 +1,15 @@
 //! UDP endpoints for both sides of the link, on socket2.
 //!
 //! Both sockets are non-blocking and deliberately not `connect()`ed: a connected UDP socket
-//! silently filters other sources in the kernel, while here every foreign datagram is seen
-//! and counted before it is dropped. `SO_REUSEADDR` stays off, so a second process cannot
-//! bind the same port. Send and receive use fixed buffers inside the endpoint and do not
-//! allocate.
+//! silently filters other sources in the kernel, uncounted. The PC side instead attaches a
+//! socket filter (classic BPF) that accepts only the robot's address and port: a foreign
+//! datagram is dropped by the kernel before it takes room in the receive queue, so a flood
+//! cannot crowd out the robot's states, and the kernel counts it in the socket's drops
+//! ([`Counters::kernel_drops`], also `/proc/net/udp`). Whatever gets past (the filter cannot
+//! be attached, or a datagram queued before it was) is checked again by source before
+//! decoding and counted as `foreign_source`. `SO_REUSEADDR` stays off, so a second process
+//! cannot bind the same port. Send and receive use fixed buffers inside the endpoint and do
+//! not allocate.
 
 use crate::{
     DecodeError, EncodeError, EncodeReport, LowCmd, LowState, MAX_DATAGRAM_LEN, Robot, decode_cmd,
@@ -54,6 +59,9 @@ pub struct Counters {
     /// PC side: `recv_latest` calls that stopped at the datagram or time bound with more
     /// possibly queued (a flood).
     pub recv_bound_hits: u64,
+    /// PC side: datagrams the kernel dropped for this socket: refused by the source filter
+    /// (foreign) or with the receive queue full (`SO_MEMINFO`; 0 where not available).
+    pub kernel_drops: u64,
 }
 
 impl Counters {
@@ -84,6 +92,66 @@ fn bind_socket(local: SocketAddr) -> io::Result<UdpSocket> {
     socket.set_nonblocking(true)?;
     socket.bind(&local.into())?;
     Ok(socket.into())
+}
+
+/// The classic BPF program that accepts only datagrams from `robot` (source address and
+/// port); `None` for an IPv4-mapped IPv6 address (its datagrams carry an IPv4 header on an
+/// IPv6 socket, which this program does not look for). A socket filter on UDP sees the
+/// datagram from its UDP header on; the IP header is at `SKF_NET_OFF`.
+pub fn source_filter(robot: SocketAddr) -> Option<Vec<libc::sock_filter>> {
+    const LD_W_ABS: u16 = (libc::BPF_LD | libc::BPF_W | libc::BPF_ABS) as u16;
+    const LD_H_ABS: u16 = (libc::BPF_LD | libc::BPF_H | libc::BPF_ABS) as u16;
+    const JEQ_K: u16 = (libc::BPF_JMP | libc::BPF_JEQ | libc::BPF_K) as u16;
+    const RET_K: u16 = (libc::BPF_RET | libc::BPF_K) as u16;
+    let net = |offset: u32| (libc::SKF_NET_OFF as u32).wrapping_add(offset);
+    let words: Vec<(u32, u32)> = match robot.ip() {
+        std::net::IpAddr::V4(a) => vec![(net(12), u32::from(a))],
+        std::net::IpAddr::V6(a) if a.to_ipv4_mapped().is_some() => return None,
+        std::net::IpAddr::V6(a) => a
+            .octets()
+            .chunks_exact(4)
+            .enumerate()
+            .map(|(i, w)| {
+                let word = u32::from_be_bytes([w[0], w[1], w[2], w[3]]);
+                (net(8 + 4 * i as u32), word)
+            })
+            .collect(),
+    };
+    let op = |code: u16, jt: u8, jf: u8, k: u32| libc::sock_filter { code, jt, jf, k };
+    // Each check jumps to the refusal, the last instruction, when it fails.
+    let checks = words.len() + 1;
+    let mut program = Vec::with_capacity(2 * checks + 2);
+    for (i, (offset, value)) in words.into_iter().enumerate() {
+        let to_refusal = (2 * (checks - i) - 1) as u8;
+        program.push(op(LD_W_ABS, 0, 0, offset));
+        program.push(op(JEQ_K, 0, to_refusal, value));
+    }
+    program.push(op(LD_H_ABS, 0, 0, 0));
+    program.push(op(JEQ_K, 0, 1, u32::from(robot.port())));
+    program.push(op(RET_K, 0, 0, u32::MAX));
+    program.push(op(RET_K, 0, 0, 0));
+    Some(program)
+}
+
+/// The socket's kernel drop counter (`SO_MEMINFO`), if the kernel tells it.
+fn kernel_drops(socket: &UdpSocket) -> Option<u64> {
+    use std::os::fd::AsRawFd;
+    const VARS: usize = libc::SK_MEMINFO_DROPS as usize + 1;
+    let mut info = [0u32; VARS];
+    let mut len = std::mem::size_of_val(&info) as libc::socklen_t;
+    // SAFETY: the buffer and its length are valid for the call; the kernel writes at most
+    // `len` bytes and reports how many.
+    let rc = unsafe {
+        libc::getsockopt(
+            socket.as_raw_fd(),
+            libc::SOL_SOCKET,
+            libc::SO_MEMINFO,
+            info.as_mut_ptr().cast(),
+            &mut len,
+        )
+    };
+    (rc == 0 && len as usize >= std::mem::size_of_val(&info))
+        .then(|| u64::from(info[libc::SK_MEMINFO_DROPS as usize]))
 }
 
 fn is_nothing_queued(e: &io::Error) -> bool {
@@ -124,6 +192,7 @@ pub struct PcEndpoint {
     socket: UdpSocket,
     robot: SocketAddr,
     robot_kind: Robot,
+    kernel_filter: bool,
     counters: Counters,
     tx: [u8; MAX_DATAGRAM_LEN],
     rx: [u8; RX_BUF_LEN],
@@ -131,8 +200,27 @@ pub struct PcEndpoint {
 
 impl PcEndpoint {
     /// Binds `local` (e.g. 0.0.0.0:8080 or 127.0.0.1:0) to talk to `robot` (e.g.
-    /// 192.168.123.10:8007). Only datagrams whose source is exactly `robot` are accepted.
+    /// 192.168.123.10:8007). Only datagrams whose source is exactly `robot` are accepted: the
+    /// kernel's source filter refuses the others when it can be attached
+    /// ([`Self::kernel_filter`]), the source check before decoding in any case.
     pub fn bind(local: SocketAddr, robot: SocketAddr, robot_kind: Robot) -> io::Result<Self> {
+        let mut endpoint = Self::bind_without_kernel_filter(local, robot, robot_kind)?;
+        if let Some(program) = source_filter(robot) {
+            // Best effort, like the buffer: without it the source check below still holds.
+            endpoint.kernel_filter = socket2::SockRef::from(&endpoint.socket)
+                .attach_filter(&program)
+                .is_ok();
+        }
+        Ok(endpoint)
+    }
+
+    /// [`Self::bind`] without the kernel's source filter: foreign datagrams reach the socket's
+    /// queue and are counted and dropped by the source check (tests of that check).
+    pub fn bind_without_kernel_filter(
+        local: SocketAddr,
+        robot: SocketAddr,
+        robot_kind: Robot,
+    ) -> io::Result<Self> {
         let socket = bind_socket(local)?;
         // Best effort: the kernel caps it at net.core.rmem_max (unprivileged).
         let _ = socket2::SockRef::from(&socket).set_recv_buffer_size(PC_RECV_BUFFER_BYTES);
@@ -140,10 +228,16 @@ impl PcEndpoint {
             socket,
             robot,
             robot_kind,
+            kernel_filter: false,
             counters: Counters::default(),
             tx: [0; MAX_DATAGRAM_LEN],
             rx: [0; RX_BUF_LEN],
         })
+    }
+
+    /// Whether the kernel refuses foreign datagrams before they are queued.
+    pub fn kernel_filter(&self) -> bool {
+        self.kernel_filter
     }
 
     /// Encodes and sends one command. Limited values are in the report (and counted in
@@ -208,8 +302,12 @@ impl PcEndpoint {
         newest
     }
 
+    /// The counters; `kernel_drops` is read from the kernel on each call (one system call).
     pub fn counters(&self) -> Counters {
-        self.counters
+        Counters {
+            kernel_drops: kernel_drops(&self.socket).unwrap_or(0),
+            ..self.counters
+        }
     }
 
     pub fn local_addr(&self) -> io::Result<SocketAddr> {

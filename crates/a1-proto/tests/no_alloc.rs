@@ -67,6 +67,9 @@ fn send_and_receive_paths_do_not_allocate() {
                     break;
                 }
             }
+            // The kernel's drop counter is read in each call.
+            let (n, _) = allocations(|| pc.counters());
+            assert_eq!(n, 0, "PcEndpoint::counters allocated ({robot})");
         }
 
         let mut buf = [0u8; a1_proto::MAX_DATAGRAM_LEN];

@@ -1,5 +1,6 @@
 //! The UDP endpoints on loopback: lockstep exchanges, newest-state draining, filtering and
-//! counting of foreign and invalid datagrams.
+//! counting of foreign and invalid datagrams (by the kernel's source filter, and by the source
+//! check behind it, tested on endpoints bound without the filter).
 
 use a1_proto::udp::{Counters, PcEndpoint, RobotEndpoint};
 use a1_proto::{LowCmd, LowState, MotorCmd, Robot, encode_state};
@@ -16,6 +17,17 @@ fn pair(robot: Robot) -> (PcEndpoint, RobotEndpoint) {
     let r = RobotEndpoint::bind(any_port(), robot).expect("bind robot side");
     let pc = PcEndpoint::bind(any_port(), r.local_addr().expect("robot addr"), robot)
         .expect("bind PC side");
+    assert!(pc.kernel_filter(), "the source filter was not attached");
+    (pc, r)
+}
+
+/// A pair whose PC side has no kernel source filter: foreign datagrams reach the socket.
+fn unfiltered_pair(robot: Robot) -> (PcEndpoint, RobotEndpoint) {
+    let r = RobotEndpoint::bind(any_port(), robot).expect("bind robot side");
+    let pc =
+        PcEndpoint::bind_without_kernel_filter(any_port(), r.local_addr().expect("addr"), robot)
+            .expect("bind PC side");
+    assert!(!pc.kernel_filter());
     (pc, r)
 }
 
@@ -88,7 +100,7 @@ fn recv_latest_never_goes_back_in_time_and_counts_misses() {
 #[test]
 fn foreign_and_invalid_datagrams_are_counted_and_dropped() {
     let robot = Robot::Go1;
-    let (mut pc, mut r) = pair(robot);
+    let (mut pc, mut r) = unfiltered_pair(robot);
     let pc_addr = pc.local_addr().expect("pc addr");
     let mut valid = vec![0u8; robot.state_len()];
     encode_state(&state_with_tick(robot, 99), robot, &mut valid).expect("encode");
@@ -221,7 +233,7 @@ fn counters_serialize_with_their_names() {
 #[test]
 fn a_flood_is_read_in_bounded_portions_and_the_robots_newest_state_still_arrives() {
     let robot = Robot::A1;
-    let (mut pc, mut r) = pair(robot);
+    let (mut pc, mut r) = unfiltered_pair(robot);
     let pc_addr = pc.local_addr().expect("pc addr");
     let stranger = UdpSocket::bind(any_port()).expect("bind stranger");
     let flood = 300;
@@ -259,4 +271,98 @@ fn a_flood_is_read_in_bounded_portions_and_the_robots_newest_state_still_arrives
         calls as u64 > flood / a1_proto::udp::MAX_DATAGRAMS_PER_POLL as u64,
         "{calls} calls"
     );
+}
+
+#[test]
+fn foreign_datagrams_are_dropped_before_decoding_whatever_they_hold() {
+    let robot = Robot::A1;
+    let (mut pc, mut r) = unfiltered_pair(robot);
+    let pc_addr = pc.local_addr().expect("pc addr");
+    // Same address as the robot, another port: still foreign.
+    let stranger = UdpSocket::bind(any_port()).expect("bind stranger");
+    let mut valid = vec![0u8; robot.state_len()];
+    encode_state(&state_with_tick(robot, 5), robot, &mut valid).expect("encode");
+    let mut bad_crc = valid.clone();
+    bad_crc[200] ^= 0x5A;
+    let foreign: [&[u8]; 5] = [&[7], &valid[..300], &bad_crc, &valid, &[0xCD; 1400]];
+    for d in foreign {
+        stranger.send_to(d, pc_addr).expect("stranger send");
+    }
+    let state = state_with_tick(robot, 6);
+    r.send_state(&state, pc_addr).expect("send");
+    let start = Instant::now();
+    let mut got = Vec::new();
+    while (pc.counters().foreign_source < foreign.len() as u64 || got.is_empty())
+        && start.elapsed() < WAIT
+    {
+        match pc.recv_latest() {
+            Some(s) => got.push(s.tick),
+            None => std::thread::sleep(Duration::from_millis(1)),
+        }
+    }
+    // Only the robot's state was decoded: the stranger's valid state (tick 5) never shows,
+    // and none of the stranger's malformed datagrams reached a decode counter.
+    assert_eq!(got, [6]);
+    let c = pc.counters();
+    assert_eq!(
+        (
+            c.foreign_source,
+            c.received,
+            c.wrong_length,
+            c.bad_crc,
+            c.bad_flag,
+            c.bad_head
+        ),
+        (foreign.len() as u64, 1, 0, 0, 0, 0),
+        "{c:?}"
+    );
+}
+
+#[test]
+fn the_kernel_refuses_foreign_datagrams_before_they_take_room_in_the_queue() {
+    for robot in Robot::ALL {
+        let (mut pc, mut r) = pair(robot);
+        let pc_addr = pc.local_addr().expect("pc addr");
+        let stranger = UdpSocket::bind(any_port()).expect("bind stranger");
+        let mut valid = vec![0u8; robot.state_len()];
+        encode_state(&state_with_tick(robot, 5), robot, &mut valid).expect("encode");
+        // More than the receive queue holds: unfiltered, the robot's state would be dropped.
+        let flood = 5000u64;
+        for i in 0..flood {
+            let d: &[u8] = if i % 2 == 0 { &valid } else { &[0xEE; 1400] };
+            stranger.send_to(d, pc_addr).expect("stranger send");
+        }
+        r.send_state(&state_with_tick(robot, 6), pc_addr)
+            .expect("send");
+        let ticks = poll_until_received(&mut pc, 1);
+        // The first read finds the robot's state: nothing foreign was queued before it.
+        assert_eq!(ticks, [6], "{robot}");
+        let c = pc.counters();
+        assert_eq!(
+            (c.received, c.foreign_source, c.wrong_length, c.bad_crc),
+            (1, 0, 0, 0),
+            "{robot}: {c:?}"
+        );
+        assert_eq!(c.kernel_drops, flood, "{robot}: {c:?}");
+        assert_eq!(c.recv_bound_hits, 0, "{robot}: {c:?}");
+    }
+}
+
+#[test]
+fn the_source_filter_checks_address_and_port() {
+    use a1_proto::udp::source_filter;
+    let v4 = source_filter("192.168.123.10:8007".parse().expect("literal")).expect("v4");
+    // Load the source address, compare, load the source port, compare, accept, refuse.
+    assert_eq!(v4.len(), 6);
+    assert_eq!(v4[1].k, 0xC0A8_7B0A);
+    assert_eq!((v4[1].jt, v4[1].jf), (0, 3));
+    assert_eq!(v4[3].k, 8007);
+    assert_eq!((v4[4].k, v4[5].k), (u32::MAX, 0));
+    let v6 = source_filter("[fd00::1:2]:8007".parse().expect("literal")).expect("v6");
+    assert_eq!(v6.len(), 12);
+    // Every comparison jumps to the last instruction, the refusal, when it fails.
+    for (i, op) in v6.iter().enumerate().filter(|(i, _)| i % 2 == 1 && *i < 10) {
+        assert_eq!(i + 1 + usize::from(op.jf), 11, "instruction {i}");
+    }
+    assert!(source_filter("[::ffff:10.0.0.1]:1".parse().expect("literal")).is_none());
 }

@@ -116,6 +116,10 @@ pub struct ProtocolCounters {
     /// Ticks whose read stopped at the per-tick bound (a flood); the rest waited a tick.
     #[serde(default)]
     pub recv_bound_hits: u64,
+    /// Datagrams the kernel dropped for the loop's socket: foreign ones its source filter
+    /// refused, and any that met a full receive queue.
+    #[serde(default)]
+    pub kernel_drops: u64,
 }
 
 /// Loop counters.

@@ -110,6 +110,7 @@ pub fn status_provider(
                 received_invalid: s.link.received_invalid + s.link.foreign_source,
                 superseded: 0,
                 recv_bound_hits: s.link.recv_bound_hits,
+                kernel_drops: s.link.kernel_drops,
             },
             loop_counters: LoopCounters {
                 ticks: s.ticks,
@@ -164,7 +165,18 @@ pub fn run(options: &RunOptions) -> anyhow::Result<()> {
     };
     let endpoint = a1_proto::udp::PcEndpoint::bind(cfg.robot.local, robot_addr, cfg.robot.variant)
         .with_context(|| format!("cannot bind robot.local {}", cfg.robot.local))?;
-    tracing::info!(local = ?endpoint.local_addr().ok(), robot = %robot_addr, "UDP endpoint bound");
+    tracing::info!(
+        local = ?endpoint.local_addr().ok(),
+        robot = %robot_addr,
+        kernel_source_filter = endpoint.kernel_filter(),
+        "UDP endpoint bound"
+    );
+    if !endpoint.kernel_filter() {
+        tracing::warn!(
+            "no kernel source filter on the robot socket: foreign datagrams are dropped only \
+             after they were queued, and a flood can crowd out the robot's states"
+        );
+    }
     // The last gasp's own socket, bound now: a dead loop's watchdog opens nothing.
     let gasp_local = SocketAddr::new(cfg.robot.local.ip(), 0);
     let gasp_endpoint = a1_proto::udp::PcEndpoint::bind(gasp_local, robot_addr, cfg.robot.variant)

@@ -7,8 +7,9 @@ use leg_loop::{LinkCounters, RobotLink};
 use std::sync::Arc;
 use std::sync::atomic::{AtomicBool, Ordering};
 
-/// The PC's endpoint: non-blocking socket, newest valid state per tick, foreign and malformed
-/// datagrams counted and dropped.
+/// The PC's endpoint: non-blocking socket, newest valid state per tick, foreign datagrams
+/// refused by the kernel's source filter (or counted and dropped), malformed ones counted and
+/// dropped.
 #[derive(Debug)]
 pub struct UdpLink {
     endpoint: PcEndpoint,
@@ -57,6 +58,7 @@ impl RobotLink for UdpLink {
             received_invalid: c.wrong_length + c.bad_crc + c.bad_flag + c.bad_head,
             foreign_source: c.foreign_source,
             recv_bound_hits: c.recv_bound_hits,
+            kernel_drops: c.kernel_drops,
         }
     }
 }

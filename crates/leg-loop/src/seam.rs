@@ -20,6 +20,9 @@ pub struct LinkCounters {
     pub foreign_source: u64,
     /// Reads that stopped at the per-tick bound with more possibly queued (a flood).
     pub recv_bound_hits: u64,
+    /// Datagrams the kernel dropped before the link saw them (a source filter's refusals, a
+    /// full receive queue).
+    pub kernel_drops: u64,
 }
 
 /// What the tick needs of the robot. Implementations must not block, allocate or lock in
