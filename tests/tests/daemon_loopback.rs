@@ -3,7 +3,7 @@
 //! and counters, with generous bounds, so a loaded machine does not make them flaky.
 
 use hil_tests::*;
-use std::net::{SocketAddr, UdpSocket};
+use std::net::SocketAddr;
 use std::time::{Duration, Instant};
 
 const LONG: Duration = Duration::from_secs(30);
@@ -24,6 +24,17 @@ struct Rig {
 }
 
 fn rig(tag: &str, robot: Option<SocketAddr>, timeout_ms: u32, extra: &str) -> Rig {
+    rig_with_mock(tag, robot, &[], timeout_ms, extra)
+}
+
+/// [`rig`] with extra arguments for mock-motor (when it is the robot).
+fn rig_with_mock(
+    tag: &str,
+    robot: Option<SocketAddr>,
+    mock_args: &[&str],
+    timeout_ms: u32,
+    extra: &str,
+) -> Rig {
     let serial = SERIAL
         .lock()
         .unwrap_or_else(std::sync::PoisonError::into_inner);
@@ -32,7 +43,7 @@ fn rig(tag: &str, robot: Option<SocketAddr>, timeout_ms: u32, extra: &str) -> Ri
         Some(a) => (a, None),
         None => {
             let port = free_udp_port();
-            let m = spawn_mock_motor(port, &[]);
+            let m = spawn_mock_motor(port, mock_args);
             (SocketAddr::from(([127, 0, 0, 1], port)), Some(m))
         }
     };
@@ -240,77 +251,140 @@ fn blackout_latches_damping_and_rearm_recovers() {
     assert!(ramping, "no ramp commands after re-arm");
 }
 
-/// (e) Garbage datagrams at >= 20,000/s from another loopback socket: all counted and
-/// dropped; deadline misses and tracking unchanged.
+/// (e) A flood of foreign datagrams at the loopback's full rate (the `udp-flood` binary: three
+/// threads at nice 19 and SCHED_IDLE, 1 to 1400 bytes, a quarter of exactly the A1 state's
+/// length, half of those valid encodings; it ends by itself after 2 s) against the daemon's
+/// port, while it runs against mock-motor
+/// in lockstep: the loop stays in Run on the robot's states (>= 99 % of the flood's ticks
+/// used one), every flood datagram is counted by the daemon or dropped by the kernel (its
+/// source filter refuses them before they take room in the socket's queue, so none are
+/// counted here in practice), and tracking holds. Deadline misses and the flood's rate are
+/// printed, bounded only loosely.
 #[test]
-fn garbage_flood_is_counted_and_dropped_without_disturbing_the_loop() {
-    let r = rig("flood", None, 100, "");
-    wait_status(&r.socket, LONG, "Run", in_run);
+fn full_rate_flood_keeps_the_loop_on_the_robots_states() {
+    // The emulator on SCHED_FIFO (below the loop's 70), as a robot's controller is never
+    // delayed by the PC's load: otherwise other work on a loaded two-core machine makes
+    // lockstep answers late, and what would be measured is the machine, not the flood.
+    let r = rig_with_mock("flood", None, &["--rt-priority", "60"], 100, "");
+    let quiet = wait_status(&r.socket, LONG, "Run", in_run);
     std::thread::sleep(Duration::from_secs(2));
     let base = status(&r.socket).unwrap();
-    let invalid0 = num(&base, "protocol.received_invalid");
+    // The same for the 2 s before the flood, for comparison.
+    let quiet_ticks = num(&base, "loop_counters.ticks") - num(&quiet, "loop_counters.ticks");
+    let quiet_stale =
+        num(&base, "loop_counters.stale_ticks") - num(&quiet, "loop_counters.stale_ticks");
+    let counted0 = num(&base, "protocol.received_invalid");
     let misses0 = num(&base, "timing.deadline_misses");
     let ticks0 = num(&base, "loop_counters.ticks");
+    let stale0 = num(&base, "loop_counters.stale_ticks");
+    let bound0 = num(&base, "protocol.recv_bound_hits");
     let drops0 = udp_drops(r.local_port);
 
-    let target = SocketAddr::from(([127, 0, 0, 1], r.local_port));
-    let flood = std::thread::spawn(move || {
-        let sock = UdpSocket::bind("127.0.0.1:0").unwrap();
-        let start = Instant::now();
-        let mut sent = 0u64;
-        let mut buf = [0u8; 771];
-        let mut x: u32 = 12345;
-        while start.elapsed() < Duration::from_secs(2) {
-            // Paced at 25,000/s: enough to prove the point, not a test of the kernel's buffer.
-            let due = (start.elapsed().as_secs_f64() * 25_000.0) as u64;
-            if sent >= due {
-                std::thread::sleep(Duration::from_micros(200));
-                continue;
-            }
-            for _ in 0..(due - sent).min(100) {
-                x = x.wrapping_mul(1664525).wrapping_add(1013904223);
-                let len = 1 + (x as usize % buf.len());
-                buf[0] = x as u8;
-                buf[len - 1] = (x >> 8) as u8;
-                if sock.send_to(&buf[..len], target).is_ok() {
-                    sent += 1;
-                }
-            }
-        }
-        (sent, start.elapsed())
-    });
+    let flood_s = 2.0;
+    let mut flooder = std::process::Command::new(bin_path("udp-flood"))
+        .args([
+            "--target".to_string(),
+            format!("127.0.0.1:{}", r.local_port),
+            "--duration".to_string(),
+            flood_s.to_string(),
+            "--threads".to_string(),
+            "3".to_string(),
+        ])
+        .stdin(std::process::Stdio::null())
+        .stdout(std::process::Stdio::piped())
+        .stderr(std::process::Stdio::inherit())
+        .spawn()
+        .expect("start udp-flood");
+    let started = Instant::now();
     let mut worst: f64 = 0.0;
-    while !flood.is_finished() {
+    let mut during = 0;
+    let exited = loop {
+        if let Some(st) = flooder.try_wait().expect("wait for udp-flood") {
+            break st;
+        }
+        assert!(
+            started.elapsed() < LONG,
+            "udp-flood still runs after {LONG:?}"
+        );
         if let Some(s) = status(&r.socket) {
+            assert_eq!(text(&s, "state"), "run", "left Run during the flood: {s:#}");
             worst = worst.max(num(&s, "loop_counters.tracking_error"));
-            assert_eq!(text(&s, "state"), "run", "{s:#}");
+            during += 1;
         }
         std::thread::sleep(Duration::from_millis(50));
-    }
-    let (sent, took) = flood.join().unwrap();
-    let rate = sent as f64 / took.as_secs_f64();
-    assert!(rate >= 20_000.0, "flood only reached {rate:.0} datagrams/s");
-    std::thread::sleep(Duration::from_millis(300));
-    let s = status(&r.socket).unwrap();
-    let counted = num(&s, "protocol.received_invalid") - invalid0;
-    // Every datagram is either counted by the daemon or dropped by the kernel: its source
-    // filter refuses foreign datagrams before they are queued (visible in /proc/net/udp).
-    let kernel_drops = udp_drops(r.local_port) - drops0;
-    assert!(counted <= sent as f64, "counted {counted} of {sent}");
+    };
+    // The flood's ticks: the status right after the flooder ended.
+    let end = status(&r.socket).expect("status after the flood");
+    assert!(exited.success(), "udp-flood: {exited:?}");
+    let mut out = String::new();
+    std::io::Read::read_to_string(
+        flooder.stdout.as_mut().expect("udp-flood's stdout"),
+        &mut out,
+    )
+    .expect("read udp-flood's output");
+    let report: serde_json::Value = serde_json::from_str(out.trim())
+        .unwrap_or_else(|e| panic!("udp-flood printed {out:?}: {e}"));
+    let sent = num(&report, "sent");
+    let rate = num(&report, "rate");
+    let ticks = num(&end, "loop_counters.ticks") - ticks0;
+    let stale = num(&end, "loop_counters.stale_ticks") - stale0;
+    let misses = num(&end, "timing.deadline_misses") - misses0;
+    let bound_hits = num(&end, "protocol.recv_bound_hits") - bound0;
+
+    // What was queued when the flooder ended is read within a few ticks.
+    let settled = wait_status(&r.socket, LONG, "every flood datagram accounted for", |s| {
+        let counted = num(s, "protocol.received_invalid") - counted0;
+        counted + (udp_drops(r.local_port) - drops0) as f64 >= sent
+    });
+    let counted = num(&settled, "protocol.received_invalid") - counted0;
+    let kernel_drops = (udp_drops(r.local_port) - drops0) as f64;
+    let daemon_kernel_drops =
+        num(&settled, "protocol.kernel_drops") - num(&base, "protocol.kernel_drops");
+    let used = 1.0 - stale / ticks.max(1.0);
+    eprintln!(
+        "flood: {sent} datagrams in {:.2} s = {rate:.0}/s ({} state-sized, {} valid states, {} \
+         send errors); daemon counted {counted}, kernel dropped {kernel_drops} (the daemon's \
+         kernel_drops: {daemon_kernel_drops}); {ticks} ticks, {stale} stale ({:.3} % used the \
+         robot's state; before the flood {quiet_stale} of {quiet_ticks}), {bound_hits} \
+         read-bound hits, {misses} deadline misses; worst tracking error {worst:.4} rad over \
+         {during} looks",
+        num(&report, "seconds"),
+        num(&report, "state_sized"),
+        num(&report, "valid_states"),
+        num(&report, "send_errors"),
+        100.0 * used,
+    );
+    assert_eq!(text(&settled, "state"), "run", "{settled:#}");
+    assert!(during >= 5, "only {during} status looks during the flood");
     assert!(
-        counted + kernel_drops as f64 >= sent as f64,
+        ticks >= 0.5 * flood_s * 1000.0,
+        "only {ticks} ticks during a {flood_s} s flood"
+    );
+    // A flood that did not flood proves nothing (a loopback takes far more than this).
+    assert!(
+        rate >= 20_000.0,
+        "the flood only reached {rate:.0} datagrams/s"
+    );
+    assert!(
+        used >= 0.99,
+        "{stale} of {ticks} ticks without a fresh robot state during the flood"
+    );
+    // Nothing but the flood is foreign: at most all of it counted, the rest dropped by the
+    // kernel while the socket's queue was full (a drop may also be one of the robot's states).
+    assert!(counted <= sent, "counted {counted} of {sent}");
+    assert!(
+        counted + kernel_drops >= sent,
         "counted {counted} + kernel drops {kernel_drops} < sent {sent}"
     );
-    let ticks = num(&s, "loop_counters.ticks") - ticks0;
-    let misses = num(&s, "timing.deadline_misses") - misses0;
+    // The daemon reports the kernel's drops of its socket as /proc/net/udp shows them.
+    assert_eq!(daemon_kernel_drops, kernel_drops, "{settled:#}");
     // Generous: on a loaded 2-core machine the flooder, the emulator and the test share the
-    // CPUs with the loop; what matters is that the loop keeps running and tracking.
+    // CPUs with the loop; what matters is that the loop keeps running on the robot's states.
     assert!(
         misses <= 0.05 * ticks,
         "{misses} deadline misses in {ticks} ticks"
     );
     assert!(worst < 0.05, "tracking error {worst} rad during the flood");
-    assert_eq!(text(&s, "state"), "run");
 }
 
 /// Kernel drop counter of the IPv4 UDP socket bound to 127.0.0.1:`port`.

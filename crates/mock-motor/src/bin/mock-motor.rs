@@ -46,6 +46,10 @@ struct Args {
     /// Stop after this many seconds of wall time.
     #[arg(long)]
     duration: Option<f64>,
+    /// Serve from a SCHED_FIFO thread at this priority (1 to 99) when allowed, as a real
+    /// robot's controller is never delayed by the PC's load; refused: a warning, SCHED_OTHER.
+    #[arg(long, value_parser = clap::value_parser!(i32).range(1..=99))]
+    rt_priority: Option<i32>,
 }
 
 static SIGNALLED: AtomicBool = AtomicBool::new(false);
@@ -102,6 +106,19 @@ fn run(args: Args) -> Result<()> {
         ..MockMotorConfig::default()
     };
     install_signal_handlers()?;
+    if let Some(priority) = args.rt_priority {
+        let param = libc::sched_param {
+            sched_priority: priority,
+        };
+        // SAFETY: valid sched_param; 0 = this thread. The server's threads, spawned next,
+        // inherit the policy.
+        if unsafe { libc::sched_setscheduler(0, libc::SCHED_FIFO, &param) } != 0 {
+            eprintln!(
+                "mock-motor: SCHED_FIFO {priority} refused ({}): serving SCHED_OTHER",
+                std::io::Error::last_os_error()
+            );
+        }
+    }
     let handle = mock_motor::spawn(config)?;
     eprintln!(
         "mock-motor: serving {} {:?} leg {} on {}",
