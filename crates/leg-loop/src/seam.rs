@@ -22,6 +22,9 @@ pub struct LinkCounters {
     pub recv_bound_hits: u64,
     /// Valid states not used because a newer one came in the same tick.
     pub superseded: u64,
+    /// Datagrams the kernel dropped before the link saw them (a source filter's refusals, a
+    /// full receive queue).
+    pub kernel_drops: u64,
 }
 
 /// What the tick needs of the robot. Implementations must not block, allocate or lock in
