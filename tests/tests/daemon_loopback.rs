@@ -23,8 +23,10 @@ struct Rig {
     _serial: std::sync::MutexGuard<'static, ()>,
 }
 
+/// The emulator runs real-time below the daemon when allowed, so that other load on the
+/// machine does not make its lockstep answers late (that would be a test of the machine).
 fn rig(tag: &str, robot: Option<SocketAddr>, timeout_ms: u32, extra: &str) -> Rig {
-    rig_with_mock(tag, robot, &[], timeout_ms, extra)
+    rig_with_mock(tag, robot, &["--rt-priority", "60"], timeout_ms, extra)
 }
 
 /// [`rig`] with extra arguments for mock-motor (when it is the robot).
@@ -265,7 +267,7 @@ fn full_rate_flood_keeps_the_loop_on_the_robots_states() {
     // The emulator on SCHED_FIFO (below the loop's 70), as a robot's controller is never
     // delayed by the PC's load: otherwise other work on a loaded two-core machine makes
     // lockstep answers late, and what would be measured is the machine, not the flood.
-    let r = rig_with_mock("flood", None, &["--rt-priority", "60"], 100, "");
+    let r = rig("flood", None, 100, "");
     let quiet = wait_status(&r.socket, LONG, "Run", in_run);
     std::thread::sleep(Duration::from_secs(2));
     let base = status(&r.socket).unwrap();

@@ -73,7 +73,11 @@ fn rig_with_file_limit(
         .unwrap_or_else(std::sync::PoisonError::into_inner);
     let dir = tempfile::Builder::new().prefix(name).tempdir().unwrap();
     let mock_port = free_udp_port();
-    let mock = spawn_mock_motor(mock_port, &["--faults", faults, "--seed", "7"]);
+    // Real-time when allowed, below the daemon: a late emulator is not the fault under test.
+    let mock = spawn_mock_motor(
+        mock_port,
+        &["--faults", faults, "--seed", "7", "--rt-priority", "60"],
+    );
     let tap = WireTap::start(
         SocketAddr::from(([127, 0, 0, 1], mock_port)),
         a1_proto::Leg::FR,
