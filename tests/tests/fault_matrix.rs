@@ -671,12 +671,11 @@ fn glitched_first_states_cannot_make_the_start_push_the_leg() {
 
 /// SIGTERM with the daemon in `state`: damping (zero torque if it never had a valid state),
 /// then stop commands, exit 0, the recording finished.
-fn sigterm_in(name: &'static str, r: Rig, state: &'static str, connected: bool) {
-    let s = r.wait_for(state);
+fn sigterm_in(name: &'static str, mut r: Rig, state: &'static str, connected: bool) {
+    r.wait_for(state);
     std::thread::sleep(Duration::from_millis(200));
     let onset = Instant::now();
     r.daemon.signal(libc::SIGTERM);
-    let mut r = r;
     let st = r.daemon.wait(LONG);
     assert_eq!(st.code(), Some(0), "{name}: exit status {st:?}");
     let after = AfterOnset::of(&r.tap, onset);
@@ -731,7 +730,6 @@ fn sigterm_in(name: &'static str, r: Rig, state: &'static str, connected: bool) 
         to_safe_ms: Some(safe_at.duration_since(onset).as_secs_f64() * 1e3),
         recording: recording_text(&rec),
     });
-    let _ = s;
 }
 
 #[test]
