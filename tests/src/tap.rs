@@ -68,11 +68,23 @@ impl CmdKind {
     }
 }
 
+/// What the twelve-motor robot's other nine leg motors were told.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum OthersCmd {
+    /// Servo mode, no torque, no gains.
+    Passive,
+    /// Stop mode (the motor's brake).
+    Brake,
+    /// Anything else.
+    Other,
+}
+
 /// One command as it crossed the tap.
 #[derive(Debug, Clone, Copy)]
 pub struct TappedCmd {
     pub at: Instant,
     pub kind: CmdKind,
+    pub others: OthersCmd,
     /// |tau + kp (q_des - q) + kd (dq_des - dq)| on each leg motor, at the true state.
     pub implied: [f64; 3],
     pub from: SocketAddr,
@@ -295,8 +307,23 @@ fn tap_cmd(
     TappedCmd {
         at,
         kind,
+        others: others_of(cmd, motors),
         implied,
         from,
+    }
+}
+
+fn others_of(cmd: &LowCmd, motors: [usize; 3]) -> OthersCmd {
+    let others = (0..a1_proto::NUM_LEG_MOTORS).filter(|i| !motors.contains(i));
+    let all =
+        |f: &dyn Fn(&a1_proto::MotorCmd) -> bool| others.clone().all(|i| f(&cmd.motor_cmd[i]));
+    if all(&|c| c.mode == MODE_STOP) {
+        OthersCmd::Brake
+    } else if all(&|c| c.mode == a1_proto::MODE_SERVO && c.tau == 0.0 && c.kp == 0.0 && c.kd == 0.0)
+    {
+        OthersCmd::Passive
+    } else {
+        OthersCmd::Other
     }
 }
 

@@ -10,7 +10,7 @@
 //! torque limit 5 N m, torque limit 20 N m) with recording on. Timing bounds are generous:
 //! the tap, the emulator and the daemon share two cores with the test.
 
-use hil_tests::tap::{CmdKind, StateFault, TappedCmd, WireTap};
+use hil_tests::tap::{CmdKind, OthersCmd, StateFault, TappedCmd, WireTap};
 use hil_tests::*;
 use serde_json::{Value, json};
 use std::net::SocketAddr;
@@ -322,6 +322,16 @@ fn finish(
 ) -> (AfterOnset, RecordingCheck) {
     let (path, stopped) = r.stop();
     let after = AfterOnset::of(&r.tap, onset);
+    // The nine motors the daemon does not drive: passive (the default) in every command but
+    // the final stop commands, which stop all twenty.
+    for c in r.tap.commands() {
+        let want = if c.kind == CmdKind::Stop {
+            OthersCmd::Brake
+        } else {
+            OthersCmd::Passive
+        };
+        assert_eq!(c.others, want, "{}: {c:?}", r.name);
+    }
     let rec = check_recording(&path);
     assert!(rec.finished, "{}: the recording was not finished", r.name);
     assert_eq!(rec.lost, 0, "{}: ticks missing from the recording", r.name);
@@ -1008,4 +1018,22 @@ fn a_full_disk_ends_the_recording_not_the_run() {
             not_recorded
         ),
     });
+}
+
+#[test]
+fn the_other_nine_motors_can_be_braked() {
+    let name = "the_other_nine_motors_can_be_braked";
+    let mut r = rig(
+        name,
+        "",
+        StateFault::None,
+        "[safety]\nother_motors = \"brake\"\n",
+    );
+    r.run_for(Duration::from_millis(300));
+    r.stop();
+    let cmds = r.tap.commands();
+    assert!(cmds.iter().any(|c| c.kind == CmdKind::Torque));
+    for c in &cmds {
+        assert_eq!(c.others, OthersCmd::Brake, "{name}: {c:?}");
+    }
 }
