@@ -82,12 +82,12 @@ fn short_experiment_writes_metrics_csv_and_figures() {
             c["against_reference_q_r"]["transient_time_s_by_threshold"]["0.1"].is_number()
                 || c["against_reference_q_r"]["transient_time_s_by_threshold"]["0.1"].is_null()
         );
-        // Plausible values: the run completed, torques within the motor limit, the leg
+        // Plausible values: the run completed, torques within the daemon's limit, the leg
         // followed the desired path to within 0.3 rad, the estimates started at nominal
         // (10 to 40 % off the 2022 truth on the identifiable subspace).
         assert_eq!(c["completed"], true, "{name}: {}", c["failure"]);
         let tau = c["max_abs_torque_nm"].as_f64().unwrap();
-        assert!(tau > 0.5 && tau <= 33.5, "{name}: max torque {tau}");
+        assert!(tau > 0.5 && tau <= 20.0, "{name}: max torque {tau}");
         let rms = c["rms_tracking_error_last_2s_rad"].as_f64().unwrap();
         assert!(rms > 0.0 && rms < 0.3, "{name}: rms {rms}");
         let p0 = c["param_error_initial"].as_f64().unwrap();

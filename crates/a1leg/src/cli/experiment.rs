@@ -68,7 +68,7 @@ pub struct Args {
     pub out: PathBuf,
     /// The daemon configuration the loop runs with (ramp, limits, timeouts, trajectory; its
     /// controller section is replaced by the preset's). Default: the daemon's built-in
-    /// defaults with the preset's trajectory and the motor's torque limit.
+    /// defaults.
     #[arg(long)]
     pub daemon_config: Option<PathBuf>,
     /// Also run a robustness sweep.
@@ -164,7 +164,7 @@ pub fn run(args: &Args) -> anyhow::Result<()> {
     let daemon = match &args.daemon_config {
         Some(path) => a1legd_api::config::Config::load(path)
             .with_context(|| format!("--daemon-config {}", path.display()))?,
-        None => runner::default_daemon_config(&base, &truth)?,
+        None => runner::default_daemon_config(&base)?,
     };
     let scenario = Scenario {
         truth,

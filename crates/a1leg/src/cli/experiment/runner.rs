@@ -19,8 +19,6 @@ use std::time::Duration;
 
 /// The leg starts at rest here, away from the reference's start (-0.1, 0.64, -1.6).
 pub const START_POSE: [f64; 3] = [0.0, 0.9, -1.8];
-/// Natural frequency of the reference model, rad/s (the paper's).
-pub const REFERENCE_OMEGA: f64 = 8.0;
 /// Longest the loop may take to connect and ramp before a run counts as failed, s.
 const START_BUDGET_S: f64 = 30.0;
 
@@ -79,18 +77,15 @@ pub struct Scenario {
     pub seed: u64,
 }
 
-/// The daemon's built-in configuration for the experiment: its defaults for the ramp,
-/// timeouts, stopping, the protection band and the trajectory (the paper's path with the calf
-/// centred at -1.7 rad: with the paper's moved centre, -1.6, the calf reaches the band during
-/// every law's transient and the supervisor trips), the paper's reference model and start
-/// (no fade-in: the reference model is the only smoothing, as in the paper), and the motor's
-/// own torque limit.
-pub fn default_daemon_config(base: &ControllerConfig, truth: &Truth) -> anyhow::Result<Config> {
+/// The daemon's built-in configuration for the experiment: exactly its defaults (a config
+/// file with only `[robot]`): the ramp, timeouts, stopping, the protection band, the torque
+/// limit and the trajectory (the paper's path with the calf centred at -1.7 rad: with the
+/// paper's moved centre, -1.6, the calf reaches the band during every law's transient and the
+/// supervisor trips), the paper's reference model and the 0.2 s fade-in. Only the period
+/// follows the controller's (the same 1 ms for both presets).
+pub fn default_daemon_config(base: &ControllerConfig) -> anyhow::Result<Config> {
     let mut cfg = Config::parse("[robot]\n", std::path::Path::new("experiment.toml"))
         .context("the daemon's built-in configuration")?;
-    cfg.trajectory.omega = REFERENCE_OMEGA;
-    cfg.trajectory.fade_in_s = 0.0;
-    cfg.limits.torque = [truth.motor.torque_limit; 3];
     cfg.realtime.period_ns = (base.period * 1e9).round() as u64;
     cfg.supervisor.period = base.period;
     Ok(cfg)
