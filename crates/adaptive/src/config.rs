@@ -369,14 +369,14 @@ impl ControllerConfig {
     /// The daemon's default: full 10 parameters per body plus armature and friction per
     /// joint (39), physical scaling, 16 filters with log-spread poles over [2, 60] 1/s, the
     /// semi-implicit update, estimates kept physically consistent and within a box.
-    /// lambda = 12 sets the error dynamics' double pole at -12 1/s: the loop hands the
-    /// controller a leg at rest on a moving path (the thigh's desired speed 4.1 rad/s there),
-    /// and the start's error must settle within 0.5 s (lambda 10: 0.52 s, 11: 0.50 s, 12:
-    /// 0.47 s in `a1leg experiment`). K of the conventional and composite laws follows lambda
-    /// by the paper's rule, so every law gets the same feedback.
+    /// lambda = 14 sets the error dynamics' double pole at -14 1/s: the loop hands the
+    /// controller a leg at rest on the path's start, the path fades in over 0.2 s, and the
+    /// start's error must settle within 0.5 s (lambda 12: 0.55 s, 13: 0.52 s, 14: 0.47 s in
+    /// `a1leg experiment`, which runs the daemon's defaults). K of the conventional and
+    /// composite laws follows lambda by the paper's rule, so every law gets the same feedback.
     pub fn tuned() -> Self {
         let mut c = Self::paper();
-        c.gains.lambda = 12.0;
+        c.gains.lambda = 14.0;
         c.gains.gamma_c = 0.5;
         c.gains.gamma_p = 5.0;
         c.parameters = Parameterization {
