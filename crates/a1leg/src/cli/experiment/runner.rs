@@ -17,7 +17,7 @@ use leg_plant::{EmulatedRobot, Truth};
 use nalgebra::{DMatrix, DVector};
 use std::time::Duration;
 
-/// The leg starts at rest here, away from the reference's start (-0.1, 0.64, -1.6).
+/// The leg starts at rest here, away from the reference's start (-0.1, 0.64, -1.7).
 pub const START_POSE: [f64; 3] = [0.0, 0.9, -1.8];
 /// Longest the loop may take to connect and ramp before a run counts as failed, s.
 const START_BUDGET_S: f64 = 30.0;
@@ -80,9 +80,9 @@ pub struct Scenario {
 /// The daemon's built-in configuration for the experiment: exactly its defaults (a config
 /// file with only `[robot]`): the ramp, timeouts, stopping, the protection band, the torque
 /// limit and the trajectory (the paper's path with the calf centred at -1.7 rad: with the
-/// paper's moved centre, -1.6, the calf reaches the band during every law's transient and the
-/// supervisor trips), the paper's reference model and the 0.2 s fade-in. Only the period
-/// follows the controller's (the same 1 ms for both presets).
+/// paper's moved centre, -1.6, the calf reaches the band during the conventional law's
+/// transient and the supervisor trips), the paper's reference model and the 0.2 s fade-in.
+/// Only the period follows the controller's (the same 1 ms for both presets).
 pub fn default_daemon_config(base: &ControllerConfig) -> anyhow::Result<Config> {
     let mut cfg = Config::parse("[robot]\n", std::path::Path::new("experiment.toml"))
         .context("the daemon's built-in configuration")?;
