@@ -25,9 +25,9 @@ RUN_SECONDS = 10.0
 # Adaptation and the reference model's transient: tracking is judged after this much RUN.
 SETTLE_SECONDS = 3.0
 # The bounds both robots must meet after settling, rad, over all joints: RMS and largest
-# |q - q_d|. Measured (tuned preset, lambda 12, five runs each, this machine): RMS 0.004 to
-# 0.006, largest 0.020 to 0.048 against either robot; the bounds leave about 3x for timing on
-# a loaded machine.
+# |q - q_d|. Measured (tuned preset, lambda 14, eight runs each, this machine): RMS 0.0035 to
+# 0.0083, largest 0.016 to 0.087 against either robot (most runs below 0.045); the bounds
+# leave at least 1.7x the worst run for timing on a loaded machine.
 TRACKING_RMS_BOUND = 0.02
 TRACKING_MAX_BOUND = 0.15
 
