@@ -7,6 +7,7 @@ use crate::config::{
     ConfigError, ControllerConfig, FeedbackGain, GainRule, MAX_FILTER_ORDER, Mode, Update, invalid,
 };
 use crate::filters::MomentumFilters;
+use crate::gram::Gram;
 use crate::identifiable::{IdentifiableSubspace, identifiable_subspace};
 use crate::layout::{Layout, smooth_sign};
 use crate::reference::{Tracking, TrajectoryPoint};
@@ -58,9 +59,11 @@ pub(crate) struct Engine<const L: usize> {
     sigma_age: u32,
     sigma_work: SMatrix<f64, L, L>,
     sigma_sweeps: u32,
-    /// Gram matrix of the extended regressor, kept here so that ticks which do not need it
-    /// do not clear L x L entries.
+    /// Gram matrix of the extended regressor (full, for the sigma_min monitor and the
+    /// reference step).
     gram: SMatrix<f64, L, L>,
+    /// The Gram matrix on the regressors' zero structure and the semi-implicit solve.
+    fast: Gram<L>,
     /// This tick's regressors, written in place every step.
     tick: MomentumTick<L>,
 }
@@ -168,6 +171,7 @@ impl<const L: usize> Engine<L> {
         let filters = MomentumFilters::new(&config.filters, config.period)?;
         let subspace = identifiable_subspace(&layout, nominal, IDENTIFIABILITY_SAMPLES);
         let rho0 = layout.to_relative(&layout.nominal);
+        let fast = Gram::new(&layout, nominal);
         let (lower, upper) = bounds_of(&layout, &law, &rho0);
         if rho0.iter().zip(lower.iter()).any(|(r, l)| r < l) {
             return Err(invalid(
@@ -197,6 +201,7 @@ impl<const L: usize> Engine<L> {
             sigma_work: SMatrix::zeros(),
             sigma_sweeps: MAX_JACOBI_SWEEPS,
             gram: SMatrix::zeros(),
+            fast,
             tick: MomentumTick {
                 phi_p_dq: SMatrix::zeros(),
                 phi_h: SMatrix::zeros(),
@@ -289,6 +294,25 @@ impl<const L: usize> Engine<L> {
     }
 
     pub(crate) fn step(&mut self, input: &ControlInput) -> Result<ControlOutput, ControlError> {
+        self.step_impl(input, false)
+    }
+
+    /// The step computed the straightforward way: the Gram matrix of the extended regressor
+    /// rebuilt from the dense regressors and solved with nalgebra's Cholesky. The fast path
+    /// is checked against it.
+    #[cfg(test)]
+    pub(crate) fn step_reference(
+        &mut self,
+        input: &ControlInput,
+    ) -> Result<ControlOutput, ControlError> {
+        self.step_impl(input, true)
+    }
+
+    fn step_impl(
+        &mut self,
+        input: &ControlInput,
+        reference: bool,
+    ) -> Result<ControlOutput, ControlError> {
         check3(&input.q, "q")?;
         check3(&input.dq, "dq")?;
         check3(&input.q_d, "q_d")?;
@@ -337,19 +361,16 @@ impl<const L: usize> Engine<L> {
 
         // Prediction errors, their gradient and (when needed) the Gram matrix of the
         // extended regressor.
+        let sigma_capture = law.sigma_every > 0 && self.sigma_age >= law.sigma_every;
         let need_gram =
             (law.mode.adapts() && law.gamma_p > 0.0 && law.update == Update::SemiImplicit)
-                || (law.sigma_every > 0 && self.sigma_age >= law.sigma_every);
+                || sigma_capture;
         // With Y_i = Psi_i + beta_i Phi_p: Y_i rho = Psi_i rho + beta_i (Phi_p rho), and
         // sum_i Y_i^T e_i = sum_i Psi_i^T e_i + Phi_p^T sum_i beta_i e_i, so Y_i itself is
         // only formed when the Gram matrix is needed.
         let phi_rho = phi_p * self.rho;
         let mut pred_err = [Vec3::zeros(); MAX_FILTER_ORDER];
         let mut beta_err = Vec3::zeros();
-        let mut b_p = SVector::<f64, L>::zeros();
-        if need_gram {
-            self.gram.fill(0.0);
-        }
         let mut err_sq = 0.0;
         let mut out_sq = 0.0;
         for i in 0..self.filters.order() {
@@ -360,14 +381,24 @@ impl<const L: usize> Engine<L> {
             out_sq += out.norm_squared();
             beta_err += beta * e;
             pred_err[i] = e;
-            if need_gram {
-                let yi = self.filters.regressor(i, phi_p);
-                b_p += yi.tr_mul(&out);
-                self.gram += yi.tr_mul(&yi);
-            }
         }
         let grad_p = self.filters.psi_tr_times_sum(&pred_err) + phi_p.tr_mul(&beta_err);
-        let gram = &self.gram;
+        let mut b_p = SVector::<f64, L>::zeros();
+        if need_gram {
+            if reference {
+                self.gram.fill(0.0);
+                for i in 0..self.filters.order() {
+                    let yi = self.filters.regressor(i, phi_p);
+                    b_p += yi.tr_mul(&self.filters.output(i));
+                    self.gram += yi.tr_mul(&yi);
+                }
+            } else {
+                b_p = self.fast.build(&self.filters, phi_p);
+                if sigma_capture {
+                    self.fast.copy_to(&mut self.gram);
+                }
+            }
+        }
 
         // Control law.
         let tau_law = match law.mode {
@@ -394,10 +425,15 @@ impl<const L: usize> Engine<L> {
             let next = match law.update {
                 Update::Explicit => self.rho - t * (law.gamma_c * grad_c + law.gamma_p * grad_p),
                 Update::SemiImplicit if law.gamma_p > 0.0 => {
-                    let a = SMatrix::<f64, L, L>::identity() + (t * law.gamma_p) * *gram;
                     let rhs = self.rho + t * (-law.gamma_c * grad_c + law.gamma_p * b_p);
-                    match a.cholesky() {
-                        Some(ch) => ch.solve(&rhs),
+                    let solved = if reference {
+                        let a = SMatrix::<f64, L, L>::identity() + (t * law.gamma_p) * self.gram;
+                        a.cholesky().map(|ch| ch.solve(&rhs))
+                    } else {
+                        self.fast.solve(t * law.gamma_p, &rhs)
+                    };
+                    match solved {
+                        Some(x) => x,
                         None => {
                             return Err(ControlError::NonFinite {
                                 what: "parameter update",
@@ -418,9 +454,9 @@ impl<const L: usize> Engine<L> {
         // sigma_min of the extended regressor on the identifiable subspace: every N ticks
         // P G P is captured and then diagonalized by one cyclic Jacobi sweep per tick, so the
         // cost is spread over several ticks.
-        if law.sigma_every > 0 && self.sigma_age >= law.sigma_every {
+        if sigma_capture {
             let p = &self.subspace.projector;
-            self.sigma_work = p * *gram * p;
+            self.sigma_work = p * self.gram * p;
             self.sigma_sweeps = 0;
             self.sigma_age = 0;
         } else {
@@ -494,6 +530,9 @@ fn bounds_of<const L: usize>(
     }
     (lower, upper)
 }
+
+#[cfg(test)]
+mod equality;
 
 #[cfg(test)]
 mod tests {

@@ -13,6 +13,7 @@
 pub mod config;
 mod engine;
 pub mod filters;
+mod gram;
 pub mod identifiable;
 pub mod layout;
 pub mod reference;
