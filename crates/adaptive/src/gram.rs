@@ -143,27 +143,33 @@ impl<const L: usize> Gram<L> {
     /// Solves (I + c G) x = rhs by an in-place Cholesky factorization of the built Gram
     /// matrix (which it overwrites); None when the matrix is not positive definite.
     pub(crate) fn solve(&mut self, c: f64, rhs: &SVector<f64, L>) -> Option<SVector<f64, L>> {
+        // Column by column (left-looking): the entries of one column depend on earlier
+        // columns only, so they are independent of each other and do not form one long
+        // chain of dependent divisions.
         let a = &mut self.a;
-        for i in 0..L {
-            let (done, rest) = a.split_at_mut(i);
-            let row = &mut rest[0];
-            for j in 0..i {
-                let s = c * row[j] - dot(&row[..j], &done[j][..j]);
-                row[j] = s / done[j][j];
-            }
-            let d = (c * row[i] + 1.0) - dot(&row[..i], &row[..i]);
+        let mut inv = [0.0f64; L];
+        for j in 0..L {
+            let (done, rest) = a.split_at_mut(j + 1);
+            let pivot = &mut done[j];
+            let d = (c * pivot[j] + 1.0) - dot(&pivot[..j], &pivot[..j]);
             if !(d > 0.0 && d.is_finite()) {
                 return None;
             }
-            row[i] = d.sqrt();
+            let l = d.sqrt();
+            pivot[j] = l;
+            inv[j] = 1.0 / l;
+            let pivot = &done[j][..j];
+            for row in rest.iter_mut() {
+                row[j] = (c * row[j] - dot(&row[..j], pivot)) * inv[j];
+            }
         }
         // L z = rhs, then L^T x = z (column by column so that rows are read contiguously).
         let mut x = *rhs;
         for i in 0..L {
-            x[i] = (x[i] - dot(&a[i][..i], &x.as_slice()[..i])) / a[i][i];
+            x[i] = (x[i] - dot(&a[i][..i], &x.as_slice()[..i])) * inv[i];
         }
         for i in (0..L).rev() {
-            let xi = x[i] / a[i][i];
+            let xi = x[i] * inv[i];
             x[i] = xi;
             for (k, l) in a[i][..i].iter().enumerate() {
                 x[k] -= l * xi;
