@@ -67,12 +67,10 @@ impl<const L: usize> Gram<L> {
         }
         let mut cols = [[0usize; L]; 3];
         let mut len = [0usize; 3];
-        for r in 0..3 {
-            for c in 0..L {
-                if used[r][c] {
-                    cols[r][len[r]] = c;
-                    len[r] += 1;
-                }
+        for ((row, cols), len) in used.iter().zip(cols.iter_mut()).zip(len.iter_mut()) {
+            for (c, _) in row.iter().enumerate().filter(|(_, u)| **u) {
+                cols[*len] = c;
+                *len += 1;
             }
         }
         Gram {
