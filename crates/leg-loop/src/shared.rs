@@ -17,6 +17,9 @@ pub struct LoopTiming {
     pub wake_latency: Histogram,
     /// Wake-up to command sent.
     pub compute: Histogram,
+    /// A fresh state in hand (the link's read returned it) to the command sent; only ticks
+    /// with a fresh state.
+    pub state_to_command: Histogram,
     /// Deadlines passed without a tick (never caught up in a burst).
     pub skipped_deadlines: AtomicU64,
     /// Ticks whose work ended after the next deadline.
@@ -28,6 +31,7 @@ impl LoopTiming {
         TimingSummary {
             wake_latency: self.wake_latency.percentiles(),
             compute: self.compute.percentiles(),
+            state_to_command: self.state_to_command.percentiles(),
             skipped_deadlines: self.skipped_deadlines.load(Ordering::Relaxed),
             deadline_misses: self.deadline_misses.load(Ordering::Relaxed),
         }

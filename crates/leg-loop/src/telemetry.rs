@@ -353,6 +353,10 @@ pub struct TimingSummary {
     pub wake_latency: Percentiles,
     /// Wake-up to command sent.
     pub compute: Percentiles,
+    /// A fresh state in hand (the link's read returned it) to the command sent; only ticks
+    /// with a fresh state.
+    #[serde(default)]
+    pub state_to_command: Percentiles,
     /// Deadlines passed without a tick (never caught up in a burst).
     pub skipped_deadlines: u64,
     /// Ticks whose work ended after the next deadline.

@@ -135,6 +135,8 @@ struct Commanded {
 struct TickTimes {
     deadline_ns: u64,
     wake_ns: u64,
+    /// The link's read returned (the tick's state, if any, is in hand).
+    read_ns: u64,
     done_ns: u64,
 }
 
@@ -310,6 +312,7 @@ impl<L: RobotLink> ControlLoop<L> {
         let wake_ns = clock.now_ns();
         self.apply_handover(wake_ns);
         let reading = self.read();
+        let read_ns = clock.now_ns();
         let supervised = self.supervise(&reading, wake_ns);
         let controlled = self.control(supervised);
         let commanded = self.command(&controlled);
@@ -317,6 +320,7 @@ impl<L: RobotLink> ControlLoop<L> {
         let times = TickTimes {
             deadline_ns,
             wake_ns,
+            read_ns,
             done_ns: clock.now_ns(),
         };
         let sample = self.publish(&times, &reading, &controlled, &commanded);
@@ -549,6 +553,11 @@ impl<L: RobotLink> ControlLoop<L> {
         let timing = &self.shared.timing;
         timing.wake_latency.record(sample.wake_latency_ns);
         timing.compute.record(sample.compute_ns);
+        if reading.fresh.is_some() {
+            timing
+                .state_to_command
+                .record(times.done_ns.saturating_sub(times.read_ns));
+        }
         self.tick += 1;
         if self.status.is_some() {
             let status = self.status_of(&sample);

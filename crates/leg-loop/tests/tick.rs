@@ -471,6 +471,26 @@ fn only_states_whose_robot_tick_advanced_are_used() {
 }
 
 #[test]
+fn state_to_command_is_timed_on_the_ticks_with_a_fresh_state_only() {
+    let mut h = Harness::new();
+    let mut fresh = 0;
+    for i in 0..50 {
+        let state = (i % 3 != 0).then(|| state_at(start()));
+        if h.tick(state).sample.fresh_state {
+            fresh += 1;
+        }
+    }
+    // A repeated datagram is not fresh either.
+    let mut repeat = state_at(start());
+    repeat.tick = h.robot_tick;
+    assert!(!h.tick_as_is(Some(repeat)).sample.fresh_state);
+    let t = h.lp.shared().timing.summary();
+    assert_eq!(t.compute.count, 51);
+    assert_eq!(t.state_to_command.count, fresh);
+    assert!(fresh > 0 && fresh < 50, "{fresh}");
+}
+
+#[test]
 fn a_frozen_robot_ends_in_damping_within_the_frozen_timeout() {
     let mut h = Harness::new();
     h.drive_to_run();

@@ -180,6 +180,7 @@ pub fn format_summary(s: &StatusSnapshot, recorder: Option<&RecorderCounters>) -
     let t = &s.timing;
     let _ = writeln!(o, "wake latency: {}", percentiles(&t.wake_latency));
     let _ = writeln!(o, "compute:      {}", percentiles(&t.compute));
+    let _ = writeln!(o, "state to cmd: {}", percentiles(&t.state_to_command));
     let _ = writeln!(
         o,
         "deadlines:    {} missed, {} skipped",
