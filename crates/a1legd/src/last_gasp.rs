@@ -348,6 +348,7 @@ impl Watchdog {
     pub fn spawn(mut self, loop_priority: i32) -> std::io::Result<JoinHandle<()>> {
         std::thread::Builder::new()
             .name("a1legd-lastgasp".into())
+            .stack_size(crate::rt::SERVICE_THREAD_STACK)
             .spawn(move || {
                 let priority = (loop_priority + 1).min(99);
                 let param = libc::sched_param {

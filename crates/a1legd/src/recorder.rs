@@ -241,6 +241,7 @@ impl Recorder {
         };
         let thread = std::thread::Builder::new()
             .name("a1legd-recorder".into())
+            .stack_size(crate::rt::SERVICE_THREAD_STACK)
             .spawn(move || worker.run())
             .map_err(|source| RecordingError::CreateFile {
                 path: path.clone().unwrap_or_default(),

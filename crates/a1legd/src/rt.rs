@@ -48,6 +48,15 @@ impl Clock for MonotonicClock {
     }
 }
 
+/// Stack of the daemon's service threads (last gasp, recorder). mlockall (MCL_CURRENT |
+/// MCL_FUTURE) makes every thread's whole stack resident, so the default 2 MiB each would be
+/// 2 MiB of locked memory per thread; they use under 32 KiB (smaps of an unlocked run). The RT
+/// thread keeps the default 2 MiB.
+pub const SERVICE_THREAD_STACK: usize = 512 * 1024;
+
+/// Stack of the status socket's threads (the server and one per client).
+pub const STATUS_THREAD_STACK: usize = 256 * 1024;
+
 // ---- real-time set-up of the current thread ----
 
 /// What the real-time set-up achieved.

@@ -174,6 +174,7 @@ impl StatusServer {
         let served = inner.clone();
         let thread = std::thread::Builder::new()
             .name("a1legd-status".into())
+            .stack_size(crate::rt::STATUS_THREAD_STACK)
             .spawn(move || serve(listener, served))
             .map_err(StatusServerError::Thread)?;
         Ok(StatusServer {
@@ -332,7 +333,7 @@ fn admit(stream: UnixStream, inner: &Arc<Inner>) {
     let conn = stream.clone();
     let spawned = std::thread::Builder::new()
         .name("a1legd-status-conn".into())
-        .stack_size(256 * 1024)
+        .stack_size(crate::rt::STATUS_THREAD_STACK)
         .spawn(move || {
             if let Err(e) = serve_connection(&conn, &slot.inner.config) {
                 tracing::debug!(error = %e, "status client");
