@@ -128,7 +128,7 @@ impl Reloader {
             info.config_error = None;
             info.reloads += 1;
         }
-        tracing::info!(generation, mode = mode.name(), "configuration reloaded");
+        tracing::info!(generation, mode = %mode.name(), "configuration reloaded");
         self.event(
             EventKind::ConfigReloaded { generation },
             &format!("generation {generation}, mode {}", mode.name()),
@@ -286,7 +286,7 @@ pub fn run(
             }
         }
         if status_line {
-            eprintln!();
+            crate::terminal::STDERR.end_status();
         }
         reloader.collect_retired();
         Ok::<(), anyhow::Error>(())
@@ -323,8 +323,8 @@ fn draw_status_line(status: &LoopStatus, shared: &LoopShared) {
     let q = status.q;
     let tau = status.tau_cmd;
     let fault = status.fault;
-    eprint!(
-        "\r\x1b[2K{:<10} {:<12} |q-q_d| {:6.4} rad  q [{:+.2} {:+.2} {:+.2}]  tau [{:+5.1} {:+5.1} {:+5.1}]  wake p99 {:4} us  miss {}{}",
+    let line = format!(
+        "{:<10} {:<12} |q-q_d| {:6.4} rad  q [{:+.2} {:+.2} {:+.2}]  tau [{:+5.1} {:+5.1} {:+5.1}]  wake p99 {:4} us  miss {}{}",
         status.state.as_str(),
         status.mode.name(),
         status.tracking_error,
@@ -342,6 +342,7 @@ fn draw_status_line(status: &LoopStatus, shared: &LoopShared) {
             format!("  FAULT {}", fault.as_str())
         }
     );
+    crate::terminal::STDERR.draw_status(&line);
 }
 
 /// Watches the directory of `path` and signals changes to that file name.

@@ -150,14 +150,14 @@ pub fn run(options: &RunOptions) -> anyhow::Result<()> {
     let cfg = Config::load(&options.config)?;
     tracing::info!(
         config = %cfg.path.display(),
-        mode = cfg.mode().name(),
+        mode = %cfg.mode().name(),
         "starting"
     );
 
     let mut emulator = None;
     let robot_addr = if cfg.emulator.enabled {
         let (h, addr) = start_emulator(&cfg)?;
-        tracing::info!(%addr, clock = ?cfg.emulator.clock, "embedded emulator serving on loopback");
+        tracing::info!(%addr, clock = %cfg.emulator.clock, "embedded emulator serving on loopback");
         emulator = Some(h);
         addr
     } else {
@@ -166,7 +166,9 @@ pub fn run(options: &RunOptions) -> anyhow::Result<()> {
     let endpoint = a1_proto::udp::PcEndpoint::bind(cfg.robot.local, robot_addr, cfg.robot.variant)
         .with_context(|| format!("cannot bind robot.local {}", cfg.robot.local))?;
     tracing::info!(
-        local = ?endpoint.local_addr().ok(),
+        local = %endpoint
+            .local_addr()
+            .map_or_else(|e| format!("unknown ({e})"), |a| a.to_string()),
         robot = %robot_addr,
         kernel_source_filter = endpoint.kernel_filter(),
         "UDP endpoint bound"
@@ -280,7 +282,11 @@ pub fn run(options: &RunOptions) -> anyhow::Result<()> {
         }
     };
     if st.realtime {
-        tracing::info!(priority = st.priority, cpu = ?st.cpu, "RT loop: SCHED_FIFO, memory locked");
+        tracing::info!(
+            priority = st.priority,
+            cpu = %st.cpu.map_or("any".to_string(), |c| c.to_string()),
+            "RT loop: SCHED_FIFO, memory locked"
+        );
     } else {
         for r in &st.degraded_reasons {
             tracing::warn!("RT loop DEGRADED: {r}");
@@ -378,7 +384,13 @@ pub fn run(options: &RunOptions) -> anyhow::Result<()> {
     // Returns once it saw the loop finish; after a dead loop it ends the process itself.
     let _ = watchdog.join();
     match recorder.stop() {
-        Ok(Some(summary)) => tracing::info!("recording finished: {summary:?}"),
+        Ok(Some(summary)) => tracing::info!(
+            path = %summary.path.display(),
+            samples = summary.samples,
+            events = summary.events,
+            bytes = summary.bytes,
+            "recording finished"
+        ),
         Ok(None) => {}
         Err(e) => tracing::error!("recording: {e}"),
     }

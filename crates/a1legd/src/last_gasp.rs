@@ -359,7 +359,7 @@ impl Watchdog {
                 tracing::info!(
                     timeout_ms = self.timeout_ns / 1_000_000,
                     sched_fifo = fifo,
-                    priority = fifo.then_some(priority),
+                    priority = %if fifo { priority.to_string() } else { "-".into() },
                     "last-gasp watchdog watching the loop's heartbeat"
                 );
                 let mut clock = crate::rt::MonotonicClock;

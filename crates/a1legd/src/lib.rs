@@ -12,4 +12,5 @@ pub mod sdnotify;
 #[cfg(feature = "stall-injection")]
 pub mod stall;
 pub mod status;
+pub mod terminal;
 pub mod udp_link;

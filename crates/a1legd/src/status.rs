@@ -510,7 +510,7 @@ fn rearm(peer: Option<Peer>, config: &StatusServerConfig) -> Response {
         uid = p.uid,
         gid = p.gid,
         pid = p.pid,
-        allowed = grant.as_str(),
+        allowed = %grant.as_str(),
         "operator re-arm"
     );
     notify(config, Command::Rearm { by: p });

@@ -37,6 +37,16 @@ pub enum Clock {
     Lockstep,
 }
 
+impl std::fmt::Display for Clock {
+    /// The name the command line and the config take.
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.write_str(match self {
+            Clock::Realtime => "realtime",
+            Clock::Lockstep => "lockstep",
+        })
+    }
+}
+
 impl std::str::FromStr for Clock {
     type Err = MockError;
     fn from_str(s: &str) -> Result<Clock, MockError> {

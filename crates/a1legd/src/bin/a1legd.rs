@@ -46,7 +46,7 @@ fn main() -> ExitCode {
         .unwrap_or_else(|_| tracing_subscriber::EnvFilter::new("info"));
     tracing_subscriber::fmt()
         .with_env_filter(filter)
-        .with_writer(std::io::stderr)
+        .with_writer(a1legd::terminal::log_writer)
         .with_ansi(std::io::stderr().is_terminal())
         .init();
     let duration = match args.duration {
