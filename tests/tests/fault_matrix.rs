@@ -141,15 +141,20 @@ impl Rig {
         status_request(&self.socket, r#"{"cmd":"status"}"#).expect("status")["recorder"].clone()
     }
 
-    /// SIGTERM, exit 0; the recording's path and when the signal went.
-    fn stop(&mut self) -> (PathBuf, Instant) {
+    /// SIGTERM, exit 0; the recording's path, when the signal went and how many ticks the
+    /// loop had made by then.
+    fn stop(&mut self) -> (PathBuf, Instant, u64) {
         let path = text(&self.recorder(), "path").to_string();
         assert!(!path.is_empty(), "{}: no recording", self.name);
+        let ticks = num(
+            &status(&self.socket).expect("status"),
+            "loop_counters.ticks",
+        ) as u64;
         let signalled = Instant::now();
         self.daemon.signal(libc::SIGTERM);
         let st = self.daemon.wait(LONG);
         assert_eq!(st.code(), Some(0), "{}: exit status {st:?}", self.name);
-        (PathBuf::from(path), signalled)
+        (PathBuf::from(path), signalled, ticks)
     }
 }
 
@@ -187,6 +192,14 @@ impl AfterOnset {
             .fold(0.0_f64, |a, c| a.max(c.peak()))
     }
 
+    /// Largest implied torque of the PD (ramp) commands.
+    fn pd_peak(&self) -> f64 {
+        self.cmds
+            .iter()
+            .filter(|c| c.kind == CmdKind::Pd)
+            .fold(0.0_f64, |a, c| a.max(c.peak()))
+    }
+
     /// Largest implied torque from the first damping command on.
     fn peak_once_safe(&self) -> f64 {
         self.cmds
@@ -214,11 +227,44 @@ impl AfterOnset {
 
 /// What the recording holds: finished, and every tick from its first to its last.
 struct RecordingCheck {
+    /// Summary written and read to its end.
     finished: bool,
+    first_tick: u64,
+    last_tick: u64,
     states: usize,
     lost: u64,
     /// The supervisor states it went through, in order, without repeats.
     path: Vec<String>,
+}
+
+/// The recording is finished and whole: from the loop's first tick to at least `ticks` (what
+/// the loop had made when the stop was signalled), none missing.
+fn assert_whole(name: &str, rec: &RecordingCheck, ticks: u64) {
+    assert!(rec.finished, "{name}: the recording was not finished");
+    assert_eq!(rec.lost, 0, "{name}: ticks missing from the recording");
+    assert!(
+        rec.first_tick <= 1,
+        "{name}: it starts at tick {}",
+        rec.first_tick
+    );
+    assert!(
+        rec.last_tick + 1 >= ticks,
+        "{name}: it ends at tick {}, the loop had made {ticks}",
+        rec.last_tick
+    );
+}
+
+/// The nine motors the daemon does not drive: passive (the default) in every command but
+/// the final stop commands, which stop all twenty.
+fn assert_others_passive(name: &str, cmds: &[TappedCmd]) {
+    for c in cmds {
+        let want = if c.kind == CmdKind::Stop {
+            OthersCmd::Brake
+        } else {
+            OthersCmd::Passive
+        };
+        assert_eq!(c.others, want, "{name}: {c:?}");
+    }
 }
 
 fn check_recording(path: &Path) -> RecordingCheck {
@@ -239,7 +285,9 @@ fn check_recording(path: &Path) -> RecordingCheck {
         }
     }
     RecordingCheck {
-        finished: r.has_summary,
+        finished: r.has_summary && r.truncated.is_none(),
+        first_tick: first,
+        last_tick: last,
         states: r.states.len(),
         lost: expected - r.states.len() as u64,
         path: states,
@@ -320,21 +368,11 @@ fn finish(
     seen: &Value,
     damps: bool,
 ) -> (AfterOnset, RecordingCheck) {
-    let (path, stopped) = r.stop();
+    let (path, stopped, ticks) = r.stop();
     let after = AfterOnset::of(&r.tap, onset);
-    // The nine motors the daemon does not drive: passive (the default) in every command but
-    // the final stop commands, which stop all twenty.
-    for c in r.tap.commands() {
-        let want = if c.kind == CmdKind::Stop {
-            OthersCmd::Brake
-        } else {
-            OthersCmd::Passive
-        };
-        assert_eq!(c.others, want, "{}: {c:?}", r.name);
-    }
+    assert_others_passive(r.name, &r.tap.commands());
     let rec = check_recording(&path);
-    assert!(rec.finished, "{}: the recording was not finished", r.name);
-    assert_eq!(rec.lost, 0, "{}: ticks missing from the recording", r.name);
+    assert_whole(r.name, &rec, ticks);
     write_row(&Row {
         test: r.name,
         fault,
@@ -348,8 +386,10 @@ fn finish(
 }
 
 /// A fault the loop must ride through: Run for 1.5 s under it, never a trip, the torque within
-/// its limit; `evidence` names the status counter that proves the fault happened.
-fn tolerated(name: &'static str, faults: &str, evidence: &str) {
+/// its limit; `evidence` names the status counter that proves the fault happened (none for a
+/// steady delay: in lockstep every tick still gets one state, two ticks old).
+fn tolerated(name: &'static str, faults: &str, evidence: impl Into<Option<&'static str>>) {
+    let evidence: Option<&str> = evidence.into();
     let r = rig(name, faults, StateFault::None, "");
     let before = r.run_for(Duration::from_millis(200));
     let onset = Instant::now();
@@ -360,10 +400,12 @@ fn tolerated(name: &'static str, faults: &str, evidence: &str) {
         assert!(state_is(&last, "run"), "{name}: left Run: {last:#}");
         std::thread::sleep(Duration::from_millis(50));
     }
-    assert!(
-        num(&last, evidence) > num(&before, evidence),
-        "{name}: {evidence} did not grow: the fault was not seen"
-    );
+    if let Some(evidence) = evidence {
+        assert!(
+            num(&last, evidence) > num(&before, evidence),
+            "{name}: {evidence} did not grow: the fault was not seen"
+        );
+    }
     assert!(
         num(&last, "loop_counters.tracking_error") < 0.05,
         "{name}: tracking lost: {last:#}"
@@ -402,11 +444,7 @@ fn bursts_of_10_lost_states_are_ridden_through() {
 #[test]
 fn a_2ms_delay_is_ridden_through() {
     // Lockstep: each state comes 2 ms after its command, so the loop sees it two ticks on.
-    tolerated(
-        "a_2ms_delay_is_ridden_through",
-        "delay=2ms",
-        "loop_counters.stale_ticks",
-    );
+    tolerated("a_2ms_delay_is_ridden_through", "delay=2ms", None);
 }
 
 #[test]
@@ -458,7 +496,9 @@ fn truncated_states_are_counted_and_dropped() {
 fn an_old_state_replayed_after_each_new_one_does_not_hide_it() {
     let name = "an_old_state_replayed_after_each_new_one_does_not_hide_it";
     let r = rig(name, "", StateFault::None, "");
-    let before = r.run_for(Duration::from_millis(200));
+    let baseline_start = r.run_for(Duration::from_millis(200));
+    std::thread::sleep(Duration::from_millis(1500));
+    let before = status(&r.socket).expect("status");
     let onset = r.tap.set_fault(StateFault::ReplayOld);
     std::thread::sleep(Duration::from_millis(1500));
     let s = status(&r.socket).expect("status");
@@ -475,9 +515,13 @@ fn an_old_state_replayed_after_each_new_one_does_not_hide_it() {
         delta("protocol.superseded")
     );
     assert!(delta("protocol.superseded") >= 0.5 * ticks, "{name}: {s:#}");
+    // As many stale ticks as without the replay, give or take 2 % of the ticks (a replay read
+    // alone in the next tick is stale; the machine's own hiccups are in the baseline).
+    let baseline = num(&before, "loop_counters.stale_ticks")
+        - num(&baseline_start, "loop_counters.stale_ticks");
     assert!(
-        stale <= 0.05 * ticks,
-        "{name}: {stale} stale ticks of {ticks}"
+        stale <= baseline + 0.02 * ticks,
+        "{name}: {stale} stale ticks of {ticks} with the replay, {baseline} without"
     );
     finish(
         r,
@@ -547,13 +591,14 @@ fn a_blackout_latches_damping_within_the_state_timeout() {
     let s = wait_status(&r.socket, LONG, "fault", |s| state_is(s, "fault"));
     assert_eq!(text(&s, "fault_reason"), "state_timeout");
     let onset = silence_onset(&r.tap, start);
-    trips(
+    let (after, _) = trips(
         r,
         &format!("mock-motor `{faults}`"),
         onset,
         "state_timeout",
         STATE_TIMEOUT_MS,
     );
+    assert!(after.peak_once_safe() <= RAMP_TORQUE_LIMIT + IMPLIED_SLACK);
 }
 
 #[test]
@@ -572,8 +617,9 @@ fn an_emulator_exit_latches_damping_within_the_state_timeout() {
         "state_timeout",
         STATE_TIMEOUT_MS,
     );
-    // Blind: damping against the last speed seen; bounded by what that implies.
-    assert!(after.peak_once_safe() <= TORQUE_LIMIT);
+    // Blind: damping against the last speed seen (the tap's truth is that state too: the
+    // emulator is gone), bounded by what that implies.
+    assert!(after.peak_once_safe() <= RAMP_TORQUE_LIMIT + IMPLIED_SLACK);
 }
 
 #[test]
@@ -684,6 +730,7 @@ fn glitched_first_states_cannot_make_the_start_push_the_leg() {
 fn sigterm_in(name: &'static str, mut r: Rig, state: &'static str, connected: bool) {
     r.wait_for(state);
     std::thread::sleep(Duration::from_millis(200));
+    let ticks = num(&status(&r.socket).expect("status"), "loop_counters.ticks") as u64;
     let onset = Instant::now();
     r.daemon.signal(libc::SIGTERM);
     let st = r.daemon.wait(LONG);
@@ -723,7 +770,8 @@ fn sigterm_in(name: &'static str, mut r: Rig, state: &'static str, connected: bo
         .find(|p| p.extension().is_some_and(|e| e == "mcap"))
         .expect("a recording");
     let rec = check_recording(&file);
-    assert!(rec.finished && rec.lost == 0, "{name}: recording damaged");
+    assert_whole(name, &rec, ticks);
+    assert_others_passive(name, &r.tap.commands());
     let safe_at = after.cmds[first_safe].at;
     let peak_safe = after.cmds[first_safe..]
         .iter()
@@ -812,8 +860,12 @@ fn a_path_reload_in_connecting_waits_for_a_valid_start() {
         "{:?}",
         rec.path
     );
-    // Ramp torques are bounded; Run's by its limit.
-    assert!(after.peak() <= TORQUE_LIMIT + 1e-3);
+    // The ramp to the new path's start is bounded like any ramp.
+    assert!(
+        after.pd_peak() <= RAMP_TORQUE_LIMIT + IMPLIED_SLACK,
+        "{name}: the ramp implied {} N m",
+        after.pd_peak()
+    );
 }
 
 #[test]
@@ -894,7 +946,12 @@ fn a_path_reload_in_run_ramps_from_where_the_leg_is() {
     eprintln!(
         "{name}: run peak {run_peak:.2} N m before, {new_run_peak:.2} after, ramp {ramp_peak:.2}"
     );
-    assert!(new_run_peak <= TORQUE_LIMIT, "{name}: {new_run_peak} N m");
+    // The issue-sized reload's goal, over the wire: Run on the new path within 3x the running
+    // peak before it (the ramp between is bounded on its own, above).
+    assert!(
+        new_run_peak <= 3.0 * run_peak,
+        "{name}: {new_run_peak} N m in Run after the reload, {run_peak} N m before"
+    );
 }
 
 #[test]
@@ -952,7 +1009,15 @@ fn a_restart_only_key_is_refused_in_run_and_named() {
         &s,
         false,
     );
-    assert!(after.peak() <= TORQUE_LIMIT + 1e-3);
+    // Refused: Run went on, no ramp was begun.
+    assert!(
+        after
+            .cmds
+            .iter()
+            .take_while(|c| c.kind != CmdKind::Damping)
+            .all(|c| c.kind == CmdKind::Torque),
+        "{name}: something other than Run's torque before the stop"
+    );
 }
 
 #[test]
@@ -986,7 +1051,8 @@ fn a_full_disk_ends_the_recording_not_the_run() {
     let rec = r.recorder();
     let not_recorded = num(&rec, "samples_not_recorded");
     assert!(not_recorded > 0.0, "{name}: {rec:#}");
-    let (path, stopped) = r.stop();
+    let (path, stopped, _) = r.stop();
+    assert_others_passive(name, &r.tap.commands());
     assert!(std::fs::metadata(&path).unwrap().len() <= LIMIT);
     // What reached the disk is readable: every tick from the start, up to where it ends.
     let got = a1legd_api::recording::reader::read_recording(&path).expect("readable");

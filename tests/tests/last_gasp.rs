@@ -5,7 +5,7 @@
 //! is recorded: after the last gasp the MCAP file must be finished (summary and footer) and
 //! hold the loop's samples up to the stall and the `last_gasp` event.
 
-use a1legd::last_gasp::EXIT_LOOP_DEAD;
+use a1legd::last_gasp::{EXIT_LOOP_DEAD, FINAL_STOP_COMMANDS};
 use a1legd::stall::{PANIC_VAR, STALL_VAR};
 use a1legd_api::recording::read_recording;
 use hil_tests::*;
@@ -68,6 +68,7 @@ fn check_recording(var: &str, dir: &Path) {
         "{var}: the recording {} has no summary: it was not finished",
         path.display()
     );
+    assert_eq!(rec.truncated, None, "{var}: the recording ends early");
     let ticks: Vec<u64> = rec.states.iter().map(|m| m.tick).collect();
     let last_tick = ticks.last().copied().unwrap_or(0);
     // The loop stalls in the sleep after its STALL_AFTER_TICKS-th tick (samples count ticks
@@ -219,9 +220,12 @@ fn last_gasp_after(death: Death) -> Duration {
         (DAMPING_COMMANDS * 5 / 6..=DAMPING_COMMANDS).contains(&damping),
         "{var}: {damping} damping commands, expected {DAMPING_COMMANDS}"
     );
+    // The planned stops, then a few more once the recording was finished, just before the
+    // exit (the last thing the robot hears is a stop).
+    let all_stops = STOP_COMMANDS + FINAL_STOP_COMMANDS as usize;
     assert!(
-        (STOP_COMMANDS * 3 / 4..=STOP_COMMANDS).contains(&stops.len()),
-        "{var}: {} stop commands, expected {STOP_COMMANDS}",
+        (all_stops * 3 / 4..=all_stops).contains(&stops.len()),
+        "{var}: {} stop commands, expected {all_stops}",
         stops.len()
     );
 

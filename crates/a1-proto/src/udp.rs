@@ -339,7 +339,8 @@ impl PcEndpoint {
 /// Whether `s` is at least as new as `kept` by the robot's `tick` (wrap-aware); a robot that
 /// leaves `tick` at zero is judged by arrival, so the later one wins.
 fn is_at_least_as_new(s: &LowState, kept: &LowState) -> bool {
-    (s.tick == 0 && kept.tick == 0) || s.tick.wrapping_sub(kept.tick) as i32 >= 0
+    // Equal ticks (also a robot that leaves `tick` at zero): the later arrival wins.
+    s.tick.wrapping_sub(kept.tick) as i32 >= 0
 }
 
 /// The robot side (emulators, simulators, tests): receives commands and answers with states.

@@ -111,13 +111,13 @@ fn a_late_state_read_after_a_newer_one_does_not_hide_it() {
     let ticks = poll_until_received(&mut pc, 3);
     assert_eq!(ticks, [7], "one poll reads all three on an idle loopback");
     assert_eq!(pc.counters().superseded, 2);
-    // Wrap-aware: u32::MAX then 0 (which came after it) ...
-    for tick in [u32::MAX, 1] {
+    // Wrap-aware: u32::MAX then 0 (which came after it), and a late u32::MAX - 1 after 0 ...
+    for tick in [u32::MAX, 0, u32::MAX - 1] {
         r.send_state(&state_with_tick(robot, tick), pc_addr)
             .expect("send");
     }
     std::thread::sleep(Duration::from_millis(100));
-    assert_eq!(poll_until_received(&mut pc, 5), [1]);
+    assert_eq!(poll_until_received(&mut pc, 6), [0]);
     // ... and a robot that never fills its tick: the later arrival wins.
     for q in [0.5f32, 0.75] {
         let mut s = state_with_tick(robot, 0);

@@ -424,6 +424,19 @@ mod tests {
     }
 
     #[test]
+    fn a_local_address_of_another_ip_version_than_the_robot_is_refused() {
+        let (key, value, reason) =
+            invalid("[robot]\nlocal = \"[::]:8080\"\naddress = \"192.168.123.10:8007\"\n");
+        assert_eq!(key, "robot.local");
+        assert!(value.contains("[::]"), "{value}");
+        assert!(
+            reason.contains("IPv6") && reason.contains("IPv4"),
+            "{reason}"
+        );
+        assert!(parse("[robot]\nlocal = \"[::1]:0\"\naddress = \"[::1]:8007\"\n").is_ok());
+    }
+
+    #[test]
     fn unknown_top_level_key_is_named() {
         let (key, value, reason) = invalid(&format!("{MINIMAL}[limits]\ntorqe = 5.0\n"));
         assert!(key.starts_with("limits.torqe"), "{key}");

@@ -197,6 +197,11 @@ pub fn damping_command(plan: &Plan, dq: Option<[f64; JOINTS]>) -> LowCmd {
     cmd
 }
 
+/// Stop commands sent once more just before the exit, after the recording was dealt with: a
+/// loop that stalled inside its send (past the silencer's check) and resumed during that time
+/// must not leave the robot on its command.
+pub const FINAL_STOP_COMMANDS: u32 = 3;
+
 /// Mode 0 on all 20 motors.
 pub fn stop_command(robot: Robot) -> LowCmd {
     let mut cmd = LowCmd::init(robot);
@@ -317,6 +322,21 @@ impl Watchdog {
         }
     }
 
+    /// [`FINAL_STOP_COMMANDS`] stop commands at the loop period, from the watchdog's socket;
+    /// how many went out.
+    pub fn send_final_stops<C: Clock>(&mut self, clock: &mut C) -> u32 {
+        let plan = self.plan.get();
+        let cmd = stop_command(plan.robot);
+        let mut sent = 0;
+        let mut deadline = clock.now_ns();
+        for _ in 0..FINAL_STOP_COMMANDS {
+            clock.sleep_until_ns(deadline);
+            sent += u32::from(self.endpoint.send(&cmd).is_ok());
+            deadline += plan.period_ns.max(1);
+        }
+        sent
+    }
+
     /// After the last gasp went out: writes the `last_gasp` event and asks the recorder to
     /// finish the file, waiting at most [`RECORDING_FINISH_TIMEOUT`]. `None` when the
     /// recorder had not started yet.
@@ -366,6 +386,7 @@ impl Watchdog {
                 if let Some(fired) = self.watch(&mut clock) {
                     let recording = self.finish_recording(&fired, clock.now_ns());
                     log_fired(&fired, recording.as_ref());
+                    self.send_final_stops(&mut clock);
                     std::process::exit(EXIT_LOOP_DEAD);
                 }
             })
@@ -676,6 +697,20 @@ mod tests {
         for c in &cmds[12..] {
             assert!(c.motor_cmd.iter().all(|m| m.mode == MODE_STOP));
         }
+        // Once the recording was dealt with, the stops are said once more, paced likewise.
+        let before = clock.now;
+        assert_eq!(dog.send_final_stops(&mut clock), FINAL_STOP_COMMANDS);
+        assert_eq!(
+            clock.now - before,
+            u64::from(FINAL_STOP_COMMANDS - 1) * MS,
+            "paced at the period"
+        );
+        let more = received(&mut robot, 0.0);
+        assert_eq!(more.len(), FINAL_STOP_COMMANDS as usize);
+        assert!(
+            more.iter()
+                .all(|c| c.motor_cmd.iter().all(|m| m.mode == MODE_STOP))
+        );
     }
 
     fn fired() -> Fired {

@@ -50,9 +50,11 @@ impl Clock for MonotonicClock {
 
 /// Stack of the daemon's service threads (last gasp, recorder). mlockall (MCL_CURRENT |
 /// MCL_FUTURE) makes every thread's whole stack resident, so the default 2 MiB each would be
-/// 2 MiB of locked memory per thread; they use under 32 KiB (smaps of an unlocked run). The RT
-/// thread keeps the default 2 MiB.
-pub const SERVICE_THREAD_STACK: usize = 512 * 1024;
+/// 2 MiB of locked memory per thread; they use under 32 KiB in a normal run (smaps of an
+/// unlocked run). An overflow would abort the process that holds the leg, and error paths
+/// (the recorder's write errors, finishing a file) were not measured: 1 MiB keeps a wide
+/// margin. The RT thread keeps the default 2 MiB.
+pub const SERVICE_THREAD_STACK: usize = 1024 * 1024;
 
 /// Stack of the status socket's threads (the server and one per client).
 pub const STATUS_THREAD_STACK: usize = 256 * 1024;

@@ -72,6 +72,20 @@ impl RawRobot {
                 "expected the robot's own address, not an unspecified one",
             ));
         }
+        // An IPv6 socket would see an IPv4 robot's datagrams from a mapped address and take
+        // each of them for a foreign one: the daemon would never connect.
+        if local.is_ipv4() != address.is_ipv4() {
+            return Err(cx.err(
+                "robot.local",
+                &self.local,
+                format!(
+                    "expected the same IP version as robot.address ({address}): an IPv{} \
+                     socket cannot talk to an IPv{} robot here",
+                    if local.is_ipv4() { 4 } else { 6 },
+                    if address.is_ipv4() { 4 } else { 6 },
+                ),
+            ));
+        }
         Ok(RobotConfig {
             variant,
             leg,
