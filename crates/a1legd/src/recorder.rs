@@ -159,27 +159,17 @@ impl FinishHandle {
     /// `timeout` for it. Samples the RT loop pushes after the request may be left out.
     pub fn finish_within(&self, timeout: Duration) -> FinishOutcome {
         self.stop.store(true, Ordering::Release);
-        let deadline = Instant::now() + timeout;
-        let mut outcome = self
+        let outcome = self
             .ended
             .outcome
             .lock()
             .unwrap_or_else(PoisonError::into_inner);
-        loop {
-            if let Some(o) = outcome.as_ref() {
-                return o.clone();
-            }
-            let left = deadline.saturating_duration_since(Instant::now());
-            if left.is_zero() {
-                return FinishOutcome::TimedOut;
-            }
-            outcome = self
-                .ended
-                .changed
-                .wait_timeout(outcome, left)
-                .unwrap_or_else(PoisonError::into_inner)
-                .0;
-        }
+        let (outcome, _) = self
+            .ended
+            .changed
+            .wait_timeout_while(outcome, timeout, |o| o.is_none())
+            .unwrap_or_else(PoisonError::into_inner);
+        outcome.clone().unwrap_or(FinishOutcome::TimedOut)
     }
 }
 

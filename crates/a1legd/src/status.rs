@@ -214,26 +214,20 @@ impl StatusServer {
             // End the connections still open (their reads and writes return at once), and
             // wait for their threads, so nothing is served after shutdown returns. The wait
             // is bounded in case a provider call hangs.
-            let mut open = self.inner.open();
+            let open = self.inner.open();
             for stream in open.streams.values() {
                 let _ = stream.shutdown(Shutdown::Both);
             }
-            let until = Instant::now() + 2 * IO_TIMEOUT;
-            while !open.streams.is_empty() {
-                let left = until.saturating_duration_since(Instant::now());
-                if left.is_zero() {
-                    tracing::warn!(
-                        open = open.streams.len(),
-                        "status connections still open at shutdown"
-                    );
-                    break;
-                }
-                open = self
-                    .inner
-                    .closed
-                    .wait_timeout(open, left)
-                    .unwrap_or_else(PoisonError::into_inner)
-                    .0;
+            let (open, _) = self
+                .inner
+                .closed
+                .wait_timeout_while(open, 2 * IO_TIMEOUT, |o| !o.streams.is_empty())
+                .unwrap_or_else(PoisonError::into_inner);
+            if !open.streams.is_empty() {
+                tracing::warn!(
+                    open = open.streams.len(),
+                    "status connections still open at shutdown"
+                );
             }
             drop(open);
             let _ = std::fs::remove_file(&self.path);
