@@ -171,13 +171,26 @@ impl Harness {
         let mut p = params();
         p.mode = mode;
         p.generation = generation;
-        let h = Handover {
-            params: p,
-            controller: controller(mode),
-            pushed_at_tick: self.lp.ticks(),
-        };
-        assert!(self.handover.tx.push(Box::new(h)).is_ok());
+        assert!(self.handover.tx.push(handover(p, self.lp.ticks())).is_ok());
     }
+}
+
+/// A new configuration `p` with its mode's controller, pushed at `tick`.
+fn handover(p: LoopParams, tick: u64) -> Box<Handover> {
+    Box::new(Handover {
+        params: p,
+        controller: controller(p.mode),
+        pushed_at_tick: tick,
+    })
+}
+
+/// `p` reloaded as generation 2 with the issue-sized path move: the thigh's offset +0.6 rad
+/// and omega 8 -> 50.
+fn with_moved_path(mut p: LoopParams) -> LoopParams {
+    p.generation = 2;
+    p.trajectory.offset[1] += 0.6;
+    p.omega = 50.0;
+    p
 }
 
 fn is_zero_torque(c: &MotorCmd) -> bool {
@@ -606,16 +619,8 @@ fn a_reload_that_moves_the_path_goes_through_the_ramp() {
     let mut h = Harness::new();
     h.drive_to_run();
     let here = h.track(200).sample.q_d;
-    let mut p = params();
-    p.generation = 2;
-    p.trajectory.offset[1] += 0.6;
-    p.omega = 50.0;
-    let handover = Handover {
-        params: p,
-        controller: controller(Mode::Proposed),
-        pushed_at_tick: h.lp.ticks(),
-    };
-    assert!(h.handover.tx.push(Box::new(handover)).is_ok());
+    let moved = handover(with_moved_path(params()), h.lp.ticks());
+    assert!(h.handover.tx.push(moved).is_ok());
     let out = h.tick(Some(state_at(here)));
     assert_eq!(out.sample.state, SupervisorState::Ramp);
     // The ramp starts where the leg is, not at the new path.
@@ -666,16 +671,7 @@ fn a_live_reload_of_offset_and_omega_keeps_the_torque_near_its_running_peak() {
         }
         assert_ne!(s.state, SupervisorState::Fault);
     }
-    let mut reloaded = p;
-    reloaded.generation = 2;
-    reloaded.trajectory.offset[1] += 0.6;
-    reloaded.omega = 50.0;
-    let h = Handover {
-        params: reloaded,
-        controller: controller(Mode::Proposed),
-        pushed_at_tick: lp.ticks(),
-    };
-    assert!(tx.tx.push(Box::new(h)).is_ok());
+    assert!(tx.tx.push(handover(with_moved_path(p), lp.ticks())).is_ok());
     let (mut after, mut limited) = (0.0f64, 0);
     for _ in 0..4000 {
         let s = step(&mut lp);
