@@ -579,32 +579,11 @@ fn silence_onset(tap: &WireTap, since: Instant) -> Instant {
         .map_or(since, |s| s.at)
 }
 
-/// Emulator times are simulated (one tick per command): Run begins ~1 s in; the faults
-/// start at 3 s.
-#[test]
-fn a_blackout_latches_damping_within_the_state_timeout() {
-    let name = "a_blackout_latches_damping_within_the_state_timeout";
-    let faults = "blackout=3s+0.3s";
-    let r = rig(name, faults, StateFault::None, "");
-    let start = Instant::now();
-    r.wait_for("run");
-    let s = wait_status(&r.socket, LONG, "fault", |s| state_is(s, "fault"));
-    assert_eq!(text(&s, "fault_reason"), "state_timeout");
-    let onset = silence_onset(&r.tap, start);
-    let (after, _) = trips(
-        r,
-        &format!("mock-motor `{faults}`"),
-        onset,
-        "state_timeout",
-        STATE_TIMEOUT_MS,
-    );
-    assert!(after.peak_once_safe() <= RAMP_TORQUE_LIMIT + IMPLIED_SLACK);
-}
-
-#[test]
-fn an_emulator_exit_latches_damping_within_the_state_timeout() {
-    let name = "an_emulator_exit_latches_damping_within_the_state_timeout";
-    let faults = "exit=3s";
+/// The emulator falls silent in Run (`faults`; emulator times are simulated, one tick per
+/// command: Run begins ~1 s in, the faults start at 3 s): latched damping within the state
+/// timeout, and the blind damping bounded by the ramp limit at the last speed seen (the tap's
+/// truth is that state too: the emulator is silent).
+fn a_silence_latches_damping(name: &'static str, faults: &str) {
     let r = rig(name, faults, StateFault::None, "");
     let start = Instant::now();
     r.wait_for("run");
@@ -617,9 +596,23 @@ fn an_emulator_exit_latches_damping_within_the_state_timeout() {
         "state_timeout",
         STATE_TIMEOUT_MS,
     );
-    // Blind: damping against the last speed seen (the tap's truth is that state too: the
-    // emulator is gone), bounded by what that implies.
     assert!(after.peak_once_safe() <= RAMP_TORQUE_LIMIT + IMPLIED_SLACK);
+}
+
+#[test]
+fn a_blackout_latches_damping_within_the_state_timeout() {
+    a_silence_latches_damping(
+        "a_blackout_latches_damping_within_the_state_timeout",
+        "blackout=3s+0.3s",
+    );
+}
+
+#[test]
+fn an_emulator_exit_latches_damping_within_the_state_timeout() {
+    a_silence_latches_damping(
+        "an_emulator_exit_latches_damping_within_the_state_timeout",
+        "exit=3s",
+    );
 }
 
 #[test]
