@@ -168,7 +168,6 @@ impl WireTap {
                 raise_priority();
                 let mut buf = [0u8; 2048];
                 let mut out = [0u8; 2048];
-                let mut last_sent: Option<Vec<u8>> = None;
                 let mut history: std::collections::VecDeque<Vec<u8>> =
                     std::collections::VecDeque::with_capacity(REPLAY_AGE + 1);
                 let mut frozen: Option<Vec<u8>> = None;
@@ -195,7 +194,7 @@ impl WireTap {
                         StateFault::Withhold => continue,
                         StateFault::Freeze => frozen
                             .get_or_insert_with(|| {
-                                last_sent.clone().unwrap_or_else(|| buf[..n].to_vec())
+                                history.back().cloned().unwrap_or_else(|| buf[..n].to_vec())
                             })
                             .clone(),
                         StateFault::Glitch => {
@@ -212,12 +211,10 @@ impl WireTap {
                     if history.len() > REPLAY_AGE {
                         history.pop_front();
                     }
-                    history.push_back(bytes.clone());
+                    history.push_back(bytes);
                     if mode == StateFault::ReplayOld && history.len() > REPLAY_AGE {
-                        let old = history[0].clone();
-                        forward(&tx, &log, &old, None, at);
+                        forward(&tx, &log, &history[0], None, at);
                     }
-                    last_sent = Some(bytes);
                 }
             })
         };
