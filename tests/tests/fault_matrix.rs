@@ -137,6 +137,13 @@ impl Rig {
         s
     }
 
+    /// An operator e-stop through the status socket, accepted.
+    fn estop(&self) {
+        let ans =
+            status_request(&self.socket, r#"{"cmd":"estop","reason":"matrix"}"#).expect("answer");
+        assert_eq!(ans["ok"], true, "{}: {ans}", self.name);
+    }
+
     fn recorder(&self) -> Value {
         status_request(&self.socket, r#"{"cmd":"status"}"#).expect("status")["recorder"].clone()
     }
@@ -663,8 +670,7 @@ fn an_operator_estop_latches_damping() {
     let r = rig(name, "", StateFault::None, "");
     r.run_for(Duration::from_millis(300));
     let onset = Instant::now();
-    let ans = status_request(&r.socket, r#"{"cmd":"estop","reason":"matrix"}"#).expect("answer");
-    assert_eq!(ans["ok"], true, "{ans}");
+    r.estop();
     let (after, _) = trips(
         r,
         "operator e-stop (status socket)",
@@ -813,8 +819,7 @@ fn sigterm_in_fault_keeps_damping_then_stops() {
     let name = "sigterm_in_fault_keeps_damping_then_stops";
     let r = rig(name, "", StateFault::None, "");
     r.wait_for("run");
-    let ans = status_request(&r.socket, r#"{"cmd":"estop","reason":"matrix"}"#).expect("answer");
-    assert_eq!(ans["ok"], true, "{ans}");
+    r.estop();
     sigterm_in(name, r, "fault", true);
 }
 
@@ -952,8 +957,7 @@ fn a_path_reload_in_fault_stays_latched() {
     let name = "a_path_reload_in_fault_stays_latched";
     let r = rig(name, "", StateFault::None, "");
     r.run_for(Duration::from_millis(200));
-    let ans = status_request(&r.socket, r#"{"cmd":"estop","reason":"matrix"}"#).expect("answer");
-    assert_eq!(ans["ok"], true, "{ans}");
+    r.estop();
     r.wait_for("fault");
     let (onset, _) = reload_moved_path(&r);
     std::thread::sleep(Duration::from_millis(300));
