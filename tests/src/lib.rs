@@ -38,6 +38,26 @@ pub fn free_udp_port() -> u16 {
     s.local_addr().expect("local address").port()
 }
 
+/// A free loopback TCP port (bound and released; the short race is acceptable on loopback).
+pub fn free_tcp_port() -> u16 {
+    let s = std::net::TcpListener::bind("127.0.0.1:0").expect("bind a loopback TCP socket");
+    s.local_addr().expect("local address").port()
+}
+
+/// The project venv's Python (A1_VENV, else <root>/.venv), with a clear failure when missing.
+pub fn venv_python() -> PathBuf {
+    let venv = std::env::var_os("A1_VENV")
+        .map(PathBuf::from)
+        .unwrap_or_else(|| Path::new(env!("CARGO_MANIFEST_DIR")).join("../.venv"));
+    let python = venv.join("bin/python");
+    assert!(
+        python.exists(),
+        "no Python venv at {} (set A1_VENV or run scripts/setup-venv)",
+        venv.display()
+    );
+    python
+}
+
 /// A daemon configuration for loopback tests: robot at `robot`, local port `local_port`,
 /// status socket in `dir`; `extra` is appended (e.g. a `[controller]` table).
 pub fn daemon_config(

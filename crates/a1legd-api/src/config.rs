@@ -9,6 +9,7 @@
 mod controller;
 mod derived;
 mod emulator;
+mod live;
 mod process;
 mod robot;
 mod supervision;
@@ -16,6 +17,7 @@ mod trajectory;
 
 pub use derived::ControllerBuildError;
 pub use emulator::EmulatorConfig;
+pub use live::LiveConfig;
 pub use process::{RealtimeConfig, RecordingConfig, TelemetryConfig, UnixGroup};
 pub use robot::RobotConfig;
 pub use supervision::{LimitsConfig, OtherMotors};
@@ -23,6 +25,7 @@ pub use trajectory::TrajectoryConfig;
 
 use controller::controller_config;
 use emulator::RawEmulator;
+use live::RawLive;
 use process::{RawRealtime, RawRecording, RawStatus, RawTelemetry};
 use robot::{RawModel, RawRobot};
 use supervision::{RawLimits, RawRamp, RawSafety, RawStopping, RawTimeouts, supervisor_params};
@@ -92,6 +95,8 @@ struct RawConfig {
     #[serde(default)]
     telemetry: RawTelemetry,
     #[serde(default)]
+    live: RawLive,
+    #[serde(default)]
     status: RawStatus,
     #[serde(default)]
     emulator: RawEmulator,
@@ -116,6 +121,7 @@ pub struct Config {
     pub realtime: RealtimeConfig,
     pub recording: RecordingConfig,
     pub telemetry: TelemetryConfig,
+    pub live: LiveConfig,
     pub status_socket: PathBuf,
     /// Members of this group may re-arm over the status socket (besides the daemon's own
     /// user and root); `None`: nobody else.
@@ -170,6 +176,9 @@ impl Config {
         }
         if self.telemetry != other.telemetry {
             out.push("telemetry");
+        }
+        if self.live != other.live {
+            out.push("live");
         }
         if self.status_socket != other.status_socket {
             out.push("status.socket");
@@ -352,6 +361,7 @@ fn build(raw: RawConfig, cx: &Cx) -> Result<Config, ConfigError> {
     let controller = controller_config(&raw.controller, &trajectory.reference, period, cx)?;
     let recording = raw.recording.build(cx);
     let telemetry = raw.telemetry.build(cx)?;
+    let live = raw.live.build(cx)?;
     let status = raw.status.build(cx)?;
     let emulator = raw.emulator.build(&joint_limits, cx)?;
     Ok(Config {
@@ -366,6 +376,7 @@ fn build(raw: RawConfig, cx: &Cx) -> Result<Config, ConfigError> {
         realtime,
         recording,
         telemetry,
+        live,
         status_socket: status.socket,
         status_rearm_group: status.rearm_group,
         emulator,
@@ -410,6 +421,26 @@ mod tests {
         });
         assert_eq!(c.mode(), ControllerMode::Proposed);
         assert!(!c.emulator.enabled);
+    }
+
+    #[test]
+    fn live_view_is_off_unless_asked_and_listens_on_loopback() {
+        let c = parse(MINIMAL).unwrap();
+        assert!(!c.live.enabled);
+        assert!(c.live.listen.ip().is_loopback());
+        let c = parse(&format!(
+            "{MINIMAL}[live]\nenabled = true\nlisten = \"[::1]:0\"\nstate_every = 2\n"
+        ))
+        .unwrap();
+        assert!(c.live.enabled);
+        assert_eq!(c.live.listen, "[::1]:0".parse().unwrap());
+        assert_eq!((c.live.state_every, c.live.estimates_every), (2, 10));
+        let (key, value, reason) = invalid(&format!("{MINIMAL}[live]\nlisten = \"localhost\"\n"));
+        assert_eq!((key.as_str(), value.as_str()), ("live.listen", "localhost"));
+        assert!(reason.contains("IP address and port"), "{reason}");
+        let (key, _, reason) = invalid(&format!("{MINIMAL}[live]\ntransforms_every = 0\n"));
+        assert_eq!(key, "live.transforms_every");
+        assert!(reason.contains("[1, 1000]"), "{reason}");
     }
 
     #[test]

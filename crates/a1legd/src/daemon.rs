@@ -3,11 +3,13 @@
 
 use crate::control_plane::{self, PlaneInfo, PlaneOptions, Reloader};
 use crate::last_gasp::{EndFlag, Plan, PlanSlot, Watchdog};
+use crate::live::{LiveFeed, LiveRates, LiveView, server::LiveOptions};
 use crate::recorder::{Recorder, RecorderConfig};
 use crate::rt;
 use crate::status::{Command, RearmPolicy, StatusServer, StatusServerConfig};
 use crate::udp_link::UdpLink;
 use a1legd_api::config::Config;
+use a1legd_api::recording::robot_view::RobotView;
 use a1legd_api::status::{
     EstimatesSummary, LoopCounters, ProtocolCounters, RtStatus, StatusProvider, StatusSnapshot,
 };
@@ -142,6 +144,69 @@ pub fn status_provider(
             heartbeat: shared.heartbeat(),
         }
     })
+}
+
+/// The driven leg as viewers draw it (None, with the reason logged, if the URDF will not
+/// make one: the run goes on without `/tf` and `/robot_description`).
+fn robot_view(cfg: &Config) -> Option<RobotView> {
+    let text = match &cfg.urdf {
+        Some(p) => match std::fs::read_to_string(p) {
+            Ok(t) => t,
+            Err(e) => {
+                tracing::error!(path = %p.display(), error = %e, "no 3D view: cannot read the URDF");
+                return None;
+            }
+        },
+        None => leg_dynamics::A1_NOMINAL_URDF.to_string(),
+    };
+    let view = cfg
+        .nominal_model()
+        .map_err(anyhow::Error::new)
+        .and_then(|m| RobotView::new(m, &text).map_err(anyhow::Error::new));
+    match view {
+        Ok(v) => Some(v),
+        Err(e) => {
+            tracing::error!(error = %format!("{e:#}"), "no 3D view");
+            None
+        }
+    }
+}
+
+/// Starts the live view when configured. A live view that cannot start (port taken) is
+/// logged and left out: it is a window on the run, and the leg does not need it.
+fn start_live_view(
+    cfg: &Config,
+    view: Option<&RobotView>,
+    time_base: a1legd_api::recording::TimeBase,
+) -> Option<(LiveView, LiveFeed)> {
+    if !cfg.live.enabled {
+        return None;
+    }
+    let view = view?.clone();
+    let options = LiveOptions {
+        listen: cfg.live.listen,
+        rates: LiveRates {
+            state_every: cfg.live.state_every,
+            estimates_every: cfg.live.estimates_every,
+            transforms_every: cfg.live.transforms_every,
+        },
+        view,
+        time_base,
+    };
+    match LiveView::start(options) {
+        Ok((live, feed)) => {
+            tracing::info!(
+                url = %live.url(),
+                foxglove = %foxglove::AppUrl::new().with_websocket(live.url()),
+                "live view (Foxglove WebSocket)"
+            );
+            Some((live, feed))
+        }
+        Err(e) => {
+            tracing::error!(error = %e, "live view unavailable");
+            None
+        }
+    }
 }
 
 /// Runs the daemon until SIGTERM / SIGINT or the end of `duration`.
@@ -306,8 +371,17 @@ pub fn run(options: &RunOptions) -> anyhow::Result<()> {
         );
     }
 
+    let time_base = a1legd_api::recording::TimeBase::from_system_clocks();
+    let view = robot_view(&cfg);
+    let live = start_live_view(&cfg, view.as_ref(), time_base);
+    let (live, live_feed) = match live {
+        Some((l, f)) => (Some(l), Some(f)),
+        None => (None, None),
+    };
     let recorder_config = RecorderConfig {
         dir: cfg.recording.enabled.then(|| cfg.recording.dir.clone()),
+        view,
+        live: live_feed,
         metadata: [
             ("config".to_string(), cfg.path.display().to_string()),
             ("mode".to_string(), cfg.mode().name().to_string()),
@@ -318,7 +392,7 @@ pub fn run(options: &RunOptions) -> anyhow::Result<()> {
         .collect(),
         ..RecorderConfig::default()
     };
-    let recorder = match Recorder::start(recorder_config, consumer) {
+    let recorder = match Recorder::start_with_time_base(recorder_config, consumer, time_base) {
         Ok(r) => r,
         Err(e) => {
             shared.request_stop();
@@ -396,6 +470,9 @@ pub fn run(options: &RunOptions) -> anyhow::Result<()> {
     }
     if let Some(s) = status_server {
         s.shutdown();
+    }
+    if let Some(l) = live {
+        l.stop();
     }
     if let Some(h) = emulator.take() {
         h.stop();

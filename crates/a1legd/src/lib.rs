@@ -6,6 +6,7 @@
 pub mod control_plane;
 pub mod daemon;
 pub mod last_gasp;
+pub mod live;
 pub mod recorder;
 pub mod rt;
 pub mod sdnotify;

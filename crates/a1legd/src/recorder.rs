@@ -11,8 +11,16 @@
 //! never comes, the last-gasp watchdog ends the recording the same way through a
 //! [`FinishHandle`], with a bounded wait.
 //!
-//! Each run writes one file, `<dir>/<prefix>-YYYYMMDDTHHMMSSZ.mcap`.
+//! The recorder is also the telemetry fan-out: every sample and event it drains is offered,
+//! in the same time order, to the live view's ring ([`crate::live::LiveFeed`]), which drops
+//! and counts when the live view falls behind. The RT loop pushes once, whatever listens.
+//!
+//! Each run writes one file, `<dir>/<prefix>-YYYYMMDDTHHMMSSZ.mcap`. Besides the tick data it
+//! holds the leg's frame transforms (`/tf`, every [`TRANSFORMS_EVERY`] ticks) and the display
+//! URDF (`/robot_description`, once), so a recording opens in Foxglove as the live view does.
 
+use crate::live::LiveFeed;
+use a1legd_api::recording::robot_view::RobotView;
 use a1legd_api::recording::writer;
 pub use a1legd_api::recording::{
     McapRecording, RecorderCounters, RecordingError, RecordingSummary, TimeBase,
@@ -27,7 +35,7 @@ use std::thread::JoinHandle;
 use std::time::{Duration, Instant};
 
 /// How the recorder runs.
-#[derive(Clone, Debug)]
+#[derive(Debug)]
 pub struct RecorderConfig {
     /// Directory for the recordings (created if missing); `None` drains the rings without
     /// recording (the latest sample and the counters stay available).
@@ -41,7 +49,15 @@ pub struct RecorderConfig {
     pub poll_interval: Duration,
     /// Written into the file's `a1legd` metadata record (config path, mode, host, ...).
     pub metadata: BTreeMap<String, String>,
+    /// The leg's transforms and URDF go into the recording when set.
+    pub view: Option<RobotView>,
+    /// Where every drained sample and event is offered next (the live view).
+    pub live: Option<LiveFeed>,
 }
+
+/// Ticks between two `/tf` messages in a recording (100 Hz at 1 kHz: a 3D view needs no
+/// more, the joint plots have every tick).
+pub const TRANSFORMS_EVERY: u64 = 10;
 
 impl Default for RecorderConfig {
     fn default() -> Self {
@@ -51,6 +67,8 @@ impl Default for RecorderConfig {
             flush_interval: Duration::from_secs(1),
             poll_interval: Duration::from_millis(5),
             metadata: BTreeMap::new(),
+            view: None,
+            live: None,
         }
     }
 }
@@ -228,6 +246,9 @@ impl Recorder {
             poll_interval: config.poll_interval,
             samples: Vec::with_capacity(1024),
             events: Vec::with_capacity(64),
+            view: config.view,
+            described: false,
+            live: config.live,
         };
         let thread = std::thread::Builder::new()
             .name("a1legd-recorder".into())
@@ -294,6 +315,10 @@ struct Worker {
     poll_interval: Duration,
     samples: Vec<Sample>,
     events: Vec<Event>,
+    view: Option<RobotView>,
+    /// Whether `/robot_description` was written.
+    described: bool,
+    live: Option<LiveFeed>,
 }
 
 impl Worker {
@@ -407,13 +432,19 @@ impl Worker {
             if take_event {
                 let e = events[ei];
                 ei += 1;
+                if let Some(live) = &mut self.live {
+                    live.offer_event(&e);
+                }
                 if self.with_recording(|r| r.write_event(&e)) {
                     self.stats.events_written.fetch_add(1, Ordering::Relaxed);
                 }
             } else {
                 let s = samples[si];
                 si += 1;
-                if self.with_recording(|r| r.write_sample(&s, dropped_samples, dropped_events)) {
+                if let Some(live) = &mut self.live {
+                    live.offer_sample(&s, dropped_samples, dropped_events);
+                }
+                if self.write_sample(&s, dropped_samples, dropped_events) {
                     self.stats.samples_written.fetch_add(1, Ordering::Relaxed);
                 } else {
                     self.stats
@@ -427,6 +458,27 @@ impl Worker {
         self.samples.clear();
         self.events.clear();
         drained
+    }
+
+    /// Writes a sample's four messages and, every [`TRANSFORMS_EVERY`] ticks, the leg's
+    /// transforms (the URDF before the first). Returns whether the sample was written.
+    fn write_sample(&mut self, s: &Sample, dropped_samples: u64, dropped_events: u64) -> bool {
+        let Some(view) = self.view.take() else {
+            return self.with_recording(|r| r.write_sample(s, dropped_samples, dropped_events));
+        };
+        if !self.described {
+            self.described =
+                self.with_recording(|r| r.write_robot_description(s.time_ns, view.urdf()));
+        }
+        let written = self.with_recording(|r| {
+            r.write_sample(s, dropped_samples, dropped_events)?;
+            if s.tick.is_multiple_of(TRANSFORMS_EVERY) {
+                r.write_transforms(&view, s.time_ns, &s.q)?;
+            }
+            Ok(())
+        });
+        self.view = Some(view);
+        written
     }
 
     /// Runs `f` on the recording; on error stops recording (keeping what was written) and

@@ -4,6 +4,8 @@
 
 use a1legd::recorder::{Recorder, RecorderConfig};
 use a1legd_api::recording::read_recording;
+use a1legd_api::recording::robot_view::RobotView;
+use leg_dynamics::{Leg, LegModel};
 use leg_loop::telemetry::{
     self, ControllerMode, Event, EventKind, FaultReason, Sample, SupervisorState,
 };
@@ -100,8 +102,11 @@ fn rt_events() -> Vec<Event> {
 }
 
 fn config(dir: &Path) -> RecorderConfig {
+    let view =
+        RobotView::new(LegModel::a1_nominal(Leg::FR), leg_dynamics::A1_NOMINAL_URDF).unwrap();
     let mut c = RecorderConfig {
         dir: Some(dir.to_path_buf()),
+        view: Some(view),
         ..RecorderConfig::default()
     };
     c.metadata
@@ -188,24 +193,58 @@ fn python_mcap_reads_channels_schemas_counts_and_values() {
     let r = read_with_python(&path);
     assert_eq!(r["problems"], serde_json::json!([]), "{}", r["problems"]);
 
-    // Channels: five topics, JSON messages, JSON schemas that describe them.
+    // Channels: five topics of JSON tick data with JSON schemas that describe them, the
+    // leg's transforms (Foxglove's protobuf schema) and the URDF.
     let channels = r["channels"].as_object().unwrap();
     let mut topics: Vec<&str> = channels.keys().map(String::as_str).collect();
     topics.sort_unstable();
     assert_eq!(
         topics,
-        ["/command", "/estimates", "/events", "/state", "/timing"]
+        [
+            "/command",
+            "/estimates",
+            "/events",
+            "/robot_description",
+            "/state",
+            "/tf",
+            "/timing"
+        ]
     );
     for (topic, c) in channels {
-        assert_eq!(c["message_encoding"], "json", "{topic}");
-        assert_eq!(c["schema_encoding"], "jsonschema", "{topic}");
-        assert!(
-            c["schema_name"].as_str().unwrap().starts_with("a1legd."),
-            "{topic}"
-        );
-        assert_eq!(c["schema"]["type"], "object", "{topic}");
-        assert!(c["schema"]["properties"]["tick"].is_object(), "{topic}");
+        match topic.as_str() {
+            "/tf" => {
+                assert_eq!(c["message_encoding"], "protobuf");
+                assert_eq!(c["schema_encoding"], "protobuf");
+                assert_eq!(c["schema_name"], "foxglove.FrameTransforms");
+            }
+            "/robot_description" => {
+                assert_eq!(c["schema_name"], "std_msgs/String");
+                assert!(c["schema"]["properties"]["data"].is_object());
+            }
+            _ => {
+                assert_eq!(c["message_encoding"], "json", "{topic}");
+                assert_eq!(c["schema_encoding"], "jsonschema", "{topic}");
+                assert!(
+                    c["schema_name"].as_str().unwrap().starts_with("a1legd."),
+                    "{topic}"
+                );
+                assert_eq!(c["schema"]["type"], "object", "{topic}");
+                assert!(c["schema"]["properties"]["tick"].is_object(), "{topic}");
+            }
+        }
     }
+    // Every tenth tick's transforms, the whole chain, and the URDF once.
+    assert_eq!(r["counts"]["/tf"], SAMPLES / 10);
+    assert_eq!(r["counts"]["/robot_description"], 1);
+    assert_eq!(
+        r["frames"],
+        serde_json::json!([
+            ["FR_calf", "FR_foot"],
+            ["FR_hip", "FR_thigh"],
+            ["FR_thigh", "FR_calf"],
+            ["trunk", "FR_hip"]
+        ])
+    );
     assert_eq!(
         channels["/state"]["schema"]["properties"]["q"]["maxItems"],
         3
@@ -216,7 +255,11 @@ fn python_mcap_reads_channels_schemas_counts_and_values() {
         assert_eq!(r["counts"][topic], SAMPLES, "{topic}");
     }
     assert_eq!(r["counts"]["/events"], 4);
-    assert_eq!(r["statistics"]["message_count"], 4 * SAMPLES + 4);
+    // Four messages a tick, the events, /tf every tenth tick and the URDF once.
+    assert_eq!(
+        r["statistics"]["message_count"],
+        4 * SAMPLES + 4 + SAMPLES / 10 + 1
+    );
 
     // Values.
     let first_state = &r["first"]["/state"];

@@ -129,6 +129,28 @@ impl LegModel {
         out
     }
 
+    /// Pose of each frame in its parent's (hip in trunk, thigh in hip, calf in thigh, foot in
+    /// calf): what a transform tree carries, one edge per URDF joint. Composed in order they
+    /// give [`Self::frame_poses`].
+    pub fn link_transforms(&self, q: &Vec3) -> [Pose; 4] {
+        let joint = |i: usize| {
+            let jm = &self.joints[i];
+            Pose {
+                rotation: jm.origin_rotation * axis_rotation(&jm.axis, q[i]),
+                translation: jm.origin_xyz,
+            }
+        };
+        [
+            joint(0),
+            joint(1),
+            joint(2),
+            Pose {
+                rotation: self.foot_rotation,
+                translation: self.foot_offset,
+            },
+        ]
+    }
+
     /// Foot point in the trunk frame, m.
     pub fn foot_position(&self, q: &Vec3) -> Vec3 {
         self.frame_poses(q)[3].translation

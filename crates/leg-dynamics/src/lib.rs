@@ -27,7 +27,7 @@ mod urdf;
 pub use a1_proto::{Leg, ParseLegError};
 pub use dynamics::{JointExtras, smooth_sign};
 pub use kinematics::Pose;
-pub use model::{BodyInertia, JointModel, LegModel};
+pub use model::{A1_2022_URDF, A1_NOMINAL_URDF, BodyInertia, JointModel, LegModel};
 pub use params::{full10_from_paper7, paper7_from_full10};
 pub use regressors::{MomentumTick, MomentumTickTransposed, TickRegressors};
 pub use spatial::Twist;

@@ -42,6 +42,20 @@ proptest! {
     #![proptest_config(ProptestConfig::with_cases(64))]
 
     #[test]
+    fn link_transforms_compose_to_the_frame_poses(model in model_strategy(), u in unit3()) {
+        let q = in_limits(&model, &u);
+        let mut rotation = Mat3::identity();
+        let mut translation = Vec3::zeros();
+        for (edge, pose) in model.link_transforms(&q).iter().zip(model.frame_poses(&q)) {
+            translation += rotation * edge.translation;
+            rotation *= edge.rotation;
+            close("origin", &translation, &pose.translation, 1e-14, 1.0)?;
+            prop_assert!((rotation - pose.rotation).amax() <= 1e-14);
+        }
+        close("foot", &translation, &model.foot_position(&q), 1e-14, 1.0)?;
+    }
+
+    #[test]
     fn momentum_regressor_gives_mass_matrix_times_w(
         model in model_strategy(), u in unit3(), w in vec3(10.0),
     ) {

@@ -21,6 +21,13 @@ pub const COMMAND_TOPIC: &str = "/command";
 pub const ESTIMATES_TOPIC: &str = "/estimates";
 pub const TIMING_TOPIC: &str = "/timing";
 pub const EVENTS_TOPIC: &str = "/events";
+/// The leg's links as a transform tree (`foxglove.FrameTransforms`, protobuf).
+pub const TF_TOPIC: &str = "/tf";
+pub const TF_SCHEMA_NAME: &str = "foxglove.FrameTransforms";
+/// The URDF a 3D panel draws the leg from ([`RobotDescriptionMessage`]).
+pub const ROBOT_DESCRIPTION_TOPIC: &str = "/robot_description";
+/// The ROS message name Foxglove's URDF layer looks for on a topic source.
+pub const ROBOT_DESCRIPTION_SCHEMA_NAME: &str = "std_msgs/String";
 
 /// Measured state of the leg and the supervisor at one tick.
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
@@ -152,42 +159,96 @@ impl TimingMessage {
     }
 }
 
-/// One channel of the recording: topic, schema name and JSON schema.
+/// One channel of the recording and of the live view: topic, schema and encoding.
 #[derive(Clone, Debug)]
 pub struct ChannelSpec {
     pub topic: &'static str,
     pub schema_name: &'static str,
-    pub schema: Value,
+    pub schema: SchemaData,
 }
 
-/// The five channels, in the order they are registered in a recording.
+/// A channel's schema: our JSON schemas, or a Foxglove well-known protobuf schema.
+#[derive(Clone, Debug)]
+pub enum SchemaData {
+    Json(Value),
+    /// A serialized protobuf `FileDescriptorSet`.
+    Protobuf(std::borrow::Cow<'static, [u8]>),
+}
+
+impl ChannelSpec {
+    /// MCAP / Foxglove message encoding ("json" or "protobuf").
+    pub fn message_encoding(&self) -> &'static str {
+        match self.schema {
+            SchemaData::Json(_) => MESSAGE_ENCODING,
+            SchemaData::Protobuf(_) => "protobuf",
+        }
+    }
+
+    /// MCAP / Foxglove schema encoding ("jsonschema" or "protobuf").
+    pub fn schema_encoding(&self) -> &'static str {
+        match self.schema {
+            SchemaData::Json(_) => SCHEMA_ENCODING,
+            SchemaData::Protobuf(_) => "protobuf",
+        }
+    }
+
+    /// The schema as written into a file or an advertisement.
+    pub fn schema_bytes(&self) -> Vec<u8> {
+        match &self.schema {
+            // A Value always serializes (string keys, no custom types).
+            SchemaData::Json(v) => serde_json::to_vec(v).unwrap_or_default(),
+            SchemaData::Protobuf(bytes) => bytes.to_vec(),
+        }
+    }
+
+    /// The JSON schema, for JSON channels.
+    pub fn json_schema(&self) -> Option<&Value> {
+        match &self.schema {
+            SchemaData::Json(v) => Some(v),
+            SchemaData::Protobuf(_) => None,
+        }
+    }
+}
+
+/// Index of each topic in [`channel_specs`] (the writer's and the live view's channel tables).
+pub mod slot {
+    pub const STATE: usize = 0;
+    pub const COMMAND: usize = 1;
+    pub const ESTIMATES: usize = 2;
+    pub const TIMING: usize = 3;
+    pub const EVENTS: usize = 4;
+    pub const TF: usize = 5;
+    pub const ROBOT_DESCRIPTION: usize = 6;
+    pub const COUNT: usize = 7;
+}
+
+/// The channels, in the order they are registered in a recording (the live view advertises
+/// the same): the five of every tick and event, then the leg's frame transforms and the URDF
+/// a 3D panel draws.
 pub fn channel_specs() -> Vec<ChannelSpec> {
+    let json = |topic, schema_name, schema| ChannelSpec {
+        topic,
+        schema_name,
+        schema: SchemaData::Json(schema),
+    };
+    let transforms = <foxglove::messages::FrameTransforms as foxglove::Encode>::get_schema()
+        .map_or(std::borrow::Cow::Borrowed(&[][..]), |s| s.data);
     vec![
+        json(STATE_TOPIC, "a1legd.State", state_schema()),
+        json(COMMAND_TOPIC, "a1legd.Command", command_schema()),
+        json(ESTIMATES_TOPIC, "a1legd.Estimates", estimates_schema()),
+        json(TIMING_TOPIC, "a1legd.Timing", timing_schema()),
+        json(EVENTS_TOPIC, "a1legd.Event", event_schema()),
         ChannelSpec {
-            topic: STATE_TOPIC,
-            schema_name: "a1legd.State",
-            schema: state_schema(),
+            topic: TF_TOPIC,
+            schema_name: TF_SCHEMA_NAME,
+            schema: SchemaData::Protobuf(transforms),
         },
-        ChannelSpec {
-            topic: COMMAND_TOPIC,
-            schema_name: "a1legd.Command",
-            schema: command_schema(),
-        },
-        ChannelSpec {
-            topic: ESTIMATES_TOPIC,
-            schema_name: "a1legd.Estimates",
-            schema: estimates_schema(),
-        },
-        ChannelSpec {
-            topic: TIMING_TOPIC,
-            schema_name: "a1legd.Timing",
-            schema: timing_schema(),
-        },
-        ChannelSpec {
-            topic: EVENTS_TOPIC,
-            schema_name: "a1legd.Event",
-            schema: event_schema(),
-        },
+        json(
+            ROBOT_DESCRIPTION_TOPIC,
+            ROBOT_DESCRIPTION_SCHEMA_NAME,
+            robot_description_schema(),
+        ),
     ]
 }
 
@@ -404,6 +465,21 @@ pub fn event_schema() -> Value {
     )
 }
 
+/// The robot's URDF, in the shape of ROS's `std_msgs/String`.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct RobotDescriptionMessage {
+    pub data: String,
+}
+
+pub fn robot_description_schema() -> Value {
+    object(
+        "std_msgs/String",
+        "The robot's URDF (trunk and driven legs, with visual geometry), for 3D panels",
+        json!({ "data": { "type": "string", "description": "URDF XML" } }),
+        &["data"],
+    )
+}
+
 /// Serializes an event for `/events` (the telemetry type's own JSON form).
 pub fn event_json(event: &Event) -> Result<Vec<u8>, serde_json::Error> {
     serde_json::to_vec(event)
@@ -513,6 +589,29 @@ mod tests {
     }
 
     #[test]
+    fn slots_name_the_channels_in_their_order() {
+        let topics: Vec<_> = channel_specs().iter().map(|c| c.topic).collect();
+        assert_eq!(topics.len(), slot::COUNT);
+        for (slot, topic) in [
+            (slot::STATE, STATE_TOPIC),
+            (slot::COMMAND, COMMAND_TOPIC),
+            (slot::ESTIMATES, ESTIMATES_TOPIC),
+            (slot::TIMING, TIMING_TOPIC),
+            (slot::EVENTS, EVENTS_TOPIC),
+            (slot::TF, TF_TOPIC),
+            (slot::ROBOT_DESCRIPTION, ROBOT_DESCRIPTION_TOPIC),
+        ] {
+            assert_eq!(topics[slot], topic);
+        }
+        let tf = &channel_specs()[slot::TF];
+        assert_eq!(
+            (tf.message_encoding(), tf.schema_encoding()),
+            ("protobuf", "protobuf")
+        );
+        assert!(!tf.schema_bytes().is_empty());
+    }
+
+    #[test]
     fn every_schema_requires_exactly_what_its_message_writes() {
         let s = sample();
         let messages = [
@@ -522,7 +621,8 @@ mod tests {
             serde_json::to_value(TimingMessage::from_sample(&s, 1, 2)).unwrap(),
         ];
         for (spec, message) in channel_specs().iter().zip(messages) {
-            let required: Vec<&str> = spec.schema["required"]
+            let schema = spec.json_schema().unwrap();
+            let required: Vec<&str> = schema["required"]
                 .as_array()
                 .unwrap()
                 .iter()
@@ -540,7 +640,7 @@ mod tests {
             assert_eq!(keys, required_sorted, "{}", spec.topic);
             for key in required {
                 assert!(
-                    spec.schema["properties"].get(key).is_some(),
+                    schema["properties"].get(key).is_some(),
                     "{} lacks a property for {key}",
                     spec.topic
                 );

@@ -3,6 +3,7 @@
 
 pub mod channels;
 pub mod reader;
+pub mod robot_view;
 pub mod writer;
 
 pub use reader::{Recording, RecordingReadError, parse_recording, read_recording};

@@ -2,7 +2,8 @@
 
 use super::channels::{
     COMMAND_TOPIC, CommandMessage, ESTIMATES_TOPIC, EVENTS_TOPIC, EstimatesMessage,
-    MESSAGE_ENCODING, STATE_TOPIC, StateMessage, TIMING_TOPIC, TimingMessage,
+    MESSAGE_ENCODING, ROBOT_DESCRIPTION_TOPIC, STATE_TOPIC, StateMessage, TF_TOPIC, TIMING_TOPIC,
+    TimingMessage,
 };
 use leg_loop::telemetry::Event;
 use std::collections::BTreeMap;
@@ -109,6 +110,10 @@ pub fn parse_recording(path: &Path, bytes: &[u8]) -> Result<Recording, Recording
             TIMING_TOPIC,
             EVENTS_TOPIC,
         ];
+        // The viewer's channels (transforms, URDF) carry nothing the tools read.
+        if [TF_TOPIC, ROBOT_DESCRIPTION_TOPIC].contains(&topic) {
+            continue;
+        }
         if !known.contains(&topic) {
             recording.unknown_messages += 1;
             continue;

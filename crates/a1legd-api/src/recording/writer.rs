@@ -1,12 +1,13 @@
-//! An MCAP file of one run: the five JSON-schema channels, written sample by sample and
+//! An MCAP file of one run: the channels of [`channel_specs`], written sample by sample and
 //! finished with the summary section and footer so that readers (Foxglove, PlotJuggler, the
 //! `mcap` tools) see a complete, indexed file.
 
 use super::channels::{
     COMMAND_TOPIC, CommandMessage, ESTIMATES_TOPIC, EVENTS_TOPIC, EstimatesMessage,
-    MESSAGE_ENCODING, SCHEMA_ENCODING, STATE_TOPIC, StateMessage, TIMING_TOPIC, TimingMessage,
-    channel_specs, event_json,
+    ROBOT_DESCRIPTION_TOPIC, RobotDescriptionMessage, STATE_TOPIC, StateMessage, TIMING_TOPIC,
+    TimingMessage, channel_specs, event_json, slot,
 };
+use super::robot_view::{RobotView, RobotViewError};
 use leg_loop::telemetry::{Event, Sample};
 use mcap::records::{MessageHeader, Metadata};
 use std::collections::BTreeMap;
@@ -43,6 +44,8 @@ pub enum RecordingError {
         #[source]
         source: serde_json::Error,
     },
+    #[error("encoding the frame transforms failed: {0}")]
+    Transforms(#[source] RobotViewError),
     #[error("the recorder thread panicked")]
     ThreadPanicked,
 }
@@ -126,16 +129,6 @@ impl Seek for CountingFile {
     }
 }
 
-/// Channel ids of the five topics in one file.
-#[derive(Clone, Copy, Debug)]
-struct ChannelIds {
-    state: u16,
-    command: u16,
-    estimates: u16,
-    timing: u16,
-    events: u16,
-}
-
 /// What was written to a finished recording.
 #[derive(Clone, Debug, PartialEq, Eq)]
 pub struct RecordingSummary {
@@ -149,8 +142,10 @@ pub struct RecordingSummary {
 pub struct McapRecording {
     path: PathBuf,
     writer: Option<mcap::Writer<BufWriter<CountingFile>>>,
-    channels: ChannelIds,
-    sequences: [u32; 5],
+    channels: [u16; slot::COUNT],
+    sequences: [u32; slot::COUNT],
+    /// Reused encoding buffer of the `/tf` messages.
+    scratch: Vec<u8>,
     time_base: TimeBase,
     samples: u64,
     events: u64,
@@ -200,18 +195,22 @@ impl McapRecording {
             .library(format!("a1legd {}", env!("CARGO_PKG_VERSION")))
             .create(BufWriter::with_capacity(256 * 1024, counting))
             .map_err(mcap_err)?;
-        let mut ids = [0u16; 5];
+        let mut ids = [0u16; slot::COUNT];
         for (id, spec) in ids.iter_mut().zip(channel_specs()) {
-            let schema_bytes =
-                serde_json::to_vec(&spec.schema).map_err(|source| RecordingError::Encode {
-                    topic: spec.topic,
-                    source,
-                })?;
             let schema_id = writer
-                .add_schema(spec.schema_name, SCHEMA_ENCODING, &schema_bytes)
+                .add_schema(
+                    spec.schema_name,
+                    spec.schema_encoding(),
+                    &spec.schema_bytes(),
+                )
                 .map_err(mcap_err)?;
             *id = writer
-                .add_channel(schema_id, spec.topic, MESSAGE_ENCODING, &BTreeMap::new())
+                .add_channel(
+                    schema_id,
+                    spec.topic,
+                    spec.message_encoding(),
+                    &BTreeMap::new(),
+                )
                 .map_err(mcap_err)?;
         }
         let mut all_metadata = metadata.clone();
@@ -232,14 +231,9 @@ impl McapRecording {
         Ok(McapRecording {
             path: path.to_path_buf(),
             writer: Some(writer),
-            channels: ChannelIds {
-                state: ids[0],
-                command: ids[1],
-                estimates: ids[2],
-                timing: ids[3],
-                events: ids[4],
-            },
-            sequences: [0; 5],
+            channels: ids,
+            sequences: [0; slot::COUNT],
+            scratch: Vec::with_capacity(512),
             time_base,
             samples: 0,
             events: 0,
@@ -272,14 +266,9 @@ impl McapRecording {
         self.bytes.clone()
     }
 
-    fn put(
-        &mut self,
-        slot: usize,
-        channel_id: u16,
-        time_ns: u64,
-        data: &[u8],
-    ) -> Result<(), RecordingError> {
+    fn put(&mut self, slot: usize, time_ns: u64, data: &[u8]) -> Result<(), RecordingError> {
         let log_time = self.time_base.log_time(time_ns);
+        let channel_id = self.channels[slot];
         let sequence = self.sequences[slot];
         self.sequences[slot] = sequence.wrapping_add(1);
         let Some(writer) = self.writer.as_mut() else {
@@ -332,11 +321,10 @@ impl McapRecording {
                 events_dropped,
             )),
         )?;
-        let ids = self.channels;
-        self.put(0, ids.state, sample.time_ns, &state)?;
-        self.put(1, ids.command, sample.time_ns, &command)?;
-        self.put(2, ids.estimates, sample.time_ns, &estimates)?;
-        self.put(3, ids.timing, sample.time_ns, &timing)?;
+        self.put(slot::STATE, sample.time_ns, &state)?;
+        self.put(slot::COMMAND, sample.time_ns, &command)?;
+        self.put(slot::ESTIMATES, sample.time_ns, &estimates)?;
+        self.put(slot::TIMING, sample.time_ns, &timing)?;
         self.samples += 1;
         Ok(())
     }
@@ -347,10 +335,44 @@ impl McapRecording {
             topic: EVENTS_TOPIC,
             source,
         })?;
-        let id = self.channels.events;
-        self.put(4, id, event.time_ns, &data)?;
+        self.put(slot::EVENTS, event.time_ns, &data)?;
         self.events += 1;
         Ok(())
+    }
+
+    /// Writes the leg's `foxglove.FrameTransforms` at joint positions `q` to `/tf`, stamped
+    /// with the log time of `time_ns` (nothing when `q` is not finite).
+    pub fn write_transforms(
+        &mut self,
+        view: &RobotView,
+        time_ns: u64,
+        q: &[f64; 3],
+    ) -> Result<(), RecordingError> {
+        let unix_ns = self.time_base.log_time(time_ns);
+        let mut encoded = std::mem::take(&mut self.scratch);
+        let result = match view.encode_transforms(q, unix_ns, &mut encoded) {
+            Ok(true) => self.put(slot::TF, time_ns, &encoded),
+            Ok(false) => Ok(()),
+            Err(e) => Err(RecordingError::Transforms(e)),
+        };
+        self.scratch = encoded;
+        result
+    }
+
+    /// Writes the URDF to `/robot_description` (once, at the start of a recording).
+    pub fn write_robot_description(
+        &mut self,
+        time_ns: u64,
+        urdf: &str,
+    ) -> Result<(), RecordingError> {
+        let message = RobotDescriptionMessage {
+            data: urdf.to_string(),
+        };
+        let data = serde_json::to_vec(&message).map_err(|source| RecordingError::Encode {
+            topic: ROBOT_DESCRIPTION_TOPIC,
+            source,
+        })?;
+        self.put(slot::ROBOT_DESCRIPTION, time_ns, &data)
     }
 
     /// Closes the current chunk and hands it to the OS, so that a reader (or a recovery

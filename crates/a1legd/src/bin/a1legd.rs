@@ -43,7 +43,7 @@ fn main() -> ExitCode {
         libc::signal(libc::SIGXFSZ, libc::SIG_IGN);
     }
     let filter = tracing_subscriber::EnvFilter::try_from_default_env()
-        .unwrap_or_else(|_| tracing_subscriber::EnvFilter::new("info"));
+        .unwrap_or_else(|_| tracing_subscriber::EnvFilter::new("info,foxglove=warn"));
     tracing_subscriber::fmt()
         .with_env_filter(filter)
         .with_writer(a1legd::terminal::log_writer)

@@ -2,15 +2,20 @@
 use) and prints what it found as one JSON object, for recorder_mcap.rs to check.
 
 It checks the file the way an independent reader would: the summary and footer exist (the
-file was finished), every channel has a JSON schema, every message parses as JSON, carries
-every property its schema requires and no property the schema lacks, and log times do not
-go backwards within a channel.
+file was finished), every JSON channel has a JSON schema and every message on it parses as
+JSON, carries every property its schema requires and no property the schema lacks; the
+protobuf channel (/tf) decodes with the FileDescriptorSet the file carries (`protobuf` from
+PyPI) and its transforms are stamped with their log time; log times do not go backwards
+within a channel.
 
 Usage: python read_recording.py RECORDING.mcap
 """
 
+import base64
 import json
 import sys
+
+from google.protobuf import descriptor_pb2, descriptor_pool, message_factory
 
 from mcap.reader import make_reader
 from mcap.exceptions import McapError
@@ -47,6 +52,24 @@ def type_ok(schema, value):
     return True
 
 
+def protobuf_class(schema):
+    """The message class `schema.name` built from the schema's FileDescriptorSet."""
+    fds = descriptor_pb2.FileDescriptorSet.FromString(schema.data)
+    pool = descriptor_pool.DescriptorPool()
+    for f in fds.file:
+        pool.Add(f)
+    return message_factory.GetMessageClass(pool.FindMessageTypeByName(schema.name))
+
+
+def check_transforms(cls, topic, message, problems, frames):
+    msg = cls.FromString(message.data)
+    for t in msg.transforms:
+        stamp = t.timestamp.seconds * 1_000_000_000 + t.timestamp.nanos
+        if stamp != message.log_time:
+            problems.append(f"{topic} seq {message.sequence}: stamp {stamp} != log time")
+        frames.add((t.parent_frame_id, t.child_frame_id))
+
+
 def main(path):
     problems = []
     with open(path, "rb") as f:
@@ -63,7 +86,11 @@ def main(path):
                 "message_encoding": channel.message_encoding,
                 "schema_name": schema.name if schema else None,
                 "schema_encoding": schema.encoding if schema else None,
-                "schema": json.loads(schema.data) if schema else None,
+                "schema": (
+                    json.loads(schema.data)
+                    if schema and schema.encoding == "jsonschema"
+                    else base64.b64encode(schema.data).decode() if schema else None
+                ),
             }
         stats = summary.statistics
         counts = {}
@@ -72,9 +99,16 @@ def main(path):
         by_tick = {}
         offsets = set()
         last_log_time = {}
+        frames = set()
+        decoders = {}
         for schema, channel, message in reader.iter_messages(log_time_order=False):
             topic = channel.topic
             counts[topic] = counts.get(topic, 0) + 1
+            if channel.message_encoding == "protobuf":
+                if schema.id not in decoders:
+                    decoders[schema.id] = protobuf_class(schema)
+                check_transforms(decoders[schema.id], topic, message, problems, frames)
+                continue
             try:
                 body = json.loads(message.data)
             except ValueError as e:
@@ -97,6 +131,10 @@ def main(path):
             last_log_time[topic] = message.log_time
             if message.publish_time != message.log_time:
                 problems.append(f"{topic} seq {message.sequence}: publish_time != log_time")
+            if "time_ns" not in body:
+                # /robot_description: the URDF, once.
+                first.setdefault(topic, {"bytes": len(body.get("data", ""))})
+                continue
             offsets.add(message.log_time - body["time_ns"])
             first.setdefault(topic, body)
             last[topic] = body
@@ -124,6 +162,7 @@ def main(path):
         "events": events,
         "log_time_offsets": sorted(offsets),
         "metadata": metadata,
+        "frames": sorted(list(f) for f in frames),
         "problems": problems,
     }
     print(json.dumps(out))

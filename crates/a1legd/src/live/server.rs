@@ -1,0 +1,323 @@
+//! The live view's thread: a current-thread tokio runtime that hosts the SDK's WebSocket
+//! server and, between the server's own tasks, drains the feed ring and logs each item.
+
+use super::{BACKLOG_MESSAGES, FEED_CAPACITY, LiveFeed, LiveItem, LiveRates};
+use a1legd_api::recording::TimeBase;
+use a1legd_api::recording::channels::{
+    CommandMessage, EstimatesMessage, ROBOT_DESCRIPTION_TOPIC, RobotDescriptionMessage,
+    StateMessage, TimingMessage, channel_specs, event_json, slot,
+};
+use a1legd_api::recording::robot_view::RobotView;
+use foxglove::websocket::{Client, ServerListener};
+use foxglove::{Context, PartialMetadata, RawChannel, Schema};
+use leg_loop::telemetry::Sample;
+use serde::Serialize;
+use std::net::SocketAddr;
+use std::sync::Arc;
+use std::sync::atomic::{AtomicBool, AtomicU64, Ordering};
+use std::thread::JoinHandle;
+use std::time::Duration;
+
+/// Sleep between two drains of the feed ring (a 1 kHz loop fills 5 items meanwhile).
+pub(super) const POLL_INTERVAL: Duration = Duration::from_millis(5);
+/// Where the display URDF is served to clients that fetch assets (Foxglove's "URL" source).
+pub const URDF_ASSET_URI: &str = "package://a1legd/urdf/a1.urdf";
+
+/// Why the live view did not start.
+#[derive(Debug, thiserror::Error)]
+pub enum LiveError {
+    #[error("live.listen {addr}: cannot listen: {reason}")]
+    Bind { addr: SocketAddr, reason: String },
+    #[error("live view channel {topic}: {reason}")]
+    Channel { topic: &'static str, reason: String },
+    #[error("cannot start the live view thread: {0}")]
+    Thread(#[source] std::io::Error),
+    #[error("the live view thread ended during start-up")]
+    StartUp,
+}
+
+/// How the live view runs.
+#[derive(Clone, Debug)]
+pub struct LiveOptions {
+    pub listen: SocketAddr,
+    pub rates: LiveRates,
+    pub view: RobotView,
+    /// The recorder's, so live and recorded log times agree.
+    pub time_base: TimeBase,
+}
+
+/// The running live view.
+pub struct LiveView {
+    addr: SocketAddr,
+    stop: Arc<AtomicBool>,
+    dropped: Arc<AtomicU64>,
+    thread: Option<JoinHandle<()>>,
+}
+
+impl LiveView {
+    /// Binds the server (errors surface here) and starts the thread; returns the feed the
+    /// recorder offers every drained item to.
+    pub fn start(options: LiveOptions) -> Result<(LiveView, LiveFeed), LiveError> {
+        let (feed, consumer, dropped) = LiveFeed::ring(FEED_CAPACITY);
+        let stop = Arc::new(AtomicBool::new(false));
+        let (ready_tx, ready_rx) = std::sync::mpsc::sync_channel(1);
+        let thread = std::thread::Builder::new()
+            .name("a1legd-live".into())
+            .stack_size(crate::rt::SERVICE_THREAD_STACK)
+            .spawn({
+                let stop = stop.clone();
+                move || serve(options, consumer, stop, ready_tx)
+            })
+            .map_err(LiveError::Thread)?;
+        let addr = ready_rx.recv().map_err(|_| LiveError::StartUp)??;
+        let view = LiveView {
+            addr,
+            stop,
+            dropped,
+            thread: Some(thread),
+        };
+        Ok((view, feed))
+    }
+
+    /// The address the server listens on (the port is the OS's choice when 0 was asked).
+    pub fn local_addr(&self) -> SocketAddr {
+        self.addr
+    }
+
+    /// `ws://host:port`, what Foxglove's "Open connection" takes.
+    pub fn url(&self) -> String {
+        format!("ws://{}", self.addr)
+    }
+
+    /// Items the live view missed because it fell behind the recorder's fan-out.
+    pub fn dropped(&self) -> u64 {
+        self.dropped.load(Ordering::Relaxed)
+    }
+
+    /// Disconnects the clients and joins the thread.
+    pub fn stop(mut self) {
+        self.stop_and_join();
+    }
+
+    fn stop_and_join(&mut self) {
+        self.stop.store(true, Ordering::Release);
+        if let Some(t) = self.thread.take() {
+            let _ = t.join();
+        }
+    }
+}
+
+impl Drop for LiveView {
+    fn drop(&mut self) {
+        self.stop_and_join();
+    }
+}
+
+type Ready = std::sync::mpsc::SyncSender<Result<SocketAddr, LiveError>>;
+
+fn serve(
+    options: LiveOptions,
+    consumer: rtrb::Consumer<LiveItem>,
+    stop: Arc<AtomicBool>,
+    ready: Ready,
+) {
+    let runtime = match tokio::runtime::Builder::new_current_thread()
+        .enable_all()
+        .build()
+    {
+        Ok(r) => r,
+        Err(e) => {
+            let _ = ready.send(Err(LiveError::Thread(e)));
+            return;
+        }
+    };
+    runtime.block_on(serve_async(options, consumer, stop, ready));
+}
+
+async fn serve_async(
+    options: LiveOptions,
+    mut consumer: rtrb::Consumer<LiveItem>,
+    stop: Arc<AtomicBool>,
+    ready: Ready,
+) {
+    let context = Context::new();
+    let mut publisher = match Publisher::new(&context, &options) {
+        Ok(p) => p,
+        Err(e) => {
+            let _ = ready.send(Err(e));
+            return;
+        }
+    };
+    let host = match options.listen {
+        SocketAddr::V4(a) => a.ip().to_string(),
+        SocketAddr::V6(a) => format!("[{}]", a.ip()),
+    };
+    let urdf = options.view.urdf().to_string();
+    let server = foxglove::WebSocketServer::new()
+        .name("a1legd")
+        .context(&context)
+        .bind(host, options.listen.port())
+        .message_backlog_size(BACKLOG_MESSAGES)
+        .listener(Arc::new(DescriptionOnSubscribe {
+            resend: publisher.resend_description.clone(),
+        }))
+        .fetch_asset_handler_blocking_fn(move |_client, uri: String| {
+            if uri == URDF_ASSET_URI {
+                Ok(urdf.clone().into_bytes())
+            } else {
+                Err(format!(
+                    "no asset {uri:?}: the live view serves only {URDF_ASSET_URI}"
+                ))
+            }
+        })
+        .start()
+        .await;
+    let server = match server {
+        Ok(s) => s,
+        Err(e) => {
+            let _ = ready.send(Err(LiveError::Bind {
+                addr: options.listen,
+                reason: e.to_string(),
+            }));
+            return;
+        }
+    };
+    let addr = SocketAddr::new(options.listen.ip(), server.port());
+    let _ = ready.send(Ok(addr));
+    let mut interval = tokio::time::interval(POLL_INTERVAL);
+    interval.set_missed_tick_behavior(tokio::time::MissedTickBehavior::Delay);
+    while !stop.load(Ordering::Acquire) {
+        interval.tick().await;
+        publisher.drain(&mut consumer);
+    }
+    server.stop().wait().await;
+}
+
+/// Asks for the URDF again whenever a client subscribes to it: SDK channels keep no last
+/// message, and a viewer that connects late would draw nothing.
+struct DescriptionOnSubscribe {
+    resend: Arc<AtomicBool>,
+}
+
+impl ServerListener for DescriptionOnSubscribe {
+    fn on_subscribe(&self, _client: Client, channel: foxglove::websocket::ChannelView) {
+        if channel.topic() == ROBOT_DESCRIPTION_TOPIC {
+            self.resend.store(true, Ordering::Release);
+        }
+    }
+}
+
+/// The channels, in [`channel_specs`] order, and what encoding them needs.
+struct Publisher {
+    channels: Vec<Arc<RawChannel>>,
+    rates: LiveRates,
+    view: RobotView,
+    time_base: TimeBase,
+    resend_description: Arc<AtomicBool>,
+    buffer: Vec<u8>,
+}
+
+impl Publisher {
+    fn new(context: &Arc<Context>, options: &LiveOptions) -> Result<Self, LiveError> {
+        let channels = channel_specs()
+            .into_iter()
+            .map(|spec| {
+                let schema = Schema::new(
+                    spec.schema_name,
+                    spec.schema_encoding(),
+                    spec.schema_bytes(),
+                );
+                context
+                    .channel_builder(spec.topic)
+                    .message_encoding(spec.message_encoding())
+                    .schema(schema)
+                    .build_raw()
+                    .map_err(|e| LiveError::Channel {
+                        topic: spec.topic,
+                        reason: e.to_string(),
+                    })
+            })
+            .collect::<Result<Vec<_>, _>>()?;
+        Ok(Publisher {
+            channels,
+            rates: options.rates,
+            view: options.view.clone(),
+            time_base: options.time_base,
+            resend_description: Arc::new(AtomicBool::new(true)),
+            buffer: Vec::with_capacity(4096),
+        })
+    }
+
+    fn drain(&mut self, consumer: &mut rtrb::Consumer<LiveItem>) {
+        let mut newest_time = None;
+        while let Ok(item) = consumer.pop() {
+            match item {
+                LiveItem::Sample {
+                    sample,
+                    samples_dropped,
+                    events_dropped,
+                } => {
+                    newest_time = Some(sample.time_ns);
+                    self.publish_sample(&sample, samples_dropped, events_dropped);
+                }
+                LiveItem::Event(e) => {
+                    if let Ok(data) = event_json(&e) {
+                        self.log(slot::EVENTS, e.time_ns, &data);
+                    }
+                }
+            }
+        }
+        if let Some(time_ns) = newest_time
+            && self.resend_description.swap(false, Ordering::AcqRel)
+        {
+            let message = RobotDescriptionMessage {
+                data: self.view.urdf().to_string(),
+            };
+            self.log_json(slot::ROBOT_DESCRIPTION, time_ns, &message);
+        }
+    }
+
+    fn publish_sample(&mut self, s: &Sample, samples_dropped: u64, events_dropped: u64) {
+        if LiveRates::due(self.rates.state_every, s.tick) {
+            self.log_json(slot::STATE, s.time_ns, &StateMessage::from_sample(s));
+            self.log_json(slot::COMMAND, s.time_ns, &CommandMessage::from_sample(s));
+            let timing = TimingMessage::from_sample(s, samples_dropped, events_dropped);
+            self.log_json(slot::TIMING, s.time_ns, &timing);
+        }
+        if LiveRates::due(self.rates.estimates_every, s.tick) {
+            self.log_json(
+                slot::ESTIMATES,
+                s.time_ns,
+                &EstimatesMessage::from_sample(s),
+            );
+        }
+        if LiveRates::due(self.rates.transforms_every, s.tick)
+            && self.channels[slot::TF].has_sinks()
+        {
+            let unix_ns = self.time_base.log_time(s.time_ns);
+            let mut buffer = std::mem::take(&mut self.buffer);
+            if let Ok(true) = self.view.encode_transforms(&s.q, unix_ns, &mut buffer) {
+                self.log(slot::TF, s.time_ns, &buffer);
+            }
+            self.buffer = buffer;
+        }
+    }
+
+    /// Encodes only when somebody listens: an idle live view costs the daemon nothing.
+    fn log_json(&mut self, slot: usize, time_ns: u64, message: &impl Serialize) {
+        if !self.channels[slot].has_sinks() {
+            return;
+        }
+        let mut buffer = std::mem::take(&mut self.buffer);
+        buffer.clear();
+        if serde_json::to_writer(&mut buffer, message).is_ok() {
+            self.log(slot, time_ns, &buffer);
+        }
+        self.buffer = buffer;
+    }
+
+    fn log(&self, slot: usize, time_ns: u64, data: &[u8]) {
+        let log_time = self.time_base.log_time(time_ns);
+        self.channels[slot].log_with_meta(data, PartialMetadata::with_log_time(log_time));
+    }
+}
