@@ -5,7 +5,8 @@ packages from PyPI. It prints one JSON object for live_view.rs to check.
   observe: negotiate `foxglove.sdk.v1`, subscribe to every channel, and for SECONDS record
            the advertised channels, how many /state messages arrived against the ticks they
            span, /state and /tf pairs of the same log time (the joint angles and the foot
-           point composed from the transforms), and the URDF from /robot_description.
+           point composed from the transforms), the URDF from /robot_description and the
+           last estimate errors from /estimates.
   stall:   subscribe to every channel, then read nothing for SECONDS (the library's receive
            queue is one message, so the TCP window fills and the server's backlog with it).
 
@@ -108,6 +109,8 @@ async def observe(url, seconds):
     ticks = []
     counts = {}
     urdf = None
+    estimate_errors = []
+    estimate_counts = set()
     problems = []
     start = time.monotonic()
     while time.monotonic() - start < seconds:
@@ -137,6 +140,10 @@ async def observe(url, seconds):
             }
         elif topic == "/robot_description":
             urdf = json.loads(payload)["data"]
+        elif topic == "/estimates":
+            body = json.loads(payload)
+            estimate_errors.append(body["estimate_error"])
+            estimate_counts.add(len(body["estimates"]))
     await ws.close()
     pairs = [
         {"log_time": t, "q": states[t], **feet[t]} for t in sorted(feet) if t in states
@@ -162,6 +169,8 @@ async def observe(url, seconds):
         "pairs": pairs[:20],
         "pair_count": len(pairs),
         "urdf": urdf,
+        "estimate_errors": estimate_errors[-5:],
+        "estimate_counts": sorted(estimate_counts),
         "problems": problems,
     }
 

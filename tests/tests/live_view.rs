@@ -9,7 +9,9 @@
 //! against the baseline); the daemon stops and the recording, read with the PyPI `mcap`
 //! package, has the channels and schemas the live view advertised.
 
-use hil_tests::{Proc, free_tcp_port, num, spawn_daemon, venv_python, wait_status};
+use hil_tests::{
+    Proc, free_tcp_port, num, spawn_daemon, status_request, venv_python, wait_status,
+};
 use serde_json::Value;
 use std::collections::BTreeMap;
 use std::path::{Path, PathBuf};
@@ -261,8 +263,11 @@ fn a_foxglove_client_sees_the_leg_live_and_the_recording_matches() {
         "deadline misses per tick: baseline {baseline_rate:.2e}, stalled client {stalled_rate:.2e}; \
          RSS {rss_before} -> {rss_after} KiB"
     );
+    // Misses on a loaded machine come and go in bursts (about 1e-3 per tick in a debug build
+    // on a 2-core VM, with or without clients); a loop that waited on the live view would
+    // miss on most ticks. The bound tells the two apart without flaking on the first.
     assert!(
-        stalled_rate <= baseline_rate + 1e-3,
+        stalled_rate <= 3.0 * baseline_rate + 2e-3,
         "a stalled client raised the deadline misses from {baseline_rate:.2e} to {stalled_rate:.2e} per tick"
     );
     assert!(
@@ -271,6 +276,9 @@ fn a_foxglove_client_sees_the_leg_live_and_the_recording_matches() {
     );
     let s = wait_status(&socket, Duration::from_secs(5), "still running", |_| true);
     assert_eq!(s["state"], "run", "the loop left run: {s:#}");
+    let response = status_request(&socket, r#"{"cmd":"status"}"#).expect("a status answer");
+    assert_eq!(response["live"]["url"], url.as_str(), "{response:#}");
+    assert_eq!(response["live"]["clients"], 0, "the stalled client has gone");
 
     daemon.signal(libc::SIGTERM);
     assert!(daemon.wait(Duration::from_secs(20)).success());

@@ -73,6 +73,7 @@ fn start_with(tag: &str, rearm: RearmPolicy) -> Fixture {
         commands: tx,
         rearm,
         recorder: None,
+        live: None,
     })
     .unwrap();
     Fixture {
@@ -445,6 +446,7 @@ fn config_for(socket: &Path) -> StatusServerConfig {
         commands: tx,
         rearm: RearmPolicy::for_this_process(None),
         recorder: None,
+        live: None,
     }
 }
 

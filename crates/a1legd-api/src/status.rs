@@ -54,6 +54,17 @@ pub enum Request {
     },
 }
 
+/// The live view's counters as the status socket reports them.
+#[derive(Clone, Debug, Default, PartialEq, Serialize, Deserialize)]
+pub struct LiveCounters {
+    /// `ws://host:port`.
+    pub url: String,
+    /// Clients connected now.
+    pub clients: u64,
+    /// Samples and events the live view missed because it fell behind.
+    pub dropped: u64,
+}
+
 /// A response line.
 #[derive(Clone, Debug, Default, PartialEq, Serialize, Deserialize)]
 pub struct Response {
@@ -62,6 +73,9 @@ pub struct Response {
     pub status: Option<StatusSnapshot>,
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub recorder: Option<RecorderCounters>,
+    /// The live view, when it runs.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub live: Option<LiveCounters>,
     /// The command that was forwarded.
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub accepted: Option<String>,

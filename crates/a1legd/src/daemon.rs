@@ -9,6 +9,7 @@ use crate::rt;
 use crate::status::{Command, RearmPolicy, StatusServer, StatusServerConfig};
 use crate::udp_link::UdpLink;
 use a1legd_api::config::Config;
+use a1legd_api::recording::estimate_error::EstimateTruth;
 use a1legd_api::recording::robot_view::RobotView;
 use a1legd_api::status::{
     EstimatesSummary, LoopCounters, ProtocolCounters, RtStatus, StatusProvider, StatusSnapshot,
@@ -25,14 +26,33 @@ use std::time::{Duration, Instant};
 /// The last-gasp timeout at least, when the loop runs without real-time scheduling.
 const DEGRADED_WATCHDOG_NS: u64 = 500_000_000;
 
-/// Starts the embedded emulator; returns its handle and address.
-pub fn start_emulator(cfg: &Config) -> anyhow::Result<(mock_motor::MockMotorHandle, SocketAddr)> {
-    let e = &cfg.emulator;
-    let truth = match &e.truth {
+/// The embedded emulator's true leg: `emulator.truth`, or the built-in 2022 set.
+fn emulator_truth(cfg: &Config) -> anyhow::Result<mock_motor::Truth> {
+    Ok(match &cfg.emulator.truth {
         Some(p) => mock_motor::Truth::from_path(p)
             .with_context(|| format!("emulator.truth {}", p.display()))?,
         None => mock_motor::Truth::a1_2022(),
-    };
+    })
+}
+
+/// What the estimates are compared with: known only when the robot is the embedded
+/// emulator (a real robot's parameters are what the controller is estimating).
+fn estimate_truth(cfg: &Config) -> Option<EstimateTruth> {
+    if !cfg.emulator.enabled {
+        return None;
+    }
+    let truth = emulator_truth(cfg).ok()?;
+    let model = truth.leg_model(cfg.robot.leg).ok()?;
+    let controller = cfg.build_controller().ok()?;
+    let relative = controller.relative_of(&model, &truth.armature, &truth.viscous, &truth.coulomb);
+    let (projector, _) = controller.identifiable_projector();
+    EstimateTruth::new(relative, projector)
+}
+
+/// Starts the embedded emulator; returns its handle and address.
+pub fn start_emulator(cfg: &Config) -> anyhow::Result<(mock_motor::MockMotorHandle, SocketAddr)> {
+    let e = &cfg.emulator;
+    let truth = emulator_truth(cfg)?;
     let mc = mock_motor::MockMotorConfig {
         listen: e.listen,
         robot: cfg.robot.variant,
@@ -177,6 +197,7 @@ fn robot_view(cfg: &Config) -> Option<RobotView> {
 fn start_live_view(
     cfg: &Config,
     view: Option<&RobotView>,
+    truth: Option<EstimateTruth>,
     time_base: a1legd_api::recording::TimeBase,
 ) -> Option<(LiveView, LiveFeed)> {
     if !cfg.live.enabled {
@@ -192,11 +213,12 @@ fn start_live_view(
         },
         view,
         time_base,
+        truth,
     };
     match LiveView::start(options) {
         Ok((live, feed)) => {
             tracing::info!(
-                url = %live.url(),
+                url = live.url(),
                 foxglove = %foxglove::AppUrl::new().with_websocket(live.url()),
                 "live view (Foxglove WebSocket)"
             );
@@ -373,7 +395,8 @@ pub fn run(options: &RunOptions) -> anyhow::Result<()> {
 
     let time_base = a1legd_api::recording::TimeBase::from_system_clocks();
     let view = robot_view(&cfg);
-    let live = start_live_view(&cfg, view.as_ref(), time_base);
+    let truth = estimate_truth(&cfg);
+    let live = start_live_view(&cfg, view.as_ref(), truth.clone(), time_base);
     let (live, live_feed) = match live {
         Some((l, f)) => (Some(l), Some(f)),
         None => (None, None),
@@ -382,6 +405,7 @@ pub fn run(options: &RunOptions) -> anyhow::Result<()> {
         dir: cfg.recording.enabled.then(|| cfg.recording.dir.clone()),
         view,
         live: live_feed,
+        truth,
         metadata: [
             ("config".to_string(), cfg.path.display().to_string()),
             ("mode".to_string(), cfg.mode().name().to_string()),
@@ -417,6 +441,7 @@ pub fn run(options: &RunOptions) -> anyhow::Result<()> {
         commands: cmd_tx,
         rearm: RearmPolicy::for_this_process(cfg.status_rearm_group.clone()),
         recorder: Some(recorder.stats()),
+        live: live.as_ref().map(LiveView::stats),
     }) {
         Ok(s) => Some(s),
         Err(e) => {

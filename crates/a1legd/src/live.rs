@@ -10,7 +10,7 @@
 
 pub mod server;
 
-pub use server::{LiveError, LiveOptions, LiveView};
+pub use server::{LiveError, LiveOptions, LiveStats, LiveView};
 
 use leg_loop::telemetry::{Event, Sample};
 use std::sync::Arc;

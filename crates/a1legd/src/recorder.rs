@@ -20,6 +20,7 @@
 //! URDF (`/robot_description`, once), so a recording opens in Foxglove as the live view does.
 
 use crate::live::LiveFeed;
+use a1legd_api::recording::estimate_error::EstimateTruth;
 use a1legd_api::recording::robot_view::RobotView;
 use a1legd_api::recording::writer;
 pub use a1legd_api::recording::{
@@ -53,6 +54,8 @@ pub struct RecorderConfig {
     pub view: Option<RobotView>,
     /// Where every drained sample and event is offered next (the live view).
     pub live: Option<LiveFeed>,
+    /// The truth `/estimates` takes the estimates' error against, when known.
+    pub truth: Option<EstimateTruth>,
 }
 
 /// Ticks between two `/tf` messages in a recording (100 Hz at 1 kHz: a 3D view needs no
@@ -69,6 +72,7 @@ impl Default for RecorderConfig {
             metadata: BTreeMap::new(),
             view: None,
             live: None,
+            truth: None,
         }
     }
 }
@@ -217,7 +221,7 @@ impl Recorder {
         time_base: TimeBase,
     ) -> Result<Recorder, RecordingError> {
         let stats = Arc::new(RecorderStats::new(telemetry.dropped.clone()));
-        let recording = match &config.dir {
+        let mut recording = match &config.dir {
             Some(dir) => Some(writer::create_in_dir(
                 dir,
                 &config.prefix,
@@ -226,6 +230,9 @@ impl Recorder {
             )?),
             None => None,
         };
+        if let Some(r) = recording.as_mut() {
+            r.set_estimate_truth(config.truth.clone());
+        }
         let path = recording.as_ref().map(|r| r.path().to_path_buf());
         if let Some(r) = &recording {
             *stats.bytes.lock().unwrap_or_else(PoisonError::into_inner) = Some(r.bytes_counter());

@@ -27,6 +27,7 @@
 
 pub mod peer;
 
+use crate::live::LiveStats;
 use crate::recorder::RecorderStats;
 use a1legd_api::status::{
     IO_TIMEOUT, MAX_CLIENTS, MAX_REQUEST_BYTES, Request, Response, SOCKET_MODE, StatusProvider,
@@ -107,6 +108,8 @@ pub struct StatusServerConfig {
     pub rearm: RearmPolicy,
     /// The recorder's counters, reported next to the snapshot.
     pub recorder: Option<Arc<RecorderStats>>,
+    /// The live view's counters, when it runs.
+    pub live: Option<Arc<LiveStats>>,
 }
 
 /// The connections being served, so that shutdown can end them and wait for their threads.
@@ -452,6 +455,7 @@ pub fn answer(line: &[u8], peer: Option<Peer>, config: &StatusServerConfig) -> R
             ok: true,
             status: Some((config.provider)()),
             recorder: config.recorder.as_ref().map(|r| r.counters()),
+            live: config.live.as_ref().map(|l| l.counters()),
             ..Response::default()
         },
         Request::Estop { reason } => estop(reason, peer, config),

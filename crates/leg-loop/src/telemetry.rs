@@ -12,9 +12,10 @@ use std::sync::atomic::{AtomicU64, Ordering};
 
 /// Joints of one leg (hip, thigh, calf).
 pub const JOINTS: usize = 3;
-/// Leading estimates carried in every sample (parameter vectors longer than this are cut;
-/// 32 is also the largest fixed array serde serializes).
-pub const ESTIMATES_IN_SAMPLE: usize = 32;
+/// Leading estimates carried in every sample (parameter vectors longer than this are cut):
+/// the tuned preset's 39 fit, so the live view and the recorder see every estimate and can
+/// tell how far they are from the truth when it is known.
+pub const ESTIMATES_IN_SAMPLE: usize = 40;
 /// Bytes of text an [`Event`] carries (longer messages are cut at a char boundary).
 pub const EVENT_MESSAGE_BYTES: usize = 160;
 

@@ -5,7 +5,7 @@ use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
 
 use crate::motor::{MotorCommand, limit_torque};
-use crate::truth::{IntegratorKind, RigidBody, Truth, TruthError};
+use crate::truth::{IntegratorKind, Truth, TruthError};
 
 pub type Vec3 = nalgebra::Vector3<f64>;
 
@@ -67,12 +67,7 @@ impl Plant {
                 found: [q0[0], q0[1], q0[2]],
             });
         }
-        let model = match &truth.rigid_body {
-            RigidBody::BuiltinA1_2022 => LegModel::a1_true_2022(leg),
-            RigidBody::Urdf(path) => LegModel::from_urdf_path(path, leg)
-                .map_err(|e| PlantError::Model(format!("{}: {e}", path.display())))?,
-        };
-        let model = model.with_foot_payload(truth.payload_mass);
+        let model = truth.leg_model(leg).map_err(PlantError::Model)?;
         let limits = model.joint_limits();
         let lower = Vec3::new(limits[0].0, limits[1].0, limits[2].0);
         let upper = Vec3::new(limits[0].1, limits[1].1, limits[2].1);

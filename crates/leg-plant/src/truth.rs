@@ -2,6 +2,7 @@
 
 use std::path::{Path, PathBuf};
 
+use leg_dynamics::{Leg, LegModel};
 use serde::Deserialize;
 
 /// The repository's default truth file, embedded so that the default configuration runs
@@ -184,6 +185,17 @@ impl Truth {
             limits: file.limits,
             integrator: file.integrator,
         }
+    }
+
+    /// The true rigid-body model of `leg`, payload included (what the plant integrates); the
+    /// error names the URDF that did not load.
+    pub fn leg_model(&self, leg: Leg) -> Result<LegModel, String> {
+        let model = match &self.rigid_body {
+            RigidBody::BuiltinA1_2022 => LegModel::a1_true_2022(leg),
+            RigidBody::Urdf(path) => LegModel::from_urdf_path(path, leg)
+                .map_err(|e| format!("{}: {e}", path.display()))?,
+        };
+        Ok(model.with_foot_payload(self.payload_mass))
     }
 
     /// Every physical quantity finite and in its range.

@@ -2,8 +2,8 @@
 //! re-arm or e-stop command.
 
 use a1legd_api::recording::RecorderCounters;
-use a1legd_api::status::StatusSnapshot;
 use a1legd_api::status::{self, Request, Response};
+use a1legd_api::status::{LiveCounters, StatusSnapshot};
 use anyhow::{Context, bail};
 use leg_loop::telemetry::{FaultReason, Percentiles, SupervisorState};
 use std::fmt::Write as _;
@@ -59,7 +59,14 @@ pub fn run(args: &Args) -> anyhow::Result<()> {
             let snapshot = response
                 .status
                 .context("the daemon answered without a status")?;
-            print!("{}", format_summary(&snapshot, response.recorder.as_ref()));
+            print!(
+                "{}",
+                format_summary(
+                    &snapshot,
+                    response.recorder.as_ref(),
+                    response.live.as_ref()
+                )
+            );
         }
         Request::Rearm => {
             println!("re-arm sent to the daemon on {}", args.socket.display());
@@ -117,7 +124,11 @@ fn joints(v: &[f64]) -> String {
 }
 
 /// The human-readable status, one topic per line.
-pub fn format_summary(s: &StatusSnapshot, recorder: Option<&RecorderCounters>) -> String {
+pub fn format_summary(
+    s: &StatusSnapshot,
+    recorder: Option<&RecorderCounters>,
+    live: Option<&LiveCounters>,
+) -> String {
     let mut o = String::new();
     let _ = writeln!(o, "state:        {}", state_text(s));
     let _ = writeln!(
@@ -263,6 +274,20 @@ pub fn format_summary(s: &StatusSnapshot, recorder: Option<&RecorderCounters>) -
             let _ = writeln!(o, "recording:    (no recorder)");
         }
     }
+    if let Some(l) = live {
+        let _ = writeln!(
+            o,
+            "live view:    {} — {} client{}{}",
+            l.url,
+            l.clients,
+            if l.clients == 1 { "" } else { "s" },
+            if l.dropped > 0 {
+                format!(", {} items dropped", l.dropped)
+            } else {
+                String::new()
+            }
+        );
+    }
     o
 }
 
@@ -284,7 +309,7 @@ mod tests {
         };
         s.rt.degraded_reasons = vec!["SCHED_FIFO refused: EPERM".into()];
         s.timing.wake_latency.p999_ns = 42_000;
-        let text = format_summary(&s, None);
+        let text = format_summary(&s, None, None);
         assert!(
             text.contains("fault (state_timeout): no state for 25 ms"),
             "{text}"
@@ -297,6 +322,21 @@ mod tests {
     }
 
     #[test]
+    fn summary_shows_the_live_view_and_what_it_dropped() {
+        let l = LiveCounters {
+            url: "ws://127.0.0.1:8765".into(),
+            clients: 1,
+            dropped: 12,
+        };
+        let text = format_summary(&StatusSnapshot::default(), None, Some(&l));
+        assert!(
+            text.contains("live view:    ws://127.0.0.1:8765 — 1 client, 12 items dropped"),
+            "{text}"
+        );
+        assert!(!format_summary(&StatusSnapshot::default(), None, None).contains("live view"));
+    }
+
+    #[test]
     fn summary_shows_recorder_counters() {
         let r = RecorderCounters {
             recording: true,
@@ -306,7 +346,7 @@ mod tests {
             bytes_written: 3 * 1024 * 1024,
             ..RecorderCounters::default()
         };
-        let text = format_summary(&StatusSnapshot::default(), Some(&r));
+        let text = format_summary(&StatusSnapshot::default(), Some(&r), None);
         assert!(text.contains("a1legd-x.mcap — 5000 samples"), "{text}");
         assert!(text.contains("3.0 MiB, 7 samples dropped"), "{text}");
     }

@@ -7,6 +7,7 @@
 //! safety supervisor) are written as JSON `null`, the schemas allow it, and the readers
 //! here turn them back into NaN.
 
+use super::estimate_error::EstimateTruth;
 use leg_loop::telemetry::{ControllerMode, Event, FaultReason, JOINTS, Sample, SupervisorState};
 use serde::{Deserialize, Serialize};
 use serde_json::{Value, json};
@@ -84,6 +85,10 @@ pub struct EstimatesMessage {
     pub prediction_error_norm: f64,
     #[serde(with = "nullable_scalar")]
     pub sigma_min: f64,
+    /// Relative error of the estimates' identifiable part when the truth is known (the
+    /// embedded emulator), else null ([`super::estimate_error`]); absent in older recordings.
+    #[serde(default)]
+    pub estimate_error: Option<f64>,
 }
 
 /// Loop timing at one tick, and the drop counters when the tick was recorded.
@@ -134,6 +139,15 @@ impl CommandMessage {
 }
 
 impl EstimatesMessage {
+    /// The sample's estimates, with their error against `truth` when it is known.
+    pub fn from_sample_and_truth(s: &Sample, truth: Option<&EstimateTruth>) -> Self {
+        let mut m = Self::from_sample(s);
+        m.estimate_error = truth
+            .and_then(|t| t.error(s.estimates()))
+            .filter(|e| e.is_finite());
+        m
+    }
+
     pub fn from_sample(s: &Sample) -> Self {
         EstimatesMessage {
             tick: s.tick,
@@ -142,6 +156,7 @@ impl EstimatesMessage {
             estimates: s.estimates().to_vec(),
             prediction_error_norm: s.prediction_error_norm,
             sigma_min: s.sigma_min,
+            estimate_error: None,
         }
     }
 }
@@ -395,6 +410,10 @@ pub fn estimates_schema() -> Value {
             },
             "prediction_error_norm": number("norm of the momentum-filter prediction error"),
             "sigma_min": number("smallest singular value of the extended regressor"),
+            "estimate_error": {
+                "type": ["number", "null"],
+                "description": "relative error of the identifiable part of the estimates, |P (est - truth)| / |P truth|, when the truth is known (embedded emulator); null otherwise",
+            },
         })),
         &[
             "tick",
@@ -403,6 +422,7 @@ pub fn estimates_schema() -> Value {
             "estimates",
             "prediction_error_norm",
             "sigma_min",
+            "estimate_error",
         ],
     )
 }

@@ -2,6 +2,7 @@
 //! events ([`channels`]), how they are written ([`writer`]) and read back ([`reader`]).
 
 pub mod channels;
+pub mod estimate_error;
 pub mod reader;
 pub mod robot_view;
 pub mod writer;

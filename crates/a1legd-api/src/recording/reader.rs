@@ -161,3 +161,60 @@ pub fn parse_recording(path: &Path, bytes: &[u8]) -> Result<Recording, Recording
     recording.events.sort_by_key(|m| m.time_ns);
     Ok(recording)
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use std::io::Cursor;
+
+    /// A recording as the daemon wrote them before the live view: five JSON channels, and
+    /// `/estimates` without `estimate_error`.
+    fn five_channel_recording() -> Vec<u8> {
+        let mut out = Cursor::new(Vec::new());
+        let mut w = mcap::Writer::new(&mut out).unwrap();
+        let messages = [
+            (
+                STATE_TOPIC,
+                r#"{"tick":1,"time_ns":10,"config_generation":1,"state":"run","mode":"proposed","fresh_state":true,"fault":"none","q":[0.1,0.2,-1.5],"dq":[0,0,0],"tau_est":[0,0,0]}"#,
+            ),
+            (
+                COMMAND_TOPIC,
+                r#"{"tick":1,"time_ns":10,"q_d":[0,0,0],"dq_d":[0,0,0],"q_r":[0,0,0],"tau_raw":[0,0,0],"tau_cmd":[0,0,0],"kp_cmd":[0,0,0],"kd_cmd":[0,0,0],"limited":[false,false,false]}"#,
+            ),
+            (
+                ESTIMATES_TOPIC,
+                r#"{"tick":1,"time_ns":10,"mode":"proposed","estimates":[1.0,0.9],"prediction_error_norm":0.0,"sigma_min":0.0}"#,
+            ),
+            (
+                TIMING_TOPIC,
+                r#"{"tick":1,"time_ns":10,"wake_latency_ns":5,"compute_ns":7,"samples_dropped":0,"events_dropped":0}"#,
+            ),
+        ];
+        for (topic, body) in messages {
+            let schema = w.add_schema("a1legd.X", "jsonschema", b"{}").unwrap();
+            let channel = w
+                .add_channel(schema, topic, MESSAGE_ENCODING, &BTreeMap::new())
+                .unwrap();
+            let header = mcap::records::MessageHeader {
+                channel_id: channel,
+                sequence: 0,
+                log_time: 10,
+                publish_time: 10,
+            };
+            w.write_to_known_channel(&header, body.as_bytes()).unwrap();
+        }
+        w.finish().unwrap();
+        drop(w);
+        out.into_inner()
+    }
+
+    #[test]
+    fn recordings_from_before_the_live_view_still_read() {
+        let r = parse_recording(Path::new("old.mcap"), &five_channel_recording()).unwrap();
+        assert_eq!(r.states.len(), 1);
+        assert_eq!(r.states[0].q, [0.1, 0.2, -1.5]);
+        assert_eq!(r.estimates[0].estimates, [1.0, 0.9]);
+        assert_eq!(r.estimates[0].estimate_error, None);
+        assert_eq!((r.unknown_messages, r.has_summary), (0, true));
+    }
+}

@@ -7,6 +7,7 @@ use super::channels::{
     ROBOT_DESCRIPTION_TOPIC, RobotDescriptionMessage, STATE_TOPIC, StateMessage, TIMING_TOPIC,
     TimingMessage, channel_specs, event_json, slot,
 };
+use super::estimate_error::EstimateTruth;
 use super::robot_view::{RobotView, RobotViewError};
 use leg_loop::telemetry::{Event, Sample};
 use mcap::records::{MessageHeader, Metadata};
@@ -146,6 +147,8 @@ pub struct McapRecording {
     sequences: [u32; slot::COUNT],
     /// Reused encoding buffer of the `/tf` messages.
     scratch: Vec<u8>,
+    /// The truth the estimates' error is taken against, when it is known.
+    estimate_truth: Option<EstimateTruth>,
     time_base: TimeBase,
     samples: u64,
     events: u64,
@@ -234,11 +237,17 @@ impl McapRecording {
             channels: ids,
             sequences: [0; slot::COUNT],
             scratch: Vec::with_capacity(512),
+            estimate_truth: None,
             time_base,
             samples: 0,
             events: 0,
             bytes,
         })
+    }
+
+    /// From now on, `/estimates` carries the estimates' error against `truth`.
+    pub fn set_estimate_truth(&mut self, truth: Option<EstimateTruth>) {
+        self.estimate_truth = truth;
     }
 
     /// Path of the file.
@@ -311,7 +320,10 @@ impl McapRecording {
         )?;
         let estimates = encode(
             ESTIMATES_TOPIC,
-            serde_json::to_vec(&EstimatesMessage::from_sample(sample)),
+            serde_json::to_vec(&EstimatesMessage::from_sample_and_truth(
+                sample,
+                self.estimate_truth.as_ref(),
+            )),
         )?;
         let timing = encode(
             TIMING_TOPIC,

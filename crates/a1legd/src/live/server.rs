@@ -7,7 +7,9 @@ use a1legd_api::recording::channels::{
     CommandMessage, EstimatesMessage, ROBOT_DESCRIPTION_TOPIC, RobotDescriptionMessage,
     StateMessage, TimingMessage, channel_specs, event_json, slot,
 };
+use a1legd_api::recording::estimate_error::EstimateTruth;
 use a1legd_api::recording::robot_view::RobotView;
+use a1legd_api::status::LiveCounters;
 use foxglove::websocket::{Client, ServerListener};
 use foxglove::{Context, PartialMetadata, RawChannel, Schema};
 use leg_loop::telemetry::Sample;
@@ -44,13 +46,32 @@ pub struct LiveOptions {
     pub view: RobotView,
     /// The recorder's, so live and recorded log times agree.
     pub time_base: TimeBase,
+    /// The truth `/estimates` takes the estimates' error against, when known.
+    pub truth: Option<EstimateTruth>,
+}
+
+/// The live view's counters, shared with the status socket.
+#[derive(Debug)]
+pub struct LiveStats {
+    url: String,
+    clients: Arc<AtomicU64>,
+    dropped: Arc<AtomicU64>,
+}
+
+impl LiveStats {
+    pub fn counters(&self) -> LiveCounters {
+        LiveCounters {
+            url: self.url.clone(),
+            clients: self.clients.load(Ordering::Relaxed),
+            dropped: self.dropped.load(Ordering::Relaxed),
+        }
+    }
 }
 
 /// The running live view.
 pub struct LiveView {
-    addr: SocketAddr,
+    stats: Arc<LiveStats>,
     stop: Arc<AtomicBool>,
-    dropped: Arc<AtomicU64>,
     thread: Option<JoinHandle<()>>,
 }
 
@@ -69,29 +90,30 @@ impl LiveView {
                 move || serve(options, consumer, stop, ready_tx)
             })
             .map_err(LiveError::Thread)?;
-        let addr = ready_rx.recv().map_err(|_| LiveError::StartUp)??;
-        let view = LiveView {
-            addr,
-            stop,
+        let (addr, clients) = ready_rx.recv().map_err(|_| LiveError::StartUp)??;
+        let stats = Arc::new(LiveStats {
+            // The brackets of an IPv6 address are SocketAddr's Display.
+            url: format!("ws://{addr}"),
+            clients,
             dropped,
+        });
+        let view = LiveView {
+            stats,
+            stop,
             thread: Some(thread),
         };
         Ok((view, feed))
     }
 
-    /// The address the server listens on (the port is the OS's choice when 0 was asked).
-    pub fn local_addr(&self) -> SocketAddr {
-        self.addr
+    /// `ws://host:port` (the port is the OS's choice when 0 was asked): what Foxglove's "Open
+    /// connection" takes.
+    pub fn url(&self) -> &str {
+        &self.stats.url
     }
 
-    /// `ws://host:port`, what Foxglove's "Open connection" takes.
-    pub fn url(&self) -> String {
-        format!("ws://{}", self.addr)
-    }
-
-    /// Items the live view missed because it fell behind the recorder's fan-out.
-    pub fn dropped(&self) -> u64 {
-        self.dropped.load(Ordering::Relaxed)
+    /// Counters for the status socket.
+    pub fn stats(&self) -> Arc<LiveStats> {
+        self.stats.clone()
     }
 
     /// Disconnects the clients and joins the thread.
@@ -113,7 +135,8 @@ impl Drop for LiveView {
     }
 }
 
-type Ready = std::sync::mpsc::SyncSender<Result<SocketAddr, LiveError>>;
+/// The bound address and the client count, or why the server did not start.
+type Ready = std::sync::mpsc::SyncSender<Result<(SocketAddr, Arc<AtomicU64>), LiveError>>;
 
 fn serve(
     options: LiveOptions,
@@ -141,6 +164,7 @@ async fn serve_async(
     ready: Ready,
 ) {
     let context = Context::new();
+    let clients = Arc::new(AtomicU64::new(0));
     let mut publisher = match Publisher::new(&context, &options) {
         Ok(p) => p,
         Err(e) => {
@@ -158,8 +182,9 @@ async fn serve_async(
         .context(&context)
         .bind(host, options.listen.port())
         .message_backlog_size(BACKLOG_MESSAGES)
-        .listener(Arc::new(DescriptionOnSubscribe {
+        .listener(Arc::new(Listener {
             resend: publisher.resend_description.clone(),
+            clients: clients.clone(),
         }))
         .fetch_asset_handler_blocking_fn(move |_client, uri: String| {
             if uri == URDF_ASSET_URI {
@@ -183,7 +208,7 @@ async fn serve_async(
         }
     };
     let addr = SocketAddr::new(options.listen.ip(), server.port());
-    let _ = ready.send(Ok(addr));
+    let _ = ready.send(Ok((addr, clients)));
     let mut interval = tokio::time::interval(POLL_INTERVAL);
     interval.set_missed_tick_behavior(tokio::time::MissedTickBehavior::Delay);
     while !stop.load(Ordering::Acquire) {
@@ -193,17 +218,28 @@ async fn serve_async(
     server.stop().wait().await;
 }
 
-/// Asks for the URDF again whenever a client subscribes to it: SDK channels keep no last
-/// message, and a viewer that connects late would draw nothing.
-struct DescriptionOnSubscribe {
+/// Counts the clients, and asks for the URDF again whenever a client subscribes to it: SDK
+/// channels keep no last message, and a viewer that connects late would draw nothing.
+struct Listener {
     resend: Arc<AtomicBool>,
+    clients: Arc<AtomicU64>,
 }
 
-impl ServerListener for DescriptionOnSubscribe {
+impl ServerListener for Listener {
     fn on_subscribe(&self, _client: Client, channel: foxglove::websocket::ChannelView) {
         if channel.topic() == ROBOT_DESCRIPTION_TOPIC {
             self.resend.store(true, Ordering::Release);
         }
+    }
+
+    fn on_client_connect(&self) {
+        self.clients.fetch_add(1, Ordering::Relaxed);
+    }
+
+    fn on_client_disconnect(&self) {
+        let _ = self
+            .clients
+            .fetch_update(Ordering::Relaxed, Ordering::Relaxed, |n| n.checked_sub(1));
     }
 }
 
@@ -213,6 +249,7 @@ struct Publisher {
     rates: LiveRates,
     view: RobotView,
     time_base: TimeBase,
+    truth: Option<EstimateTruth>,
     resend_description: Arc<AtomicBool>,
     buffer: Vec<u8>,
 }
@@ -243,6 +280,7 @@ impl Publisher {
             rates: options.rates,
             view: options.view.clone(),
             time_base: options.time_base,
+            truth: options.truth.clone(),
             resend_description: Arc::new(AtomicBool::new(true)),
             buffer: Vec::with_capacity(4096),
         })
@@ -285,11 +323,8 @@ impl Publisher {
             self.log_json(slot::TIMING, s.time_ns, &timing);
         }
         if LiveRates::due(self.rates.estimates_every, s.tick) {
-            self.log_json(
-                slot::ESTIMATES,
-                s.time_ns,
-                &EstimatesMessage::from_sample(s),
-            );
+            let estimates = EstimatesMessage::from_sample_and_truth(s, self.truth.as_ref());
+            self.log_json(slot::ESTIMATES, s.time_ns, &estimates);
         }
         if LiveRates::due(self.rates.transforms_every, s.tick)
             && self.channels[slot::TF].has_sinks()

@@ -8,13 +8,13 @@
 
 use a1_proto::Robot;
 use a1legd_api::config::Config;
+use a1legd_api::recording::estimate_error::EstimateTruth;
 use adaptive::{Controller, ControllerConfig};
 use anyhow::Context;
 use leg_dynamics::{Leg, LegModel, Vec3};
 use leg_loop::links::PlantLink;
 use leg_loop::{Clock, ControlLoop, ManualClock, RobotLink, SupervisorState};
 use leg_plant::{EmulatedRobot, Truth};
-use nalgebra::{DMatrix, DVector};
 use std::time::Duration;
 
 /// The leg starts at rest here, away from the reference's start (-0.1, 0.64, -1.7).
@@ -139,14 +139,15 @@ pub fn run(
         .with_context(|| format!("controller `{name}`"))?;
     let controller = lp.controller();
     let plant = lp.link().robot().plant();
-    let rho_true = DVector::from_vec(controller.relative_of(
+    let rho_true = controller.relative_of(
         plant.model(),
         &truth.armature,
         &truth.viscous,
         &truth.coulomb,
-    ));
-    let (projector, rank): (DMatrix<f64>, usize) = controller.identifiable_projector();
-    let truth_norm = (&projector * &rho_true).norm();
+    );
+    let (projector, rank) = controller.identifiable_projector();
+    let estimate_truth = EstimateTruth::new(rho_true.clone(), projector)
+        .context("the truth has no identifiable part to measure the estimates against")?;
     let true_masses = {
         let p = plant.model().params_full10();
         [p[0], p[10], p[20]]
@@ -191,8 +192,9 @@ pub fn run(
         };
         let r0 = *run_start.get_or_insert(k);
         let t = (k - r0) as f64 * period;
-        let est = DVector::from_column_slice(lp.controller().estimates());
-        let param_error = (&projector * (est - &rho_true)).norm() / truth_norm;
+        let param_error = estimate_truth
+            .error(lp.controller().estimates())
+            .unwrap_or(f64::NAN);
         samples.push(Sample {
             t,
             q: q_true,
