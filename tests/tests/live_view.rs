@@ -9,9 +9,7 @@
 //! against the baseline); the daemon stops and the recording, read with the PyPI `mcap`
 //! package, has the channels and schemas the live view advertised.
 
-use hil_tests::{
-    Proc, free_tcp_port, num, spawn_daemon, status_request, venv_python, wait_status,
-};
+use hil_tests::{Proc, free_tcp_port, num, spawn_daemon, status_request, venv_python, wait_status};
 use serde_json::Value;
 use std::collections::BTreeMap;
 use std::path::{Path, PathBuf};
@@ -278,7 +276,10 @@ fn a_foxglove_client_sees_the_leg_live_and_the_recording_matches() {
     assert_eq!(s["state"], "run", "the loop left run: {s:#}");
     let response = status_request(&socket, r#"{"cmd":"status"}"#).expect("a status answer");
     assert_eq!(response["live"]["url"], url.as_str(), "{response:#}");
-    assert_eq!(response["live"]["clients"], 0, "the stalled client has gone");
+    assert_eq!(
+        response["live"]["clients"], 0,
+        "the stalled client has gone"
+    );
 
     daemon.signal(libc::SIGTERM);
     assert!(daemon.wait(Duration::from_secs(20)).success());

@@ -12,6 +12,7 @@ mod emulator;
 mod live;
 mod process;
 mod robot;
+mod ros2;
 mod supervision;
 mod trajectory;
 
@@ -20,6 +21,7 @@ pub use emulator::EmulatorConfig;
 pub use live::LiveConfig;
 pub use process::{RealtimeConfig, RecordingConfig, TelemetryConfig, UnixGroup};
 pub use robot::RobotConfig;
+pub use ros2::Ros2Config;
 pub use supervision::{LimitsConfig, OtherMotors};
 pub use trajectory::TrajectoryConfig;
 
@@ -28,6 +30,7 @@ use emulator::RawEmulator;
 use live::RawLive;
 use process::{RawRealtime, RawRecording, RawStatus, RawTelemetry};
 use robot::{RawModel, RawRobot};
+use ros2::RawRos2;
 use supervision::{RawLimits, RawRamp, RawSafety, RawStopping, RawTimeouts, supervisor_params};
 use trajectory::RawTrajectory;
 
@@ -97,6 +100,8 @@ struct RawConfig {
     #[serde(default)]
     live: RawLive,
     #[serde(default)]
+    ros2: RawRos2,
+    #[serde(default)]
     status: RawStatus,
     #[serde(default)]
     emulator: RawEmulator,
@@ -122,6 +127,7 @@ pub struct Config {
     pub recording: RecordingConfig,
     pub telemetry: TelemetryConfig,
     pub live: LiveConfig,
+    pub ros2: Ros2Config,
     pub status_socket: PathBuf,
     /// Members of this group may re-arm over the status socket (besides the daemon's own
     /// user and root); `None`: nobody else.
@@ -179,6 +185,9 @@ impl Config {
         }
         if self.live != other.live {
             out.push("live");
+        }
+        if self.ros2 != other.ros2 {
+            out.push("ros2");
         }
         if self.status_socket != other.status_socket {
             out.push("status.socket");
@@ -362,6 +371,7 @@ fn build(raw: RawConfig, cx: &Cx) -> Result<Config, ConfigError> {
     let recording = raw.recording.build(cx);
     let telemetry = raw.telemetry.build(cx)?;
     let live = raw.live.build(cx)?;
+    let ros2 = raw.ros2.build(cx, 1.0 / period)?;
     let status = raw.status.build(cx)?;
     let emulator = raw.emulator.build(&joint_limits, cx)?;
     Ok(Config {
@@ -377,6 +387,7 @@ fn build(raw: RawConfig, cx: &Cx) -> Result<Config, ConfigError> {
         recording,
         telemetry,
         live,
+        ros2,
         status_socket: status.socket,
         status_rearm_group: status.rearm_group,
         emulator,

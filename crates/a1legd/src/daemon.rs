@@ -2,9 +2,11 @@
 //! loop thread, the control plane, telemetry and status; and the orderly end of a run.
 
 use crate::control_plane::{self, PlaneInfo, PlaneOptions, Reloader};
+use crate::fanout::Feed;
 use crate::last_gasp::{EndFlag, Plan, PlanSlot, Watchdog};
-use crate::live::{LiveFeed, LiveRates, LiveView, server::LiveOptions};
+use crate::live::{LiveOptions, LiveRates, LiveView};
 use crate::recorder::{Recorder, RecorderConfig};
+use crate::ros2::{Ros2Bridge, Ros2BridgeOptions};
 use crate::rt;
 use crate::status::{Command, RearmPolicy, StatusServer, StatusServerConfig};
 use crate::udp_link::UdpLink;
@@ -14,6 +16,7 @@ use a1legd_api::recording::robot_view::RobotView;
 use a1legd_api::status::{
     EstimatesSummary, LoopCounters, ProtocolCounters, RtStatus, StatusProvider, StatusSnapshot,
 };
+use a1legd_ros2::Ros2Options;
 use anyhow::{Context, bail};
 use leg_loop::telemetry::DropCounters;
 use leg_loop::{ControlLoop, LoopShared, StatusReader};
@@ -199,7 +202,7 @@ fn start_live_view(
     view: Option<&RobotView>,
     truth: Option<EstimateTruth>,
     time_base: a1legd_api::recording::TimeBase,
-) -> Option<(LiveView, LiveFeed)> {
+) -> Option<(LiveView, Feed)> {
     if !cfg.live.enabled {
         return None;
     }
@@ -226,6 +229,54 @@ fn start_live_view(
         }
         Err(e) => {
             tracing::error!(error = %e, "live view unavailable");
+            None
+        }
+    }
+}
+
+/// Joins ROS 2 when configured. Like the live view, an interface that cannot start is logged
+/// and left out.
+fn start_ros2(
+    cfg: &Config,
+    time_base: a1legd_api::recording::TimeBase,
+) -> Option<(Ros2Bridge, Feed)> {
+    let r = &cfg.ros2;
+    if !r.enabled {
+        return None;
+    }
+    let joint_names = match cfg.nominal_model() {
+        Ok(m) => m.joints().clone().map(|j| j.name),
+        Err(e) => {
+            tracing::error!(error = %e, "ROS 2 interface unavailable");
+            return None;
+        }
+    };
+    let period_s = cfg.realtime.period_ns as f64 * 1e-9;
+    let options = Ros2BridgeOptions {
+        node: Ros2Options {
+            domain_id: r.domain_id,
+            namespace: r.namespace.clone(),
+            node_name: r.node_name.clone(),
+            networks: r.networks.clone(),
+            joint_names,
+            frame_id: a1legd_api::recording::robot_view::BASE_FRAME.to_string(),
+        },
+        every: (1.0 / (r.rate_hz * period_s)).round().max(1.0) as u64,
+        time_base,
+    };
+    match Ros2Bridge::start(options) {
+        Ok((bridge, feed)) => {
+            tracing::info!(
+                domain = r.domain_id,
+                namespace = %r.namespace,
+                node = %r.node_name,
+                rate_hz = r.rate_hz,
+                "ROS 2 interface: joint_states, joint_states_desired, diagnostics"
+            );
+            Some((bridge, feed))
+        }
+        Err(e) => {
+            tracing::error!(error = %e, "ROS 2 interface unavailable");
             None
         }
     }
@@ -397,14 +448,19 @@ pub fn run(options: &RunOptions) -> anyhow::Result<()> {
     let view = robot_view(&cfg);
     let truth = estimate_truth(&cfg);
     let live = start_live_view(&cfg, view.as_ref(), truth.clone(), time_base);
-    let (live, live_feed) = match live {
-        Some((l, f)) => (Some(l), Some(f)),
-        None => (None, None),
-    };
+    let mut feeds = Vec::new();
+    let live = live.map(|(l, f)| {
+        feeds.push(f);
+        l
+    });
+    let ros2 = start_ros2(&cfg, time_base).map(|(r, f)| {
+        feeds.push(f);
+        r
+    });
     let recorder_config = RecorderConfig {
         dir: cfg.recording.enabled.then(|| cfg.recording.dir.clone()),
         view,
-        live: live_feed,
+        feeds,
         truth,
         metadata: [
             ("config".to_string(), cfg.path.display().to_string()),
@@ -498,6 +554,11 @@ pub fn run(options: &RunOptions) -> anyhow::Result<()> {
     }
     if let Some(l) = live {
         l.stop();
+    }
+    if let Some(r) = ros2 {
+        let (published, refused, dropped) = r.counts();
+        r.stop();
+        tracing::info!(published, refused, dropped, "ROS 2 interface stopped");
     }
     if let Some(h) = emulator.take() {
         h.stop();

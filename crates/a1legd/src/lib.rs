@@ -5,9 +5,11 @@
 
 pub mod control_plane;
 pub mod daemon;
+pub mod fanout;
 pub mod last_gasp;
 pub mod live;
 pub mod recorder;
+pub mod ros2;
 pub mod rt;
 pub mod sdnotify;
 #[cfg(feature = "stall-injection")]

@@ -12,14 +12,15 @@
 //! [`FinishHandle`], with a bounded wait.
 //!
 //! The recorder is also the telemetry fan-out: every sample and event it drains is offered,
-//! in the same time order, to the live view's ring ([`crate::live::LiveFeed`]), which drops
+//! in the same time order, to each consumer's ring ([`crate::fanout::Feed`]: the live view,
+//! the ROS 2 interface), which drops
 //! and counts when the live view falls behind. The RT loop pushes once, whatever listens.
 //!
 //! Each run writes one file, `<dir>/<prefix>-YYYYMMDDTHHMMSSZ.mcap`. Besides the tick data it
 //! holds the leg's frame transforms (`/tf`, every [`TRANSFORMS_EVERY`] ticks) and the display
 //! URDF (`/robot_description`, once), so a recording opens in Foxglove as the live view does.
 
-use crate::live::LiveFeed;
+use crate::fanout::Feed;
 use a1legd_api::recording::estimate_error::EstimateTruth;
 use a1legd_api::recording::robot_view::RobotView;
 use a1legd_api::recording::writer;
@@ -52,8 +53,8 @@ pub struct RecorderConfig {
     pub metadata: BTreeMap<String, String>,
     /// The leg's transforms and URDF go into the recording when set.
     pub view: Option<RobotView>,
-    /// Where every drained sample and event is offered next (the live view).
-    pub live: Option<LiveFeed>,
+    /// Where every drained sample and event is offered next (the live view, ROS 2).
+    pub feeds: Vec<Feed>,
     /// The truth `/estimates` takes the estimates' error against, when known.
     pub truth: Option<EstimateTruth>,
 }
@@ -71,7 +72,7 @@ impl Default for RecorderConfig {
             poll_interval: Duration::from_millis(5),
             metadata: BTreeMap::new(),
             view: None,
-            live: None,
+            feeds: Vec::new(),
             truth: None,
         }
     }
@@ -255,7 +256,7 @@ impl Recorder {
             events: Vec::with_capacity(64),
             view: config.view,
             described: false,
-            live: config.live,
+            feeds: config.feeds,
         };
         let thread = std::thread::Builder::new()
             .name("a1legd-recorder".into())
@@ -325,7 +326,7 @@ struct Worker {
     view: Option<RobotView>,
     /// Whether `/robot_description` was written.
     described: bool,
-    live: Option<LiveFeed>,
+    feeds: Vec<Feed>,
 }
 
 impl Worker {
@@ -439,8 +440,8 @@ impl Worker {
             if take_event {
                 let e = events[ei];
                 ei += 1;
-                if let Some(live) = &mut self.live {
-                    live.offer_event(&e);
+                for feed in &mut self.feeds {
+                    feed.offer_event(&e);
                 }
                 if self.with_recording(|r| r.write_event(&e)) {
                     self.stats.events_written.fetch_add(1, Ordering::Relaxed);
@@ -448,8 +449,8 @@ impl Worker {
             } else {
                 let s = samples[si];
                 si += 1;
-                if let Some(live) = &mut self.live {
-                    live.offer_sample(&s, dropped_samples, dropped_events);
+                for feed in &mut self.feeds {
+                    feed.offer_sample(&s, dropped_samples, dropped_events);
                 }
                 if self.write_sample(&s, dropped_samples, dropped_events) {
                     self.stats.samples_written.fetch_add(1, Ordering::Relaxed);

@@ -1,7 +1,8 @@
 //! The live view's thread: a current-thread tokio runtime that hosts the SDK's WebSocket
 //! server and, between the server's own tasks, drains the feed ring and logs each item.
 
-use super::{BACKLOG_MESSAGES, FEED_CAPACITY, LiveFeed, LiveItem, LiveRates};
+use super::{BACKLOG_MESSAGES, LiveRates};
+use crate::fanout::{FEED_CAPACITY, Feed, FeedItem};
 use a1legd_api::recording::TimeBase;
 use a1legd_api::recording::channels::{
     CommandMessage, EstimatesMessage, ROBOT_DESCRIPTION_TOPIC, RobotDescriptionMessage,
@@ -78,8 +79,8 @@ pub struct LiveView {
 impl LiveView {
     /// Binds the server (errors surface here) and starts the thread; returns the feed the
     /// recorder offers every drained item to.
-    pub fn start(options: LiveOptions) -> Result<(LiveView, LiveFeed), LiveError> {
-        let (feed, consumer, dropped) = LiveFeed::ring(FEED_CAPACITY);
+    pub fn start(options: LiveOptions) -> Result<(LiveView, Feed), LiveError> {
+        let (feed, consumer, dropped) = Feed::ring(FEED_CAPACITY);
         let stop = Arc::new(AtomicBool::new(false));
         let (ready_tx, ready_rx) = std::sync::mpsc::sync_channel(1);
         let thread = std::thread::Builder::new()
@@ -140,7 +141,7 @@ type Ready = std::sync::mpsc::SyncSender<Result<(SocketAddr, Arc<AtomicU64>), Li
 
 fn serve(
     options: LiveOptions,
-    consumer: rtrb::Consumer<LiveItem>,
+    consumer: rtrb::Consumer<FeedItem>,
     stop: Arc<AtomicBool>,
     ready: Ready,
 ) {
@@ -159,7 +160,7 @@ fn serve(
 
 async fn serve_async(
     options: LiveOptions,
-    mut consumer: rtrb::Consumer<LiveItem>,
+    mut consumer: rtrb::Consumer<FeedItem>,
     stop: Arc<AtomicBool>,
     ready: Ready,
 ) {
@@ -286,11 +287,11 @@ impl Publisher {
         })
     }
 
-    fn drain(&mut self, consumer: &mut rtrb::Consumer<LiveItem>) {
+    fn drain(&mut self, consumer: &mut rtrb::Consumer<FeedItem>) {
         let mut newest_time = None;
         while let Ok(item) = consumer.pop() {
             match item {
-                LiveItem::Sample {
+                FeedItem::Sample {
                     sample,
                     samples_dropped,
                     events_dropped,
@@ -298,7 +299,7 @@ impl Publisher {
                     newest_time = Some(sample.time_ns);
                     self.publish_sample(&sample, samples_dropped, events_dropped);
                 }
-                LiveItem::Event(e) => {
+                FeedItem::Event(e) => {
                     if let Ok(data) = event_json(&e) {
                         self.log(slot::EVENTS, e.time_ns, &data);
                     }

@@ -1,0 +1,101 @@
+//! The telemetry fan-out: the recorder drains the RT loop's rings and offers every sample and
+//! event, in time order, to each consumer's own wait-free ring (the live view, the ROS 2
+//! interface). An offer never waits: a full ring drops the item and counts it, so a consumer
+//! that falls behind costs the recorder nothing and the loop less than nothing (the loop
+//! pushes once, into the recorder's ring, whoever listens).
+
+use leg_loop::telemetry::{Event, Sample};
+use std::sync::Arc;
+use std::sync::atomic::{AtomicU64, Ordering};
+
+/// Items a consumer's ring holds: one second of samples at 1 kHz; the consumers drain every
+/// few milliseconds.
+pub const FEED_CAPACITY: usize = 1024;
+
+/// What the recorder hands on: a drained sample (with the drop counters of the moment, as
+/// `/timing` carries them) or an event.
+// Items live by value in the preallocated ring: boxing the sample would allocate per item.
+#[allow(clippy::large_enum_variant)]
+#[derive(Clone, Copy, Debug)]
+pub enum FeedItem {
+    Sample {
+        sample: Sample,
+        samples_dropped: u64,
+        events_dropped: u64,
+    },
+    Event(Event),
+}
+
+/// The recorder's side of one consumer's ring.
+pub struct Feed {
+    items: rtrb::Producer<FeedItem>,
+    dropped: Arc<AtomicU64>,
+}
+
+impl std::fmt::Debug for Feed {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.debug_struct("Feed")
+            .field("free", &self.items.slots())
+            .field("dropped", &self.dropped.load(Ordering::Relaxed))
+            .finish()
+    }
+}
+
+impl Feed {
+    pub fn ring(capacity: usize) -> (Feed, rtrb::Consumer<FeedItem>, Arc<AtomicU64>) {
+        let (items, consumer) = rtrb::RingBuffer::new(capacity.max(1));
+        let dropped = Arc::new(AtomicU64::new(0));
+        let feed = Feed {
+            items,
+            dropped: dropped.clone(),
+        };
+        (feed, consumer, dropped)
+    }
+
+    pub fn offer_sample(&mut self, sample: &Sample, samples_dropped: u64, events_dropped: u64) {
+        self.offer(FeedItem::Sample {
+            sample: *sample,
+            samples_dropped,
+            events_dropped,
+        });
+    }
+
+    pub fn offer_event(&mut self, event: &Event) {
+        self.offer(FeedItem::Event(*event));
+    }
+
+    fn offer(&mut self, item: FeedItem) {
+        if self.items.push(item).is_err() {
+            self.dropped.fetch_add(1, Ordering::Relaxed);
+        }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn a_full_feed_drops_and_counts_without_waiting() {
+        let (mut feed, mut consumer, dropped) = Feed::ring(2);
+        for tick in 0..5 {
+            feed.offer_sample(
+                &Sample {
+                    tick,
+                    ..Sample::default()
+                },
+                0,
+                0,
+            );
+        }
+        assert_eq!(dropped.load(Ordering::Relaxed), 3);
+        // The two oldest stay, in order: the live view shows a gap, never a reordering.
+        let ticks: Vec<u64> = std::iter::from_fn(|| consumer.pop().ok())
+            .map(|i| match i {
+                FeedItem::Sample { sample, .. } => sample.tick,
+                FeedItem::Event(e) => e.tick,
+            })
+            .collect();
+        assert_eq!(ticks, [0, 1]);
+    }
+}
