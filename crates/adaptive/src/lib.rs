@@ -2,6 +2,7 @@
 //! Nedelchev et al. and the laws it is compared with, behind one interface.
 //!
 //! - [`reference`]: harmonic reference, critically damped reference model, tracking variables.
+//! - [`spline`]: a C2 cubic spline through given points (CSV files, joint trajectories).
 //! - [`filters`]: the momentum filter bank (Psi form, exact discretization).
 //! - [`Controller`]: damping, PD hold, conventional (eq. 2.6-2.7), composite (eq. 2.12) and
 //!   proposed (eq. 3.9-3.10) laws, relative parameters, bounded estimates, switching.
@@ -17,6 +18,7 @@ mod gram;
 pub mod identifiable;
 pub mod layout;
 pub mod reference;
+pub mod spline;
 
 pub use config::{ConfigError, ControllerConfig, Mode};
 pub use identifiable::IdentifiableSubspace;
