@@ -74,6 +74,7 @@ fn start_with(tag: &str, rearm: RearmPolicy) -> Fixture {
         rearm,
         recorder: None,
         live: None,
+        ros2: None,
     })
     .unwrap();
     Fixture {
@@ -447,6 +448,7 @@ fn config_for(socket: &Path) -> StatusServerConfig {
         rearm: RearmPolicy::for_this_process(None),
         recorder: None,
         live: None,
+        ros2: None,
     }
 }
 

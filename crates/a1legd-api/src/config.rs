@@ -371,7 +371,9 @@ fn build(raw: RawConfig, cx: &Cx) -> Result<Config, ConfigError> {
     let recording = raw.recording.build(cx);
     let telemetry = raw.telemetry.build(cx)?;
     let live = raw.live.build(cx)?;
-    let ros2 = raw.ros2.build(cx, 1.0 / period)?;
+    let ros2 = raw
+        .ros2
+        .build(cx, 1.0 / period, supervisor.velocity_limit)?;
     let status = raw.status.build(cx)?;
     let emulator = raw.emulator.build(&joint_limits, cx)?;
     Ok(Config {

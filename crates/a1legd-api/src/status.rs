@@ -65,6 +65,26 @@ pub struct LiveCounters {
     pub dropped: u64,
 }
 
+/// The ROS 2 interface's counters as the status socket reports them.
+#[derive(Clone, Debug, Default, PartialEq, Serialize, Deserialize)]
+pub struct Ros2Counters {
+    pub domain_id: u16,
+    /// Messages published, and refused by a writer whose window was full.
+    pub published: u64,
+    pub write_refused: u64,
+    /// Setpoint messages accepted (validated and handed on) and refused, and why the last
+    /// refused one was.
+    pub setpoints_accepted: u64,
+    pub setpoints_refused: u64,
+    pub last_refusal: Option<String>,
+    /// Items the interface missed because it fell behind the fan-out.
+    pub dropped: u64,
+}
+
+fn config_source() -> String {
+    "config".to_string()
+}
+
 /// A response line.
 #[derive(Clone, Debug, Default, PartialEq, Serialize, Deserialize)]
 pub struct Response {
@@ -76,6 +96,9 @@ pub struct Response {
     /// The live view, when it runs.
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub live: Option<LiveCounters>,
+    /// The ROS 2 interface, when it runs.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub ros2: Option<Ros2Counters>,
     /// The command that was forwarded.
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub accepted: Option<String>,
@@ -188,6 +211,9 @@ pub struct StatusSnapshot {
     pub config_path: String,
     /// Error of the last refused reload, if the last reload attempt failed.
     pub config_error: Option<String>,
+    /// What drives the path: "config", or the source of setpoints ("ros2").
+    #[serde(default = "config_source")]
+    pub path_source: String,
     pub protocol: ProtocolCounters,
     pub loop_counters: LoopCounters,
     pub timing: TimingSummary,

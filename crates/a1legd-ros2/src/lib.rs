@@ -5,19 +5,28 @@
 //! `diagnostic_msgs/DiagnosticArray` on `diagnostics`. QoS as ROS expects: reliable, volatile,
 //! keep-last 10.
 //!
+//! In, when `accept_setpoints`: `trajectory_msgs/JointTrajectory` on `joint_trajectory` and
+//! `std_msgs/Float64MultiArray` (positions of the driven joints) on `commands`, taken without
+//! waiting and validated by [`setpoints`] before anything uses them.
+//!
 //! Never on the RT thread: the daemon runs a [`Ros2Node`] on a thread of its own, fed from
 //! the telemetry fan-out. A reliable writer whose window is full would wait; these writers
 //! are set to fail at once instead ([`WhenFull::Fail`]), and the failure is counted.
 
 pub mod messages;
+pub mod setpoints;
 
 use leg_loop::telemetry::{Sample, SupervisorState};
-use messages::{DiagnosticArray, DiagnosticStatus, Header, JointState, KeyValue};
+use messages::{
+    DiagnosticArray, DiagnosticStatus, Float64MultiArray, Header, JointState, JointTrajectory,
+    KeyValue,
+};
 use ros2_client::builtin_interfaces::Time;
 use ros2_client::dds::rustdds::DomainParticipantBuilder;
 use ros2_client::qos::{Durability, History, Reliability, WhenFull};
 use ros2_client::{
     Context, MessageTypeName, Name, Node, NodeName, NodeOptions, Publisher, QosProfile, Spinner,
+    Subscription,
 };
 use std::net::IpAddr;
 use std::sync::atomic::{AtomicU64, Ordering};
@@ -25,6 +34,15 @@ use std::sync::atomic::{AtomicU64, Ordering};
 pub const JOINT_STATES_TOPIC: &str = "joint_states";
 pub const DESIRED_TOPIC: &str = "joint_states_desired";
 pub const DIAGNOSTICS_TOPIC: &str = "diagnostics";
+pub const TRAJECTORY_TOPIC: &str = "joint_trajectory";
+pub const COMMANDS_TOPIC: &str = "commands";
+
+/// A setpoint message as it arrived (validated by [`setpoints`]).
+#[derive(Clone, Debug)]
+pub enum Setpoint {
+    Trajectory(messages::JointTrajectory),
+    Positions(messages::Float64MultiArray),
+}
 
 /// Why the ROS 2 interface did not start.
 #[derive(Debug, thiserror::Error)]
@@ -54,6 +72,8 @@ pub struct Ros2Options {
     pub joint_names: [String; 3],
     /// `header.frame_id` of every message.
     pub frame_id: String,
+    /// Subscribe to `joint_trajectory` and `commands`.
+    pub accept_setpoints: bool,
 }
 
 /// Publishes counted: what went out and what a full writer refused.
@@ -61,6 +81,8 @@ pub struct Ros2Options {
 pub struct Ros2Counters {
     pub published: AtomicU64,
     pub refused: AtomicU64,
+    /// Setpoint messages that did not decode.
+    pub undecodable: AtomicU64,
 }
 
 /// The node and its writers. Its [`Spinner`] (DDS discovery and graph bookkeeping) must be
@@ -71,6 +93,10 @@ pub struct Ros2Node {
     joint_states: Publisher<JointState>,
     desired: Publisher<JointState>,
     diagnostics: Publisher<DiagnosticArray>,
+    setpoints: Option<(
+        Subscription<JointTrajectory>,
+        Subscription<Float64MultiArray>,
+    )>,
     options: Ros2Options,
     counters: std::sync::Arc<Ros2Counters>,
 }
@@ -78,6 +104,17 @@ pub struct Ros2Node {
 /// Reliable, volatile, keep-last 10; a full window fails at once instead of waiting.
 pub fn qos() -> QosProfile {
     QosProfile::publisher_default()
+        .reliability(Reliability::Reliable {
+            when_full: WhenFull::Fail,
+        })
+        .durability(Durability::Volatile)
+        .history(History::KeepLast { depth: 10 })
+}
+
+/// Readers: reliable (a best-effort reader never matches ROS's reliable writers' intent),
+/// volatile, keep-last 10.
+pub fn reader_qos() -> QosProfile {
+    QosProfile::subscription_default()
         .reliability(Reliability::Reliable {
             when_full: WhenFull::Fail,
         })
@@ -116,6 +153,14 @@ impl Ros2Node {
         let joint_states_topic = topic(JOINT_STATES_TOPIC, "sensor_msgs", "JointState")?;
         let desired_topic = topic(DESIRED_TOPIC, "sensor_msgs", "JointState")?;
         let diagnostics_topic = topic(DIAGNOSTICS_TOPIC, "diagnostic_msgs", "DiagnosticArray")?;
+        let setpoint_topics = if options.accept_setpoints {
+            Some((
+                topic(TRAJECTORY_TOPIC, "trajectory_msgs", "JointTrajectory")?,
+                topic(COMMANDS_TOPIC, "std_msgs", "Float64MultiArray")?,
+            ))
+        } else {
+            None
+        };
         let joint_states = node
             .create_publisher(&joint_states_topic, Some(qos.clone()))
             .map_err(creation_error(JOINT_STATES_TOPIC))?;
@@ -125,16 +170,50 @@ impl Ros2Node {
         let diagnostics = node
             .create_publisher(&diagnostics_topic, Some(qos.clone()))
             .map_err(creation_error(DIAGNOSTICS_TOPIC))?;
+        let setpoints = match setpoint_topics {
+            Some((trajectory_topic, commands_topic)) => Some((
+                node.create_subscription(&trajectory_topic, Some(reader_qos()))
+                    .map_err(creation_error(TRAJECTORY_TOPIC))?,
+                node.create_subscription(&commands_topic, Some(reader_qos()))
+                    .map_err(creation_error(COMMANDS_TOPIC))?,
+            )),
+            None => None,
+        };
         let spinner = node.spinner().map_err(creation_error("spinner"))?;
         let ros = Ros2Node {
             _node: node,
             joint_states,
             desired,
             diagnostics,
+            setpoints,
             options,
             counters: Default::default(),
         };
         Ok((ros, spinner))
+    }
+
+    /// The next setpoint message that arrived, if any (never waits). A message that does not
+    /// decode is skipped and counted as refused.
+    pub fn take_setpoint(&self) -> Option<Setpoint> {
+        let (trajectory, commands) = self.setpoints.as_ref()?;
+        loop {
+            match trajectory.take() {
+                Ok(Some((m, _))) => return Some(Setpoint::Trajectory(m)),
+                Ok(None) => break,
+                Err(_) => {
+                    self.counters.undecodable.fetch_add(1, Ordering::Relaxed);
+                }
+            }
+        }
+        loop {
+            match commands.take() {
+                Ok(Some((m, _))) => return Some(Setpoint::Positions(m)),
+                Ok(None) => return None,
+                Err(_) => {
+                    self.counters.undecodable.fetch_add(1, Ordering::Relaxed);
+                }
+            }
+        }
     }
 
     pub fn counters(&self) -> std::sync::Arc<Ros2Counters> {

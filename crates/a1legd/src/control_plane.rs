@@ -8,6 +8,7 @@ use crate::last_gasp::{Plan, PlanSlot};
 use crate::sdnotify::{HeartbeatWatchdog, Notifier};
 use crate::status::Command;
 use a1legd_api::config::Config;
+use adaptive::reference::PathReference;
 use leg_loop::telemetry::{Event, EventKind, EventSender, FaultReason, SupervisorState};
 use leg_loop::{Handover, HandoverSender, LoopShared, LoopStatus, StatusReader};
 use std::io::IsTerminal;
@@ -24,6 +25,8 @@ pub struct PlaneInfo {
     pub config_error: Option<String>,
     pub reloads: u64,
     pub refusals: u64,
+    /// What drives the path: "config", or the source of setpoints ("ros2").
+    pub path_source: String,
 }
 
 /// The reload machinery, usable without the runtime (tests).
@@ -38,6 +41,8 @@ pub struct Reloader {
     events: EventSender,
     info: Arc<Mutex<PlaneInfo>>,
     last_gasp: Option<Arc<PlanSlot>>,
+    /// A path from setpoints (and their source) that replaces the configured trajectory.
+    setpoints: Option<(PathReference, String)>,
 }
 
 impl Reloader {
@@ -62,6 +67,7 @@ impl Reloader {
             events,
             info,
             last_gasp: None,
+            setpoints: None,
         }
     }
 
@@ -102,22 +108,59 @@ impl Reloader {
                 fixed.join(", ")
             ));
         }
+        // A file that moves the path takes over from setpoints; any other change keeps them.
+        if new.trajectory != self.current.trajectory {
+            self.setpoints = None;
+        }
+        self.hand_over(new).map(Some)
+    }
+
+    /// Makes `path` the loop's path (setpoints from `source`, e.g. ROS 2), on the running
+    /// configuration: the loop ramps from where the leg is to the path's start first, as for
+    /// a reload that moves the path. The path was validated by the caller.
+    pub fn apply_setpoints(&mut self, path: PathReference, source: &str) -> Result<u64, String> {
+        self.handover.collect_retired();
+        self.setpoints = Some((path, source.to_string()));
+        let current = self.current.clone();
+        self.hand_over(current)
+    }
+
+    /// What drives the path now: "config", or the source of the setpoints.
+    pub fn path_source(&self) -> &str {
+        self.setpoints
+            .as_ref()
+            .map_or("config", |(_, s)| s.as_str())
+    }
+
+    /// Builds `new`'s controller and loop parameters (with the setpoint path, if any) and
+    /// pushes them to the loop.
+    fn hand_over(&mut self, new: Config) -> Result<u64, String> {
         let controller = match new.build_controller() {
             Ok(c) => c,
-            Err(e) => return self.refuse(format!("{}: {e:#}", self.path.display())),
+            Err(e) => {
+                return self
+                    .refuse(format!("{}: {e:#}", self.path.display()))
+                    .map(|_| self.generation);
+            }
         };
         let generation = self.generation + 1;
-        let params = new.loop_params(generation);
+        let mut params = new.loop_params(generation);
+        if let Some((path, _)) = &self.setpoints {
+            params.trajectory = path.clone();
+        }
+        let plan = Plan::of(&params);
         let handover = Box::new(Handover {
             params,
             controller,
             pushed_at_tick: self.shared.heartbeat(),
         });
         if self.handover.tx.push(handover).is_err() {
-            return self.refuse("the loop has not taken the previous configuration yet".into());
+            return self
+                .refuse("the loop has not taken the previous configuration yet".into())
+                .map(|_| self.generation);
         }
         if let Some(slot) = &self.last_gasp {
-            slot.set(Plan::of(&params));
+            slot.set(plan);
         }
         self.generation = generation;
         let mode = new.mode();
@@ -127,13 +170,18 @@ impl Reloader {
             info.handed_over = generation;
             info.config_error = None;
             info.reloads += 1;
+            info.path_source = self.path_source().to_string();
         }
-        tracing::info!(generation, mode = %mode.name(), "configuration reloaded");
+        tracing::info!(generation, mode = %mode.name(), path = %self.path_source(), "configuration reloaded");
         self.event(
             EventKind::ConfigReloaded { generation },
-            &format!("generation {generation}, mode {}", mode.name()),
+            &format!(
+                "generation {generation}, mode {}, path from {}",
+                mode.name(),
+                self.path_source()
+            ),
         );
-        Ok(Some(generation))
+        Ok(generation)
     }
 
     fn refuse(&self, reason: String) -> Result<Option<u64>, String> {
@@ -247,7 +295,12 @@ pub fn run(
                     // logged who sent them; the e-stop's reason goes into the recording here
                     // (the loop records its own re-arm event when it leaves the fault).
                     while let Ok(c) = commands.try_recv() {
-                        if let Command::Estop { reason, by } = c {
+                        if let Command::Setpoints { path, source } = c {
+                            // A stop in progress takes no new path.
+                            if !stopping {
+                                let _ = reloader.apply_setpoints(path, source);
+                            }
+                        } else if let Command::Estop { reason, by } = c {
                             let who = by.map_or_else(
                                 || "unknown client".to_string(),
                                 |p| p.to_string(),

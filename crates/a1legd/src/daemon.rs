@@ -17,6 +17,7 @@ use a1legd_api::status::{
     EstimatesSummary, LoopCounters, ProtocolCounters, RtStatus, StatusProvider, StatusSnapshot,
 };
 use a1legd_ros2::Ros2Options;
+use a1legd_ros2::setpoints::SetpointLimits;
 use anyhow::{Context, bail};
 use leg_loop::telemetry::DropCounters;
 use leg_loop::{ControlLoop, LoopShared, StatusReader};
@@ -128,6 +129,11 @@ pub fn status_provider(
             config_generation: s.generation,
             config_path: config_path.clone(),
             config_error: info.config_error.clone(),
+            path_source: if info.path_source.is_empty() {
+                "config".to_string()
+            } else {
+                info.path_source.clone()
+            },
             protocol: ProtocolCounters {
                 sent: s.link.sent,
                 send_errors: s.link.send_errors,
@@ -239,6 +245,8 @@ fn start_live_view(
 fn start_ros2(
     cfg: &Config,
     time_base: a1legd_api::recording::TimeBase,
+    commands: crossbeam_channel::Sender<Command>,
+    info: Arc<Mutex<PlaneInfo>>,
 ) -> Option<(Ros2Bridge, Feed)> {
     let r = &cfg.ros2;
     if !r.enabled {
@@ -258,11 +266,21 @@ fn start_ros2(
             namespace: r.namespace.clone(),
             node_name: r.node_name.clone(),
             networks: r.networks.clone(),
-            joint_names,
+            joint_names: joint_names.clone(),
             frame_id: a1legd_api::recording::robot_view::BASE_FRAME.to_string(),
+            accept_setpoints: r.accept_setpoints,
         },
         every: (1.0 / (r.rate_hz * period_s)).round().max(1.0) as u64,
         time_base,
+        setpoints: r.accept_setpoints.then(|| SetpointLimits {
+            joint_names,
+            joint_limits: cfg.supervisor.joint_limits,
+            band: cfg.supervisor.position_band,
+            velocity: r.max_velocity,
+            acceleration: r.max_acceleration,
+        }),
+        commands,
+        info,
     };
     match Ros2Bridge::start(options) {
         Ok((bridge, feed)) => {
@@ -271,6 +289,7 @@ fn start_ros2(
                 namespace = %r.namespace,
                 node = %r.node_name,
                 rate_hz = r.rate_hz,
+                accept_setpoints = r.accept_setpoints,
                 "ROS 2 interface: joint_states, joint_states_desired, diagnostics"
             );
             Some((bridge, feed))
@@ -453,7 +472,8 @@ pub fn run(options: &RunOptions) -> anyhow::Result<()> {
         feeds.push(f);
         l
     });
-    let ros2 = start_ros2(&cfg, time_base).map(|(r, f)| {
+    let (cmd_tx, cmd_rx) = crossbeam_channel::unbounded::<Command>();
+    let ros2 = start_ros2(&cfg, time_base, cmd_tx.clone(), info.clone()).map(|(r, f)| {
         feeds.push(f);
         r
     });
@@ -485,7 +505,6 @@ pub fn run(options: &RunOptions) -> anyhow::Result<()> {
     if let Some(p) = recorder.path() {
         tracing::info!(path = %p.display(), "recording");
     }
-    let (cmd_tx, cmd_rx) = crossbeam_channel::unbounded::<Command>();
     if let Some(dir) = cfg.status_socket.parent() {
         // Best effort for relative and temporary paths; /run/a1legd comes from systemd.
         let _ = std::fs::create_dir_all(dir);
@@ -498,6 +517,7 @@ pub fn run(options: &RunOptions) -> anyhow::Result<()> {
         rearm: RearmPolicy::for_this_process(cfg.status_rearm_group.clone()),
         recorder: Some(recorder.stats()),
         live: live.as_ref().map(LiveView::stats),
+        ros2: ros2.as_ref().map(Ros2Bridge::stats),
     }) {
         Ok(s) => Some(s),
         Err(e) => {
@@ -556,9 +576,16 @@ pub fn run(options: &RunOptions) -> anyhow::Result<()> {
         l.stop();
     }
     if let Some(r) = ros2 {
-        let (published, refused, dropped) = r.counts();
+        let c = r.stats().counters();
         r.stop();
-        tracing::info!(published, refused, dropped, "ROS 2 interface stopped");
+        tracing::info!(
+            published = c.published,
+            write_refused = c.write_refused,
+            setpoints_accepted = c.setpoints_accepted,
+            setpoints_refused = c.setpoints_refused,
+            dropped = c.dropped,
+            "ROS 2 interface stopped"
+        );
     }
     if let Some(h) = emulator.take() {
         h.stop();

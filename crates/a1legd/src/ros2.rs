@@ -3,20 +3,37 @@
 //! ([`a1legd_ros2`]). Joint states at `ros2.rate_hz`; diagnostics at 10 Hz and whenever the
 //! supervisor state, the mode or the fault changes. The RT loop never waits on DDS: the
 //! recorder offers to the ring without waiting, and the writers fail at once when full.
+//!
+//! Setpoints (when accepted) are taken without waiting, validated, and the newest valid one
+//! is handed to the control plane at most every [`SETPOINT_INTERVAL`], which applies it like a
+//! reload that moves the path: the loop ramps to its start, then follows it. A refused one is
+//! counted and logged once per reason; it never reaches the loop.
 
+use crate::control_plane::PlaneInfo;
 use crate::fanout::{FEED_CAPACITY, Feed, FeedItem};
+use crate::status::Command;
 use a1legd_api::recording::TimeBase;
-use a1legd_ros2::{Ros2Counters, Ros2Error, Ros2Node, Ros2Options};
+use a1legd_api::status::Ros2Counters as Ros2Status;
+use a1legd_ros2::setpoints::{Refusal, SetpointLimits, path_from_positions, path_from_trajectory};
+use a1legd_ros2::{Ros2Counters, Ros2Error, Ros2Node, Ros2Options, Setpoint};
+use adaptive::reference::PathReference;
+use adaptive::spline::SplinePath;
 use leg_loop::telemetry::Sample;
-use std::sync::Arc;
+use std::collections::HashSet;
 use std::sync::atomic::{AtomicBool, AtomicU64, Ordering};
+use std::sync::{Arc, Mutex, PoisonError};
 use std::thread::JoinHandle;
-use std::time::Duration;
+use std::time::{Duration, Instant};
+
+/// The path source the status and the diagnostics name while ROS 2 setpoints drive the leg.
+pub const SOURCE: &str = "ros2";
 
 /// Sleep between two drains of the ring.
 const POLL_INTERVAL: Duration = Duration::from_millis(2);
 /// Ticks between two diagnostics when nothing changes (10 Hz at 1 kHz).
 const DIAGNOSTICS_EVERY: u64 = 100;
+/// Least time between two setpoints handed on (a stream is thinned to its newest).
+pub const SETPOINT_INTERVAL: Duration = Duration::from_millis(100);
 
 /// How the ROS 2 side runs.
 #[derive(Clone, Debug)]
@@ -26,14 +43,56 @@ pub struct Ros2BridgeOptions {
     pub every: u64,
     /// The recorder's: stamps match the recording's log times.
     pub time_base: TimeBase,
+    /// What setpoints may ask for; `None`: none are accepted.
+    pub setpoints: Option<SetpointLimits>,
+    /// Where accepted setpoints go.
+    pub commands: crossbeam_channel::Sender<Command>,
+    /// What drives the path (the control plane keeps it), for the diagnostics.
+    pub info: Arc<Mutex<PlaneInfo>>,
+}
+
+/// Setpoints seen by the ROS 2 side.
+#[derive(Debug, Default)]
+struct SetpointCounts {
+    accepted: AtomicU64,
+    refused: AtomicU64,
+    last_refusal: Mutex<Option<String>>,
 }
 
 /// The running ROS 2 side.
 pub struct Ros2Bridge {
     stop: Arc<AtomicBool>,
-    counters: Arc<Ros2Counters>,
-    dropped: Arc<AtomicU64>,
+    stats: Arc<Ros2Stats>,
     thread: Option<JoinHandle<()>>,
+}
+
+/// The ROS 2 side's counters, for the status socket.
+#[derive(Debug)]
+pub struct Ros2Stats {
+    domain_id: u16,
+    writes: Arc<Ros2Counters>,
+    setpoints: Arc<SetpointCounts>,
+    dropped: Arc<AtomicU64>,
+}
+
+impl Ros2Stats {
+    pub fn counters(&self) -> Ros2Status {
+        Ros2Status {
+            domain_id: self.domain_id,
+            published: self.writes.published.load(Ordering::Relaxed),
+            write_refused: self.writes.refused.load(Ordering::Relaxed),
+            setpoints_accepted: self.setpoints.accepted.load(Ordering::Relaxed),
+            setpoints_refused: self.setpoints.refused.load(Ordering::Relaxed)
+                + self.writes.undecodable.load(Ordering::Relaxed),
+            last_refusal: self
+                .setpoints
+                .last_refusal
+                .lock()
+                .unwrap_or_else(PoisonError::into_inner)
+                .clone(),
+            dropped: self.dropped.load(Ordering::Relaxed),
+        }
+    }
 }
 
 impl Ros2Bridge {
@@ -44,11 +103,20 @@ impl Ros2Bridge {
         let (node, spinner) = Ros2Node::new(options.node.clone())?;
         let counters = node.counters();
         let stop = Arc::new(AtomicBool::new(false));
+        let setpoints = Arc::new(SetpointCounts::default());
+        let domain_id = options.node.domain_id;
         let publisher = Publisher {
             node,
             every: options.every.max(1),
             time_base: options.time_base,
             last: None,
+            limits: options.setpoints,
+            commands: options.commands,
+            info: options.info,
+            counts: setpoints.clone(),
+            pending: None,
+            last_handed: None,
+            logged: HashSet::new(),
         };
         let thread = std::thread::Builder::new()
             .name("a1legd-ros2".into())
@@ -63,20 +131,20 @@ impl Ros2Bridge {
             })?;
         let bridge = Ros2Bridge {
             stop,
-            counters,
-            dropped,
+            stats: Arc::new(Ros2Stats {
+                domain_id,
+                writes: counters,
+                setpoints,
+                dropped,
+            }),
             thread: Some(thread),
         };
         Ok((bridge, feed))
     }
 
-    /// Messages published and refused by a full writer, and items the ring dropped.
-    pub fn counts(&self) -> (u64, u64, u64) {
-        (
-            self.counters.published.load(Ordering::Relaxed),
-            self.counters.refused.load(Ordering::Relaxed),
-            self.dropped.load(Ordering::Relaxed),
-        )
+    /// Counters, shareable with the status server.
+    pub fn stats(&self) -> Arc<Ros2Stats> {
+        self.stats.clone()
     }
 
     /// Leaves the domain and joins the thread.
@@ -139,6 +207,15 @@ struct Publisher {
     time_base: TimeBase,
     /// The last sample whose diagnostics went out.
     last: Option<Sample>,
+    limits: Option<SetpointLimits>,
+    commands: crossbeam_channel::Sender<Command>,
+    info: Arc<Mutex<PlaneInfo>>,
+    counts: Arc<SetpointCounts>,
+    /// The newest valid setpoint not yet handed on.
+    pending: Option<SplinePath>,
+    last_handed: Option<Instant>,
+    /// Refusal reasons already logged.
+    logged: HashSet<&'static str>,
 }
 
 impl Publisher {
@@ -147,6 +224,45 @@ impl Publisher {
             if let FeedItem::Sample { sample, .. } = item {
                 self.publish(&sample);
             }
+        }
+        self.take_setpoints();
+    }
+
+    fn take_setpoints(&mut self) {
+        let Some(limits) = &self.limits else {
+            return;
+        };
+        while let Some(setpoint) = self.node.take_setpoint() {
+            let path = match &setpoint {
+                Setpoint::Trajectory(m) => path_from_trajectory(m, limits),
+                Setpoint::Positions(m) => path_from_positions(m, limits),
+            };
+            match path {
+                Ok(p) => self.pending = Some(p),
+                Err(refusal) => refuse(&self.counts, &mut self.logged, &refusal),
+            }
+        }
+        let due = self
+            .last_handed
+            .is_none_or(|t| t.elapsed() >= SETPOINT_INTERVAL);
+        if due && let Some(path) = self.pending.take() {
+            let command = Command::Setpoints {
+                path: PathReference::Points(Arc::new(path)),
+                source: SOURCE,
+            };
+            if self.commands.send(command).is_ok() {
+                self.counts.accepted.fetch_add(1, Ordering::Relaxed);
+                self.last_handed = Some(Instant::now());
+            }
+        }
+    }
+
+    fn path_source(&self) -> String {
+        let info = self.info.lock().unwrap_or_else(PoisonError::into_inner);
+        if info.path_source.is_empty() {
+            "config".to_string()
+        } else {
+            info.path_source.clone()
         }
     }
 
@@ -159,8 +275,25 @@ impl Publisher {
             .last
             .is_none_or(|l| (l.state, l.mode, l.fault) != (s.state, s.mode, s.fault));
         if changed || s.tick.is_multiple_of(DIAGNOSTICS_EVERY) {
-            self.node.publish_diagnostics(s, unix_ns, "config");
+            let source = self.path_source();
+            self.node.publish_diagnostics(s, unix_ns, &source);
             self.last = Some(*s);
         }
     }
+}
+
+/// Counts a refused setpoint and logs its reason the first time it is seen.
+fn refuse(counts: &SetpointCounts, logged: &mut HashSet<&'static str>, refusal: &Refusal) {
+    counts.refused.fetch_add(1, Ordering::Relaxed);
+    let text = refusal.to_string();
+    if logged.insert(refusal.kind()) {
+        tracing::warn!(
+            reason = refusal.kind(),
+            "ROS 2 setpoint refused: {text} (logged once per reason; counted in the status)"
+        );
+    }
+    *counts
+        .last_refusal
+        .lock()
+        .unwrap_or_else(PoisonError::into_inner) = Some(text);
 }

@@ -29,6 +29,7 @@ pub mod peer;
 
 use crate::live::LiveStats;
 use crate::recorder::RecorderStats;
+use crate::ros2::Ros2Stats;
 use a1legd_api::status::{
     IO_TIMEOUT, MAX_CLIENTS, MAX_REQUEST_BYTES, Request, Response, SOCKET_MODE, StatusProvider,
     TOO_MANY_CLIENTS, parse_request,
@@ -48,14 +49,21 @@ use std::sync::{Arc, Condvar, Mutex, MutexGuard, PoisonError};
 use std::thread::JoinHandle;
 use std::time::{Duration, Instant};
 
-/// A command that was applied, for the control plane to record.
-#[derive(Clone, Debug, PartialEq, Eq)]
+/// What the control plane is told: commands the status server applied (to record), and
+/// setpoints to apply.
+#[derive(Clone, Debug, PartialEq)]
 pub enum Command {
     /// Leave a latched fault (the supervisor ramps back to the trajectory).
     Rearm { by: Peer },
     /// Latch a fault now (damping), with the operator's reason; `by` is `None` when the
     /// peer's credentials could not be read (an e-stop is applied anyway).
     Estop { reason: String, by: Option<Peer> },
+    /// Make this validated path the loop's (setpoints from `source`, e.g. ROS 2): applied
+    /// like a reload that moves the path.
+    Setpoints {
+        path: adaptive::reference::PathReference,
+        source: &'static str,
+    },
 }
 
 /// Why the status server could not start.
@@ -110,6 +118,8 @@ pub struct StatusServerConfig {
     pub recorder: Option<Arc<RecorderStats>>,
     /// The live view's counters, when it runs.
     pub live: Option<Arc<LiveStats>>,
+    /// The ROS 2 interface's counters, when it runs.
+    pub ros2: Option<Arc<Ros2Stats>>,
 }
 
 /// The connections being served, so that shutdown can end them and wait for their threads.
@@ -456,6 +466,7 @@ pub fn answer(line: &[u8], peer: Option<Peer>, config: &StatusServerConfig) -> R
             status: Some((config.provider)()),
             recorder: config.recorder.as_ref().map(|r| r.counters()),
             live: config.live.as_ref().map(|l| l.counters()),
+            ros2: config.ros2.as_ref().map(|r| r.counters()),
             ..Response::default()
         },
         Request::Estop { reason } => estop(reason, peer, config),

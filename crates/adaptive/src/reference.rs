@@ -58,25 +58,9 @@ impl HarmonicReference {
         p
     }
 
-    /// The reference started softly: its clock eases in over `fade_in` s (a C2 time warp
-    /// tau(t) with tau'(0) = 0 rising to 1 at `fade_in`), so the path starts at rest whatever
-    /// its speed at t = 0, then runs at its own pace, `fade_in` / 2 behind. 0 is no fade-in.
+    /// The reference started softly ([`faded_in`]).
     pub fn faded_in(&self, t: f64, fade_in: f64) -> TrajectoryPoint {
-        // NaN and negative durations are no fade-in.
-        let fade_in = if fade_in > 0.0 { fade_in } else { 0.0 };
-        if t >= fade_in || fade_in == 0.0 {
-            return self.at(t - fade_in / 2.0);
-        }
-        let u = (t / fade_in).max(0.0);
-        let tau = fade_in * (u * u * u - 0.5 * u * u * u * u);
-        let rate = 3.0 * u * u - 2.0 * u * u * u;
-        let rate_dot = (6.0 * u - 6.0 * u * u) / fade_in;
-        let p = self.at(tau);
-        TrajectoryPoint {
-            q: p.q,
-            dq: p.dq * rate,
-            ddq: p.ddq * (rate * rate) + p.dq * rate_dot,
-        }
+        faded_in(t, fade_in, |tau| self.at(tau))
     }
 
     /// Smallest and largest position each joint reaches.
@@ -85,6 +69,62 @@ impl HarmonicReference {
             let a = self.amplitude[j].abs();
             (self.offset[j] - a, self.offset[j] + a)
         })
+    }
+}
+
+/// A path `at` started softly: its clock eases in over `fade_in` s (a C2 time warp tau(t) with
+/// tau'(0) = 0 rising to 1 at `fade_in`), so the path starts at rest whatever its speed at
+/// t = 0, then runs at its own pace, `fade_in` / 2 behind. 0 is no fade-in.
+pub fn faded_in(t: f64, fade_in: f64, at: impl Fn(f64) -> TrajectoryPoint) -> TrajectoryPoint {
+    // NaN and negative durations are no fade-in.
+    let fade_in = if fade_in > 0.0 { fade_in } else { 0.0 };
+    if t >= fade_in || fade_in == 0.0 {
+        return at(t - fade_in / 2.0);
+    }
+    let u = (t / fade_in).max(0.0);
+    let tau = fade_in * (u * u * u - 0.5 * u * u * u * u);
+    let rate = 3.0 * u * u - 2.0 * u * u * u;
+    let rate_dot = (6.0 * u - 6.0 * u * u) / fade_in;
+    let p = at(tau);
+    TrajectoryPoint {
+        q: p.q,
+        dq: p.dq * rate,
+        ddq: p.ddq * (rate * rate) + p.dq * rate_dot,
+    }
+}
+
+/// The path the loop follows: the configured harmonic, or a spline through points (from
+/// ROS 2 setpoints). Cloning shares the points; evaluating allocates nothing.
+#[derive(Debug, Clone, PartialEq)]
+pub enum PathReference {
+    Harmonic(HarmonicReference),
+    Points(std::sync::Arc<crate::spline::SplinePath>),
+}
+
+impl PathReference {
+    pub fn at(&self, t: f64) -> TrajectoryPoint {
+        match self {
+            PathReference::Harmonic(h) => h.at(t),
+            PathReference::Points(p) => p.at(t),
+        }
+    }
+
+    /// The path started softly ([`faded_in`]).
+    pub fn faded_in(&self, t: f64, fade_in: f64) -> TrajectoryPoint {
+        faded_in(t, fade_in, |tau| self.at(tau))
+    }
+
+    /// Smallest and largest position each joint reaches.
+    pub fn range(&self) -> [(f64, f64); 3] {
+        match self {
+            PathReference::Harmonic(h) => h.range(),
+            PathReference::Points(p) => p.range(),
+        }
+    }
+
+    /// Whether the path comes from points (setpoints) rather than the configuration.
+    pub fn is_points(&self) -> bool {
+        matches!(self, PathReference::Points(_))
     }
 }
 

@@ -11,10 +11,12 @@ use crate::supervisor::SupervisorParams;
 use crate::telemetry::JOINTS;
 use a1_proto::{MotorCmd, Robot};
 use adaptive::Controller;
-use adaptive::reference::HarmonicReference;
+use adaptive::reference::PathReference;
 
-/// Everything the loop needs from a configuration, fixed size.
-#[derive(Debug, Clone, Copy, PartialEq)]
+/// Everything the loop needs from a configuration. Fixed size but for a path of points, which
+/// is shared ([`PathReference::Points`]): the loop swaps parameters and sends the old ones
+/// back with the retired handover, so a path is never freed on the RT thread.
+#[derive(Debug, Clone, PartialEq)]
 pub struct LoopParams {
     pub generation: u64,
     pub mode: ControllerMode,
@@ -25,7 +27,7 @@ pub struct LoopParams {
     pub other_motors: MotorCmd,
     pub torque_limit: [f64; JOINTS],
     pub supervisor: SupervisorParams,
-    pub trajectory: HarmonicReference,
+    pub trajectory: PathReference,
     /// The trajectory's clock eases in over this long at every start of Run, s (0: off).
     pub fade_in_s: f64,
     pub omega: f64,

@@ -701,8 +701,10 @@ impl<L: RobotLink> ControlLoop<L> {
         // Carry the estimates over; the filter bank restarts at the next sample.
         let _ = h.controller.set_estimates(c.controller.estimates());
         std::mem::swap(&mut c.controller, &mut h.controller);
-        let old = self.params;
-        self.params = h.params;
+        // Swapped, not assigned: the old parameters go back with the handover, so a path of
+        // points they alone held is freed off the RT thread.
+        std::mem::swap(&mut self.params, &mut h.params);
+        let old = &h.params;
         let start = arr(&self.params.trajectory.at(0.0).q);
         self.supervisor.set_params(self.params.supervisor, start);
         if self.params.omega != old.omega || self.params.period_ns != old.period_ns {

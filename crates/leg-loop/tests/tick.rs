@@ -5,7 +5,7 @@
 #![allow(clippy::needless_range_loop)]
 
 use a1_proto::{Buttons, LowState, MODE_SERVO, MODE_STOP, MotorCmd, Remote, Robot};
-use adaptive::reference::HarmonicReference;
+use adaptive::reference::{HarmonicReference, PathReference};
 use adaptive::{Controller, ControllerConfig, Mode};
 use leg_dynamics::{Leg, LegModel};
 use leg_loop::links::{ScriptedLink, leg_state};
@@ -40,7 +40,7 @@ fn params() -> LoopParams {
             estop_buttons: ESTOP.bits(),
             ..SupervisorParams::default()
         },
-        trajectory: HarmonicReference::paper(),
+        trajectory: PathReference::Harmonic(HarmonicReference::paper()),
         fade_in_s: 0.2,
         omega: 8.0,
         switch_ticks: 200,
@@ -178,17 +178,27 @@ impl Harness {
 /// A new configuration `p` with its mode's controller, pushed at `tick`.
 fn handover(p: LoopParams, tick: u64) -> Box<Handover> {
     Box::new(Handover {
-        params: p,
         controller: controller(p.mode),
+        params: p,
         pushed_at_tick: tick,
     })
+}
+
+/// The harmonic path of `p` (every test here starts from one).
+fn harmonic(p: &LoopParams) -> HarmonicReference {
+    match &p.trajectory {
+        PathReference::Harmonic(h) => *h,
+        PathReference::Points(_) => panic!("a harmonic path was expected"),
+    }
 }
 
 /// `p` reloaded as generation 2 with the issue-sized path move: the thigh's offset +0.6 rad
 /// and omega 8 -> 50.
 fn with_moved_path(mut p: LoopParams) -> LoopParams {
     p.generation = 2;
-    p.trajectory.offset[1] += 0.6;
+    let mut h = harmonic(&p);
+    h.offset[1] += 0.6;
+    p.trajectory = PathReference::Harmonic(h);
     p.omega = 50.0;
     p
 }
@@ -646,10 +656,12 @@ fn a_live_reload_of_offset_and_omega_keeps_the_torque_near_its_running_peak() {
     )
     .expect("the emulated leg");
     let mut p = params();
-    p.trajectory.offset[2] = -1.7;
+    let mut h = harmonic(&p);
+    h.offset[2] = -1.7;
+    p.trajectory = PathReference::Harmonic(h);
     let mut lp = ControlLoop::new(
         leg_loop::links::PlantLink::new(robot, Robot::A1),
-        p,
+        p.clone(),
         controller(Mode::Proposed),
     );
     let (mut tx, rx) = handover_channel();
