@@ -243,8 +243,8 @@ fn a_trajectory_from_the_peer_is_followed_and_bad_ones_are_refused() {
             break;
         }
         let expected = spline_faded(&spline, t, fade_in);
-        for j in 0..3 {
-            worst = worst.max((c.q_r[j] - expected[j]).abs());
+        for (got, want) in c.q_r.iter().zip(expected) {
+            worst = worst.max((got - want).abs());
         }
         compared += 1;
     }
@@ -260,11 +260,18 @@ fn a_trajectory_from_the_peer_is_followed_and_bad_ones_are_refused() {
         .rev()
         .find(|s| s.state == SupervisorState::Run)
         .unwrap();
-    assert_eq!(last_run.config_generation, generation, "no hand-over after the refusals");
-    let end = rec.commands.iter().find(|c| c.tick == last_run.tick).unwrap();
-    for j in 0..3 {
+    assert_eq!(
+        last_run.config_generation, generation,
+        "no hand-over after the refusals"
+    );
+    let end = rec
+        .commands
+        .iter()
+        .find(|c| c.tick == last_run.tick)
+        .unwrap();
+    for (got, want) in end.q_r.iter().zip(positions[2]) {
         assert!(
-            (end.q_r[j] - positions[2][j]).abs() < 1e-12,
+            (got - want).abs() < 1e-12,
             "held {:?}, last point {:?}",
             end.q_r,
             positions[2]

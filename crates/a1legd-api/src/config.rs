@@ -457,6 +457,38 @@ mod tests {
     }
 
     #[test]
+    fn ros2_is_off_by_default_and_checked_when_set() {
+        let c = parse(MINIMAL).unwrap();
+        assert!(!c.ros2.enabled && !c.ros2.accept_setpoints);
+        assert_eq!((c.ros2.namespace.as_str(), c.ros2.rate_hz), ("/", 500.0));
+        let c = parse(&format!(
+            "{MINIMAL}[ros2]\nenabled = true\ndomain_id = 7\nnamespace = \"/a1\"\nnetworks = [\"127.0.0.1\"]\n"
+        ))
+        .unwrap();
+        assert_eq!(c.ros2.domain_id, 7);
+        assert_eq!(
+            c.ros2.networks,
+            ["127.0.0.1".parse::<std::net::IpAddr>().unwrap()]
+        );
+        for (text, key, says) in [
+            ("domain_id = 300", "ros2.domain_id", "[0, 232]"),
+            ("namespace = \"a1\"", "ros2.namespace", "ROS namespace"),
+            ("node_name = \"1leg\"", "ros2.node_name", "node name"),
+            ("rate_hz = 2000.0", "ros2.rate_hz", "at most the loop's"),
+            ("networks = [\"lo\"]", "ros2.networks", "IP addresses"),
+            (
+                "max_velocity = 25.0",
+                "ros2.max_velocity",
+                "limits.velocity",
+            ),
+        ] {
+            let (k, _, reason) = invalid(&format!("{MINIMAL}[ros2]\n{text}\n"));
+            assert_eq!(k, key, "{text}");
+            assert!(reason.contains(says), "{text}: {reason}");
+        }
+    }
+
+    #[test]
     fn controller_overrides_apply_on_top_of_the_preset() {
         let c = parse(&format!(
             "{MINIMAL}[controller]\npreset = \"paper\"\nmode = \"conventional\"\ngains.lambda = 9.0\n"

@@ -272,7 +272,7 @@ fn start_ros2(
         },
         every: (1.0 / (r.rate_hz * period_s)).round().max(1.0) as u64,
         time_base,
-        setpoints: r.accept_setpoints.then(|| SetpointLimits {
+        setpoints: r.accept_setpoints.then_some(SetpointLimits {
             joint_names,
             joint_limits: cfg.supervisor.joint_limits,
             band: cfg.supervisor.position_band,

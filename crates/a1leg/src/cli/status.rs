@@ -3,7 +3,7 @@
 
 use a1legd_api::recording::RecorderCounters;
 use a1legd_api::status::{self, Request, Response};
-use a1legd_api::status::{LiveCounters, StatusSnapshot};
+use a1legd_api::status::{LiveCounters, Ros2Counters, StatusSnapshot};
 use anyhow::{Context, bail};
 use leg_loop::telemetry::{FaultReason, Percentiles, SupervisorState};
 use std::fmt::Write as _;
@@ -60,12 +60,13 @@ pub fn run(args: &Args) -> anyhow::Result<()> {
                 .status
                 .context("the daemon answered without a status")?;
             print!(
-                "{}",
+                "{}{}",
                 format_summary(
                     &snapshot,
                     response.recorder.as_ref(),
                     response.live.as_ref()
-                )
+                ),
+                format_ros2(&snapshot, response.ros2.as_ref())
             );
         }
         Request::Rearm => {
@@ -291,6 +292,34 @@ pub fn format_summary(
     o
 }
 
+/// What drives the path, and the ROS 2 interface's counters when it runs.
+pub fn format_ros2(s: &StatusSnapshot, ros2: Option<&Ros2Counters>) -> String {
+    let mut o = String::new();
+    if !s.path_source.is_empty() && s.path_source != "config" {
+        let _ = writeln!(o, "path:         from {} setpoints", s.path_source);
+    }
+    if let Some(r) = ros2 {
+        let _ = writeln!(
+            o,
+            "ros2:         domain {} — {} published{}, setpoints {} accepted, {} refused{}",
+            r.domain_id,
+            r.published,
+            if r.write_refused > 0 {
+                format!(" ({} refused by a full writer)", r.write_refused)
+            } else {
+                String::new()
+            },
+            r.setpoints_accepted,
+            r.setpoints_refused,
+            r.last_refusal
+                .as_ref()
+                .map(|e| format!(" (last: {e})"))
+                .unwrap_or_default()
+        );
+    }
+    o
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -319,6 +348,35 @@ mod tests {
         assert!(text.contains("DEGRADED"), "{text}");
         assert!(text.contains("SCHED_FIFO refused: EPERM"), "{text}");
         assert!(text.contains("p99.9 42.0"), "{text}");
+    }
+
+    #[test]
+    fn summary_says_when_ros2_setpoints_drive_the_path() {
+        let s = StatusSnapshot {
+            path_source: "ros2".into(),
+            ..StatusSnapshot::default()
+        };
+        let r = Ros2Counters {
+            domain_id: 3,
+            published: 900,
+            setpoints_accepted: 2,
+            setpoints_refused: 1,
+            last_refusal: Some("joint_names [\"hip\"]".into()),
+            ..Ros2Counters::default()
+        };
+        let text = format_ros2(&s, Some(&r));
+        assert!(text.contains("path:         from ros2 setpoints"), "{text}");
+        assert!(
+            text.contains(
+                "domain 3 — 900 published, setpoints 2 accepted, 1 refused (last: joint_names"
+            ),
+            "{text}"
+        );
+        let from_config = StatusSnapshot {
+            path_source: "config".into(),
+            ..StatusSnapshot::default()
+        };
+        assert_eq!(format_ros2(&from_config, None), "");
     }
 
     #[test]
