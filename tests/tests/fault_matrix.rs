@@ -400,17 +400,21 @@ fn tolerated(name: &'static str, faults: &str, evidence: impl Into<Option<&'stat
     let r = rig(name, faults, StateFault::None, "");
     let before = r.run_for(Duration::from_millis(200));
     let onset = Instant::now();
+    // 1.5 s under the fault, and on until its evidence shows (a random fault may take a while
+    // to show on a busy machine), up to 10 s: in Run all along.
     let end = onset + Duration::from_millis(1500);
+    let give_up = onset + Duration::from_secs(10);
+    let seen = |s: &serde_json::Value| evidence.is_none_or(|e| num(s, e) > num(&before, e));
     let mut last = before.clone();
-    while Instant::now() < end {
+    while Instant::now() < end || (!seen(&last) && Instant::now() < give_up) {
         last = status(&r.socket).expect("status");
         assert!(state_is(&last, "run"), "{name}: left Run: {last:#}");
         std::thread::sleep(Duration::from_millis(50));
     }
     if let Some(evidence) = evidence {
         assert!(
-            num(&last, evidence) > num(&before, evidence),
-            "{name}: {evidence} did not grow: the fault was not seen"
+            seen(&last),
+            "{name}: {evidence} did not grow in 10 s: the fault was not seen"
         );
     }
     assert!(

@@ -206,3 +206,28 @@ fn bad_input_exits_2_with_a_clear_message() {
     );
     std::fs::remove_dir_all(&dir).unwrap();
 }
+
+#[test]
+fn display_urdf_draws_the_chosen_leg_with_the_models_kinematics() {
+    let out = a1leg(&["model", "display-urdf", "--leg", "RL"]);
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    let text = String::from_utf8(out.stdout).unwrap();
+    assert!(
+        text.contains("<link name=\"RL_foot\">") && text.contains("<visual>"),
+        "{text}"
+    );
+    assert!(!text.contains("FR_hip"), "only the chosen leg: {text}");
+    // The model read back from it puts the foot where the built-in model does.
+    let model = leg_dynamics::LegModel::from_urdf_str(&text, leg_dynamics::Leg::RL).unwrap();
+    let q = leg_dynamics::Vec3::new(0.1, 0.7, -1.4);
+    let nominal = leg_dynamics::LegModel::a1_nominal(leg_dynamics::Leg::RL);
+    assert!((model.foot_position(&q) - nominal.foot_position(&q)).amax() < 1e-15);
+    fails_with(
+        &["model", "display-urdf", "--urdf", "/nonexistent.urdf"],
+        "/nonexistent.urdf",
+    );
+}

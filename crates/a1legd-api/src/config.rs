@@ -371,9 +371,7 @@ fn build(raw: RawConfig, cx: &Cx) -> Result<Config, ConfigError> {
     let recording = raw.recording.build(cx);
     let telemetry = raw.telemetry.build(cx)?;
     let live = raw.live.build(cx)?;
-    let ros2 = raw
-        .ros2
-        .build(cx, 1.0 / period, supervisor.velocity_limit)?;
+    let ros2 = raw.ros2.build(cx, supervisor.velocity_limit)?;
     let status = raw.status.build(cx)?;
     let emulator = raw.emulator.build(&joint_limits, cx)?;
     Ok(Config {
@@ -474,7 +472,7 @@ mod tests {
             ("domain_id = 300", "ros2.domain_id", "[0, 232]"),
             ("namespace = \"a1\"", "ros2.namespace", "ROS namespace"),
             ("node_name = \"1leg\"", "ros2.node_name", "node name"),
-            ("rate_hz = 2000.0", "ros2.rate_hz", "at most the loop's"),
+            ("rate_hz = 5000.0", "ros2.rate_hz", "[1, 4000]"),
             ("networks = [\"lo\"]", "ros2.networks", "IP addresses"),
             (
                 "max_velocity = 25.0",

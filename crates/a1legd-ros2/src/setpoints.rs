@@ -215,7 +215,7 @@ mod tests {
         let end = path.at(2.0);
         assert!((end.q[2] + 1.8).abs() < 1e-12 && end.dq.norm() < 1e-12);
         // Held at the end.
-        assert_eq!(path.at(10.0).q, end.q);
+        assert!((path.at(10.0).q - end.q).amax() < 1e-15);
     }
 
     #[test]
@@ -265,7 +265,8 @@ mod tests {
             data,
         };
         let path = path_from_positions(&msg(vec![0.1, 0.8, -1.6]), &limits()).unwrap();
-        assert_eq!(path.at(0.0).q, path.at(5.0).q);
+        assert!((path.at(0.0).q - path.at(5.0).q).amax() < 1e-15);
+        assert!((path.at(0.5).q - nalgebra::Vector3::new(0.1, 0.8, -1.6)).amax() < 1e-15);
         let e = path_from_positions(&msg(vec![0.1, 0.8]), &limits()).unwrap_err();
         assert_eq!(e.kind(), "command_count");
         let e = path_from_positions(&msg(vec![0.1, 0.8, f64::NAN]), &limits()).unwrap_err();

@@ -9,6 +9,9 @@
 //! `a1leg model params --urdf PATH --leg FR --set paper7|full10` prints
 //! `{"set": ..., "names": [...], "theta": [...], ...}`.
 //!
+//! `a1leg model display-urdf --urdf PATH --leg FR` prints the URDF the live view, the
+//! recordings and RViz draw: the trunk and the leg, with visual geometry.
+//!
 //! Parameter file (`--params`): JSON `{"set": "paper7" | "full10", "theta": [21 or 30
 //! numbers]}`, optionally with `"names"` (checked against the set's names, so a vector in the
 //! wrong order is rejected); the output of `a1leg model params` is such a file. The parameters
@@ -29,6 +32,8 @@ pub enum Command {
     Eval(EvalArgs),
     /// Print the inertial parameter vector with names (JSON).
     Params(ParamsArgs),
+    /// Print the display URDF: the trunk and the leg with visual geometry (for RViz).
+    DisplayUrdf(ModelArgs),
 }
 
 /// Which leg, from which URDF.
@@ -84,9 +89,27 @@ pub fn run(command: &Command) -> anyhow::Result<()> {
     let out = match command {
         Command::Eval(args) => eval(args)?,
         Command::Params(args) => params(args)?,
+        Command::DisplayUrdf(args) => {
+            print!("{}", display_urdf(args)?);
+            return Ok(());
+        }
     };
     println!("{}", serde_json::to_string_pretty(&out)?);
     Ok(())
+}
+
+fn display_urdf(args: &ModelArgs) -> anyhow::Result<String> {
+    let text = match &args.urdf {
+        None => leg_dynamics::A1_NOMINAL_URDF.to_string(),
+        Some(path) => std::fs::read_to_string(path)
+            .with_context(|| format!("cannot read {}", path.display()))?,
+    };
+    let source = args
+        .urdf
+        .as_ref()
+        .map_or("the built-in URDF".to_string(), |p| p.display().to_string());
+    a1legd_api::recording::robot_view::display_urdf(&text, args.leg)
+        .with_context(|| format!("the {} leg from {source}", args.leg))
 }
 
 fn load(args: &ModelArgs) -> anyhow::Result<(LegModel, String)> {

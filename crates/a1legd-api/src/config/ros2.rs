@@ -54,17 +54,15 @@ pub struct Ros2Config {
     pub max_acceleration: f64,
 }
 
+/// The fastest loop (250 us): more joint states than ticks cannot be sent.
+const MAX_RATE_HZ: f64 = 4000.0;
+
 /// DDS domain ids ROS 2 can use (the RTPS port formula runs out above 232).
 const MAX_DOMAIN_ID: u16 = 232;
 
 impl RawRos2 {
     /// `velocity_trip`: the supervisor's velocity limit, which a setpoint must stay under.
-    pub(super) fn build(
-        self,
-        cx: &Cx,
-        loop_rate_hz: f64,
-        velocity_trip: f64,
-    ) -> Result<Ros2Config, ConfigError> {
+    pub(super) fn build(self, cx: &Cx, velocity_trip: f64) -> Result<Ros2Config, ConfigError> {
         if !(self.max_velocity > 0.0 && self.max_velocity < velocity_trip) {
             return Err(cx.err(
                 "ros2.max_velocity",
@@ -116,11 +114,13 @@ impl RawRos2 {
                 "expected a ROS node name (letters, digits and _, not starting with a digit)",
             ));
         }
-        if !(self.rate_hz.is_finite() && self.rate_hz >= 1.0 && self.rate_hz <= loop_rate_hz) {
+        if !(self.rate_hz.is_finite() && self.rate_hz >= 1.0 && self.rate_hz <= MAX_RATE_HZ) {
             return Err(cx.err(
                 "ros2.rate_hz",
                 self.rate_hz,
-                format!("expected a rate in [1, {loop_rate_hz}] Hz (at most the loop's)"),
+                format!(
+                    "expected a rate in [1, {MAX_RATE_HZ}] Hz (above the loop's rate: every tick)"
+                ),
             ));
         }
         let networks = self
