@@ -58,6 +58,52 @@ pub fn venv_python() -> PathBuf {
     python
 }
 
+/// A daemon on its embedded emulator (realtime clock), recording into `<dir>/rec`, status
+/// socket `<dir>/status.sock`; `extra` is appended (e.g. a `[live]` table).
+pub fn embedded_daemon_config(dir: &Path, extra: &str) -> String {
+    format!(
+        r#"[robot]
+variant = "a1"
+leg = "FR"
+local = "127.0.0.1:0"
+address = "127.0.0.1:8007"
+
+[realtime]
+priority = 70
+require_rt = false
+
+[recording]
+enabled = true
+dir = "{rec}"
+
+[telemetry]
+status_line = false
+
+[status]
+socket = "{sock}"
+
+[emulator]
+enabled = true
+clock = "realtime"
+
+{extra}
+"#,
+        rec = dir.join("rec").display(),
+        sock = dir.join("status.sock").display(),
+    )
+}
+
+/// The one recording in `dir`.
+pub fn only_recording_in(dir: &Path) -> PathBuf {
+    let files: Vec<PathBuf> = std::fs::read_dir(dir)
+        .expect("the recording directory")
+        .filter_map(|e| e.ok().map(|e| e.path()))
+        .filter(|p| p.extension().is_some_and(|x| x == "mcap"))
+        .collect();
+    assert_eq!(files.len(), 1, "one recording expected: {files:?}");
+    files[0].clone()
+}
+
 /// A daemon configuration for loopback tests: robot at `robot`, local port `local_port`,
 /// status socket in `dir`; `extra` is appended (e.g. a `[controller]` table).
 pub fn daemon_config(

@@ -9,7 +9,10 @@
 //! against the baseline); the daemon stops and the recording, read with the PyPI `mcap`
 //! package, has the channels and schemas the live view advertised.
 
-use hil_tests::{Proc, free_tcp_port, num, spawn_daemon, status_request, venv_python, wait_status};
+use hil_tests::{
+    Proc, embedded_daemon_config, free_tcp_port, num, only_recording_in, spawn_daemon,
+    status_request, venv_python, wait_status,
+};
 use serde_json::Value;
 use std::collections::BTreeMap;
 use std::path::{Path, PathBuf};
@@ -22,37 +25,9 @@ use std::time::Duration;
 const STALL_RSS_BOUND_KIB: u64 = 8 * 1024;
 
 fn config(dir: &Path, port: u16) -> String {
-    format!(
-        r#"[robot]
-variant = "a1"
-leg = "FR"
-local = "127.0.0.1:0"
-address = "127.0.0.1:8007"
-
-[realtime]
-priority = 70
-require_rt = false
-
-[recording]
-enabled = true
-dir = "{rec}"
-
-[telemetry]
-status_line = false
-
-[live]
-enabled = true
-listen = "127.0.0.1:{port}"
-
-[status]
-socket = "{sock}"
-
-[emulator]
-enabled = true
-clock = "realtime"
-"#,
-        rec = dir.join("rec").display(),
-        sock = dir.join("status.sock").display(),
+    embedded_daemon_config(
+        dir,
+        &format!("[live]\nenabled = true\nlisten = \"127.0.0.1:{port}\"\n"),
     )
 }
 
@@ -218,16 +193,6 @@ fn check_foot_against_the_model(o: &Value) {
     }
 }
 
-fn recording_in(dir: &Path) -> PathBuf {
-    let files: Vec<PathBuf> = std::fs::read_dir(dir)
-        .expect("the recording directory")
-        .filter_map(|e| e.ok().map(|e| e.path()))
-        .filter(|p| p.extension().is_some_and(|x| x == "mcap"))
-        .collect();
-    assert_eq!(files.len(), 1, "{files:?}");
-    files[0].clone()
-}
-
 #[test]
 fn a_foxglove_client_sees_the_leg_live_and_the_recording_matches() {
     let dir = tempfile::tempdir().unwrap();
@@ -285,7 +250,7 @@ fn a_foxglove_client_sees_the_leg_live_and_the_recording_matches() {
     assert!(daemon.wait(Duration::from_secs(20)).success());
 
     // The recording has the channels, schema names and schemas the live view advertised.
-    let recording = recording_in(&dir.path().join("rec"));
+    let recording = only_recording_in(&dir.path().join("rec"));
     let read = run_json(
         Command::new(venv_python())
             .arg(

@@ -12,48 +12,21 @@
 
 use a1legd_api::recording::{Recording, read_recording};
 use adaptive::spline::{PathEnd, SplinePath};
-use hil_tests::{bin_path, venv_python};
+use hil_tests::{bin_path, embedded_daemon_config, only_recording_in, venv_python};
 use leg_loop::telemetry::{EventKind, SupervisorState};
 use serde_json::Value;
-use std::path::{Path, PathBuf};
+use std::path::Path;
 use std::process::Command;
 
 const NAMES: [&str; 3] = ["FR_hip_joint", "FR_thigh_joint", "FR_calf_joint"];
 
 fn config(dir: &Path, domain: u16, accept_setpoints: bool) -> String {
-    format!(
-        r#"[robot]
-variant = "a1"
-leg = "FR"
-local = "127.0.0.1:0"
-address = "127.0.0.1:8007"
-
-[realtime]
-priority = 70
-require_rt = false
-
-[recording]
-enabled = true
-dir = "{rec}"
-
-[telemetry]
-status_line = false
-
-[ros2]
-enabled = true
-domain_id = {domain}
-networks = ["127.0.0.1"]
-accept_setpoints = {accept_setpoints}
-
-[status]
-socket = "{sock}"
-
-[emulator]
-enabled = true
-clock = "realtime"
-"#,
-        rec = dir.join("rec").display(),
-        sock = dir.join("status.sock").display(),
+    embedded_daemon_config(
+        dir,
+        &format!(
+            "[ros2]\nenabled = true\ndomain_id = {domain}\nnetworks = [\"127.0.0.1\"]\n\
+             accept_setpoints = {accept_setpoints}\n"
+        ),
     )
 }
 
@@ -95,18 +68,8 @@ fn run_peer(mode: &str, domain: u16, seconds: u32) -> (Value, Recording) {
         "only loopback in the namespace"
     );
     assert_eq!(v["daemon_exit"], 0, "{v}");
-    let recording = recording_in(&dir.path().join("rec"));
+    let recording = only_recording_in(&dir.path().join("rec"));
     (v, read_recording(&recording).expect("the recording reads"))
-}
-
-fn recording_in(dir: &Path) -> PathBuf {
-    let files: Vec<PathBuf> = std::fs::read_dir(dir)
-        .expect("the recording directory")
-        .filter_map(|e| e.ok().map(|e| e.path()))
-        .filter(|p| p.extension().is_some_and(|x| x == "mcap"))
-        .collect();
-    assert_eq!(files.len(), 1, "{files:?}");
-    files[0].clone()
 }
 
 fn offset_ns(rec: &Recording) -> i128 {

@@ -161,7 +161,7 @@ impl Config {
 
     /// Start of the trajectory (the ramp's target).
     pub fn trajectory_start(&self) -> [f64; JOINTS] {
-        let p = self.trajectory.reference.at(0.0);
+        let p = self.trajectory.path().at(0.0);
         [p.q[0], p.q[1], p.q[2]]
     }
 
@@ -353,7 +353,7 @@ fn build(raw: RawConfig, cx: &Cx) -> Result<Config, ConfigError> {
     let trajectory = raw.trajectory.build(cx)?;
     let limits = raw.limits.build(cx)?;
     let joint_limits = SupervisorParams::default().joint_limits;
-    trajectory.check_inside_band(&joint_limits, limits.position_band, cx)?;
+    trajectory.check_inside_band(&joint_limits, limits.position_band, limits.velocity, cx)?;
     let timeouts = raw.timeouts.build(period, cx)?;
     let ramp = raw.ramp.build(period, cx)?;
     let stopping = raw.stopping.build(period, cx)?;
@@ -371,7 +371,7 @@ fn build(raw: RawConfig, cx: &Cx) -> Result<Config, ConfigError> {
     let recording = raw.recording.build(cx);
     let telemetry = raw.telemetry.build(cx)?;
     let live = raw.live.build(cx)?;
-    let ros2 = raw.ros2.build(cx, supervisor.velocity_limit)?;
+    let ros2 = raw.ros2.build(cx)?;
     let status = raw.status.build(cx)?;
     let emulator = raw.emulator.build(&joint_limits, cx)?;
     Ok(Config {
@@ -454,6 +454,62 @@ mod tests {
         assert!(reason.contains("[1, 1000]"), "{reason}");
     }
 
+    /// A CSV file of points in the system's temporary directory.
+    fn csv_file(name: &str, text: &str) -> PathBuf {
+        let path = std::env::temp_dir().join(format!("a1legd-{}-{name}.csv", std::process::id()));
+        std::fs::write(&path, text).unwrap();
+        path
+    }
+
+    #[test]
+    fn a_csv_trajectory_is_the_loops_path_from_its_first_row() {
+        let file = csv_file(
+            "ok",
+            "time,hip,thigh,calf\n0,0.0,0.8,-1.6\n1,0.1,1.0,-1.8\n2,0.0,0.8,-1.6\n",
+        );
+        let c = parse(&format!(
+            "{MINIMAL}[trajectory]\nfile = \"{}\"\nend = \"loop\"\n",
+            file.display()
+        ))
+        .unwrap();
+        assert_eq!(c.trajectory_start(), [0.0, 0.8, -1.6]);
+        let p = c.loop_params(1).trajectory;
+        assert!(p.is_points());
+        // Looped: one period on, the same point.
+        let (a, b) = (p.at(0.5), p.at(2.5));
+        assert!((a.q - b.q).amax() < 1e-12);
+    }
+
+    #[test]
+    fn a_csv_trajectory_that_leaves_the_band_or_is_malformed_is_refused_by_row() {
+        // Rows 2-3 bulge past the calf's upper limit less the band (-1.003 rad) between the
+        // points, though every point is inside it.
+        let over = csv_file(
+            "over",
+            "0,0,0.8,-1.6\n0.3,0,0.8,-1.02\n0.6,0,0.8,-1.02\n0.9,0,0.8,-1.6\n",
+        );
+        let (key, _, reason) = invalid(&format!(
+            "{MINIMAL}[trajectory]\nfile = \"{}\"\nmax_velocity = 19.0\nmax_acceleration = 900.0\n",
+            over.display()
+        ));
+        assert_eq!(key, "trajectory.file");
+        assert!(
+            reason.contains("rows") && reason.contains("calf"),
+            "{reason}"
+        );
+        let bad = csv_file("bad", "time,hip,thigh,calf\n0,0,0.8,-1.6\n1,0,oops,-1.6\n");
+        let (key, value, reason) = invalid(&format!(
+            "{MINIMAL}[trajectory]\nfile = \"{}\"\n",
+            bad.display()
+        ));
+        assert_eq!(key, "trajectory.file");
+        assert!(value.ends_with("bad.csv"), "{value}");
+        assert!(reason.contains("line 3"), "{reason}");
+        let (key, _, reason) = invalid(&format!("{MINIMAL}[trajectory]\nmax_velocity = 25.0\n"));
+        assert_eq!(key, "trajectory.max_velocity");
+        assert!(reason.contains("limits.velocity"), "{reason}");
+    }
+
     #[test]
     fn ros2_is_off_by_default_and_checked_when_set() {
         let c = parse(MINIMAL).unwrap();
@@ -474,11 +530,6 @@ mod tests {
             ("node_name = \"1leg\"", "ros2.node_name", "node name"),
             ("rate_hz = 5000.0", "ros2.rate_hz", "[1, 4000]"),
             ("networks = [\"lo\"]", "ros2.networks", "IP addresses"),
-            (
-                "max_velocity = 25.0",
-                "ros2.max_velocity",
-                "limits.velocity",
-            ),
         ] {
             let (k, _, reason) = invalid(&format!("{MINIMAL}[ros2]\n{text}\n"));
             assert_eq!(k, key, "{text}");

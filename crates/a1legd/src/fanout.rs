@@ -6,7 +6,8 @@
 
 use leg_loop::telemetry::{Event, Sample};
 use std::sync::Arc;
-use std::sync::atomic::{AtomicU64, Ordering};
+use std::sync::atomic::{AtomicBool, AtomicU64, Ordering};
+use std::thread::JoinHandle;
 
 /// Items a consumer's ring holds: one second of samples at 1 kHz; the consumers drain every
 /// few milliseconds.
@@ -68,6 +69,51 @@ impl Feed {
         if self.items.push(item).is_err() {
             self.dropped.fetch_add(1, Ordering::Relaxed);
         }
+    }
+}
+
+/// A consumer's thread: its body runs until the flag it is given is set, by [`Self::stop`]
+/// or by dropping this, which then joins it.
+pub struct ConsumerThread {
+    stop: Arc<AtomicBool>,
+    thread: Option<JoinHandle<()>>,
+}
+
+impl ConsumerThread {
+    pub fn spawn(
+        name: &str,
+        body: impl FnOnce(Arc<AtomicBool>) + Send + 'static,
+    ) -> std::io::Result<Self> {
+        let stop = Arc::new(AtomicBool::new(false));
+        let thread = std::thread::Builder::new()
+            .name(name.into())
+            .stack_size(crate::rt::SERVICE_THREAD_STACK)
+            .spawn({
+                let stop = stop.clone();
+                move || body(stop)
+            })?;
+        Ok(ConsumerThread {
+            stop,
+            thread: Some(thread),
+        })
+    }
+
+    /// Sets the flag and joins the thread.
+    pub fn stop(mut self) {
+        self.stop_and_join();
+    }
+
+    fn stop_and_join(&mut self) {
+        self.stop.store(true, Ordering::Release);
+        if let Some(t) = self.thread.take() {
+            let _ = t.join();
+        }
+    }
+}
+
+impl Drop for ConsumerThread {
+    fn drop(&mut self) {
+        self.stop_and_join();
     }
 }
 

@@ -10,7 +10,7 @@
 //! counted and logged once per reason; it never reaches the loop.
 
 use crate::control_plane::PlaneInfo;
-use crate::fanout::{FEED_CAPACITY, Feed, FeedItem};
+use crate::fanout::{ConsumerThread, FEED_CAPACITY, Feed, FeedItem};
 use crate::status::Command;
 use a1legd_api::recording::TimeBase;
 use a1legd_api::status::Ros2Counters as Ros2Status;
@@ -22,7 +22,6 @@ use leg_loop::telemetry::Sample;
 use std::collections::HashSet;
 use std::sync::atomic::{AtomicBool, AtomicU64, Ordering};
 use std::sync::{Arc, Mutex, PoisonError};
-use std::thread::JoinHandle;
 use std::time::{Duration, Instant};
 
 /// The path source the status and the diagnostics name while ROS 2 setpoints drive the leg.
@@ -61,9 +60,8 @@ struct SetpointCounts {
 
 /// The running ROS 2 side.
 pub struct Ros2Bridge {
-    stop: Arc<AtomicBool>,
     stats: Arc<Ros2Stats>,
-    thread: Option<JoinHandle<()>>,
+    thread: ConsumerThread,
 }
 
 /// The ROS 2 side's counters, for the status socket.
@@ -102,7 +100,6 @@ impl Ros2Bridge {
         let (feed, consumer, dropped) = Feed::ring(FEED_CAPACITY);
         let (node, spinner) = Ros2Node::new(options.node.clone())?;
         let counters = node.counters();
-        let stop = Arc::new(AtomicBool::new(false));
         let setpoints = Arc::new(SetpointCounts::default());
         let domain_id = options.node.domain_id;
         let publisher = Publisher {
@@ -118,26 +115,21 @@ impl Ros2Bridge {
             last_handed: None,
             logged: HashSet::new(),
         };
-        let thread = std::thread::Builder::new()
-            .name("a1legd-ros2".into())
-            .stack_size(crate::rt::SERVICE_THREAD_STACK)
-            .spawn({
-                let stop = stop.clone();
-                move || run(publisher, spinner, consumer, stop)
-            })
-            .map_err(|e| Ros2Error::Create {
-                what: "the ROS 2 thread".into(),
-                reason: e.to_string(),
-            })?;
+        let thread = ConsumerThread::spawn("a1legd-ros2", move |stop| {
+            run(publisher, spinner, consumer, stop)
+        })
+        .map_err(|e| Ros2Error::Create {
+            what: "the ROS 2 thread".into(),
+            reason: e.to_string(),
+        })?;
         let bridge = Ros2Bridge {
-            stop,
             stats: Arc::new(Ros2Stats {
                 domain_id,
                 writes: counters,
                 setpoints,
                 dropped,
             }),
-            thread: Some(thread),
+            thread,
         };
         Ok((bridge, feed))
     }
@@ -148,21 +140,8 @@ impl Ros2Bridge {
     }
 
     /// Leaves the domain and joins the thread.
-    pub fn stop(mut self) {
-        self.stop_and_join();
-    }
-
-    fn stop_and_join(&mut self) {
-        self.stop.store(true, Ordering::Release);
-        if let Some(t) = self.thread.take() {
-            let _ = t.join();
-        }
-    }
-}
-
-impl Drop for Ros2Bridge {
-    fn drop(&mut self) {
-        self.stop_and_join();
+    pub fn stop(self) {
+        self.thread.stop();
     }
 }
 

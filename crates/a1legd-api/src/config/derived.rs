@@ -55,7 +55,7 @@ impl Config {
             other_motors: self.other_motors.command(),
             torque_limit: self.limits.torque,
             supervisor: self.supervisor,
-            trajectory: adaptive::reference::PathReference::Harmonic(self.trajectory.reference),
+            trajectory: self.trajectory.path(),
             fade_in_s: self.trajectory.fade_in_s,
             omega: self.trajectory.omega,
             switch_ticks: self.controller.switching.ramp_ticks,

@@ -14,8 +14,6 @@ pub(super) struct RawRos2 {
     rate_hz: f64,
     networks: Vec<String>,
     accept_setpoints: bool,
-    max_velocity: f64,
-    max_acceleration: f64,
 }
 
 impl Default for RawRos2 {
@@ -28,8 +26,6 @@ impl Default for RawRos2 {
             rate_hz: 500.0,
             networks: Vec::new(),
             accept_setpoints: false,
-            max_velocity: 6.0,
-            max_acceleration: 60.0,
         }
     }
 }
@@ -46,12 +42,9 @@ pub struct Ros2Config {
     pub rate_hz: f64,
     /// The only networks DDS uses; empty: every interface.
     pub networks: Vec<IpAddr>,
-    /// Whether trajectories and positions from ROS 2 may drive the leg.
+    /// Whether trajectories and positions from ROS 2 may drive the leg (within
+    /// `trajectory.max_velocity` and `trajectory.max_acceleration`).
     pub accept_setpoints: bool,
-    /// Largest joint speed a setpoint path may ask for, rad/s.
-    pub max_velocity: f64,
-    /// Largest joint acceleration a setpoint path may ask for, rad/s^2.
-    pub max_acceleration: f64,
 }
 
 /// The fastest loop (250 us): more joint states than ticks cannot be sent.
@@ -61,22 +54,7 @@ const MAX_RATE_HZ: f64 = 4000.0;
 const MAX_DOMAIN_ID: u16 = 232;
 
 impl RawRos2 {
-    /// `velocity_trip`: the supervisor's velocity limit, which a setpoint must stay under.
-    pub(super) fn build(self, cx: &Cx, velocity_trip: f64) -> Result<Ros2Config, ConfigError> {
-        if !(self.max_velocity > 0.0 && self.max_velocity < velocity_trip) {
-            return Err(cx.err(
-                "ros2.max_velocity",
-                self.max_velocity,
-                format!("expected a speed in (0, {velocity_trip}) rad/s (under limits.velocity, which trips)"),
-            ));
-        }
-        if !(self.max_acceleration > 0.0 && self.max_acceleration <= 1000.0) {
-            return Err(cx.err(
-                "ros2.max_acceleration",
-                self.max_acceleration,
-                "expected an acceleration in (0, 1000] rad/s^2",
-            ));
-        }
+    pub(super) fn build(self, cx: &Cx) -> Result<Ros2Config, ConfigError> {
         let domain_id = match self.domain_id {
             Some(d) => d,
             None => domain_from_env(cx)?,
@@ -144,8 +122,6 @@ impl RawRos2 {
             rate_hz: self.rate_hz,
             networks,
             accept_setpoints: self.accept_setpoints,
-            max_velocity: self.max_velocity,
-            max_acceleration: self.max_acceleration,
         })
     }
 }

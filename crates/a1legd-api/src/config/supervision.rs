@@ -56,7 +56,7 @@ pub struct LimitsConfig {
 pub(super) struct Limits {
     pub(super) config: LimitsConfig,
     pub(super) position_band: f64,
-    velocity: f64,
+    pub(super) velocity: f64,
     power: f64,
     power_ticks: u32,
     following_error: f64,

@@ -2,7 +2,7 @@
 //! server and, between the server's own tasks, drains the feed ring and logs each item.
 
 use super::{BACKLOG_MESSAGES, LiveRates};
-use crate::fanout::{FEED_CAPACITY, Feed, FeedItem};
+use crate::fanout::{ConsumerThread, FEED_CAPACITY, Feed, FeedItem};
 use a1legd_api::recording::TimeBase;
 use a1legd_api::recording::channels::{
     CommandMessage, EstimatesMessage, ROBOT_DESCRIPTION_TOPIC, RobotDescriptionMessage,
@@ -18,7 +18,6 @@ use serde::Serialize;
 use std::net::SocketAddr;
 use std::sync::Arc;
 use std::sync::atomic::{AtomicBool, AtomicU64, Ordering};
-use std::thread::JoinHandle;
 use std::time::Duration;
 
 /// Sleep between two drains of the feed ring (a 1 kHz loop fills 5 items meanwhile).
@@ -72,8 +71,7 @@ impl LiveStats {
 /// The running live view.
 pub struct LiveView {
     stats: Arc<LiveStats>,
-    stop: Arc<AtomicBool>,
-    thread: Option<JoinHandle<()>>,
+    thread: ConsumerThread,
 }
 
 impl LiveView {
@@ -81,16 +79,11 @@ impl LiveView {
     /// recorder offers every drained item to.
     pub fn start(options: LiveOptions) -> Result<(LiveView, Feed), LiveError> {
         let (feed, consumer, dropped) = Feed::ring(FEED_CAPACITY);
-        let stop = Arc::new(AtomicBool::new(false));
         let (ready_tx, ready_rx) = std::sync::mpsc::sync_channel(1);
-        let thread = std::thread::Builder::new()
-            .name("a1legd-live".into())
-            .stack_size(crate::rt::SERVICE_THREAD_STACK)
-            .spawn({
-                let stop = stop.clone();
-                move || serve(options, consumer, stop, ready_tx)
-            })
-            .map_err(LiveError::Thread)?;
+        let thread = ConsumerThread::spawn("a1legd-live", move |stop| {
+            serve(options, consumer, stop, ready_tx)
+        })
+        .map_err(LiveError::Thread)?;
         let (addr, clients) = ready_rx.recv().map_err(|_| LiveError::StartUp)??;
         let stats = Arc::new(LiveStats {
             // The brackets of an IPv6 address are SocketAddr's Display.
@@ -98,11 +91,7 @@ impl LiveView {
             clients,
             dropped,
         });
-        let view = LiveView {
-            stats,
-            stop,
-            thread: Some(thread),
-        };
+        let view = LiveView { stats, thread };
         Ok((view, feed))
     }
 
@@ -118,21 +107,8 @@ impl LiveView {
     }
 
     /// Disconnects the clients and joins the thread.
-    pub fn stop(mut self) {
-        self.stop_and_join();
-    }
-
-    fn stop_and_join(&mut self) {
-        self.stop.store(true, Ordering::Release);
-        if let Some(t) = self.thread.take() {
-            let _ = t.join();
-        }
-    }
-}
-
-impl Drop for LiveView {
-    fn drop(&mut self) {
-        self.stop_and_join();
+    pub fn stop(self) {
+        self.thread.stop();
     }
 }
 
