@@ -272,8 +272,10 @@ pub struct Switching {
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]
 pub struct DiagnosticsConfig {
-    /// sigma_min of the extended regressor on the identifiable subspace is computed every
-    /// this many ticks (an eigen-decomposition; 0 = never).
+    /// sigma_min of the extended regressor on the identifiable subspace is estimated from a
+    /// capture of the Gram matrix at most every this many ticks (0 = never); each estimate is
+    /// computed a bounded slice per tick, over some tens of ticks, and the next capture waits
+    /// for it.
     pub sigma_min_every: u32,
 }
 

@@ -10,6 +10,7 @@ use crate::filters::MomentumFilters;
 use crate::gram::Gram;
 use crate::identifiable::{IdentifiableSubspace, identifiable_subspace};
 use crate::layout::{Layout, smooth_sign};
+use crate::monitor::SigmaMonitor;
 use crate::reference::{Tracking, TrajectoryPoint};
 use crate::{ControlError, ControlInput, ControlOutput, Diagnostics};
 
@@ -33,7 +34,6 @@ struct Law {
     hold_kp: Vec3,
     hold_kd: Vec3,
     damping_kd: Vec3,
-    sigma_every: u32,
 }
 
 #[derive(Debug, Clone)]
@@ -55,57 +55,13 @@ pub(crate) struct Engine<const L: usize> {
     q_hold: Vec3,
     last_tau: Vec3,
     ticks: u64,
-    sigma_min: f64,
-    sigma_age: u32,
-    sigma_work: SMatrix<f64, L, L>,
-    sigma_sweeps: u32,
-    /// Gram matrix of the extended regressor (full, for the sigma_min monitor and the
-    /// reference step).
+    monitor: SigmaMonitor<L>,
+    /// Gram matrix of the extended regressor (full, for the reference step).
     gram: SMatrix<f64, L, L>,
     /// The Gram matrix on the regressors' zero structure and the semi-implicit solve.
     fast: Gram<L>,
     /// This tick's regressors, written in place every step.
     tick: MomentumTick<L>,
-}
-
-/// Jacobi sweeps after which the eigenvalue estimate is taken in any case.
-const MAX_JACOBI_SWEEPS: u32 = 12;
-
-/// One cyclic Jacobi sweep on a symmetric matrix; returns the off-diagonal Frobenius norm
-/// after the sweep.
-fn jacobi_sweep<const L: usize>(a: &mut SMatrix<f64, L, L>) -> f64 {
-    for p in 0..L {
-        for q in (p + 1)..L {
-            let apq = a[(p, q)];
-            if apq.abs() < 1e-300 {
-                continue;
-            }
-            let theta = (a[(q, q)] - a[(p, p)]) / (2.0 * apq);
-            let t = theta.signum() / (theta.abs() + (theta * theta + 1.0).sqrt());
-            let t = if theta == 0.0 { 1.0 } else { t };
-            let c = 1.0 / (t * t + 1.0).sqrt();
-            let s = t * c;
-            for k in 0..L {
-                let (akp, akq) = (a[(k, p)], a[(k, q)]);
-                a[(k, p)] = c * akp - s * akq;
-                a[(k, q)] = s * akp + c * akq;
-            }
-            for k in 0..L {
-                let (apk, aqk) = (a[(p, k)], a[(q, k)]);
-                a[(p, k)] = c * apk - s * aqk;
-                a[(q, k)] = s * apk + c * aqk;
-            }
-        }
-    }
-    let mut off = 0.0;
-    for p in 0..L {
-        for q in 0..L {
-            if p != q {
-                off += a[(p, q)] * a[(p, q)];
-            }
-        }
-    }
-    off.sqrt()
 }
 
 fn law_of(config: &ControllerConfig, model: &LegModel) -> Result<Law, ConfigError> {
@@ -151,7 +107,6 @@ fn law_of(config: &ControllerConfig, model: &LegModel) -> Result<Law, ConfigErro
         hold_kp: Vec3::from(config.hold.kp),
         hold_kd: Vec3::from(config.hold.kd),
         damping_kd: Vec3::from(config.damping_kd),
-        sigma_every: config.diagnostics.sigma_min_every,
     })
 }
 
@@ -168,10 +123,16 @@ impl<const L: usize> Engine<L> {
         config.validate()?;
         let layout = Layout::<L>::new(config, nominal)?;
         let law = law_of(config, nominal)?;
-        let filters = MomentumFilters::new(&config.filters, config.period)?;
+        let support = layout.row_support(nominal);
+        let filters = MomentumFilters::with_support(&config.filters, config.period, support)?;
         let subspace = identifiable_subspace(&layout, nominal, IDENTIFIABILITY_SAMPLES);
+        let monitor = SigmaMonitor::new(
+            &subspace.basis,
+            subspace.rank,
+            config.diagnostics.sigma_min_every,
+        );
         let rho0 = layout.to_relative(&layout.nominal);
-        let fast = Gram::new(&layout, nominal);
+        let fast = Gram::new(filters.support());
         let (lower, upper) = bounds_of(&layout, &law, &rho0);
         if rho0.iter().zip(lower.iter()).any(|(r, l)| r < l) {
             return Err(invalid(
@@ -196,10 +157,7 @@ impl<const L: usize> Engine<L> {
             q_hold: Vec3::zeros(),
             last_tau: Vec3::zeros(),
             ticks: 0,
-            sigma_min: f64::NAN,
-            sigma_age: u32::MAX,
-            sigma_work: SMatrix::zeros(),
-            sigma_sweeps: MAX_JACOBI_SWEEPS,
+            monitor,
             gram: SMatrix::zeros(),
             fast,
             tick: MomentumTick {
@@ -277,7 +235,8 @@ impl<const L: usize> Engine<L> {
         let law = law_of(config, &self.model)?;
         let refilter = config.filters != self.config.filters || config.period != self.config.period;
         if refilter {
-            self.filters = MomentumFilters::new(&config.filters, config.period)?;
+            let support = self.filters.support().clone();
+            self.filters = MomentumFilters::with_support(&config.filters, config.period, support)?;
             // Re-initialised at the next sample.
             self.needs_init = true;
         }
@@ -286,6 +245,7 @@ impl<const L: usize> Engine<L> {
             self.q_hold = self.last_q;
         }
         self.law = law;
+        self.monitor.set_every(config.diagnostics.sigma_min_every);
         self.lower = lower;
         self.upper = upper;
         self.rho = self.rho.sup(&self.lower).inf(&self.upper);
@@ -361,7 +321,7 @@ impl<const L: usize> Engine<L> {
 
         // Prediction errors, their gradient and (when needed) the Gram matrix of the
         // extended regressor.
-        let sigma_capture = law.sigma_every > 0 && self.sigma_age >= law.sigma_every;
+        let sigma_capture = self.monitor.wants_capture();
         let need_gram =
             (law.mode.adapts() && law.gamma_p > 0.0 && law.update == Update::SemiImplicit)
                 || sigma_capture;
@@ -392,10 +352,15 @@ impl<const L: usize> Engine<L> {
                     b_p += yi.tr_mul(&self.filters.output(i));
                     self.gram += yi.tr_mul(&yi);
                 }
-            } else {
-                b_p = self.fast.build(&self.filters, phi_p);
                 if sigma_capture {
-                    self.fast.copy_to(&mut self.gram);
+                    let gram = &self.gram;
+                    self.monitor.capture(|g| *g = *gram);
+                }
+            } else {
+                b_p = self.fast.build(&self.filters);
+                if sigma_capture {
+                    let fast = &self.fast;
+                    self.monitor.capture(|g| fast.copy_to(g));
                 }
             }
         }
@@ -451,32 +416,9 @@ impl<const L: usize> Engine<L> {
             self.rho = next.sup(&self.lower).inf(&self.upper);
         }
 
-        // sigma_min of the extended regressor on the identifiable subspace: every N ticks
-        // P G P is captured and then diagonalized by one cyclic Jacobi sweep per tick, so the
-        // cost is spread over several ticks.
-        if sigma_capture {
-            let p = &self.subspace.projector;
-            self.sigma_work = p * self.gram * p;
-            self.sigma_sweeps = 0;
-            self.sigma_age = 0;
-        } else {
-            self.sigma_age = self.sigma_age.saturating_add(1);
-        }
-        if self.sigma_sweeps < MAX_JACOBI_SWEEPS {
-            let off = jacobi_sweep(&mut self.sigma_work);
-            self.sigma_sweeps += 1;
-            let scale = self.sigma_work.diagonal().amax().max(f64::MIN_POSITIVE);
-            if off <= 1e-12 * scale || self.sigma_sweeps == MAX_JACOBI_SWEEPS {
-                let mut values = [0.0f64; L];
-                for (i, v) in values.iter_mut().enumerate() {
-                    *v = self.sigma_work[(i, i)];
-                }
-                values.sort_unstable_by(|a, b| a.total_cmp(b));
-                let k = self.subspace.rank.max(1);
-                self.sigma_min = values[L - k].max(0.0).sqrt();
-                self.sigma_sweeps = MAX_JACOBI_SWEEPS;
-            }
-        }
+        // sigma_min of the extended regressor on the identifiable subspace: a bounded slice
+        // of its computation every tick.
+        self.monitor.tick();
 
         let tau = tau_law;
         check3(&tau, "torque")?;
@@ -487,14 +429,15 @@ impl<const L: usize> Engine<L> {
         self.ticks += 1;
 
         let masses = lay.mass_indices().map(|i| self.rho[i] * lay.scale[i]);
+        let (sigma_min, sigma_min_age_ticks) = self.monitor.sigma_min();
         let diagnostics = Diagnostics {
             mode: law.mode,
             s: tr.s,
             q_err: tr.q_err,
             prediction_error_norm: err_sq.sqrt(),
             prediction_norm: out_sq.sqrt(),
-            sigma_min: self.sigma_min,
-            sigma_min_age_ticks: self.sigma_age,
+            sigma_min,
+            sigma_min_age_ticks,
             masses,
             estimate_change_norm: (self.rho - self.rho0).norm(),
         };
@@ -533,30 +476,3 @@ fn bounds_of<const L: usize>(
 
 #[cfg(test)]
 mod equality;
-
-#[cfg(test)]
-mod tests {
-    use super::*;
-    use nalgebra::Matrix6;
-
-    #[test]
-    fn jacobi_sweeps_find_the_eigenvalues() {
-        let b = Matrix6::from_fn(|i, j| {
-            ((i * 7 + j * 3) % 5) as f64 - 1.7 + if i == j { 2.0 } else { 0.0 }
-        });
-        let mut a = b.transpose() * b;
-        let mut expected: Vec<f64> = a.symmetric_eigenvalues().iter().copied().collect();
-        expected.sort_by(f64::total_cmp);
-        for _ in 0..MAX_JACOBI_SWEEPS {
-            jacobi_sweep(&mut a);
-        }
-        let mut got: Vec<f64> = (0..6).map(|i| a[(i, i)]).collect();
-        got.sort_by(f64::total_cmp);
-        for (g, e) in got.iter().zip(&expected) {
-            assert!(
-                (g - e).abs() < 1e-9 * expected[5],
-                "{got:?} vs {expected:?}"
-            );
-        }
-    }
-}

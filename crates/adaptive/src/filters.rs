@@ -12,6 +12,8 @@
 use nalgebra::{SMatrix, SVector, Vector3};
 
 use crate::config::{ConfigError, FilterBank as FilterConfig, InputHold, MAX_FILTER_ORDER};
+use crate::support::{LANES, PACKED_ZERO, Packed, RowSupport};
+use crate::wide::{MulAdd, wide_kernel};
 
 /// Exact discrete coefficients of x' = -alpha x + w over one period T:
 /// x[k+1] = a x[k] + g w[k] + h (w[k+1] - w[k]) (h = 0 for zero-order hold).
@@ -38,7 +40,9 @@ impl Discretization {
     }
 }
 
-/// The bank's state for `L` parameter columns.
+/// The bank's state for `L` parameter columns. Psi_i and the regressor inputs are held on
+/// the regressor's row support ([`RowSupport`]): Psi_i is zero wherever Phi_p and Phi_h are,
+/// so only those entries are stored and advanced.
 #[derive(Debug, Clone)]
 pub struct MomentumFilters<const L: usize> {
     order: usize,
@@ -46,17 +50,34 @@ pub struct MomentumFilters<const L: usize> {
     alpha: [f64; MAX_FILTER_ORDER],
     beta: [f64; MAX_FILTER_ORDER],
     coef: [Discretization; MAX_FILTER_ORDER],
-    psi: [SMatrix<f64, 3, L>; MAX_FILTER_ORDER],
+    support: RowSupport<L>,
+    psi: [Packed; MAX_FILTER_ORDER],
     y: [Vector3<f64>; MAX_FILTER_ORDER],
-    /// Regressor inputs at the previous sample (Phi_p, Phi_h) and the known torque part.
-    prev_phi_p: SMatrix<f64, 3, L>,
-    prev_phi_h: SMatrix<f64, 3, L>,
+    /// Regressor inputs (Phi_p, Phi_h) at the previous sample (`[prev]`) and the current
+    /// one; the two swap roles every sample, so nothing is copied or cleared.
+    phi_p: [Packed; 2],
+    phi_h: [Packed; 2],
+    prev: usize,
+    /// rho on the support, packed every sample.
+    rho_rows: Packed,
+    /// The known torque part at the previous sample.
     prev_known: Vector3<f64>,
     initialized: bool,
 }
 
 impl<const L: usize> MomentumFilters<L> {
+    /// A bank over every entry of the regressors.
     pub fn new(config: &FilterConfig, period: f64) -> Result<Self, ConfigError> {
+        Self::with_support(config, period, RowSupport::dense())
+    }
+
+    /// A bank over the entries of `support`; the regressors it is given must be zero
+    /// elsewhere (entries outside it are not filtered).
+    pub fn with_support(
+        config: &FilterConfig,
+        period: f64,
+        support: RowSupport<L>,
+    ) -> Result<Self, ConfigError> {
         let order = config.order;
         if order == 0 || order > MAX_FILTER_ORDER {
             return Err(crate::config::invalid(
@@ -80,10 +101,13 @@ impl<const L: usize> MomentumFilters<L> {
             alpha,
             beta,
             coef,
-            psi: [SMatrix::zeros(); MAX_FILTER_ORDER],
+            support,
+            psi: [PACKED_ZERO; MAX_FILTER_ORDER],
             y: [Vector3::zeros(); MAX_FILTER_ORDER],
-            prev_phi_p: SMatrix::zeros(),
-            prev_phi_h: SMatrix::zeros(),
+            phi_p: [PACKED_ZERO; 2],
+            phi_h: [PACKED_ZERO; 2],
+            prev: 0,
+            rho_rows: PACKED_ZERO,
             prev_known: Vector3::zeros(),
             initialized: false,
         })
@@ -105,6 +129,10 @@ impl<const L: usize> MomentumFilters<L> {
         self.initialized
     }
 
+    pub fn support(&self) -> &RowSupport<L> {
+        &self.support
+    }
+
     /// Initial conditions at the measured state: Psi_i = -beta_i Phi_p(q0, dq0), y_i = 0,
     /// so Y_i(t0) = 0. `known` is the part of the net joint torque that is modelled outside
     /// the parameters (minus the friction feed-forward's friction estimate) at this sample.
@@ -114,21 +142,38 @@ impl<const L: usize> MomentumFilters<L> {
         phi_h: &SMatrix<f64, 3, L>,
         known: &Vector3<f64>,
     ) {
+        self.support.pack(phi_p, &mut self.phi_p[self.prev]);
+        self.support.pack(phi_h, &mut self.phi_h[self.prev]);
         for i in 0..self.order {
-            self.psi[i] = -self.beta[i] * phi_p;
+            let be = self.beta[i];
+            for (psi, p) in self.psi[i].iter_mut().zip(&self.phi_p[self.prev]) {
+                for (x, v) in psi.iter_mut().zip(p) {
+                    *x = -be * v;
+                }
+            }
             self.y[i] = Vector3::zeros();
         }
-        self.prev_phi_p = *phi_p;
-        self.prev_phi_h = *phi_h;
         self.prev_known = *known;
         self.initialized = true;
     }
 
-    /// Advances one period and returns Psi_i rho at the new sample (entries past the order
-    /// are zero; the same as [`Self::psi_times`] afterwards, in the same pass over Psi).
-    /// `applied` is the torque that acted over the period just ended (held), `phi_p`,
-    /// `phi_h`, `known` are the values at the sample that ends it.
-    pub fn advance(
+    wide_kernel! {
+        /// Advances one period and returns Psi_i rho at the new sample (entries past the
+        /// order are zero; the same as [`Self::psi_times`] afterwards, in the same pass over
+        /// Psi). `applied` is the torque that acted over the period just ended (held),
+        /// `phi_p`, `phi_h`, `known` are the values at the sample that ends it.
+        pub fn advance / advance_wide => advance_portable(
+            &mut self,
+            applied: &Vector3<f64>,
+            phi_p: &SMatrix<f64, 3, L>,
+            phi_h: &SMatrix<f64, 3, L>,
+            known: &Vector3<f64>,
+            rho: &SVector<f64, L>,
+        ) -> [Vector3<f64>; MAX_FILTER_ORDER]
+    }
+
+    #[inline(always)]
+    fn advance_portable<M: MulAdd>(
         &mut self,
         applied: &Vector3<f64>,
         phi_p: &SMatrix<f64, 3, L>,
@@ -137,80 +182,130 @@ impl<const L: usize> MomentumFilters<L> {
         rho: &SVector<f64, L>,
     ) -> [Vector3<f64>; MAX_FILTER_ORDER] {
         let foh = self.hold == InputHold::Foh;
-        let spread = spread_rows(rho);
-        let rho3 = spread.as_slice();
+        let (prev, now) = (self.prev, 1 - self.prev);
+        self.support.pack(phi_p, &mut self.phi_p[now]);
+        self.support.pack(phi_h, &mut self.phi_h[now]);
+        self.support.pack_columns(rho, &mut self.rho_rows);
+        let lanes = self.support.lanes();
+        let (p0, h0) = (&self.phi_p[prev], &self.phi_h[prev]);
+        let (p1, h1) = (&self.phi_p[now], &self.phi_h[now]);
+        let rho_rows = &self.rho_rows;
         let mut psi_rho = [Vector3::zeros(); MAX_FILTER_ORDER];
-        // Flat column-major slices: one multiply-add chain per entry that vectorizes.
-        let (p0, h0) = (self.prev_phi_p.as_slice(), self.prev_phi_h.as_slice());
-        let (p1, h1) = (phi_p.as_slice(), phi_h.as_slice());
         for (i, out) in psi_rho[..self.order].iter_mut().enumerate() {
             let Discretization { a, g, h } = self.coef[i];
             let (al, be) = (self.alpha[i], self.beta[i]);
             // w = -beta (alpha Phi_p + Phi_h), evaluated at the previous (and current) sample.
-            let psi = self.psi[i].as_mut_slice();
-            if foh {
-                let c_prev = -be * (g - h);
-                let c_now = -be * h;
-                let (kp0, kh0, kp1, kh1) = (c_prev * al, c_prev, c_now * al, c_now);
-                *out = update_and_dot(psi, rho3, a, [kp0, kh0, kp1, kh1], [p0, h0, p1, h1]);
-                self.y[i] = a * self.y[i]
+            let psi = &mut self.psi[i];
+            for r in 0..3 {
+                let n = lanes[r];
+                out[r] = if foh {
+                    let c_prev = -be * (g - h);
+                    let c_now = -be * h;
+                    update_and_dot::<M, 4>(
+                        &mut psi[r][..n],
+                        &rho_rows[r][..n],
+                        a,
+                        [c_prev * al, c_prev, c_now * al, c_now],
+                        [&p0[r][..n], &h0[r][..n], &p1[r][..n], &h1[r][..n]],
+                    )
+                } else {
+                    let c_prev = -be * g;
+                    update_and_dot::<M, 2>(
+                        &mut psi[r][..n],
+                        &rho_rows[r][..n],
+                        a,
+                        [c_prev * al, c_prev],
+                        [&p0[r][..n], &h0[r][..n]],
+                    )
+                };
+            }
+            self.y[i] = if foh {
+                a * self.y[i]
                     + (g * be) * applied
                     + (be * (g - h)) * self.prev_known
-                    + (be * h) * known;
+                    + (be * h) * known
             } else {
-                let c_prev = -be * g;
-                let (kp0, kh0) = (c_prev * al, c_prev);
-                *out = update_and_dot(psi, rho3, a, [kp0, kh0], [p0, h0]);
-                self.y[i] = a * self.y[i] + (g * be) * (applied + self.prev_known);
-            }
+                a * self.y[i] + (g * be) * (applied + self.prev_known)
+            };
         }
-        self.prev_phi_p = *phi_p;
-        self.prev_phi_h = *phi_h;
+        self.prev = now;
         self.prev_known = *known;
         psi_rho
     }
 
     /// Y_i = Psi_i + beta_i Phi_p at the current sample.
     pub fn regressor(&self, i: usize, phi_p: &SMatrix<f64, 3, L>) -> SMatrix<f64, 3, L> {
-        self.psi[i] + self.beta[i] * phi_p
+        self.psi(i) + self.beta[i] * phi_p
     }
 
     /// Psi_i at the current sample.
-    pub fn psi(&self, i: usize) -> &SMatrix<f64, 3, L> {
+    pub fn psi(&self, i: usize) -> SMatrix<f64, 3, L> {
+        self.support.unpack(&self.psi[i])
+    }
+
+    /// Psi_i on the support, row by row (see [`RowSupport`]).
+    pub(crate) fn psi_packed(&self, i: usize) -> &Packed {
         &self.psi[i]
     }
 
-    /// Psi_i rho for every filter (entries past the order are zero).
-    pub fn psi_times(&self, rho: &SVector<f64, L>) -> [Vector3<f64>; MAX_FILTER_ORDER] {
-        let spread = spread_rows(rho);
+    /// Phi_p at the current sample on the support.
+    pub(crate) fn phi_p_packed(&self) -> &Packed {
+        &self.phi_p[self.prev]
+    }
+
+    wide_kernel! {
+        /// Psi_i rho for every filter (entries past the order are zero).
+        pub fn psi_times / psi_times_wide => psi_times_portable(
+            &self,
+            rho: &SVector<f64, L>,
+        ) -> [Vector3<f64>; MAX_FILTER_ORDER]
+    }
+
+    #[inline(always)]
+    fn psi_times_portable<M: MulAdd>(
+        &self,
+        rho: &SVector<f64, L>,
+    ) -> [Vector3<f64>; MAX_FILTER_ORDER] {
+        let mut rho_rows = PACKED_ZERO;
+        self.support.pack_columns(rho, &mut rho_rows);
+        let lanes = self.support.lanes();
         let mut acc = [Vector3::zeros(); MAX_FILTER_ORDER];
         for (a, psi) in acc.iter_mut().zip(&self.psi[..self.order]) {
-            let mut copy = *psi;
-            *a = update_and_dot(copy.as_mut_slice(), spread.as_slice(), 1.0, [], []);
+            for r in 0..3 {
+                let n = lanes[r];
+                let mut copy = psi[r];
+                a[r] = update_and_dot::<M, 0>(&mut copy[..n], &rho_rows[r][..n], 1.0, [], []);
+            }
         }
         acc
     }
 
-    /// sum_i Psi_i^T e_i over the filters (`e` holds one vector per filter).
-    pub fn psi_tr_times_sum(&self, e: &[Vector3<f64>; MAX_FILTER_ORDER]) -> SVector<f64, L> {
-        // Entry-wise sum over the filters of Psi_i .* [e_i e_i ...], then each column's three
-        // rows added.
-        let mut sum = SMatrix::<f64, 3, L>::zeros();
+    wide_kernel! {
+        /// sum_i Psi_i^T e_i over the filters (`e` holds one vector per filter).
+        pub fn psi_tr_times_sum / psi_tr_times_sum_wide => psi_tr_times_sum_portable(
+            &self,
+            e: &[Vector3<f64>; MAX_FILTER_ORDER],
+        ) -> SVector<f64, L>
+    }
+
+    #[inline(always)]
+    fn psi_tr_times_sum_portable<M: MulAdd>(
+        &self,
+        e: &[Vector3<f64>; MAX_FILTER_ORDER],
+    ) -> SVector<f64, L> {
+        let lanes = self.support.lanes();
+        let mut sum = PACKED_ZERO;
         for (ei, psi) in e.iter().zip(&self.psi[..self.order]) {
-            let pattern = [ei.x, ei.y, ei.z, ei.x, ei.y, ei.z];
-            let out = sum.as_mut_slice();
-            let psi = psi.as_slice();
-            for (o, m) in out.chunks_exact_mut(6).zip(psi.chunks_exact(6)) {
-                for k in 0..6 {
-                    o[k] += m[k] * pattern[k];
+            for r in 0..3 {
+                let n = lanes[r];
+                for (s, v) in sum[r][..n].iter_mut().zip(&psi[r][..n]) {
+                    *s = M::mul_add(*v, ei[r], *s);
                 }
             }
-            let tail = psi.len() / 6 * 6;
-            for k in tail..psi.len() {
-                out[k] += psi[k] * pattern[k - tail];
-            }
         }
-        SVector::from_fn(|c, _| sum[(0, c)] + sum[(1, c)] + sum[(2, c)])
+        let mut out = SVector::<f64, L>::zeros();
+        self.support.scatter_add(&sum, &mut out);
+        out
     }
 
     /// y_i at the current sample.
@@ -219,50 +314,36 @@ impl<const L: usize> MomentumFilters<L> {
     }
 }
 
-/// `rho` with each entry repeated for the three rows of its column, so that products with a
-/// 3 x L regressor run over its flat column-major storage.
-fn spread_rows<const L: usize>(rho: &SVector<f64, L>) -> SMatrix<f64, 3, L> {
-    SMatrix::from_fn(|_, c| rho[c])
-}
-
-/// Replaces every entry `x[k]` of a flat 3 x L regressor by
-/// `decay x[k] + sum_n gain[n] input[n][k]` and returns the new regressor times rho (`rho3`
-/// from [`spread_rows`]). Fixed chunks of six entries (two columns) keep every index in range
-/// at compile time, so the loop vectorizes and the six sums overlap.
+/// Replaces every entry `x[k]` of a packed regressor row by
+/// `decay x[k] + sum_n gain[n] input[n][k]` and returns the new row times rho (`rho` packed
+/// the same way). Two plain passes over the row (an element-wise update, then a dot product
+/// in lane groups) compile to whole-vector operations; fused into one they did not.
 #[inline(always)]
-fn update_and_dot<const N: usize>(
+fn update_and_dot<M: MulAdd, const N: usize>(
     x: &mut [f64],
-    rho3: &[f64],
+    rho: &[f64],
     decay: f64,
     gain: [f64; N],
     input: [&[f64]; N],
-) -> Vector3<f64> {
-    let mut six = [0.0f64; 6];
-    let whole = x.len() / 6 * 6;
-    for (c, (xs, rs)) in x[..whole]
-        .chunks_exact_mut(6)
-        .zip(rho3[..whole].chunks_exact(6))
-        .enumerate()
-    {
-        let ins: [&[f64]; N] = input.map(|s| &s[6 * c..6 * c + 6]);
-        for k in 0..6 {
-            let mut v = decay * xs[k];
-            for n in 0..N {
-                v += gain[n] * ins[n][k];
-            }
-            xs[k] = v;
-            six[k] += v * rs[k];
+) -> f64 {
+    let n = x.len();
+    let input = input.map(|s| &s[..n]);
+    for (k, v) in x.iter_mut().enumerate() {
+        let mut acc = decay * *v;
+        for (g, s) in gain.iter().zip(&input) {
+            acc = M::mul_add(*g, s[k], acc);
+        }
+        *v = acc;
+    }
+    let (xs, _) = x.as_chunks::<LANES>();
+    let (rs, _) = rho[..n].as_chunks::<LANES>();
+    let mut sums = [0.0f64; LANES];
+    for (xv, rv) in xs.iter().zip(rs) {
+        for k in 0..LANES {
+            sums[k] = M::mul_add(xv[k], rv[k], sums[k]);
         }
     }
-    for k in whole..x.len() {
-        let mut v = decay * x[k];
-        for n in 0..N {
-            v += gain[n] * input[n][k];
-        }
-        x[k] = v;
-        six[k - whole] += v * rho3[k];
-    }
-    Vector3::new(six[0] + six[3], six[1] + six[4], six[2] + six[5])
+    (sums[0] + sums[1]) + (sums[2] + sums[3])
 }
 
 #[cfg(test)]
@@ -270,13 +351,22 @@ mod tests {
     use super::*;
     use crate::ControllerConfig;
 
-    /// A bank advanced along arbitrary inputs, so Psi has no structure to hide behind.
-    fn exercised<const L: usize>(hold: InputHold) -> MomentumFilters<L> {
+    /// A bank advanced along arbitrary inputs on `support`, so Psi has no structure to
+    /// hide behind.
+    fn exercised<const L: usize>(hold: InputHold, support: RowSupport<L>) -> MomentumFilters<L> {
         let mut cfg = ControllerConfig::tuned().filters;
         cfg.regressor_hold = hold;
-        let mut f = MomentumFilters::<L>::new(&cfg, 1e-3).expect("valid bank");
+        let mut f =
+            MomentumFilters::<L>::with_support(&cfg, 1e-3, support.clone()).expect("valid bank");
         let input = |k: usize, salt: f64| {
-            SMatrix::<f64, 3, L>::from_fn(|r, c| ((k * 31 + r * 7 + c * 3) as f64 * salt).sin())
+            SMatrix::<f64, 3, L>::from_fn(|r, c| {
+                let on = support.row(r).contains(&c);
+                if on {
+                    ((k * 31 + r * 7 + c * 3) as f64 * salt).sin()
+                } else {
+                    0.0
+                }
+            })
         };
         f.reset(
             &input(0, 0.37),
@@ -298,8 +388,8 @@ mod tests {
         f
     }
 
-    fn check_products<const L: usize>(hold: InputHold) {
-        let f = exercised::<L>(hold);
+    fn check_products<const L: usize>(hold: InputHold, support: RowSupport<L>) {
+        let f = exercised::<L>(hold, support);
         let rho = SVector::<f64, L>::from_fn(|i, _| 1.0 + 0.1 * i as f64);
         let got = f.psi_times(&rho);
         let mut e = [Vector3::zeros(); MAX_FILTER_ORDER];
@@ -318,12 +408,27 @@ mod tests {
         assert!((sum - expected_sum).amax() <= 1e-12 * (1.0 + expected_sum.amax()));
     }
 
+    /// Row r touches every third column from r on (a support with gaps and rows of
+    /// different lengths, none a whole number of lanes).
+    fn gappy<const L: usize>() -> RowSupport<L> {
+        let mut used = [[false; L]; 3];
+        for (r, row) in used.iter_mut().enumerate() {
+            for (c, u) in row.iter_mut().enumerate() {
+                *u = c >= r && (c - r) % 3 != 1;
+            }
+        }
+        RowSupport::from_mask(&used)
+    }
+
     #[test]
-    fn flat_products_equal_the_matrix_products() {
-        // 21 columns leave a remainder after pairs of columns, 30 and 39 do not / do.
-        check_products::<21>(InputHold::Zoh);
-        check_products::<30>(InputHold::Foh);
-        check_products::<39>(InputHold::Foh);
+    fn packed_products_equal_the_matrix_products() {
+        for hold in [InputHold::Zoh, InputHold::Foh] {
+            check_products::<21>(hold, RowSupport::dense());
+            check_products::<39>(hold, RowSupport::dense());
+            check_products::<21>(hold, gappy());
+            check_products::<39>(hold, gappy());
+        }
+        crate::wide::portable_only(|| check_products::<39>(InputHold::Foh, gappy()));
     }
 
     #[test]

@@ -14,6 +14,8 @@ pub const RANK_TOLERANCE: f64 = 1e-8;
 pub struct IdentifiableSubspace<const L: usize> {
     /// Orthogonal projector onto the subspace, in relative coordinates.
     pub projector: SMatrix<f64, L, L>,
+    /// An orthonormal basis of the subspace: its first `rank` columns (the rest zero).
+    pub basis: SMatrix<f64, L, L>,
     /// Dimension of the subspace (number of base parameters).
     pub rank: usize,
     /// All singular values of the stacked scaled regressor, descending.
@@ -66,10 +68,12 @@ pub fn from_stack<const L: usize>(stack: &DMatrix<f64>) -> IdentifiableSubspace<
     let singular_values: Vec<f64> = order.iter().map(|&i| svd.singular_values[i]).collect();
     let largest = singular_values.first().copied().unwrap_or(0.0);
     let mut projector = SMatrix::<f64, L, L>::zeros();
+    let mut basis = SMatrix::<f64, L, L>::zeros();
     let mut rank = 0;
     for &i in &order {
         if svd.singular_values[i] > RANK_TOLERANCE * largest {
             let v = v_t.row(i).transpose();
+            basis.set_column(rank, &v);
             for r in 0..L {
                 for c in 0..L {
                     projector[(r, c)] += v[r] * v[c];
@@ -80,6 +84,7 @@ pub fn from_stack<const L: usize>(stack: &DMatrix<f64>) -> IdentifiableSubspace<
     }
     IdentifiableSubspace {
         projector,
+        basis,
         rank,
         singular_values,
     }

@@ -7,6 +7,10 @@ use leg_dynamics::{LegModel, MomentumTick, Regressor, Vec3};
 use nalgebra::{SMatrix, SVector};
 
 use crate::config::{ConfigError, ControllerConfig, RigidSet, Scaling, invalid};
+use crate::support::RowSupport;
+
+/// Generic states sampled to find which entries of each regressor row can be non-zero.
+const SUPPORT_SAMPLES: usize = 64;
 
 const ACTUATOR_NAMES: [&str; 9] = [
     "hip.armature",
@@ -219,6 +223,42 @@ impl<const L: usize> Layout<L> {
         }
         self.scale_columns(&mut y);
         y
+    }
+
+    /// Which entries of each regressor row (of Phi_p and Phi_h, and so of the filters'
+    /// Psi_i) are non-zero at some state, from generic states (a deterministic sequence
+    /// covering the joint space and both velocity signs).
+    pub fn row_support(&self, model: &LegModel) -> RowSupport<L> {
+        let mut tick = MomentumTick {
+            phi_p_dq: SMatrix::zeros(),
+            phi_h: SMatrix::zeros(),
+            y_c: SMatrix::zeros(),
+        };
+        let mut used = [[false; L]; 3];
+        let mut state = 0x2545_f491_4f6c_dd1du64;
+        let mut unit = || {
+            state ^= state << 13;
+            state ^= state >> 7;
+            state ^= state << 17;
+            (state >> 11) as f64 / (1u64 << 53) as f64
+        };
+        for _ in 0..SUPPORT_SAMPLES {
+            let q = Vec3::new(
+                -0.8 + 1.6 * unit(),
+                -1.0 + 4.0 * unit(),
+                -2.6 + 1.8 * unit(),
+            );
+            let dq = Vec3::from_fn(|_, _| 10.0 * (unit() - 0.5));
+            let v = Vec3::from_fn(|_, _| 10.0 * (unit() - 0.5));
+            let acc = Vec3::from_fn(|_, _| 50.0 * (unit() - 0.5));
+            self.tick_into(model, &q, &dq, &v, &acc, &mut tick);
+            for (r, row) in used.iter_mut().enumerate() {
+                for (c, u) in row.iter_mut().enumerate() {
+                    *u |= tick.phi_p_dq[(r, c)] != 0.0 || tick.phi_h[(r, c)] != 0.0;
+                }
+            }
+        }
+        RowSupport::from_mask(&used)
     }
 
     /// The regressors of one tick from one kinematics pass, written into `t`: Phi_p(q, dq),

@@ -17,8 +17,11 @@ pub mod filters;
 mod gram;
 pub mod identifiable;
 pub mod layout;
+mod monitor;
 pub mod reference;
 pub mod spline;
+pub mod support;
+mod wide;
 
 pub use config::{ConfigError, ControllerConfig, Mode};
 pub use identifiable::IdentifiableSubspace;
@@ -57,10 +60,10 @@ pub struct Diagnostics {
     /// ||y_e||, to put the prediction error in relation, N m s.
     pub prediction_norm: f64,
     /// Smallest singular value of the extended regressor (relative coordinates) on the
-    /// identifiable subspace, computed every `diagnostics.sigma_min_every` ticks (NaN before
-    /// the first computation).
+    /// identifiable subspace, from a capture at most every `diagnostics.sigma_min_every`
+    /// ticks, computed a slice per tick (NaN before the first estimate).
     pub sigma_min: f64,
-    /// Ticks since `sigma_min` was computed.
+    /// Ticks since the capture `sigma_min` comes from.
     pub sigma_min_age_ticks: u32,
     /// Estimated body masses (hip, thigh, calf + foot), kg.
     pub masses: [f64; 3],

@@ -138,5 +138,16 @@ fn regressor_rows_touch_only_their_bodies_and_actuator() {
     let engine = Engine::<39>::new(&ControllerConfig::tuned(), &nominal).expect("valid");
     // At most row 0: 30 rigid + 3 hip actuator columns, row 1: 20 + 3, row 2: 10 + 3; some
     // of those are structurally zero too (e.g. the hip's mass: its origin is on the axis).
-    assert_eq!(engine.fast.support_size(), 56);
+    assert_eq!(engine.filters.support().size(), 56);
+}
+
+#[test]
+fn the_portable_build_equals_the_reference_too() {
+    // This machine's CPU may take the wide build everywhere else; here the portable one.
+    crate::wide::portable_only(|| {
+        let worst = compare::<39>(&ControllerConfig::tuned());
+        eprintln!("tuned, portable build: {worst:?}");
+        let worst = compare::<21>(&ControllerConfig::paper());
+        eprintln!("paper, portable build: {worst:?}");
+    });
 }
