@@ -286,3 +286,183 @@ fn identified_friction_matches_the_truth() {
         }
     }
 }
+
+/// Runs `a1leg experiment ARGS --out OUT`, which must succeed, quietly.
+fn experiment_ok(args: &[&str], out: &Path) {
+    let o = Command::new(env!("CARGO_BIN_EXE_a1leg"))
+        .arg("experiment")
+        .args(args)
+        .arg("--out")
+        .arg(out)
+        .output()
+        .unwrap();
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+}
+
+/// The files of a directory (not its subdirectories), by name.
+fn files(dir: &Path) -> Vec<String> {
+    let mut names: Vec<String> = std::fs::read_dir(dir)
+        .unwrap()
+        .map(|e| e.unwrap())
+        .filter(|e| e.file_type().unwrap().is_file())
+        .map(|e| e.file_name().into_string().unwrap())
+        .collect();
+    names.sort();
+    names
+}
+
+fn json(path: &Path) -> serde_json::Value {
+    serde_json::from_str(&std::fs::read_to_string(path).unwrap()).unwrap()
+}
+
+/// The runs are independent and deterministic: one thread or two give the same bytes, and
+/// the wall-clock figures stay out of metrics.json.
+#[test]
+fn jobs_do_not_change_the_outputs() {
+    let tmp = tempfile::tempdir().unwrap();
+    let plan = [
+        "--preset",
+        "tuned",
+        "--controller",
+        "all",
+        "--sweep",
+        "gains",
+        "--duration",
+        "0.3",
+    ];
+    let (one, two) = (tmp.path().join("one"), tmp.path().join("two"));
+    experiment_ok(&[&plan[..], &["--jobs", "1"]].concat(), &one);
+    experiment_ok(&[&plan[..], &["--jobs", "2"]].concat(), &two);
+    let names = files(&one);
+    assert_eq!(names, files(&two));
+    let csvs = names.iter().filter(|n| n.ends_with(".csv")).count();
+    assert_eq!(csvs, 6, "{names:?}");
+    for name in names.iter().filter(|n| *n != "timing.json") {
+        let (a, b) = (
+            std::fs::read(one.join(name)).unwrap(),
+            std::fs::read(two.join(name)).unwrap(),
+        );
+        assert!(a == b, "{name} differs between --jobs 1 and --jobs 2");
+    }
+    assert!(
+        !std::fs::read_to_string(one.join("metrics.json"))
+            .unwrap()
+            .contains("wall")
+    );
+    for (dir, jobs) in [(&one, 1), (&two, 2)] {
+        let t = json(&dir.join("timing.json"));
+        assert_eq!(t["jobs"], jobs);
+        assert_eq!(t["runs"].as_array().unwrap().len(), 6);
+        assert!(t["simulated_s"].as_f64().unwrap() >= 6.0 * 0.3);
+        assert!(t["simulated_s_per_wall_s"].is_number());
+    }
+}
+
+/// `--seeds 1..2` writes each seed's outputs as a `--seed N` run writes them, and the table
+/// of the smallest and largest value over the two.
+#[test]
+fn seeds_range_writes_each_seed_and_the_spread() {
+    use a1leg::cli::experiment::seeds::{SEED_KEYS, seed_figures, spread, value_cell};
+    let tmp = tempfile::tempdir().unwrap();
+    let plan = ["--controller", "all", "--duration", "0.3"];
+    let both = tmp.path().join("both");
+    experiment_ok(&[&plan[..], &["--seeds", "1..2"]].concat(), &both);
+    let mut figures = Vec::new();
+    for seed in ["1", "2"] {
+        let single = tmp.path().join(format!("single-{seed}"));
+        experiment_ok(&[&plan[..], &["--seed", seed]].concat(), &single);
+        let dir = both.join(format!("seed-{seed}"));
+        // The same files, timing.json aside (one per command, in OUT).
+        let mut want = files(&single);
+        want.retain(|n| n != "timing.json");
+        assert_eq!(files(&dir), want);
+        for name in want
+            .iter()
+            .filter(|n| n.ends_with(".json") || n.ends_with(".csv"))
+        {
+            assert!(
+                std::fs::read(dir.join(name)).unwrap() == std::fs::read(single.join(name)).unwrap(),
+                "seed {seed}: {name} differs from the --seed {seed} run"
+            );
+        }
+        assert!(!single.join("seeds.json").exists());
+        figures.push(seed_figures(&json(&single.join("metrics.json"))));
+    }
+    let table = json(&both.join("seeds.json"));
+    assert_eq!(table["seeds"], serde_json::json!([1, 2]));
+    assert_eq!(table["preset"], "tuned");
+    let markdown = std::fs::read_to_string(both.join("seeds.md")).unwrap();
+    assert!(
+        markdown.contains("Over 2 sensor-noise seeds (1..2)"),
+        "{markdown}"
+    );
+    for (k, key) in SEED_KEYS.iter().enumerate() {
+        let values: Vec<Option<f64>> = figures.iter().map(|f| f[k]).collect();
+        let present: Vec<f64> = values.iter().flatten().copied().collect();
+        let range = &table["range"][key];
+        assert_eq!(
+            range["min"].as_f64(),
+            present.iter().copied().reduce(f64::min),
+            "{key}"
+        );
+        assert_eq!(
+            range["max"].as_f64(),
+            present.iter().copied().reduce(f64::max),
+            "{key}"
+        );
+        for (row, v) in table["per_seed"].as_array().unwrap().iter().zip(&values) {
+            assert_eq!(row[key].as_f64(), *v, "{key}");
+        }
+    }
+    // The RMS and the ratio always exist on these runs; their cells are in the table.
+    let rms: Vec<Option<f64>> = figures.iter().map(|f| f[2]).collect();
+    let ratio: Vec<Option<f64>> = figures.iter().map(|f| f[3]).collect();
+    assert!(rms.iter().chain(&ratio).all(Option::is_some));
+    for cell in [value_cell(&spread(&rms)), value_cell(&spread(&ratio))] {
+        assert!(
+            markdown.contains(&format!("| {cell} |")),
+            "{cell}: {markdown}"
+        );
+    }
+    assert!(markdown.contains("| tuned |"), "{markdown}");
+}
+
+/// A bad `--seeds` is refused before anything runs, with the option named and the reason.
+#[test]
+fn bad_seeds_are_refused_naming_the_option() {
+    let tmp = tempfile::tempdir().unwrap();
+    let out = tmp.path().join("out");
+    for (seeds, reason) in [
+        ("5..2", "empty"),
+        ("x", "`x` is not a seed"),
+        ("", "no seeds"),
+        ("1,,3", "empty item"),
+        ("1..1001", "more than 1000 seeds"),
+        ("0..18446744073709551615", "more than 1000 seeds"),
+        ("1,3,1", "seed 1 appears twice"),
+    ] {
+        let o = Command::new(env!("CARGO_BIN_EXE_a1leg"))
+            .args(["experiment", "--duration", "0.3", "--seeds", seeds, "--out"])
+            .arg(&out)
+            .output()
+            .unwrap();
+        let err = String::from_utf8_lossy(&o.stderr);
+        assert_eq!(o.status.code(), Some(2), "--seeds {seeds:?}: {err}");
+        assert!(
+            err.contains("--seeds") && err.contains(reason),
+            "--seeds {seeds:?}: {err}"
+        );
+    }
+    let o = Command::new(env!("CARGO_BIN_EXE_a1leg"))
+        .args(["experiment", "--seed", "3", "--seeds", "1..2", "--out"])
+        .arg(&out)
+        .output()
+        .unwrap();
+    let err = String::from_utf8_lossy(&o.stderr);
+    assert_eq!(o.status.code(), Some(2), "{err}");
+    assert!(
+        err.contains("--seeds") && err.contains("--seed <SEED>"),
+        "{err}"
+    );
+    assert!(!out.exists(), "nothing may run on a bad --seeds");
+}

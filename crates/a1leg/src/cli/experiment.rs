@@ -1,22 +1,31 @@
 //! `a1leg experiment`: the paper's experiment offline. The controllers run at 1 kHz against
 //! the emulated true leg (leg-plant: 2022 rigid-body set, armature, friction, sensor effects,
 //! motor limits, the wire's torque rounding), no network. Writes metrics.json, one CSV per
-//! controller and the figures of the paper (Fig. 3, 4, 5).
+//! controller and the figures of the paper (Fig. 3, 4, 5), per seed; over several seeds also
+//! the table of smallest and largest values (seeds.json, seeds.md). The runs (seed x
+//! controller) are independent and deterministic, so they run in parallel (`--jobs`) and give
+//! the same bytes as one after another; wall-clock figures go to timing.json only.
 
 pub mod figures;
 pub mod metrics;
 pub mod runner;
+pub mod seeds;
 
 use std::io::IsTerminal;
-use std::path::PathBuf;
+use std::num::NonZeroUsize;
+use std::path::{Path, PathBuf};
+use std::sync::atomic::{AtomicBool, AtomicUsize, Ordering};
+use std::sync::{Mutex, MutexGuard, PoisonError};
+use std::time::Instant;
 
 use adaptive::{ControllerConfig, Mode};
-use anyhow::{Context, bail};
+use anyhow::{Context, anyhow, bail};
 use leg_dynamics::{Leg, LegModel};
 use leg_plant::Truth;
 use serde_json::json;
 
 use runner::{Run, Scenario};
+use seeds::{Seeds, parse_seeds};
 
 #[derive(Debug, Clone, Copy, PartialEq, Eq, clap::ValueEnum)]
 pub enum Preset {
@@ -52,8 +61,18 @@ pub struct Args {
     #[arg(long, default_value_t = 10.0)]
     pub duration: f64,
     /// Seed of the sensor noise.
-    #[arg(long, default_value_t = 1)]
+    #[arg(long, default_value_t = 1, conflicts_with = "seeds")]
     pub seed: u64,
+    /// Several seeds, the whole plan on each: a range `A..B` (inclusive: `1..20` is 20 seeds),
+    /// a comma list `1,3,7`, or both (`1..5,9`); at most 1000, no repeats. With more than one,
+    /// seed N's outputs go to OUT/seed-N/ and OUT gets seeds.json and seeds.md (smallest and
+    /// largest value per metric over the seeds).
+    #[arg(long, value_parser = parse_seeds)]
+    pub seeds: Option<Seeds>,
+    /// Runs at once (default: the number of cores); above 1, a seed's figures are also drawn
+    /// side by side. The outputs do not depend on it.
+    #[arg(long, value_parser = clap::value_parser!(u16).range(1..))]
+    pub jobs: Option<u16>,
     /// A full controller configuration (TOML) used instead of the preset's.
     #[arg(long)]
     pub config: Option<PathBuf>,
@@ -141,6 +160,35 @@ pub fn plan(
     runs
 }
 
+fn preset_name(p: Preset) -> &'static str {
+    match p {
+        Preset::Paper => "paper",
+        Preset::Tuned => "tuned",
+    }
+}
+
+/// What the outputs of every seed share.
+struct Outputs<'a> {
+    preset: &'static str,
+    base: &'a ControllerConfig,
+    duration: f64,
+    sweep: Option<Sweep>,
+    jobs: usize,
+}
+
+/// Wall-clock time of one run (kept out of metrics.json, which stays deterministic).
+struct RunTiming {
+    seed: u64,
+    name: String,
+    wall_s: f64,
+    simulated_s: f64,
+}
+
+fn lock<T>(m: &Mutex<T>) -> MutexGuard<'_, T> {
+    // A panicking worker fails the whole scope anyway; the data behind it is never read then.
+    m.lock().unwrap_or_else(PoisonError::into_inner)
+}
+
 pub fn run(args: &Args) -> anyhow::Result<()> {
     if !(args.duration.is_finite() && args.duration > 0.0 && args.duration <= 600.0) {
         bail!(
@@ -166,59 +214,239 @@ pub fn run(args: &Args) -> anyhow::Result<()> {
             .with_context(|| format!("--daemon-config {}", path.display()))?,
         None => runner::default_daemon_config(&base)?,
     };
-    let scenario = Scenario {
-        truth,
-        nominal: LegModel::a1_nominal(Leg::FR),
-        daemon,
-        duration: args.duration,
-        seed: args.seed,
-    };
-    std::fs::create_dir_all(&args.out)
-        .with_context(|| format!("creating output directory {}", args.out.display()))?;
-    let preset_name = match args.preset {
-        Preset::Paper => "paper",
-        Preset::Tuned => "tuned",
-    };
+    let seeds = args
+        .seeds
+        .as_ref()
+        .map_or_else(|| vec![args.seed], |s| s.list.clone());
+    let multi = seeds.len() > 1;
+    let scenarios: Vec<Scenario> = seeds
+        .iter()
+        .map(|&seed| Scenario {
+            truth: truth.clone(),
+            nominal: LegModel::a1_nominal(Leg::FR),
+            daemon: daemon.clone(),
+            duration: args.duration,
+            seed,
+        })
+        .collect();
+    // One seed writes into OUT itself, as before `--seeds` existed.
+    let dirs: Vec<PathBuf> = seeds
+        .iter()
+        .map(|s| {
+            if multi {
+                args.out.join(format!("seed-{s}"))
+            } else {
+                args.out.clone()
+            }
+        })
+        .collect();
+    for dir in &dirs {
+        std::fs::create_dir_all(dir)
+            .with_context(|| format!("creating output directory {}", dir.display()))?;
+    }
+    let preset = preset_name(args.preset);
     let plan = plan(&base, args.controller, args.sweep);
+    let tasks = seeds.len() * plan.len();
+    let jobs = args
+        .jobs
+        .map_or_else(
+            || std::thread::available_parallelism().map_or(1, NonZeroUsize::get),
+            usize::from,
+        )
+        .clamp(1, tasks.max(1));
     let ticks_per_run = (args.duration / base.period).round() as u64;
     let bar = if std::io::stderr().is_terminal() {
-        let bar = indicatif::ProgressBar::new(ticks_per_run * plan.len() as u64);
+        let bar = indicatif::ProgressBar::new(ticks_per_run * tasks as u64);
         bar.set_style(
             indicatif::ProgressStyle::with_template("{msg:>28} [{bar:40}] {percent:>3}% {eta}")
                 .unwrap_or_else(|_| indicatif::ProgressStyle::default_bar()),
         );
+        bar.set_message(format!("0/{tasks} runs, {jobs} jobs"));
         Some(bar)
     } else {
         None
     };
-    let mut runs: Vec<Run> = Vec::new();
-    for (i, (name, config)) in plan.iter().enumerate() {
-        if let Some(b) = &bar {
-            b.set_message(name.clone());
-        }
-        let offset = i as u64 * ticks_per_run;
-        let r = runner::run(name, config, &scenario, |k| {
-            if let Some(b) = &bar {
-                b.set_position(offset + k);
-            }
-        })?;
-        runs.push(r);
-    }
+    let outputs = Outputs {
+        preset,
+        base: &base,
+        duration: args.duration,
+        sweep: args.sweep,
+        jobs,
+    };
+    let started = Instant::now();
+    let result = execute(
+        &plan,
+        &scenarios,
+        &dirs,
+        &outputs,
+        ticks_per_run,
+        bar.as_ref(),
+    );
+    let wall_s = started.elapsed().as_secs_f64();
     if let Some(b) = &bar {
         b.finish_and_clear();
     }
+    let (seed_metrics, timings) = result?;
 
+    if multi {
+        let per_seed: Vec<(u64, &serde_json::Value)> =
+            seeds.iter().copied().zip(&seed_metrics).collect();
+        let text = args.seeds.as_ref().map_or("", |s| s.text.as_str());
+        let names: Vec<&str> = plan.iter().map(|(n, _)| n.as_str()).collect();
+        let (table, markdown) = seeds::seeds_table(preset, text, &names, &per_seed);
+        let path = args.out.join("seeds.json");
+        std::fs::write(&path, serde_json::to_string_pretty(&table)? + "\n")
+            .with_context(|| format!("writing {}", path.display()))?;
+        let path = args.out.join("seeds.md");
+        std::fs::write(&path, &markdown).with_context(|| format!("writing {}", path.display()))?;
+        eprint!("{markdown}");
+    } else if let Some(m) = seed_metrics.first() {
+        print_summary(&plan, m);
+    }
+    report_timing(&args.out, jobs, wall_s, &plan, &timings)?;
+    eprintln!("wrote {}", args.out.display());
+    Ok(())
+}
+
+/// Runs every (seed, controller) of the plan on `--jobs` threads, each taking the next run
+/// from a shared index, and writes each seed's outputs as soon as its last run ends (which
+/// frees that seed's samples). Returns each seed's metrics and each run's timing, in plan
+/// order whatever order the runs finished in.
+fn execute(
+    plan: &[(String, ControllerConfig)],
+    scenarios: &[Scenario],
+    dirs: &[PathBuf],
+    outputs: &Outputs,
+    ticks_per_run: u64,
+    bar: Option<&indicatif::ProgressBar>,
+) -> anyhow::Result<(Vec<serde_json::Value>, Vec<RunTiming>)> {
+    let per_seed = plan.len();
+    let tasks = scenarios.len() * per_seed;
+    let next = AtomicUsize::new(0);
+    let finished = AtomicUsize::new(0);
+    let stop = AtomicBool::new(false);
+    let runs: Vec<Mutex<Option<Run>>> = (0..tasks).map(|_| Mutex::new(None)).collect();
+    let timings: Vec<Mutex<Option<RunTiming>>> = (0..tasks).map(|_| Mutex::new(None)).collect();
+    let left: Vec<AtomicUsize> = scenarios
+        .iter()
+        .map(|_| AtomicUsize::new(per_seed))
+        .collect();
+    let metrics: Vec<Mutex<Option<serde_json::Value>>> =
+        scenarios.iter().map(|_| Mutex::new(None)).collect();
+    // The error of the earliest run in plan order, so that which one is reported does not
+    // depend on the scheduling.
+    let error: Mutex<Option<(usize, anyhow::Error)>> = Mutex::new(None);
+    let fail = |i: usize, e: anyhow::Error| {
+        stop.store(true, Ordering::Relaxed);
+        let mut slot = lock(&error);
+        if slot.as_ref().is_none_or(|(j, _)| i < *j) {
+            *slot = Some((i, e));
+        }
+    };
+    let worker = || {
+        while !stop.load(Ordering::Relaxed) {
+            let i = next.fetch_add(1, Ordering::Relaxed);
+            if i >= tasks {
+                break;
+            }
+            let (si, ci) = (i / per_seed, i % per_seed);
+            let (name, config) = &plan[ci];
+            let scenario = &scenarios[si];
+            let t0 = Instant::now();
+            let mut shown = 0;
+            let result = runner::run(name, config, scenario, |k| {
+                if let Some(b) = bar {
+                    b.inc(k.saturating_sub(shown));
+                    shown = k;
+                }
+            });
+            let wall_s = t0.elapsed().as_secs_f64();
+            if let Some(b) = bar {
+                // A run that stopped early still counts as done.
+                b.inc(ticks_per_run.saturating_sub(shown));
+                let done = finished.fetch_add(1, Ordering::Relaxed) + 1;
+                b.set_message(format!("{done}/{tasks} runs"));
+            }
+            let run = match result {
+                Ok(r) => r,
+                Err(e) => {
+                    fail(
+                        i,
+                        e.context(format!("seed {}, controller `{name}`", scenario.seed)),
+                    );
+                    break;
+                }
+            };
+            // The CSV needs this run alone: written now, in parallel with the other runs.
+            let csv = dirs[si].join(format!("timeseries_{name}.csv"));
+            if let Err(e) = figures::csv(&csv, &run) {
+                fail(i, e);
+                break;
+            }
+            *lock(&timings[i]) = Some(RunTiming {
+                seed: scenario.seed,
+                name: name.clone(),
+                wall_s,
+                simulated_s: run.ramp_s + run.samples.len() as f64 * run.config.period,
+            });
+            *lock(&runs[i]) = Some(run);
+            // The thread that ends a seed's last run writes that seed's outputs.
+            if left[si].fetch_sub(1, Ordering::AcqRel) == 1 {
+                let first = si * per_seed;
+                let seed_runs: Vec<Run> = runs[first..first + per_seed]
+                    .iter()
+                    .filter_map(|m| lock(m).take())
+                    .collect();
+                match write_outputs(&dirs[si], &seed_runs, scenario, outputs) {
+                    Ok(m) => *lock(&metrics[si]) = Some(m),
+                    Err(e) => {
+                        fail(first, e);
+                        break;
+                    }
+                }
+            }
+        }
+    };
+    std::thread::scope(|s| {
+        for _ in 0..outputs.jobs {
+            s.spawn(worker);
+        }
+    });
+    if let Some((_, e)) = error.into_inner().unwrap_or_else(PoisonError::into_inner) {
+        return Err(e);
+    }
+    let metrics = metrics
+        .into_iter()
+        .map(|m| m.into_inner().unwrap_or_else(PoisonError::into_inner))
+        .collect::<Option<Vec<_>>>()
+        .ok_or_else(|| anyhow!("a seed's outputs were not written"))?;
+    let timings = timings
+        .into_iter()
+        .map(|m| m.into_inner().unwrap_or_else(PoisonError::into_inner))
+        .collect::<Option<Vec<_>>>()
+        .ok_or_else(|| anyhow!("a run did not report its timing"))?;
+    Ok((metrics, timings))
+}
+
+/// Writes one seed's metrics.json and figures into `dir` (the runs in plan order; each run's
+/// CSV is written when it ends) and returns its metrics.
+fn write_outputs(
+    dir: &Path,
+    runs: &[Run],
+    scenario: &Scenario,
+    o: &Outputs,
+) -> anyhow::Result<serde_json::Value> {
     let mut controllers = serde_json::Map::new();
-    for r in &runs {
-        controllers.insert(r.name.clone(), metrics::of_run(r, args.duration));
+    for r in runs {
+        controllers.insert(r.name.clone(), metrics::of_run(r, o.duration));
     }
     let metrics = json!({
-        "preset": preset_name,
+        "preset": o.preset,
         "controllers": controllers,
         "scenario": {
-            "duration_s": args.duration,
-            "period_s": base.period,
-            "seed": args.seed,
+            "duration_s": o.duration,
+            "period_s": o.base.period,
+            "seed": scenario.seed,
             "start_pose_rad": runner::START_POSE,
             "reference_omega_rad_s": scenario.daemon.trajectory.omega,
             "fade_in_s": scenario.daemon.trajectory.fade_in_s,
@@ -242,56 +470,45 @@ pub fn run(args: &Args) -> anyhow::Result<()> {
             "thresholds_rad": metrics::THRESHOLDS,
             "param_error_monotone_tolerance": format!("{} x initial", metrics::MONOTONE_TOLERANCE),
         },
-        "config": base,
+        "config": o.base,
     });
-    let path = args.out.join("metrics.json");
+    let path = dir.join("metrics.json");
     std::fs::write(&path, serde_json::to_string_pretty(&metrics)? + "\n")
         .with_context(|| format!("writing {}", path.display()))?;
-    for r in &runs {
-        figures::csv(&args.out.join(format!("timeseries_{}.csv", r.name)), r)?;
-    }
 
     let find = |n: &str| runs.iter().find(|r| r.name == n);
-    let pair: Vec<&Run> = ["conventional", "proposed"]
-        .iter()
-        .filter_map(|n| find(n))
-        .collect();
-    let shown: Vec<&Run> = if pair.is_empty() {
-        runs.iter().collect()
-    } else {
-        pair
+    let some_or_all = |names: &[&str]| {
+        let found: Vec<&Run> = names.iter().filter_map(|n| find(n)).collect();
+        if found.is_empty() {
+            runs.iter().collect()
+        } else {
+            found
+        }
     };
-    let title = |what: &str| format!("{what} ({preset_name} preset, emulated 2022 leg)");
-    figures::tracking(
-        &args.out.join("fig3_tracking.png"),
-        &title("Joint tracking"),
-        &shown,
-    )?;
-    figures::masses(
-        &args.out.join("fig4_masses.png"),
-        &title("Mass estimates"),
-        &shown,
-    )?;
-    let main: Vec<&Run> = [
+    let shown = some_or_all(&["conventional", "proposed"]);
+    let main = some_or_all(&[
         "conventional",
         "proposed",
         "composite",
         "proposed_gamma_p_0",
-    ]
-    .iter()
-    .filter_map(|n| find(n))
-    .collect();
-    let main = if main.is_empty() {
-        runs.iter().collect()
-    } else {
-        main
-    };
-    figures::convergence(
-        &args.out.join("fig5_convergence.png"),
-        &title("Convergence"),
-        &main,
-    )?;
-    if args.sweep.is_some() {
+    ]);
+    type Draw = fn(&Path, &str, &[&Run]) -> anyhow::Result<()>;
+    let mut figs: Vec<(&str, &str, Draw, Vec<&Run>)> = vec![
+        (
+            "fig3_tracking.png",
+            "Joint tracking",
+            figures::tracking,
+            shown.clone(),
+        ),
+        ("fig4_masses.png", "Mass estimates", figures::masses, shown),
+        (
+            "fig5_convergence.png",
+            "Convergence",
+            figures::convergence,
+            main,
+        ),
+    ];
+    if o.sweep.is_some() {
         let sweep: Vec<&Run> = [
             "conventional",
             "conventional_gamma_c_x10",
@@ -301,17 +518,39 @@ pub fn run(args: &Args) -> anyhow::Result<()> {
         .iter()
         .filter_map(|n| find(n))
         .collect();
-        figures::convergence(
-            &args.out.join("fig_sweep_gains.png"),
-            &title("Gain robustness"),
-            &sweep,
-        )?;
+        figs.push((
+            "fig_sweep_gains.png",
+            "Gain robustness",
+            figures::convergence,
+            sweep,
+        ));
     }
-    for r in &runs {
-        let m = &controllers[&r.name];
+    let draw = |(file, what, f, runs): &(&str, &str, Draw, Vec<&Run>)| {
+        let title = format!("{what} ({} preset, emulated 2022 leg)", o.preset);
+        f(&dir.join(file), &title, runs)
+    };
+    // The PNGs take a good part of a seed's time (a third of a tuned run's); with --jobs > 1
+    // they are drawn side by side, or a single seed would leave the other cores idle.
+    if o.jobs > 1 {
+        std::thread::scope(|s| {
+            let handles: Vec<_> = figs.iter().map(|fig| s.spawn(|| draw(fig))).collect();
+            handles
+                .into_iter()
+                .try_for_each(|h| h.join().unwrap_or_else(|p| std::panic::resume_unwind(p)))
+        })?;
+    } else {
+        figs.iter().try_for_each(draw)?;
+    }
+    Ok(metrics)
+}
+
+/// One line per controller of a single-seed run.
+fn print_summary(plan: &[(String, ControllerConfig)], metrics: &serde_json::Value) {
+    for (name, _) in plan {
+        let m = &metrics["controllers"][name];
         eprintln!(
             "{:>26}: transient(0.05) {:>8} s  rms last 2 s {:.4} rad  param error {:.3} -> {:.3}{}",
-            r.name,
+            name,
             m["transient_time_s"]
                 .as_f64()
                 .map_or("never".to_string(), |v| format!("{v:.3}")),
@@ -320,12 +559,76 @@ pub fn run(args: &Args) -> anyhow::Result<()> {
                 .unwrap_or(f64::NAN),
             m["param_error_initial"].as_f64().unwrap_or(f64::NAN),
             m["param_error_final"].as_f64().unwrap_or(f64::NAN),
-            r.failure
-                .as_ref()
+            m["failure"]
+                .as_str()
                 .map(|f| format!("  ({f})"))
                 .unwrap_or_default(),
         );
     }
-    eprintln!("wrote {}", args.out.display());
+}
+
+/// Simulated seconds per wall second, overall (the runs and the writing of their outputs)
+/// and per run (one run alone on its thread), on stderr and in OUT/timing.json.
+fn report_timing(
+    out: &Path,
+    jobs: usize,
+    wall_s: f64,
+    plan: &[(String, ControllerConfig)],
+    timings: &[RunTiming],
+) -> anyhow::Result<()> {
+    let rate = |sim: f64, wall: f64| if wall > 0.0 { sim / wall } else { f64::NAN };
+    let simulated_s: f64 = timings.iter().map(|t| t.simulated_s).sum();
+    eprintln!(
+        "timing: {} run{} on {jobs} job{}, {simulated_s:.1} simulated s in {wall_s:.2} wall \
+         s: {:.1} simulated s per wall s",
+        timings.len(),
+        if timings.len() == 1 { "" } else { "s" },
+        if jobs == 1 { "" } else { "s" },
+        rate(simulated_s, wall_s),
+    );
+    let per_controller: Vec<String> = plan
+        .iter()
+        .map(|(name, _)| {
+            let rates: Vec<f64> = timings
+                .iter()
+                .filter(|t| &t.name == name)
+                .map(|t| rate(t.simulated_s, t.wall_s))
+                .collect();
+            let lo = rates.iter().copied().fold(f64::INFINITY, f64::min);
+            let hi = rates.iter().copied().fold(f64::NEG_INFINITY, f64::max);
+            if format!("{lo:.1}") == format!("{hi:.1}") {
+                format!("{name} {lo:.1}")
+            } else {
+                format!("{name} {lo:.1}-{hi:.1}")
+            }
+        })
+        .collect();
+    eprintln!(
+        "        per run (simulated s per wall s): {}",
+        per_controller.join(", ")
+    );
+    let runs: Vec<serde_json::Value> = timings
+        .iter()
+        .map(|t| {
+            json!({
+                "seed": t.seed,
+                "controller": t.name,
+                "wall_s": t.wall_s,
+                "simulated_s": t.simulated_s,
+                "simulated_s_per_wall_s": rate(t.simulated_s, t.wall_s),
+            })
+        })
+        .collect();
+    let timing = json!({
+        "jobs": jobs,
+        "wall_s": wall_s,
+        "simulated_s": simulated_s,
+        "simulated_s_per_wall_s": rate(simulated_s, wall_s),
+        "note": "wall_s: all runs and the writing of their outputs; per run: the run alone (connect, ramp and the Run phase), on one thread",
+        "runs": runs,
+    });
+    let path = out.join("timing.json");
+    std::fs::write(&path, serde_json::to_string_pretty(&timing)? + "\n")
+        .with_context(|| format!("writing {}", path.display()))?;
     Ok(())
 }
