@@ -392,13 +392,58 @@ fn finish(
     (after, rec)
 }
 
+/// Runs of a ride-through scenario before it fails: a run in which the machine itself stalled
+/// past the state timeout ([`host_stalled`]) trips whatever the fault, so it is run again.
+const RIDE_THROUGH_ATTEMPTS: usize = 3;
+
+/// Whether the loop's own worst wake-up or tick lasted the state timeout or more. No tick's
+/// work takes that long; a pause of this virtual machine does (tens of ms have been seen),
+/// and then a state timeout is the host's, not the injected fault's.
+fn host_stalled(s: &Value) -> bool {
+    let worst = num(s, "timing.compute.max_ns").max(num(s, "timing.wake_latency.max_ns"));
+    worst >= STATE_TIMEOUT_MS * 1e6
+}
+
 /// A fault the loop must ride through: Run for 1.5 s under it, never a trip, the torque within
 /// its limit; `evidence` names the status counter that proves the fault happened (none for a
 /// steady delay: in lockstep every tick still gets one state, two ticks old).
 fn tolerated(name: &'static str, faults: &str, evidence: impl Into<Option<&'static str>>) {
     let evidence: Option<&str> = evidence.into();
+    for attempt in 1..=RIDE_THROUGH_ATTEMPTS {
+        let Err(left) = ride_through(name, faults, evidence) else {
+            return;
+        };
+        if host_stalled(&left) && attempt < RIDE_THROUGH_ATTEMPTS {
+            eprintln!(
+                "{name}: the loop stalled {:.1} ms (the machine paused past the state \
+                 timeout) and left Run: run {} of {RIDE_THROUGH_ATTEMPTS}",
+                num(&left, "timing.compute.max_ns").max(num(&left, "timing.wake_latency.max_ns"))
+                    / 1e6,
+                attempt + 1
+            );
+            continue;
+        }
+        panic!("{name}: left Run: {left:#}");
+    }
+}
+
+/// Polls until Run (then `settle`, and the status) or a trip before it (its status).
+fn run_or_trip(r: &Rig, settle: Duration) -> Result<Value, Value> {
+    let s = wait_status(&r.socket, LONG, "run or fault", |s| {
+        state_is(s, "run") || state_is(s, "fault")
+    });
+    if state_is(&s, "fault") {
+        return Err(s);
+    }
+    std::thread::sleep(settle);
+    let s = status(&r.socket).expect("status");
+    if state_is(&s, "run") { Ok(s) } else { Err(s) }
+}
+
+/// One run of [`tolerated`]; Err with the status when the daemon left Run.
+fn ride_through(name: &'static str, faults: &str, evidence: Option<&str>) -> Result<(), Value> {
     let r = rig(name, faults, StateFault::None, "");
-    let before = r.run_for(Duration::from_millis(200));
+    let before = run_or_trip(&r, Duration::from_millis(200))?;
     let onset = Instant::now();
     // 1.5 s under the fault, and on until its evidence shows (a random fault may take a while
     // to show on a busy machine), up to 10 s: in Run all along.
@@ -408,7 +453,9 @@ fn tolerated(name: &'static str, faults: &str, evidence: impl Into<Option<&'stat
     let mut last = before.clone();
     while Instant::now() < end || (!seen(&last) && Instant::now() < give_up) {
         last = status(&r.socket).expect("status");
-        assert!(state_is(&last, "run"), "{name}: left Run: {last:#}");
+        if !state_is(&last, "run") {
+            return Err(last);
+        }
         std::thread::sleep(Duration::from_millis(50));
     }
     if let Some(evidence) = evidence {
@@ -432,6 +479,7 @@ fn tolerated(name: &'static str, faults: &str, evidence: impl Into<Option<&'stat
         run_peak <= TORQUE_LIMIT + 1e-3,
         "{name}: {run_peak} N m in Run"
     );
+    Ok(())
 }
 
 #[test]

@@ -19,8 +19,8 @@ const WIDE: usize = 8;
 #[derive(Debug, Clone)]
 pub(crate) struct Gram<const L: usize> {
     support: RowSupport<L>,
-    /// Where each of those columns sits among the active ones (the columns some row touches;
-    /// the others' rows and columns of G are zero, so I + c G is the identity there).
+    /// Where each row's support columns sit among the active ones (the columns some row
+    /// touches; the others' rows and columns of G are zero, so I + c G is the identity there).
     slot: [[usize; L]; 3],
     active_cols: [usize; L],
     active: usize,
@@ -29,8 +29,9 @@ pub(crate) struct Gram<const L: usize> {
     /// I + c G below the diagonal (`u[k][i] = L[i][k]`, i > k), so that a column of L is a
     /// contiguous row here. Zero past the active columns.
     u: [[f64; PADDED]; L],
-    /// One regressor row over its support, filter by filter: `rows[i][p] = Y_i[r, cols[r][p]]`,
-    /// zero past the support up to whole tiles.
+    /// One regressor row over its support, filter by filter: `rows[i][p] = Y_i[r, c_p]` (c_p
+    /// the row's p-th support column). Past the row's whole lanes it holds another row's
+    /// values, which only reach tile entries that are dropped.
     rows: [[f64; PADDED]; MAX_FILTER_ORDER],
 }
 
