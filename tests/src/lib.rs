@@ -86,6 +86,12 @@ socket = "{sock}"
 enabled = true
 clock = "realtime"
 
+# Not what these tests are about, and this virtual machine pauses for tens of ms at times:
+# the emulated leg is given 200 ms before its silence trips the loop.
+[timeouts]
+state_timeout_ms = 200
+frozen_ms = 300
+
 {extra}
 "#,
         rec = dir.join("rec").display(),

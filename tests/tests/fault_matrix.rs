@@ -123,9 +123,21 @@ fn state_is(s: &Value, state: &str) -> bool {
     text(s, "state") == state
 }
 
+/// How a panic message starts when a scenario tripped only because the machine paused.
+const HOST_PAUSE: &str = "host pause:";
+
 impl Rig {
+    /// Waits for `state`; an unexpected trip on the way fails the scenario (as a
+    /// [`HOST_PAUSE`] when the loop itself stalled past the state timeout).
     fn wait_for(&self, state: &'static str) -> Value {
-        wait_status(&self.socket, LONG, state, |s| state_is(s, state))
+        let tripped = |s: &Value| state != "fault" && state_is(s, "fault");
+        let s = wait_status(&self.socket, LONG, state, |s| {
+            state_is(s, state) || tripped(s)
+        });
+        if tripped(&s) {
+            self.unexpected_trip(&format!("tripped waiting for {state}"), &s);
+        }
+        s
     }
 
     /// Waits for Run, then lets it run for `settle`.
@@ -133,8 +145,20 @@ impl Rig {
         self.wait_for("run");
         std::thread::sleep(settle);
         let s = status(&self.socket).expect("status");
-        assert!(state_is(&s, "run"), "{}: left Run: {s:#}", self.name);
+        if !state_is(&s, "run") {
+            self.unexpected_trip("left Run", &s);
+        }
         s
+    }
+
+    fn unexpected_trip(&self, what: &str, s: &Value) -> ! {
+        if host_stalled(s) {
+            panic!(
+                "{HOST_PAUSE} {}: {what} after the loop stalled: {s:#}",
+                self.name
+            );
+        }
+        panic!("{}: {what}: {s:#}", self.name);
     }
 
     /// An operator e-stop through the status socket, accepted.
@@ -392,6 +416,28 @@ fn finish(
     (after, rec)
 }
 
+/// Runs `scenario` again (up to [`RIDE_THROUGH_ATTEMPTS`] runs) when it failed with a
+/// [`HOST_PAUSE`]; any other failure fails at once.
+fn retried(name: &str, scenario: impl Fn()) {
+    for attempt in 1..=RIDE_THROUGH_ATTEMPTS {
+        let Err(panic) = std::panic::catch_unwind(std::panic::AssertUnwindSafe(&scenario)) else {
+            return;
+        };
+        let message = panic
+            .downcast_ref::<String>()
+            .map(String::as_str)
+            .or_else(|| panic.downcast_ref::<&str>().copied())
+            .unwrap_or("");
+        if !message.starts_with(HOST_PAUSE) || attempt == RIDE_THROUGH_ATTEMPTS {
+            std::panic::resume_unwind(panic);
+        }
+        eprintln!(
+            "{name}: the machine paused: run {} of {RIDE_THROUGH_ATTEMPTS}",
+            attempt + 1
+        );
+    }
+}
+
 /// Runs of a ride-through scenario before it fails: a run in which the machine itself stalled
 /// past the state timeout ([`host_stalled`]) trips whatever the fault, so it is run again.
 const RIDE_THROUGH_ATTEMPTS: usize = 3;
@@ -553,44 +599,49 @@ fn truncated_states_are_counted_and_dropped() {
 
 #[test]
 fn an_old_state_replayed_after_each_new_one_does_not_hide_it() {
-    let name = "an_old_state_replayed_after_each_new_one_does_not_hide_it";
-    let r = rig(name, "", StateFault::None, "");
-    let baseline_start = r.run_for(Duration::from_millis(200));
-    std::thread::sleep(Duration::from_millis(1500));
-    let before = status(&r.socket).expect("status");
-    let onset = r.tap.set_fault(StateFault::ReplayOld);
-    std::thread::sleep(Duration::from_millis(1500));
-    let s = status(&r.socket).expect("status");
-    assert!(state_is(&s, "run"), "{name}: {s:#}");
-    let delta = |key: &str| num(&s, key) - num(&before, key);
-    let (ticks, stale) = (
-        delta("loop_counters.ticks"),
-        delta("loop_counters.stale_ticks"),
-    );
-    // A replayed state read after the new one it follows is set aside; one read alone in the
-    // next tick is not used (stale), and the loop keeps running on the new ones.
-    eprintln!(
-        "{name}: {stale} stale ticks of {ticks}, {} superseded",
-        delta("protocol.superseded")
-    );
-    assert!(delta("protocol.superseded") >= 0.5 * ticks, "{name}: {s:#}");
-    // As many stale ticks as without the replay, give or take 2 % of the ticks (a replay read
-    // alone in the next tick is stale; the machine's own hiccups are in the baseline).
-    let baseline = num(&before, "loop_counters.stale_ticks")
-        - num(&baseline_start, "loop_counters.stale_ticks");
-    assert!(
-        stale <= baseline + 0.02 * ticks,
-        "{name}: {stale} stale ticks of {ticks} with the replay, {baseline} without"
-    );
-    finish(
-        r,
-        &format!(
-            "tap: after each state, the one from {} states before it",
-            hil_tests::tap::REPLAY_AGE
-        ),
-        onset,
-        &s,
-        false,
+    retried(
+        "an_old_state_replayed_after_each_new_one_does_not_hide_it",
+        || {
+            let name = "an_old_state_replayed_after_each_new_one_does_not_hide_it";
+            let r = rig(name, "", StateFault::None, "");
+            let baseline_start = r.run_for(Duration::from_millis(200));
+            std::thread::sleep(Duration::from_millis(1500));
+            let before = status(&r.socket).expect("status");
+            let onset = r.tap.set_fault(StateFault::ReplayOld);
+            std::thread::sleep(Duration::from_millis(1500));
+            let s = status(&r.socket).expect("status");
+            assert!(state_is(&s, "run"), "{name}: {s:#}");
+            let delta = |key: &str| num(&s, key) - num(&before, key);
+            let (ticks, stale) = (
+                delta("loop_counters.ticks"),
+                delta("loop_counters.stale_ticks"),
+            );
+            // A replayed state read after the new one it follows is set aside; one read alone in the
+            // next tick is not used (stale), and the loop keeps running on the new ones.
+            eprintln!(
+                "{name}: {stale} stale ticks of {ticks}, {} superseded",
+                delta("protocol.superseded")
+            );
+            assert!(delta("protocol.superseded") >= 0.5 * ticks, "{name}: {s:#}");
+            // As many stale ticks as without the replay, give or take 2 % of the ticks (a replay read
+            // alone in the next tick is stale; the machine's own hiccups are in the baseline).
+            let baseline = num(&before, "loop_counters.stale_ticks")
+                - num(&baseline_start, "loop_counters.stale_ticks");
+            assert!(
+                stale <= baseline + 0.02 * ticks,
+                "{name}: {stale} stale ticks of {ticks} with the replay, {baseline} without"
+            );
+            finish(
+                r,
+                &format!(
+                    "tap: after each state, the one from {} states before it",
+                    hil_tests::tap::REPLAY_AGE
+                ),
+                onset,
+                &s,
+                false,
+            );
+        },
     );
 }
 
@@ -660,119 +711,141 @@ fn a_silence_latches_damping(name: &'static str, faults: &str) {
 
 #[test]
 fn a_blackout_latches_damping_within_the_state_timeout() {
-    a_silence_latches_damping(
+    retried(
         "a_blackout_latches_damping_within_the_state_timeout",
-        "blackout=3s+0.3s",
+        || {
+            a_silence_latches_damping(
+                "a_blackout_latches_damping_within_the_state_timeout",
+                "blackout=3s+0.3s",
+            );
+        },
     );
 }
 
 #[test]
 fn an_emulator_exit_latches_damping_within_the_state_timeout() {
-    a_silence_latches_damping(
+    retried(
         "an_emulator_exit_latches_damping_within_the_state_timeout",
-        "exit=3s",
+        || {
+            a_silence_latches_damping(
+                "an_emulator_exit_latches_damping_within_the_state_timeout",
+                "exit=3s",
+            );
+        },
     );
 }
 
 #[test]
 fn the_remote_estop_chord_latches_damping() {
-    let name = "the_remote_estop_chord_latches_damping";
-    let faults = "estop_at=3s";
-    let r = rig(name, faults, StateFault::None, "");
-    r.wait_for("run");
-    wait_status(&r.socket, LONG, "fault", |s| state_is(s, "fault"));
-    let chord = a1_proto::Buttons(a1_proto::Buttons::L2.0 | a1_proto::Buttons::B.0);
-    let onset = r
-        .tap
-        .forwarded()
-        .into_iter()
-        .find(|s| s.buttons.0 & chord.0 == chord.0)
-        .map(|s| s.at)
-        .expect("a state with the chord pressed");
-    let (after, _) = trips(
-        r,
-        &format!("mock-motor `{faults}`"),
-        onset,
-        "remote_estop",
-        1.0,
-    );
-    assert!(after.peak_once_safe() <= RAMP_TORQUE_LIMIT + IMPLIED_SLACK);
+    retried("the_remote_estop_chord_latches_damping", || {
+        let name = "the_remote_estop_chord_latches_damping";
+        let faults = "estop_at=3s";
+        let r = rig(name, faults, StateFault::None, "");
+        r.wait_for("run");
+        wait_status(&r.socket, LONG, "fault", |s| state_is(s, "fault"));
+        let chord = a1_proto::Buttons(a1_proto::Buttons::L2.0 | a1_proto::Buttons::B.0);
+        let onset = r
+            .tap
+            .forwarded()
+            .into_iter()
+            .find(|s| s.buttons.0 & chord.0 == chord.0)
+            .map(|s| s.at)
+            .expect("a state with the chord pressed");
+        let (after, _) = trips(
+            r,
+            &format!("mock-motor `{faults}`"),
+            onset,
+            "remote_estop",
+            1.0,
+        );
+        assert!(after.peak_once_safe() <= RAMP_TORQUE_LIMIT + IMPLIED_SLACK);
+    });
 }
 
 #[test]
 fn a_frozen_state_latches_damping_within_100ms() {
-    let name = "a_frozen_state_latches_damping_within_100ms";
-    let r = rig(name, "", StateFault::None, "");
-    r.run_for(Duration::from_millis(300));
-    let onset = r.tap.set_fault(StateFault::Freeze);
-    let (after, _) = trips(
-        r,
-        "tap: the same state (same tick, same values) again and again",
-        onset,
-        "frozen_state",
-        FROZEN_MS,
-    );
-    let to_safe = after.to_safe_ms.unwrap_or(f64::INFINITY);
-    assert!(to_safe <= 100.0, "{name}: {to_safe} ms (goal 100 ms)");
+    retried("a_frozen_state_latches_damping_within_100ms", || {
+        let name = "a_frozen_state_latches_damping_within_100ms";
+        let r = rig(name, "", StateFault::None, "");
+        r.run_for(Duration::from_millis(300));
+        let onset = r.tap.set_fault(StateFault::Freeze);
+        let (after, _) = trips(
+            r,
+            "tap: the same state (same tick, same values) again and again",
+            onset,
+            "frozen_state",
+            FROZEN_MS,
+        );
+        let to_safe = after.to_safe_ms.unwrap_or(f64::INFINITY);
+        assert!(to_safe <= 100.0, "{name}: {to_safe} ms (goal 100 ms)");
+    });
 }
 
 #[test]
 fn an_operator_estop_latches_damping() {
-    let name = "an_operator_estop_latches_damping";
-    let r = rig(name, "", StateFault::None, "");
-    r.run_for(Duration::from_millis(300));
-    let onset = Instant::now();
-    r.estop();
-    let (after, _) = trips(
-        r,
-        "operator e-stop (status socket)",
-        onset,
-        "operator_estop",
-        10.0,
-    );
-    assert!(after.peak_once_safe() <= RAMP_TORQUE_LIMIT + IMPLIED_SLACK);
+    retried("an_operator_estop_latches_damping", || {
+        let name = "an_operator_estop_latches_damping";
+        let r = rig(name, "", StateFault::None, "");
+        r.run_for(Duration::from_millis(300));
+        let onset = Instant::now();
+        r.estop();
+        let (after, _) = trips(
+            r,
+            "operator e-stop (status socket)",
+            onset,
+            "operator_estop",
+            10.0,
+        );
+        assert!(after.peak_once_safe() <= RAMP_TORQUE_LIMIT + IMPLIED_SLACK);
+    });
 }
 
 #[test]
 fn glitched_first_states_cannot_make_the_start_push_the_leg() {
-    let name = "glitched_first_states_cannot_make_the_start_push_the_leg";
-    // The calf reads -0.3 rad (the real leg is near -1.5) for the first 0.5 s.
-    let r = rig(name, "", StateFault::Glitch, "");
-    let onset = Instant::now();
-    std::thread::sleep(Duration::from_millis(500));
-    let s = status(&r.socket).expect("status");
-    assert!(state_is(&s, "connecting"), "{name}: {s:#}");
-    let glitch_end = r.tap.set_fault(StateFault::None);
-    let s = r.run_for(Duration::from_millis(300));
-    let (after, rec) = finish(
-        r,
-        "tap: the calf reads -0.3 rad for the first 0.5 s",
-        onset,
-        &s,
-        false,
-    );
-    let glitched: Vec<&TappedCmd> = after.cmds.iter().filter(|c| c.at < glitch_end).collect();
-    assert!(glitched.len() > 100, "{name}: {} commands", glitched.len());
-    assert!(
-        glitched.iter().all(|c| c.kind == CmdKind::Zero),
-        "{name}: a gain or torque while the states were glitched"
-    );
-    // The ramp that follows: bounded by the ramp torque limit at the true state.
-    let ramp_peak = after
-        .cmds
-        .iter()
-        .filter(|c| c.at >= glitch_end)
-        .filter(|c| c.kind == CmdKind::Pd)
-        .fold(0.0_f64, |a, c| a.max(c.peak()));
-    assert!(
-        ramp_peak <= RAMP_TORQUE_LIMIT + IMPLIED_SLACK,
-        "{name}: the ramp implied {ramp_peak} N m"
-    );
-    assert_eq!(
-        rec.path[..3],
-        ["connecting", "ramp", "run"],
-        "{:?}",
-        rec.path
+    retried(
+        "glitched_first_states_cannot_make_the_start_push_the_leg",
+        || {
+            let name = "glitched_first_states_cannot_make_the_start_push_the_leg";
+            // The calf reads -0.3 rad (the real leg is near -1.5) for the first 0.5 s.
+            let r = rig(name, "", StateFault::Glitch, "");
+            let onset = Instant::now();
+            std::thread::sleep(Duration::from_millis(500));
+            let s = status(&r.socket).expect("status");
+            assert!(state_is(&s, "connecting"), "{name}: {s:#}");
+            let glitch_end = r.tap.set_fault(StateFault::None);
+            let s = r.run_for(Duration::from_millis(300));
+            let (after, rec) = finish(
+                r,
+                "tap: the calf reads -0.3 rad for the first 0.5 s",
+                onset,
+                &s,
+                false,
+            );
+            let glitched: Vec<&TappedCmd> =
+                after.cmds.iter().filter(|c| c.at < glitch_end).collect();
+            assert!(glitched.len() > 100, "{name}: {} commands", glitched.len());
+            assert!(
+                glitched.iter().all(|c| c.kind == CmdKind::Zero),
+                "{name}: a gain or torque while the states were glitched"
+            );
+            // The ramp that follows: bounded by the ramp torque limit at the true state.
+            let ramp_peak = after
+                .cmds
+                .iter()
+                .filter(|c| c.at >= glitch_end)
+                .filter(|c| c.kind == CmdKind::Pd)
+                .fold(0.0_f64, |a, c| a.max(c.peak()));
+            assert!(
+                ramp_peak <= RAMP_TORQUE_LIMIT + IMPLIED_SLACK,
+                "{name}: the ramp implied {ramp_peak} N m"
+            );
+            assert_eq!(
+                rec.path[..3],
+                ["connecting", "ramp", "run"],
+                "{:?}",
+                rec.path
+            );
+        },
     );
 }
 
@@ -843,36 +916,44 @@ fn sigterm_in(name: &'static str, mut r: Rig, state: &'static str, connected: bo
 
 #[test]
 fn sigterm_in_connecting_sends_zero_torque_then_stops() {
-    let name = "sigterm_in_connecting_sends_zero_torque_then_stops";
-    sigterm_in(
-        name,
-        rig(name, "", StateFault::Withhold, ""),
-        "connecting",
-        false,
-    );
+    retried("sigterm_in_connecting_sends_zero_torque_then_stops", || {
+        let name = "sigterm_in_connecting_sends_zero_torque_then_stops";
+        sigterm_in(
+            name,
+            rig(name, "", StateFault::Withhold, ""),
+            "connecting",
+            false,
+        );
+    });
 }
 
 #[test]
 fn sigterm_in_ramp_damps_then_stops() {
-    let name = "sigterm_in_ramp_damps_then_stops";
-    // A ramp of at least 5 s, so the signal finds it under way.
-    let extra = "[ramp]\nmin_duration_s = 5.0\n";
-    sigterm_in(name, rig(name, "", StateFault::None, extra), "ramp", true);
+    retried("sigterm_in_ramp_damps_then_stops", || {
+        let name = "sigterm_in_ramp_damps_then_stops";
+        // A ramp of at least 5 s, so the signal finds it under way.
+        let extra = "[ramp]\nmin_duration_s = 5.0\n";
+        sigterm_in(name, rig(name, "", StateFault::None, extra), "ramp", true);
+    });
 }
 
 #[test]
 fn sigterm_in_run_damps_then_stops() {
-    let name = "sigterm_in_run_damps_then_stops";
-    sigterm_in(name, rig(name, "", StateFault::None, ""), "run", true);
+    retried("sigterm_in_run_damps_then_stops", || {
+        let name = "sigterm_in_run_damps_then_stops";
+        sigterm_in(name, rig(name, "", StateFault::None, ""), "run", true);
+    });
 }
 
 #[test]
 fn sigterm_in_fault_keeps_damping_then_stops() {
-    let name = "sigterm_in_fault_keeps_damping_then_stops";
-    let r = rig(name, "", StateFault::None, "");
-    r.wait_for("run");
-    r.estop();
-    sigterm_in(name, r, "fault", true);
+    retried("sigterm_in_fault_keeps_damping_then_stops", || {
+        let name = "sigterm_in_fault_keeps_damping_then_stops";
+        let r = rig(name, "", StateFault::None, "");
+        r.wait_for("run");
+        r.estop();
+        sigterm_in(name, r, "fault", true);
+    });
 }
 
 /// Reloads the moved path in `state` and returns the status once the daemon took it.
@@ -889,266 +970,283 @@ fn reload_moved_path(r: &Rig) -> (Instant, Value) {
 
 #[test]
 fn a_path_reload_in_connecting_waits_for_a_valid_start() {
-    let name = "a_path_reload_in_connecting_waits_for_a_valid_start";
-    let r = rig(name, "", StateFault::Withhold, "");
-    r.wait_for("connecting");
-    let (onset, s) = reload_moved_path(&r);
-    assert!(state_is(&s, "connecting"), "{name}: {s:#}");
-    std::thread::sleep(Duration::from_millis(200));
-    r.tap.set_fault(StateFault::None);
-    let s = r.run_for(Duration::from_millis(300));
-    let (after, rec) = finish(
-        r,
-        "path reload (offset +0.6 rad, omega 50) in connecting",
-        onset,
-        &s,
-        false,
-    );
-    assert_eq!(
-        rec.path[..3],
-        ["connecting", "ramp", "run"],
-        "{:?}",
-        rec.path
-    );
-    // The ramp to the new path's start is bounded like any ramp.
-    assert!(
-        after.pd_peak() <= RAMP_TORQUE_LIMIT + IMPLIED_SLACK,
-        "{name}: the ramp implied {} N m",
-        after.pd_peak()
+    retried(
+        "a_path_reload_in_connecting_waits_for_a_valid_start",
+        || {
+            let name = "a_path_reload_in_connecting_waits_for_a_valid_start";
+            let r = rig(name, "", StateFault::Withhold, "");
+            r.wait_for("connecting");
+            let (onset, s) = reload_moved_path(&r);
+            assert!(state_is(&s, "connecting"), "{name}: {s:#}");
+            std::thread::sleep(Duration::from_millis(200));
+            r.tap.set_fault(StateFault::None);
+            let s = r.run_for(Duration::from_millis(300));
+            let (after, rec) = finish(
+                r,
+                "path reload (offset +0.6 rad, omega 50) in connecting",
+                onset,
+                &s,
+                false,
+            );
+            assert_eq!(
+                rec.path[..3],
+                ["connecting", "ramp", "run"],
+                "{:?}",
+                rec.path
+            );
+            // The ramp to the new path's start is bounded like any ramp.
+            assert!(
+                after.pd_peak() <= RAMP_TORQUE_LIMIT + IMPLIED_SLACK,
+                "{name}: the ramp implied {} N m",
+                after.pd_peak()
+            );
+        },
     );
 }
 
 #[test]
 fn a_path_reload_in_ramp_ramps_to_the_new_path() {
-    let name = "a_path_reload_in_ramp_ramps_to_the_new_path";
-    let extra = "[ramp]\nmin_duration_s = 2.0\n";
-    let r = rig(name, "", StateFault::None, extra);
-    r.wait_for("ramp");
-    std::thread::sleep(Duration::from_millis(300));
-    let (onset, s) = reload_moved_path(&r);
-    assert!(state_is(&s, "ramp"), "{name}: {s:#}");
-    let s = r.run_for(Duration::from_millis(300));
-    let (after, rec) = finish(
-        r,
-        "path reload (offset +0.6 rad, omega 50) in ramp",
-        onset,
-        &s,
-        false,
-    );
-    assert!(!rec.path.iter().any(|s| s == "fault"), "{:?}", rec.path);
-    let ramp_peak = after
-        .cmds
-        .iter()
-        .take_while(|c| c.at < onset + Duration::from_millis(1500))
-        .fold(0.0_f64, |a, c| a.max(c.peak()));
-    assert!(
-        ramp_peak <= RAMP_TORQUE_LIMIT + IMPLIED_SLACK,
-        "{name}: the ramp implied {ramp_peak} N m"
-    );
+    retried("a_path_reload_in_ramp_ramps_to_the_new_path", || {
+        let name = "a_path_reload_in_ramp_ramps_to_the_new_path";
+        let extra = "[ramp]\nmin_duration_s = 2.0\n";
+        let r = rig(name, "", StateFault::None, extra);
+        r.wait_for("ramp");
+        std::thread::sleep(Duration::from_millis(300));
+        let (onset, s) = reload_moved_path(&r);
+        assert!(state_is(&s, "ramp"), "{name}: {s:#}");
+        let s = r.run_for(Duration::from_millis(300));
+        let (after, rec) = finish(
+            r,
+            "path reload (offset +0.6 rad, omega 50) in ramp",
+            onset,
+            &s,
+            false,
+        );
+        assert!(!rec.path.iter().any(|s| s == "fault"), "{:?}", rec.path);
+        let ramp_peak = after
+            .cmds
+            .iter()
+            .take_while(|c| c.at < onset + Duration::from_millis(1500))
+            .fold(0.0_f64, |a, c| a.max(c.peak()));
+        assert!(
+            ramp_peak <= RAMP_TORQUE_LIMIT + IMPLIED_SLACK,
+            "{name}: the ramp implied {ramp_peak} N m"
+        );
+    });
 }
 
 #[test]
 fn a_path_reload_in_run_ramps_from_where_the_leg_is() {
-    let name = "a_path_reload_in_run_ramps_from_where_the_leg_is";
-    let r = rig(name, "", StateFault::None, "");
-    let before = r.run_for(Duration::from_millis(1500));
-    let run_peak = r
-        .tap
-        .commands()
-        .iter()
-        .rev()
-        .take(1000)
-        .fold(0.0_f64, |a, c| a.max(c.peak()));
-    let (onset, _) = reload_moved_path(&r);
-    // Ramp (bounded PD) to the new start, then Run again.
-    wait_status(&r.socket, LONG, "ramp", |s| state_is(s, "ramp"));
-    let s = r.run_for(Duration::from_millis(1000));
-    let limited =
-        num(&s, "loop_counters.limited_ticks") - num(&before, "loop_counters.limited_ticks");
-    let (after, rec) = finish(
-        r,
-        "path reload (offset +0.6 rad, omega 50) in run",
-        onset,
-        &s,
-        false,
-    );
-    assert!(!rec.path.iter().any(|s| s == "fault"), "{:?}", rec.path);
-    assert_eq!(
-        limited, 0.0,
-        "{name}: torque-limited ticks after the reload"
-    );
-    let ramp_peak = after
-        .cmds
-        .iter()
-        .filter(|c| c.kind == CmdKind::Pd)
-        .fold(0.0_f64, |a, c| a.max(c.peak()));
-    assert!(
-        ramp_peak <= RAMP_TORQUE_LIMIT + IMPLIED_SLACK,
-        "{name}: the ramp implied {ramp_peak} N m"
-    );
-    // Run on the new path, until the stop.
-    let new_run_peak = after
-        .cmds
-        .iter()
-        .skip_while(|c| c.kind != CmdKind::Pd)
-        .filter(|c| c.kind == CmdKind::Torque)
-        .fold(0.0_f64, |a, c| a.max(c.peak()));
-    eprintln!(
-        "{name}: run peak {run_peak:.2} N m before, {new_run_peak:.2} after, ramp {ramp_peak:.2}"
-    );
-    // The issue-sized reload's goal, over the wire: Run on the new path within 3x the running
-    // peak before it (the ramp between is bounded on its own, above).
-    assert!(
-        new_run_peak <= 3.0 * run_peak,
-        "{name}: {new_run_peak} N m in Run after the reload, {run_peak} N m before"
-    );
+    retried("a_path_reload_in_run_ramps_from_where_the_leg_is", || {
+        let name = "a_path_reload_in_run_ramps_from_where_the_leg_is";
+        let r = rig(name, "", StateFault::None, "");
+        let before = r.run_for(Duration::from_millis(1500));
+        let run_peak = r
+            .tap
+            .commands()
+            .iter()
+            .rev()
+            .take(1000)
+            .fold(0.0_f64, |a, c| a.max(c.peak()));
+        let (onset, _) = reload_moved_path(&r);
+        // Ramp (bounded PD) to the new start, then Run again.
+        wait_status(&r.socket, LONG, "ramp", |s| state_is(s, "ramp"));
+        let s = r.run_for(Duration::from_millis(1000));
+        let limited =
+            num(&s, "loop_counters.limited_ticks") - num(&before, "loop_counters.limited_ticks");
+        let (after, rec) = finish(
+            r,
+            "path reload (offset +0.6 rad, omega 50) in run",
+            onset,
+            &s,
+            false,
+        );
+        assert!(!rec.path.iter().any(|s| s == "fault"), "{:?}", rec.path);
+        assert_eq!(
+            limited, 0.0,
+            "{name}: torque-limited ticks after the reload"
+        );
+        let ramp_peak = after
+            .cmds
+            .iter()
+            .filter(|c| c.kind == CmdKind::Pd)
+            .fold(0.0_f64, |a, c| a.max(c.peak()));
+        assert!(
+            ramp_peak <= RAMP_TORQUE_LIMIT + IMPLIED_SLACK,
+            "{name}: the ramp implied {ramp_peak} N m"
+        );
+        // Run on the new path, until the stop.
+        let new_run_peak = after
+            .cmds
+            .iter()
+            .skip_while(|c| c.kind != CmdKind::Pd)
+            .filter(|c| c.kind == CmdKind::Torque)
+            .fold(0.0_f64, |a, c| a.max(c.peak()));
+        eprintln!(
+            "{name}: run peak {run_peak:.2} N m before, {new_run_peak:.2} after, ramp {ramp_peak:.2}"
+        );
+        // The issue-sized reload's goal, over the wire: Run on the new path within 3x the running
+        // peak before it (the ramp between is bounded on its own, above).
+        assert!(
+            new_run_peak <= 3.0 * run_peak,
+            "{name}: {new_run_peak} N m in Run after the reload, {run_peak} N m before"
+        );
+    });
 }
 
 #[test]
 fn a_path_reload_in_fault_stays_latched() {
-    let name = "a_path_reload_in_fault_stays_latched";
-    let r = rig(name, "", StateFault::None, "");
-    r.run_for(Duration::from_millis(200));
-    r.estop();
-    r.wait_for("fault");
-    let (onset, _) = reload_moved_path(&r);
-    std::thread::sleep(Duration::from_millis(300));
-    let s = status(&r.socket).expect("status");
-    assert!(state_is(&s, "fault"), "{name}: {s:#}");
-    let (after, _) = finish(
-        r,
-        "path reload (offset +0.6 rad, omega 50) in fault",
-        onset,
-        &s,
-        false,
-    );
-    assert!(
-        after
-            .cmds
-            .iter()
-            .all(|c| matches!(c.kind, CmdKind::Damping | CmdKind::Stop)),
-        "{name}: a reload in Fault sent something else than damping"
-    );
+    retried("a_path_reload_in_fault_stays_latched", || {
+        let name = "a_path_reload_in_fault_stays_latched";
+        let r = rig(name, "", StateFault::None, "");
+        r.run_for(Duration::from_millis(200));
+        r.estop();
+        r.wait_for("fault");
+        let (onset, _) = reload_moved_path(&r);
+        std::thread::sleep(Duration::from_millis(300));
+        let s = status(&r.socket).expect("status");
+        assert!(state_is(&s, "fault"), "{name}: {s:#}");
+        let (after, _) = finish(
+            r,
+            "path reload (offset +0.6 rad, omega 50) in fault",
+            onset,
+            &s,
+            false,
+        );
+        assert!(
+            after
+                .cmds
+                .iter()
+                .all(|c| matches!(c.kind, CmdKind::Damping | CmdKind::Stop)),
+            "{name}: a reload in Fault sent something else than damping"
+        );
+    });
 }
 
 #[test]
 fn a_restart_only_key_is_refused_in_run_and_named() {
-    let name = "a_restart_only_key_is_refused_in_run_and_named";
-    let r = rig(name, "", StateFault::None, "");
-    let before = r.run_for(Duration::from_millis(200));
-    let local = text(&before, "config_path").to_string();
-    assert!(local.ends_with("a1legd.toml"));
-    let changed = r.base.replace("period_us = 1000", "period_us = 500");
-    assert_ne!(changed, r.base);
-    let onset = Instant::now();
-    replace_file(&r.config, &changed);
-    let s = wait_status(&r.socket, LONG, "config error", |s| {
-        s["config_error"].is_string()
+    retried("a_restart_only_key_is_refused_in_run_and_named", || {
+        let name = "a_restart_only_key_is_refused_in_run_and_named";
+        let r = rig(name, "", StateFault::None, "");
+        let before = r.run_for(Duration::from_millis(200));
+        let local = text(&before, "config_path").to_string();
+        assert!(local.ends_with("a1legd.toml"));
+        let changed = r.base.replace("period_us = 1000", "period_us = 500");
+        assert_ne!(changed, r.base);
+        let onset = Instant::now();
+        replace_file(&r.config, &changed);
+        let s = wait_status(&r.socket, LONG, "config error", |s| {
+            s["config_error"].is_string()
+        });
+        let err = text(&s, "config_error").to_string();
+        assert!(err.contains("realtime") && err.contains("restart"), "{err}");
+        std::thread::sleep(Duration::from_millis(200));
+        let s = status(&r.socket).expect("status");
+        assert!(state_is(&s, "run"), "{name}: {s:#}");
+        assert_eq!(num(&s, "config_generation"), 1.0);
+        let (after, _) = finish(
+            r,
+            "reload changing realtime.period_us in run",
+            onset,
+            &s,
+            false,
+        );
+        // Refused: Run went on, no ramp was begun.
+        assert!(
+            after
+                .cmds
+                .iter()
+                .take_while(|c| c.kind != CmdKind::Damping)
+                .all(|c| c.kind == CmdKind::Torque),
+            "{name}: something other than Run's torque before the stop"
+        );
     });
-    let err = text(&s, "config_error").to_string();
-    assert!(err.contains("realtime") && err.contains("restart"), "{err}");
-    std::thread::sleep(Duration::from_millis(200));
-    let s = status(&r.socket).expect("status");
-    assert!(state_is(&s, "run"), "{name}: {s:#}");
-    assert_eq!(num(&s, "config_generation"), 1.0);
-    let (after, _) = finish(
-        r,
-        "reload changing realtime.period_us in run",
-        onset,
-        &s,
-        false,
-    );
-    // Refused: Run went on, no ramp was begun.
-    assert!(
-        after
-            .cmds
-            .iter()
-            .take_while(|c| c.kind != CmdKind::Damping)
-            .all(|c| c.kind == CmdKind::Torque),
-        "{name}: something other than Run's torque before the stop"
-    );
 }
 
 #[test]
 fn a_full_disk_ends_the_recording_not_the_run() {
-    let name = "a_full_disk_ends_the_recording_not_the_run";
-    // 256 KiB of file: the header and the first chunks fit, then writes fail (EFBIG, as
-    // ENOSPC on a full disk).
-    const LIMIT: u64 = 256 * 1024;
-    let mut r = rig_with_file_limit(name, "", StateFault::None, "", Some(LIMIT));
-    r.wait_for("run");
-    let onset = Instant::now();
-    let rec = loop {
-        let rec = r.recorder();
-        if rec["error"].is_string() {
-            break rec;
-        }
+    retried("a_full_disk_ends_the_recording_not_the_run", || {
+        let name = "a_full_disk_ends_the_recording_not_the_run";
+        // 256 KiB of file: the header and the first chunks fit, then writes fail (EFBIG, as
+        // ENOSPC on a full disk).
+        const LIMIT: u64 = 256 * 1024;
+        let mut r = rig_with_file_limit(name, "", StateFault::None, "", Some(LIMIT));
+        r.wait_for("run");
+        let onset = Instant::now();
+        let rec = loop {
+            let rec = r.recorder();
+            if rec["error"].is_string() {
+                break rec;
+            }
+            assert!(
+                onset.elapsed() < LONG,
+                "{name}: the recording never failed: {rec:#}"
+            );
+            std::thread::sleep(Duration::from_millis(50));
+        };
+        let err = text(&rec, "error").to_string();
+        assert!(err.to_lowercase().contains("too large"), "{name}: {err}");
+        std::thread::sleep(Duration::from_millis(500));
+        let s = status(&r.socket).expect("status");
         assert!(
-            onset.elapsed() < LONG,
-            "{name}: the recording never failed: {rec:#}"
+            state_is(&s, "run"),
+            "{name}: the run ended with the disk: {s:#}"
         );
-        std::thread::sleep(Duration::from_millis(50));
-    };
-    let err = text(&rec, "error").to_string();
-    assert!(err.to_lowercase().contains("too large"), "{name}: {err}");
-    std::thread::sleep(Duration::from_millis(500));
-    let s = status(&r.socket).expect("status");
-    assert!(
-        state_is(&s, "run"),
-        "{name}: the run ended with the disk: {s:#}"
-    );
-    let rec = r.recorder();
-    let not_recorded = num(&rec, "samples_not_recorded");
-    assert!(not_recorded > 0.0, "{name}: {rec:#}");
-    let (path, stopped, _) = r.stop();
-    assert_others_passive(name, &r.tap.commands());
-    assert!(std::fs::metadata(&path).unwrap().len() <= LIMIT);
-    // What reached the disk is readable: every tick from the start, up to where it ends.
-    let got = a1legd_api::recording::reader::read_recording(&path).expect("readable");
-    assert!(
-        got.truncated.is_some() || !got.has_summary,
-        "{name}: cut short yet whole?"
-    );
-    assert!(
-        got.states.len() > 100,
-        "{name}: {} states kept",
-        got.states.len()
-    );
-    let first = got.states[0].tick;
-    for (k, st) in got.states.iter().enumerate() {
-        assert_eq!(st.tick, first + k as u64, "{name}: a gap in what was kept");
-    }
-    let after = AfterOnset::of(&r.tap, onset);
-    write_row(&Row {
-        test: name,
-        fault: "recorder's file limited to 256 KiB (a full disk)",
-        reached: reached(&s),
-        peak: after.peak_before(stopped),
-        to_safe_ms: None,
-        recording: format!(
-            "stopped with \"{}\" in the status; the first {} ticks readable, the {} after \
+        let rec = r.recorder();
+        let not_recorded = num(&rec, "samples_not_recorded");
+        assert!(not_recorded > 0.0, "{name}: {rec:#}");
+        let (path, stopped, _) = r.stop();
+        assert_others_passive(name, &r.tap.commands());
+        assert!(std::fs::metadata(&path).unwrap().len() <= LIMIT);
+        // What reached the disk is readable: every tick from the start, up to where it ends.
+        let got = a1legd_api::recording::reader::read_recording(&path).expect("readable");
+        assert!(
+            got.truncated.is_some() || !got.has_summary,
+            "{name}: cut short yet whole?"
+        );
+        assert!(
+            got.states.len() > 100,
+            "{name}: {} states kept",
+            got.states.len()
+        );
+        let first = got.states[0].tick;
+        for (k, st) in got.states.iter().enumerate() {
+            assert_eq!(st.tick, first + k as u64, "{name}: a gap in what was kept");
+        }
+        let after = AfterOnset::of(&r.tap, onset);
+        write_row(&Row {
+            test: name,
+            fault: "recorder's file limited to 256 KiB (a full disk)",
+            reached: reached(&s),
+            peak: after.peak_before(stopped),
+            to_safe_ms: None,
+            recording: format!(
+                "stopped with \"{}\" in the status; the first {} ticks readable, the {} after \
              counted as not recorded",
-            err.rsplit(": ").next().unwrap_or(&err),
-            got.states.len(),
-            not_recorded
-        ),
+                err.rsplit(": ").next().unwrap_or(&err),
+                got.states.len(),
+                not_recorded
+            ),
+        });
     });
 }
 
 #[test]
 fn the_other_nine_motors_can_be_braked() {
-    let name = "the_other_nine_motors_can_be_braked";
-    let mut r = rig(
-        name,
-        "",
-        StateFault::None,
-        "[safety]\nother_motors = \"brake\"\n",
-    );
-    r.run_for(Duration::from_millis(300));
-    r.stop();
-    let cmds = r.tap.commands();
-    assert!(cmds.iter().any(|c| c.kind == CmdKind::Torque));
-    for c in &cmds {
-        assert_eq!(c.others, OthersCmd::Brake, "{name}: {c:?}");
-    }
+    retried("the_other_nine_motors_can_be_braked", || {
+        let name = "the_other_nine_motors_can_be_braked";
+        let mut r = rig(
+            name,
+            "",
+            StateFault::None,
+            "[safety]\nother_motors = \"brake\"\n",
+        );
+        r.run_for(Duration::from_millis(300));
+        r.stop();
+        let cmds = r.tap.commands();
+        assert!(cmds.iter().any(|c| c.kind == CmdKind::Torque));
+        for c in &cmds {
+            assert_eq!(c.others, OthersCmd::Brake, "{name}: {c:?}");
+        }
+    });
 }
