@@ -635,6 +635,22 @@ mod tests {
     }
 
     #[test]
+    fn the_cpu_latency_request_is_zero_by_default_bounded_and_can_be_off() {
+        assert_eq!(parse(MINIMAL).unwrap().realtime.cpu_latency_us, Some(0));
+        let c = parse(&format!("{MINIMAL}[realtime]\ncpu_latency_us = 50\n")).unwrap();
+        assert_eq!(c.realtime.cpu_latency_us, Some(50));
+        let c = parse(&format!("{MINIMAL}[realtime]\ncpu_latency_us = -1\n")).unwrap();
+        assert_eq!(c.realtime.cpu_latency_us, None);
+        for us in [-2, 10_001] {
+            let (key, value, reason) =
+                invalid(&format!("{MINIMAL}[realtime]\ncpu_latency_us = {us}\n"));
+            assert_eq!(key, "realtime.cpu_latency_us");
+            assert_eq!(value, us.to_string());
+            assert!(reason.contains("[0, 10000]"), "{reason}");
+        }
+    }
+
+    #[test]
     fn missing_files_are_refused() {
         let (key, _, reason) = invalid(&format!("{MINIMAL}[model]\nurdf = \"nope/a1.urdf\"\n"));
         assert_eq!(key, "model.urdf");

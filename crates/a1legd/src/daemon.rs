@@ -388,7 +388,12 @@ pub fn run(options: &RunOptions) -> anyhow::Result<()> {
         .spawn(move || {
             // Dropped last, also when the loop panics: the watchdog sees the thread's end.
             let _ended = ended;
-            let st = rt::setup_current_thread(rtc.cpu, rtc.priority, rtc.lock_memory);
+            let st = rt::setup_current_thread(
+                rtc.cpu,
+                rtc.priority,
+                rtc.lock_memory,
+                rtc.cpu_latency_us,
+            );
             let _ = setup_tx.send(st);
             if go_rx.recv().unwrap_or(false) {
                 #[cfg(feature = "stall-injection")]

@@ -68,14 +68,49 @@ fn errno_text() -> String {
     std::io::Error::last_os_error().to_string()
 }
 
-/// Locks memory, pins the thread, asks for SCHED_FIFO; falls back to 1 ns timer slack. Call
-/// on the RT thread before the loop.
-pub fn setup_current_thread(cpu: Option<usize>, priority: i32, lock_memory: bool) -> RtStatus {
+/// The process's PM QoS request on the CPUs' wake-up latency, held open for its life (the
+/// kernel drops the request when the file is closed).
+static CPU_LATENCY_REQUEST: std::sync::OnceLock<std::fs::File> = std::sync::OnceLock::new();
+
+/// Asks the kernel to keep every CPU out of idle states slower than `us` to leave
+/// (`/dev/cpu_dma_latency`): waking from a deep idle state, or on a virtual machine from a
+/// halted virtual CPU, costs tens to hundreds of microseconds of the loop's wake-up.
+/// cyclictest makes the same request (0 us) before it measures.
+fn request_cpu_latency(us: u32) -> Result<(), String> {
+    use std::io::Write;
+    let path = "/dev/cpu_dma_latency";
+    let value = i32::try_from(us).map_err(|_| format!("{us} us is out of range"))?;
+    let mut file = std::fs::OpenOptions::new()
+        .write(true)
+        .open(path)
+        .map_err(|e| format!("cannot open {path}: {e}"))?;
+    file.write_all(&value.to_ne_bytes())
+        .map_err(|e| format!("cannot write {path}: {e}"))?;
+    // A second set-up in the same process keeps the first request.
+    let _ = CPU_LATENCY_REQUEST.set(file);
+    Ok(())
+}
+
+/// Locks memory, pins the thread, asks for SCHED_FIFO (falling back to 1 ns timer slack) and
+/// for CPUs that wake within `cpu_latency_us` (None: no request). Call on the RT thread
+/// before the loop.
+pub fn setup_current_thread(
+    cpu: Option<usize>,
+    priority: i32,
+    lock_memory: bool,
+    cpu_latency_us: Option<u32>,
+) -> RtStatus {
     let mut st = RtStatus {
         priority,
         cpu,
         ..RtStatus::default()
     };
+    if let Some(us) = cpu_latency_us
+        && let Err(why) = request_cpu_latency(us)
+    {
+        st.degraded_reasons
+            .push(format!("CPU wake-up latency request refused: {why}"));
+    }
     if lock_memory {
         // SAFETY: plain syscall with flag arguments.
         let r = unsafe { libc::mlockall(libc::MCL_CURRENT | libc::MCL_FUTURE) };

@@ -14,6 +14,7 @@ pub(super) struct RawRealtime {
     priority: i32,
     require_rt: bool,
     lock_memory: bool,
+    cpu_latency_us: i64,
     watchdog_ms: u64,
 }
 
@@ -25,6 +26,7 @@ impl Default for RawRealtime {
             priority: 80,
             require_rt: false,
             lock_memory: true,
+            cpu_latency_us: 0,
             watchdog_ms: 50,
         }
     }
@@ -37,6 +39,9 @@ pub struct RealtimeConfig {
     pub priority: i32,
     pub require_rt: bool,
     pub lock_memory: bool,
+    /// The PM QoS limit on the CPUs' wake-up latency the daemon holds while it runs, us
+    /// (None: no request).
+    pub cpu_latency_us: Option<u32>,
     /// The last-gasp watchdog fires when the loop's heartbeat has not changed for this long.
     pub watchdog_ns: u64,
 }
@@ -63,6 +68,21 @@ impl RawRealtime {
                 return Err(cx.err("realtime.cpu", cpu, "expected a CPU index of this machine"));
             }
         }
+        let cpu_latency_us = match self.cpu_latency_us {
+            -1 => None,
+            us => Some(
+                u32::try_from(us)
+                    .ok()
+                    .filter(|us| *us <= 10_000)
+                    .ok_or_else(|| {
+                        cx.err(
+                            "realtime.cpu_latency_us",
+                            us,
+                            "expected a wake-up latency in [0, 10000] us, or -1 for no request",
+                        )
+                    })?,
+            ),
+        };
         // Five periods at least: a late wake or one overrun tick must not pass for a dead loop.
         let min_watchdog_ms = (5 * self.period_us).div_ceil(1000).max(5);
         if !(min_watchdog_ms..=1000).contains(&self.watchdog_ms) {
@@ -81,6 +101,7 @@ impl RawRealtime {
             priority: self.priority,
             require_rt: self.require_rt,
             lock_memory: self.lock_memory,
+            cpu_latency_us,
             watchdog_ns: self.watchdog_ms * 1_000_000,
         })
     }
