@@ -119,6 +119,9 @@ pub fn daemon_config(
     timeout_ms: u32,
     extra: &str,
 ) -> String {
+    // The product's 50 ms frozen-state timeout, but never shorter than the state timeout
+    // (so a silence trips as one): twice it, up to the 1000 ms the config allows.
+    let frozen_ms = (2 * timeout_ms).clamp(50, 1000);
     format!(
         r#"[robot]
 variant = "a1"
@@ -128,6 +131,7 @@ address = "{robot}"
 
 [timeouts]
 state_timeout_ms = {timeout_ms}
+frozen_ms = {frozen_ms}
 
 [stopping]
 damping_s = 0.3

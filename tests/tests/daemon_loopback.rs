@@ -189,7 +189,9 @@ fn reload_by_edit_and_sighup_switches_modes_and_refuses_invalid_files() {
 #[test]
 fn blackout_latches_damping_and_rearm_recovers() {
     let spy = SpyRobot::start([0.0, 0.8, -1.5]);
-    let timeout_ms = 20;
+    // 100 ms like the other tests here: shorter than the blackout, longer than the pauses of
+    // this virtual machine (over 20 ms at times), which must not trip the loop before it.
+    let timeout_ms = 100;
     let r = rig("blackout", Some(spy.addr), timeout_ms, "");
     wait_status(&r.socket, LONG, "Run", in_run);
     std::thread::sleep(Duration::from_millis(300));
