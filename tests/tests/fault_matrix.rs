@@ -442,12 +442,14 @@ fn retried(name: &str, scenario: impl Fn()) {
 /// past the state timeout ([`host_stalled`]) trips whatever the fault, so it is run again.
 const RIDE_THROUGH_ATTEMPTS: usize = 3;
 
-/// Whether the loop's own worst wake-up or tick lasted the state timeout or more. No tick's
-/// work takes that long; a pause of this virtual machine does (tens of ms have been seen),
-/// and then a state timeout is the host's, not the injected fault's.
+/// Whether the loop's own worst wake-up or tick came within 5 ms of the state timeout (the
+/// newest state is up to a tick or two old already when a pause begins). No tick's wake-up
+/// or work takes that long (their p99.9 is under a millisecond); a pause of this virtual
+/// machine does (tens of ms have been seen), and then a state timeout is the host's, not the
+/// injected fault's.
 fn host_stalled(s: &Value) -> bool {
     let worst = num(s, "timing.compute.max_ns").max(num(s, "timing.wake_latency.max_ns"));
-    worst >= STATE_TIMEOUT_MS * 1e6
+    worst >= (STATE_TIMEOUT_MS - 5.0) * 1e6
 }
 
 /// A fault the loop must ride through: Run for 1.5 s under it, never a trip, the torque within
@@ -610,7 +612,9 @@ fn an_old_state_replayed_after_each_new_one_does_not_hide_it() {
             let onset = r.tap.set_fault(StateFault::ReplayOld);
             std::thread::sleep(Duration::from_millis(1500));
             let s = status(&r.socket).expect("status");
-            assert!(state_is(&s, "run"), "{name}: {s:#}");
+            if !state_is(&s, "run") {
+                r.unexpected_trip("left Run", &s);
+            }
             let delta = |key: &str| num(&s, key) - num(&before, key);
             let (ticks, stale) = (
                 delta("loop_counters.ticks"),
@@ -1142,7 +1146,9 @@ fn a_restart_only_key_is_refused_in_run_and_named() {
         assert!(err.contains("realtime") && err.contains("restart"), "{err}");
         std::thread::sleep(Duration::from_millis(200));
         let s = status(&r.socket).expect("status");
-        assert!(state_is(&s, "run"), "{name}: {s:#}");
+        if !state_is(&s, "run") {
+            r.unexpected_trip("left Run", &s);
+        }
         assert_eq!(num(&s, "config_generation"), 1.0);
         let (after, _) = finish(
             r,
