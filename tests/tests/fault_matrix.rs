@@ -416,10 +416,10 @@ fn finish(
     (after, rec)
 }
 
-/// Runs `scenario` again (up to [`RIDE_THROUGH_ATTEMPTS`] runs) when it failed with a
+/// Runs `scenario` again (up to [`ATTEMPTS`] runs) when it failed with a
 /// [`HOST_PAUSE`]; any other failure fails at once.
 fn retried(name: &str, scenario: impl Fn()) {
-    for attempt in 1..=RIDE_THROUGH_ATTEMPTS {
+    for attempt in 1..=ATTEMPTS {
         let Err(panic) = std::panic::catch_unwind(std::panic::AssertUnwindSafe(&scenario)) else {
             return;
         };
@@ -428,19 +428,19 @@ fn retried(name: &str, scenario: impl Fn()) {
             .map(String::as_str)
             .or_else(|| panic.downcast_ref::<&str>().copied())
             .unwrap_or("");
-        if !message.starts_with(HOST_PAUSE) || attempt == RIDE_THROUGH_ATTEMPTS {
+        if !message.starts_with(HOST_PAUSE) || attempt == ATTEMPTS {
             std::panic::resume_unwind(panic);
         }
         eprintln!(
-            "{name}: the machine paused: run {} of {RIDE_THROUGH_ATTEMPTS}",
+            "{name}: the machine paused: run {} of {ATTEMPTS}",
             attempt + 1
         );
     }
 }
 
-/// Runs of a ride-through scenario before it fails: a run in which the machine itself stalled
-/// past the state timeout ([`host_stalled`]) trips whatever the fault, so it is run again.
-const RIDE_THROUGH_ATTEMPTS: usize = 3;
+/// Runs of a scenario before it fails: a run in which the machine itself paused near the
+/// state timeout ([`host_stalled`]) trips whatever the fault, so it is run again.
+const ATTEMPTS: usize = 3;
 
 /// Whether the loop's own worst wake-up or tick came within 5 ms of the state timeout (the
 /// newest state is up to a tick or two old already when a pause begins). No tick's wake-up
@@ -457,41 +457,13 @@ fn host_stalled(s: &Value) -> bool {
 /// steady delay: in lockstep every tick still gets one state, two ticks old).
 fn tolerated(name: &'static str, faults: &str, evidence: impl Into<Option<&'static str>>) {
     let evidence: Option<&str> = evidence.into();
-    for attempt in 1..=RIDE_THROUGH_ATTEMPTS {
-        let Err(left) = ride_through(name, faults, evidence) else {
-            return;
-        };
-        if host_stalled(&left) && attempt < RIDE_THROUGH_ATTEMPTS {
-            eprintln!(
-                "{name}: the loop stalled {:.1} ms (the machine paused past the state \
-                 timeout) and left Run: run {} of {RIDE_THROUGH_ATTEMPTS}",
-                num(&left, "timing.compute.max_ns").max(num(&left, "timing.wake_latency.max_ns"))
-                    / 1e6,
-                attempt + 1
-            );
-            continue;
-        }
-        panic!("{name}: left Run: {left:#}");
-    }
+    retried(name, || ride_through(name, faults, evidence));
 }
 
-/// Polls until Run (then `settle`, and the status) or a trip before it (its status).
-fn run_or_trip(r: &Rig, settle: Duration) -> Result<Value, Value> {
-    let s = wait_status(&r.socket, LONG, "run or fault", |s| {
-        state_is(s, "run") || state_is(s, "fault")
-    });
-    if state_is(&s, "fault") {
-        return Err(s);
-    }
-    std::thread::sleep(settle);
-    let s = status(&r.socket).expect("status");
-    if state_is(&s, "run") { Ok(s) } else { Err(s) }
-}
-
-/// One run of [`tolerated`]; Err with the status when the daemon left Run.
-fn ride_through(name: &'static str, faults: &str, evidence: Option<&str>) -> Result<(), Value> {
+/// One run of [`tolerated`].
+fn ride_through(name: &'static str, faults: &str, evidence: Option<&str>) {
     let r = rig(name, faults, StateFault::None, "");
-    let before = run_or_trip(&r, Duration::from_millis(200))?;
+    let before = r.run_for(Duration::from_millis(200));
     let onset = Instant::now();
     // 1.5 s under the fault, and on until its evidence shows (a random fault may take a while
     // to show on a busy machine), up to 10 s: in Run all along.
@@ -502,7 +474,7 @@ fn ride_through(name: &'static str, faults: &str, evidence: Option<&str>) -> Res
     while Instant::now() < end || (!seen(&last) && Instant::now() < give_up) {
         last = status(&r.socket).expect("status");
         if !state_is(&last, "run") {
-            return Err(last);
+            r.unexpected_trip("left Run", &last);
         }
         std::thread::sleep(Duration::from_millis(50));
     }
@@ -527,7 +499,6 @@ fn ride_through(name: &'static str, faults: &str, evidence: Option<&str>) -> Res
         run_peak <= TORQUE_LIMIT + 1e-3,
         "{name}: {run_peak} N m in Run"
     );
-    Ok(())
 }
 
 #[test]
