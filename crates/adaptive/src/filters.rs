@@ -273,8 +273,7 @@ impl<const L: usize> MomentumFilters<L> {
         for (a, psi) in acc.iter_mut().zip(&self.psi[..self.order]) {
             for r in 0..3 {
                 let n = lanes[r];
-                let mut copy = psi[r];
-                a[r] = update_and_dot::<M, 0>(&mut copy[..n], &rho_rows[r][..n], 1.0, [], []);
+                a[r] = lane_dot::<M>(&psi[r][..n], &rho_rows[r][..n]);
             }
         }
         acc
@@ -335,8 +334,14 @@ fn update_and_dot<M: MulAdd, const N: usize>(
         }
         *v = acc;
     }
+    lane_dot::<M>(x, &rho[..n])
+}
+
+/// x . y over whole lane groups (equal lengths), one running sum per lane.
+#[inline(always)]
+fn lane_dot<M: MulAdd>(x: &[f64], y: &[f64]) -> f64 {
     let (xs, _) = x.as_chunks::<LANES>();
-    let (rs, _) = rho[..n].as_chunks::<LANES>();
+    let (rs, _) = y.as_chunks::<LANES>();
     let mut sums = [0.0f64; LANES];
     for (xv, rv) in xs.iter().zip(rs) {
         for k in 0..LANES {
