@@ -73,7 +73,7 @@ initial_q = [0.0, 0.9, -1.8]
     let nominal = leg_dynamics::LegModel::a1_nominal(leg_dynamics::Leg::FR);
     let mut replay =
         experiment_loop(ScriptedLink::new(), &cfg, &nominal).expect("the experiment's loop");
-    let motors = cfg.robot.leg.motors();
+    let motors = cfg.first_leg().motors();
     let mut clock = ManualClock::new(0);
     let mut compared = 0;
     let mut robot_tick = 0u32;
@@ -92,7 +92,7 @@ initial_q = [0.0, 0.9, -1.8]
             replay.shared().request_stop();
         }
         clock.advance(cfg.realtime.period_ns);
-        let out = replay.tick(&clock, clock.now_ns()).sample;
+        let out = *replay.tick(&clock, clock.now_ns()).sample();
         assert_eq!(out.state, s.state, "tick {}", s.tick);
         assert_eq!(
             (out.tau_cmd, out.kp_cmd, out.kd_cmd),

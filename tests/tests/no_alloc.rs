@@ -1,7 +1,7 @@
 //! (g) The RT loop body allocates nothing: a counting global allocator (allocation-counter)
 //! counts the allocations and frees made on the loop's thread while the daemon's tick runs
 //! thousands of times over UDP against a loopback emulator (lockstep), through Run, a
-//! configuration switch, an e-stop and a re-arm.
+//! configuration switch, an e-stop and a re-arm, with all four legs driven.
 
 use a1legd::udp_link::UdpLink;
 use a1legd_api::config::Config;
@@ -19,7 +19,7 @@ fn the_loop_body_does_not_allocate_after_warm_up() {
     })
     .expect("start the emulator");
     let text = format!(
-        "[robot]\nlocal = \"127.0.0.1:0\"\naddress = \"{}\"\n[ramp]\nmin_duration_s = 0.3\nmax_velocity = 1.0\n[timeouts]\nstate_timeout_ms = 200\n",
+        "[robot]\nlegs = \"all\"\nlocal = \"127.0.0.1:0\"\naddress = \"{}\"\n[ramp]\nmin_duration_s = 0.3\nmax_velocity = 1.0\n[timeouts]\nstate_timeout_ms = 200\n",
         emulator.local_addr()
     );
     let cfg = Config::parse(&text, Path::new("/nonexistent/no_alloc.toml")).expect("config");
@@ -35,8 +35,9 @@ fn the_loop_body_does_not_allocate_after_warm_up() {
     let mut rt_loop = ControlLoop::new(
         UdpLink::new(endpoint),
         cfg.loop_params(1),
-        cfg.build_controller().expect("controller"),
+        cfg.build_controllers().expect("controllers"),
     )
+    .expect("loop")
     .with_handover(handover_rx)
     .with_telemetry(rt_tel)
     .with_status(status_tx);
@@ -44,7 +45,7 @@ fn the_loop_body_does_not_allocate_after_warm_up() {
     // The handover is built here, off the loop's thread, like the control plane does.
     let handover = Box::new(Handover {
         params: switched.loop_params(2),
-        controller: switched.build_controller().expect("controller"),
+        controllers: switched.build_controllers().expect("controllers"),
         pushed_at_tick: 0,
     });
 
@@ -81,6 +82,12 @@ fn the_loop_body_does_not_allocate_after_warm_up() {
             sh.request(OperatorRequest::Rearm);
             run(1500, &mut rt_loop);
         });
+        let legs = a1_proto::Leg::ALL.map(|l| rt_loop.leg_supervisor(l).map(|s| s.state()));
+        assert_eq!(
+            legs,
+            [Some(SupervisorState::Run); 4],
+            "every leg is driven and runs"
+        );
         (faulted, rt_loop.supervisor().state(), info)
     });
     std::thread::sleep(Duration::from_millis(800));
@@ -100,7 +107,9 @@ fn the_loop_body_does_not_allocate_after_warm_up() {
         SupervisorState::Run,
         "re-arm did not lead back to Run"
     );
-    assert_eq!(status.latest().mode, ControllerMode::Composite);
+    for l in status.latest().driven() {
+        assert_eq!(l.mode, ControllerMode::Composite, "{:?}", l.leg);
+    }
     retired += handover_tx.collect_retired();
     assert_eq!(
         retired, 1,

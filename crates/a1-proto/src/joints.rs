@@ -129,6 +129,59 @@ impl FromStr for Leg {
     }
 }
 
+/// A set of legs, as command lines and configurations write it: "all", or leg names separated
+/// by commas ("FR,RL"). In leg order, each leg once.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash)]
+pub struct LegSet([bool; 4]);
+
+impl LegSet {
+    pub const ALL: LegSet = LegSet([true; 4]);
+
+    /// The set of `legs`.
+    pub fn of(legs: &[Leg]) -> LegSet {
+        let mut set = [false; 4];
+        for l in legs {
+            set[l.index()] = true;
+        }
+        LegSet(set)
+    }
+
+    pub fn contains(self, leg: Leg) -> bool {
+        self.0[leg.index()]
+    }
+
+    /// The legs, in leg order.
+    pub fn legs(self) -> impl Iterator<Item = Leg> {
+        Leg::ALL.into_iter().filter(move |l| self.contains(*l))
+    }
+
+    pub fn is_empty(self) -> bool {
+        !self.0.iter().any(|&b| b)
+    }
+}
+
+impl fmt::Display for LegSet {
+    fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
+        let names: Vec<&str> = self.legs().map(Leg::name).collect();
+        f.write_str(&names.join(","))
+    }
+}
+
+/// "all", or names separated by commas; an empty list is refused.
+impl FromStr for LegSet {
+    type Err = ParseLegError;
+    fn from_str(s: &str) -> Result<Self, Self::Err> {
+        if s.trim().eq_ignore_ascii_case("all") {
+            return Ok(LegSet::ALL);
+        }
+        let mut legs = Vec::new();
+        for part in s.split(',') {
+            legs.push(part.parse::<Leg>()?);
+        }
+        Ok(LegSet::of(&legs))
+    }
+}
+
 /// Case-insensitive: "hip", "thigh", "calf".
 impl FromStr for Joint {
     type Err = ParseJointError;
@@ -145,6 +198,18 @@ impl FromStr for Joint {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn leg_sets_read_all_or_names_in_leg_order() {
+        assert_eq!("all".parse::<LegSet>(), Ok(LegSet::ALL));
+        let set: LegSet = "rl, FR".parse().unwrap();
+        assert_eq!(set.legs().collect::<Vec<_>>(), [Leg::FR, Leg::RL]);
+        assert_eq!(set.to_string(), "FR,RL");
+        assert_eq!("FR,FR".parse::<LegSet>().unwrap().legs().count(), 1);
+        let e = "FR,XX".parse::<LegSet>().unwrap_err();
+        assert_eq!(e.found, "XX");
+        assert!("".parse::<LegSet>().is_err());
+    }
 
     #[test]
     fn indices_follow_the_sdk() {

@@ -41,7 +41,7 @@ pub use fixed::{
     Fixed, kd_from_wire, kd_to_wire, kp_from_wire, kp_to_wire, quantize_kd, quantize_kp,
     quantize_tau, tau_from_wire, tau_to_wire,
 };
-pub use joints::{Joint, Leg, ParseJointError, ParseLegError, motor_index};
+pub use joints::{Joint, Leg, LegSet, ParseJointError, ParseLegError, motor_index};
 pub use remote::{Buttons, ParseButtonError, Remote};
 pub use report::{EncodeReport, Field, Limited, MotorLimits};
 pub use robot::{Kind, ParseRobotError, Robot, detect};

@@ -9,6 +9,7 @@
 mod controller;
 mod derived;
 mod emulator;
+mod legs;
 mod live;
 mod process;
 mod robot;
@@ -18,6 +19,7 @@ mod trajectory;
 
 pub use derived::ControllerBuildError;
 pub use emulator::EmulatorConfig;
+pub use legs::LegOverrides;
 pub use live::LiveConfig;
 pub use process::{RealtimeConfig, RecordingConfig, TelemetryConfig, UnixGroup};
 pub use robot::RobotConfig;
@@ -31,7 +33,9 @@ use live::RawLive;
 use process::{RawRealtime, RawRecording, RawStatus, RawTelemetry};
 use robot::{RawModel, RawRobot};
 use ros2::RawRos2;
-use supervision::{RawLimits, RawRamp, RawSafety, RawStopping, RawTimeouts, supervisor_params};
+use supervision::{
+    Common, RawLimits, RawRamp, RawSafety, RawStopping, RawTimeouts, supervisor_params,
+};
 use trajectory::RawTrajectory;
 
 use adaptive::ControllerConfig;
@@ -105,6 +109,8 @@ struct RawConfig {
     status: RawStatus,
     #[serde(default)]
     emulator: RawEmulator,
+    #[serde(default)]
+    legs: toml::Table,
 }
 
 // ---- the validated configuration ----
@@ -133,9 +139,50 @@ pub struct Config {
     /// user and root); `None`: nobody else.
     pub status_rearm_group: Option<UnixGroup>,
     pub emulator: EmulatorConfig,
+    /// Each driven leg's own settings (`[legs.<leg>]`), at its leg's index; `None` and the
+    /// `None` fields run the robot-wide sections above.
+    pub legs: [Option<LegOverrides>; 4],
+}
+
+/// One driven leg's settings: its own where it has them, else the robot-wide ones.
+#[derive(Debug, Clone, Copy)]
+pub struct LegSettings<'a> {
+    pub leg: a1_proto::Leg,
+    pub controller: &'a ControllerConfig,
+    pub trajectory: &'a TrajectoryConfig,
+    pub limits: &'a LimitsConfig,
+    pub supervisor: &'a SupervisorParams,
 }
 
 impl Config {
+    /// The driven legs, in leg order.
+    pub fn driven_legs(&self) -> impl Iterator<Item = a1_proto::Leg> + use<> {
+        self.robot.legs.legs()
+    }
+
+    /// Leg `leg`'s resolved settings (driven or not: a leg not driven has the robot-wide).
+    pub fn leg(&self, leg: a1_proto::Leg) -> LegSettings<'_> {
+        let own = self.legs[leg.index()].as_ref();
+        LegSettings {
+            leg,
+            controller: own
+                .and_then(|o| o.controller.as_ref())
+                .unwrap_or(&self.controller),
+            trajectory: own
+                .and_then(|o| o.trajectory.as_ref())
+                .unwrap_or(&self.trajectory),
+            limits: own.and_then(|o| o.limits.as_ref()).unwrap_or(&self.limits),
+            supervisor: own
+                .and_then(|o| o.supervisor.as_ref())
+                .unwrap_or(&self.supervisor),
+        }
+    }
+
+    /// The first driven leg (the one leg of a one-leg configuration).
+    pub fn first_leg(&self) -> a1_proto::Leg {
+        self.driven_legs().next().unwrap_or(a1_proto::Leg::FR)
+    }
+
     /// Reads and validates a file.
     pub fn load(path: &Path) -> Result<Config, ConfigError> {
         let text = std::fs::read_to_string(path).map_err(|e| ConfigError::Read {
@@ -148,11 +195,13 @@ impl Config {
     /// Validates `text` as if read from `path` (relative paths are taken from its directory).
     pub fn parse(text: &str, path: &Path) -> Result<Config, ConfigError> {
         let raw: RawConfig = toml::from_str(text).map_err(|e| toml_error(path, text, &e))?;
+        // The robot-wide sections as written, for the legs' own to merge over.
+        let document: toml::Table = toml::from_str(text).map_err(|e| toml_error(path, text, &e))?;
         let cx = Cx {
             file: path,
             base: path.parent().unwrap_or(Path::new(".")),
         };
-        build(raw, &cx)
+        build(raw, &document, &cx)
     }
 
     pub fn mode(&self) -> ControllerMode {
@@ -198,13 +247,16 @@ impl Config {
         if self.emulator != other.emulator {
             out.push("emulator");
         }
-        let (a, b) = (&self.controller, &other.controller);
-        if a.parameters != b.parameters {
-            out.push("controller.parameters");
+        for leg in self.driven_legs() {
+            let (a, b) = (self.leg(leg).controller, other.leg(leg).controller);
+            if a.parameters != b.parameters {
+                out.push("controller.parameters");
+            }
+            if a.period != b.period {
+                out.push("controller.period");
+            }
         }
-        if a.period != b.period {
-            out.push("controller.period");
-        }
+        out.dedup();
         out
     }
 }
@@ -345,7 +397,7 @@ fn toml_error(path: &Path, text: &str, e: &toml::de::Error) -> ConfigError {
 /// Checks and builds the sections in the order they are listed here, so the first problem
 /// found is the one reported; the later sections use what the earlier ones give (the period,
 /// the protection band, the trajectory).
-fn build(raw: RawConfig, cx: &Cx) -> Result<Config, ConfigError> {
+fn build(raw: RawConfig, document: &toml::Table, cx: &Cx) -> Result<Config, ConfigError> {
     let robot = raw.robot.build(cx)?;
     let urdf = raw.model.build(cx)?;
     let realtime = raw.realtime.build(cx)?;
@@ -358,16 +410,32 @@ fn build(raw: RawConfig, cx: &Cx) -> Result<Config, ConfigError> {
     let ramp = raw.ramp.build(period, cx)?;
     let stopping = raw.stopping.build(period, cx)?;
     let safety = raw.safety.build(cx)?;
-    let supervisor = supervisor_params(
+    let supervision = Common {
         joint_limits,
         period,
-        &limits,
         timeouts,
         ramp,
         stopping,
-        &safety,
-    );
+        estop_buttons: safety.estop_buttons,
+    };
+    let supervisor = supervisor_params(&supervision, &limits);
     let controller = controller_config(&raw.controller, &trajectory.reference, period, cx)?;
+    let section = |name: &str| match document.get(name) {
+        Some(toml::Value::Table(t)) => Some(t),
+        _ => None,
+    };
+    let wide = legs::RobotWide {
+        controller: &raw.controller,
+        trajectory: section("trajectory"),
+        limits: section("limits"),
+    };
+    let defaults = legs::LegDefaults {
+        supervision,
+        trajectory: trajectory.clone(),
+        position_band: limits.position_band,
+        velocity: limits.velocity,
+    };
+    let legs = legs::build_legs(&raw.legs, robot.legs, &wide, &defaults, cx)?;
     let recording = raw.recording.build(cx);
     let telemetry = raw.telemetry.build(cx)?;
     let live = raw.live.build(cx)?;
@@ -391,6 +459,7 @@ fn build(raw: RawConfig, cx: &Cx) -> Result<Config, ConfigError> {
         status_socket: status.socket,
         status_rearm_group: status.rearm_group,
         emulator,
+        legs,
     })
 }
 
@@ -435,6 +504,83 @@ mod tests {
     }
 
     #[test]
+    fn legs_run_the_robot_wide_sections_with_their_own_merged_over() {
+        let c = parse(&format!(
+            "{MINIMAL}legs = \"all\"\nfault_scope = \"leg\"\n[limits]\ntorque = 25.0\nvelocity = 15.0\n\
+             [legs.FL.controller]\nmode = \"composite\"\n\
+             [legs.RL.limits]\ntorque = [10.0, 12.0, 14.0]\n\
+             [legs.RR.trajectory]\noffset = [0.1, 0.7, -1.7]\n"
+        ))
+        .unwrap();
+        assert_eq!(c.driven_legs().count(), 4);
+        assert_eq!(c.robot.fault_scope, leg_loop::FaultScope::Leg);
+        let p = c.loop_params(1);
+        let leg = |l: a1_proto::Leg| p.leg(l).expect("driven");
+        use a1_proto::Leg::*;
+        assert_eq!(leg(FL).mode, ControllerMode::Composite);
+        assert_eq!(leg(FR).mode, ControllerMode::Proposed);
+        assert_eq!(leg(RL).torque_limit, [10.0, 12.0, 14.0]);
+        assert_eq!(leg(FR).torque_limit, [25.0; 3]);
+        // RL's limits table is the robot-wide one with its torque replaced.
+        assert_eq!(leg(RL).supervisor.velocity_limit, 15.0);
+        // RR's path moved, and its controller is designed along it; the rest kept theirs.
+        assert_eq!(c.leg(RR).trajectory.reference.offset, [0.1, 0.7, -1.7]);
+        assert_eq!(c.leg(RR).controller.reference.offset, [0.1, 0.7, -1.7]);
+        assert_eq!(c.leg(FR).controller.reference, c.trajectory.reference);
+        assert_eq!(
+            c.leg(RR).trajectory.reference.amplitude,
+            c.trajectory.reference.amplitude
+        );
+        let controllers = c.build_controllers().unwrap();
+        assert_eq!(controllers.iter().flatten().count(), 4);
+    }
+
+    #[test]
+    fn leg_tables_are_checked_and_named_in_their_errors() {
+        let all = format!("{MINIMAL}legs = [\"FR\", \"RL\"]\n");
+        let cases = [
+            ("[legs.XX]\n", "legs.XX", "expected one of FR, FL, RR, RL"),
+            ("[legs.FL.limits]\ntorque = 5.0\n", "legs.FL", "not driven"),
+            (
+                "[legs.RL.gains]\nx = 1\n",
+                "legs.RL.gains",
+                "expected one of controller",
+            ),
+            (
+                "[legs.RL.limits]\ntorque = 99.0\n",
+                "legs.RL.limits.torque",
+                "33.5",
+            ),
+            (
+                "[legs.RL.trajectory]\nofset = 1.0\n",
+                "legs.RL.trajectory",
+                "ofset",
+            ),
+            (
+                "[legs.RL.trajectory]\noffset = [0.0, 0.64, -1.0]\n",
+                "legs.RL.trajectory",
+                "band",
+            ),
+        ];
+        for (text, key, reason_part) in cases {
+            let (k, _, reason) = invalid(&format!("{all}{text}"));
+            assert!(k.starts_with(key), "{text}: key {k}");
+            assert!(reason.contains(reason_part), "{text}: {reason}");
+        }
+        let (k, _, reason) = invalid(&format!("{MINIMAL}leg = \"FR\"\nlegs = \"all\"\n"));
+        assert_eq!(k, "robot.legs");
+        assert!(reason.contains("not both"), "{reason}");
+        let (k, _, _) = invalid(&format!("{MINIMAL}legs = []\n"));
+        assert_eq!(k, "robot.legs");
+        let (k, _, reason) = invalid(&format!("{MINIMAL}fault_scope = \"some\"\n"));
+        assert_eq!(k, "robot.fault_scope");
+        assert!(reason.contains("\"leg\""), "{reason}");
+        // The one-leg form stays valid.
+        let c = parse(&format!("{MINIMAL}leg = \"RL\"\n")).unwrap();
+        assert_eq!(c.driven_legs().collect::<Vec<_>>(), [a1_proto::Leg::RL]);
+    }
+
+    #[test]
     fn live_view_is_off_unless_asked_and_listens_on_loopback() {
         let c = parse(MINIMAL).unwrap();
         assert!(!c.live.enabled);
@@ -473,7 +619,12 @@ mod tests {
         ))
         .unwrap();
         assert_eq!(c.trajectory_start(), [0.0, 0.8, -1.6]);
-        let p = c.loop_params(1).trajectory;
+        let p = c
+            .loop_params(1)
+            .first()
+            .expect("a driven leg")
+            .trajectory
+            .clone();
         assert!(p.is_points());
         // Looped: one period on, the same point.
         let (a, b) = (p.at(0.5), p.at(2.5));

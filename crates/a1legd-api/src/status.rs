@@ -235,6 +235,29 @@ pub struct StatusSnapshot {
     pub connected: bool,
     /// RT loop heartbeat: increments every tick (systemd WATCHDOG only while it advances).
     pub heartbeat: u64,
+    /// Every driven leg, in leg order. The top-level `state` and `fault_reason` are the
+    /// robot's (the gravest leg's); `controller_mode`, `fault_detail`, `q`, `q_d`, `tau_cmd`,
+    /// `temperature`, `torque_derating` and `estimates` are the first driven leg's.
+    #[serde(default)]
+    pub legs: Vec<LegSnapshot>,
+}
+
+/// One driven leg in the status.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct LegSnapshot {
+    pub leg: a1_proto::Leg,
+    pub state: SupervisorState,
+    pub fault_reason: FaultReason,
+    pub fault_detail: String,
+    pub controller_mode: ControllerMode,
+    pub q: [f64; JOINTS],
+    pub q_d: [f64; JOINTS],
+    pub tau_cmd: [f64; JOINTS],
+    pub temperature: [f64; JOINTS],
+    pub torque_derating: f64,
+    /// Largest |q - q_d| of the leg's last controlled tick, rad.
+    pub tracking_error: f64,
+    pub estimates: EstimatesSummary,
 }
 
 fn full_torque() -> f64 {

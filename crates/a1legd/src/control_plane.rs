@@ -135,23 +135,38 @@ impl Reloader {
     /// Builds `new`'s controller and loop parameters (with the setpoint path, if any) and
     /// pushes them to the loop.
     fn hand_over(&mut self, new: Config) -> Result<u64, String> {
-        let controller = match new.build_controller() {
-            Ok(c) => c,
-            Err(e) => {
-                return self
-                    .refuse(format!("{}: {e:#}", self.path.display()))
-                    .map(|_| self.generation);
+        // Only the legs whose settings changed get a new controller: a switch on one leg
+        // leaves the others' controllers running undisturbed.
+        let mut controllers: leg_loop::PerLeg<Box<adaptive::Controller>> = Default::default();
+        for leg in new.driven_legs() {
+            let (old, now) = (self.current.leg(leg), new.leg(leg));
+            let same = old.controller == now.controller
+                && self.current.leg_params(leg) == new.leg_params(leg)
+                && self.current.urdf == new.urdf;
+            if same {
+                continue;
             }
-        };
+            match new.build_controller(leg) {
+                Ok(c) => controllers[leg.index()] = Some(c),
+                Err(e) => {
+                    return self
+                        .refuse(format!("{}: {e:#}", self.path.display()))
+                        .map(|_| self.generation);
+                }
+            }
+        }
         let generation = self.generation + 1;
         let mut params = new.loop_params(generation);
-        if let Some((path, _)) = &self.setpoints {
-            params.trajectory = path.clone();
+        if let Some((path, _)) = &self.setpoints
+            && let Some(first) = params.legs[new.first_leg().index()].as_mut()
+        {
+            // Setpoints drive the first driven leg (the one the ROS 2 interface carries).
+            first.trajectory = path.clone();
         }
         let plan = Plan::of(&params);
         let handover = Box::new(Handover {
             params,
-            controller,
+            controllers,
             pushed_at_tick: self.shared.heartbeat(),
         });
         if self.handover.tx.push(handover).is_err() {
@@ -347,54 +362,59 @@ pub fn run(
 }
 
 fn summary_text(status: &LoopStatus) -> String {
-    let fault = status.fault;
-    let mut s = format!("{} {}", status.state.as_str(), status.mode.name());
-    if fault != FaultReason::None {
-        s.push_str(&format!(" fault={}", fault.as_str()));
+    let mut s = status.state.as_str().to_string();
+    for l in status.driven() {
+        s.push_str(&format!(" {}={}", l.leg, l.mode.name()));
+        if l.fault != FaultReason::None {
+            s.push_str(&format!("(fault={})", l.fault.as_str()));
+        }
     }
     s
 }
 
 fn log_state_change(from: (SupervisorState, FaultReason), to: &LoopStatus) {
-    if to.state == SupervisorState::Fault {
-        let q = to.q;
+    if to.state != SupervisorState::Fault {
+        tracing::info!("state {} -> {}", from.0.as_str(), to.state.as_str());
+        return;
+    }
+    for l in to.driven().filter(|l| l.fault != FaultReason::None) {
+        let q = l.q;
         tracing::warn!(
-            "FAULT: {} (joint {}), q = [{:.3}, {:.3}, {:.3}]: damping until re-armed",
-            to.fault.as_str(),
-            to.fault_joint.map_or("-".into(), |j| j.to_string()),
+            "FAULT on {}: {} (joint {}), q = [{:.3}, {:.3}, {:.3}]: damping until re-armed",
+            l.leg,
+            l.fault.as_str(),
+            l.fault_joint.map_or("-".into(), |j| j.to_string()),
             q[0],
             q[1],
             q[2]
         );
-    } else {
-        tracing::info!("state {} -> {}", from.0.as_str(), to.state.as_str());
     }
 }
 
+/// One line: the robot's state, then each leg's mode, tracking error and torques.
 fn draw_status_line(status: &LoopStatus, shared: &LoopShared) {
     let t = shared.timing.summary();
-    let q = status.q;
-    let tau = status.tau_cmd;
-    let fault = status.fault;
-    let line = format!(
-        "{:<10} {:<12} |q-q_d| {:6.4} rad  q [{:+.2} {:+.2} {:+.2}]  tau [{:+5.1} {:+5.1} {:+5.1}]  wake p99 {:4} us  miss {}{}",
-        status.state.as_str(),
-        status.mode.name(),
-        status.tracking_error,
-        q[0],
-        q[1],
-        q[2],
-        tau[0],
-        tau[1],
-        tau[2],
+    let mut line = format!("{:<10}", status.state.as_str());
+    for l in status.driven() {
+        let tau = l.tau_cmd;
+        line.push_str(&format!(
+            " | {} {} |q-q_d| {:5.3} tau [{:+5.1} {:+5.1} {:+5.1}]",
+            l.leg,
+            l.mode.name(),
+            l.tracking_error,
+            tau[0],
+            tau[1],
+            tau[2],
+        ));
+    }
+    line.push_str(&format!(
+        " | wake p99 {} us miss {}",
         t.wake_latency.p99_ns / 1000,
-        t.deadline_misses,
-        if fault == leg_loop::telemetry::FaultReason::None {
-            String::new()
-        } else {
-            format!("  FAULT {}", fault.as_str())
-        }
-    );
+        t.deadline_misses
+    ));
+    if status.fault != FaultReason::None {
+        line.push_str(&format!("  FAULT {}", status.fault.as_str()));
+    }
     crate::terminal::STDERR.draw_status(&line);
 }
 

@@ -11,16 +11,17 @@ use crate::rt;
 use crate::status::{Command, RearmPolicy, StatusServer, StatusServerConfig};
 use crate::udp_link::UdpLink;
 use a1legd_api::config::Config;
-use a1legd_api::recording::estimate_error::EstimateTruth;
+use a1legd_api::recording::estimate_error::{EstimateTruth, LegTruths};
 use a1legd_api::recording::robot_view::RobotView;
 use a1legd_api::status::{
-    EstimatesSummary, LoopCounters, ProtocolCounters, RtStatus, StatusProvider, StatusSnapshot,
+    EstimatesSummary, LegSnapshot, LoopCounters, ProtocolCounters, RtStatus, StatusProvider,
+    StatusSnapshot,
 };
 use a1legd_ros2::Ros2Options;
 use a1legd_ros2::setpoints::SetpointLimits;
 use anyhow::{Context, bail};
 use leg_loop::telemetry::DropCounters;
-use leg_loop::{ControlLoop, LoopShared, StatusReader};
+use leg_loop::{ControlLoop, LegStatus, LoopShared, StatusReader};
 use std::net::SocketAddr;
 use std::path::PathBuf;
 use std::sync::atomic::AtomicBool;
@@ -41,13 +42,23 @@ fn emulator_truth(cfg: &Config) -> anyhow::Result<mock_motor::Truth> {
 
 /// What the estimates are compared with: known only when the robot is the embedded
 /// emulator (a real robot's parameters are what the controller is estimating).
-fn estimate_truth(cfg: &Config) -> Option<EstimateTruth> {
+fn estimate_truth(cfg: &Config) -> LegTruths {
+    let mut out: LegTruths = Default::default();
     if !cfg.emulator.enabled {
-        return None;
+        return out;
     }
-    let truth = emulator_truth(cfg).ok()?;
-    let model = truth.leg_model(cfg.robot.leg).ok()?;
-    let controller = cfg.build_controller().ok()?;
+    let Ok(truth) = emulator_truth(cfg) else {
+        return out;
+    };
+    for leg in cfg.driven_legs() {
+        out[leg.index()] = leg_truth(cfg, &truth, leg);
+    }
+    out
+}
+
+fn leg_truth(cfg: &Config, truth: &mock_motor::Truth, leg: a1_proto::Leg) -> Option<EstimateTruth> {
+    let model = truth.leg_model(leg).ok()?;
+    let controller = cfg.build_controller(leg).ok()?;
     let relative = controller.relative_of(&model, &truth.armature, &truth.viscous, &truth.coulomb);
     let (projector, _) = controller.identifiable_projector();
     EstimateTruth::new(relative, projector)
@@ -61,7 +72,7 @@ pub fn start_emulator(cfg: &Config) -> anyhow::Result<(mock_motor::MockMotorHand
         listen: e.listen,
         robot: cfg.robot.variant,
         clock: e.clock,
-        leg: cfg.robot.leg,
+        legs: cfg.robot.legs,
         truth,
         faults: e.faults.clone(),
         seed: e.seed,
@@ -116,16 +127,15 @@ pub fn status_provider(
             .unwrap_or_else(PoisonError::into_inner)
             .clone();
         let s = status.latest();
-        let fault_detail = match (s.fault, s.fault_joint) {
-            (leg_loop::FaultReason::None, _) => String::new(),
-            (f, Some(j)) => format!("{} on joint {j}", f.as_str()),
-            (f, None) => f.as_str().to_string(),
-        };
+        let legs: Vec<LegSnapshot> = s.driven().map(leg_snapshot).collect();
+        let first = legs.first().cloned().unwrap_or_else(|| {
+            leg_snapshot(&LegStatus::new(a1_proto::Leg::FR, Default::default()))
+        });
         StatusSnapshot {
             state: s.state,
             fault_reason: s.fault,
-            fault_detail,
-            controller_mode: s.mode,
+            fault_detail: first.fault_detail.clone(),
+            controller_mode: first.controller_mode,
             config_generation: s.generation,
             config_path: config_path.clone(),
             config_error: info.config_error.clone(),
@@ -153,26 +163,49 @@ pub fn status_provider(
                 limited_ticks: s.counts.limited_ticks,
                 config_switch_latency_ticks: s.counts.switch_latency_ticks,
                 config_switch_max_torque_step: s.counts.switch_max_torque_step,
-                tracking_error: s.tracking_error,
+                tracking_error: legs.iter().map(|l| l.tracking_error).fold(0.0, f64::max),
             },
             timing: shared.timing.summary(),
             rt,
-            estimates: EstimatesSummary {
-                count: s.estimates_count,
-                leading: s.leading_estimates().to_vec(),
-                prediction_error_norm: s.prediction_error_norm,
-                sigma_min: s.sigma_min,
-            },
-            q: s.q,
-            q_d: s.q_d,
-            tau_cmd: s.tau_cmd,
-            temperature: s.temperature,
-            torque_derating: s.torque_derating,
+            estimates: first.estimates.clone(),
+            q: first.q,
+            q_d: first.q_d,
+            tau_cmd: first.tau_cmd,
+            temperature: first.temperature,
+            torque_derating: first.torque_derating,
             uptime_s: started.elapsed().as_secs_f64(),
             connected: s.connected,
             heartbeat: shared.heartbeat(),
+            legs,
         }
     })
+}
+
+fn leg_snapshot(l: &LegStatus) -> LegSnapshot {
+    let fault_detail = match (l.fault, l.fault_joint) {
+        (leg_loop::FaultReason::None, _) => String::new(),
+        (f, Some(j)) => format!("{} on joint {j}", f.as_str()),
+        (f, None) => f.as_str().to_string(),
+    };
+    LegSnapshot {
+        leg: l.leg,
+        state: l.state,
+        fault_reason: l.fault,
+        fault_detail,
+        controller_mode: l.mode,
+        q: l.q,
+        q_d: l.q_d,
+        tau_cmd: l.tau_cmd,
+        temperature: l.temperature,
+        torque_derating: l.torque_derating,
+        tracking_error: l.tracking_error,
+        estimates: EstimatesSummary {
+            count: l.estimates_count,
+            leading: l.leading_estimates().to_vec(),
+            prediction_error_norm: l.prediction_error_norm,
+            sigma_min: l.sigma_min,
+        },
+    }
 }
 
 /// The driven leg as viewers draw it (None, with the reason logged, if the URDF will not
@@ -189,7 +222,7 @@ fn robot_view(cfg: &Config) -> Option<RobotView> {
         None => leg_dynamics::A1_NOMINAL_URDF.to_string(),
     };
     let view = cfg
-        .nominal_model()
+        .nominal_model(cfg.first_leg())
         .map_err(anyhow::Error::new)
         .and_then(|m| RobotView::new(m, &text).map_err(anyhow::Error::new));
     match view {
@@ -252,7 +285,7 @@ fn start_ros2(
     if !r.enabled {
         return None;
     }
-    let joint_names = match cfg.nominal_model() {
+    let joint_names = match cfg.nominal_model(cfg.first_leg()) {
         Ok(m) => m.joints().clone().map(|j| j.name),
         Err(e) => {
             tracing::error!(error = %e, "ROS 2 interface unavailable");
@@ -271,13 +304,14 @@ fn start_ros2(
             accept_setpoints: r.accept_setpoints,
         },
         every: (1.0 / (r.rate_hz * period_s)).round().max(1.0) as u64,
+        leg: cfg.first_leg(),
         time_base,
         setpoints: r.accept_setpoints.then_some(SetpointLimits {
             joint_names,
-            joint_limits: cfg.supervisor.joint_limits,
-            band: cfg.supervisor.position_band,
-            velocity: cfg.trajectory.max_velocity,
-            acceleration: cfg.trajectory.max_acceleration,
+            joint_limits: cfg.leg(cfg.first_leg()).supervisor.joint_limits,
+            band: cfg.leg(cfg.first_leg()).supervisor.position_band,
+            velocity: cfg.leg(cfg.first_leg()).trajectory.max_velocity,
+            acceleration: cfg.leg(cfg.first_leg()).trajectory.max_acceleration,
         }),
         commands,
         info,
@@ -347,16 +381,18 @@ pub fn run(options: &RunOptions) -> anyhow::Result<()> {
         tracing::warn!("stall injection armed (test build): {s:?}");
     }
 
-    let controller = cfg.build_controller()?;
+    let controllers = cfg.build_controllers()?;
+    // One sample per driven leg and tick: the ring holds the configured time for every leg.
+    let legs = cfg.driven_legs().count();
     let (rt_tel, consumer, events) =
-        leg_loop::telemetry::channel(cfg.telemetry.ring_capacity, 1024);
+        leg_loop::telemetry::channel(cfg.telemetry.ring_capacity * legs, 1024 * legs);
     let (handover_tx, handover_rx) = leg_loop::handover_channel();
     let (status_tx, status) = leg_loop::status_channel();
     let link = UdpLink::new(endpoint);
     let silencer = link.silencer();
     let params = cfg.loop_params(1);
     let gasp_plan = Arc::new(PlanSlot::new(Plan::of(&params)));
-    let mut rt_loop = ControlLoop::new(link, params, controller)
+    let mut rt_loop = ControlLoop::new(link, params, controllers)?
         .with_handover(handover_rx)
         .with_telemetry(rt_tel)
         .with_status(status_tx);
@@ -471,7 +507,8 @@ pub fn run(options: &RunOptions) -> anyhow::Result<()> {
     let time_base = a1legd_api::recording::TimeBase::from_system_clocks();
     let view = robot_view(&cfg);
     let truth = estimate_truth(&cfg);
-    let live = start_live_view(&cfg, view.as_ref(), truth.clone(), time_base);
+    let first_truth = truth[cfg.first_leg().index()].clone();
+    let live = start_live_view(&cfg, view.as_ref(), first_truth, time_base);
     let mut feeds = Vec::new();
     let live = live.map(|(l, f)| {
         feeds.push(f);
@@ -490,7 +527,7 @@ pub fn run(options: &RunOptions) -> anyhow::Result<()> {
         metadata: [
             ("config".to_string(), cfg.path.display().to_string()),
             ("mode".to_string(), cfg.mode().name().to_string()),
-            ("leg".to_string(), cfg.robot.leg.to_string()),
+            ("legs".to_string(), cfg.robot.legs.to_string()),
             ("robot".to_string(), cfg.robot.variant.to_string()),
         ]
         .into_iter()

@@ -15,8 +15,9 @@
 
 use crate::recorder::{FinishHandle, FinishOutcome};
 use a1_proto::udp::PcEndpoint;
-use a1_proto::{LowCmd, MotorCmd, Robot};
+use a1_proto::{LowCmd, MotorCmd, NUM_LEG_MOTORS, Robot};
 use leg_loop::limits::bound_pd;
+use leg_loop::supervisor::SupervisorParams;
 use leg_loop::telemetry::{Event, EventKind, EventSender};
 use leg_loop::{Clock, LoopParams, LoopShared, StatusReader};
 use std::sync::atomic::{AtomicBool, Ordering};
@@ -38,8 +39,8 @@ const JOINTS: usize = 3;
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct Plan {
     pub robot: Robot,
-    /// The driven leg's motor slots, in joint order.
-    pub motors: [usize; JOINTS],
+    /// The driven legs' motor slots.
+    pub driven: [bool; NUM_LEG_MOTORS],
     pub period_ns: u64,
     /// `stopping.damping_kd`.
     pub damping_kd: [f64; JOINTS],
@@ -52,11 +53,25 @@ pub struct Plan {
 }
 
 impl Plan {
+    /// The driven motor slots, in slot order.
+    pub fn motors(&self) -> impl Iterator<Item = usize> + '_ {
+        (0..NUM_LEG_MOTORS).filter(|&m| self.driven[m])
+    }
+
     pub fn of(params: &LoopParams) -> Plan {
-        let s = &params.supervisor;
+        // Stopping and the ramp's torque bound are robot-wide: every leg has the same.
+        let s = params
+            .first()
+            .map_or_else(SupervisorParams::default, |l| l.supervisor);
+        let mut driven = [false; NUM_LEG_MOTORS];
+        for l in params.driven() {
+            for m in l.motors() {
+                driven[m] = true;
+            }
+        }
         Plan {
             robot: params.robot,
-            motors: params.motors,
+            driven,
             period_ns: params.period_ns,
             damping_kd: s.damping_kd,
             damping_commands: s.stop_damping_ticks,
@@ -178,15 +193,16 @@ impl Detector {
     }
 }
 
-/// A damping command as the loop sends it in Fault and Stopping: the leg's motors damp with
-/// `kd`, the velocity target pulled toward the joint's speed `dq` (when known) so the braking
-/// torque stays within the limit; the other motors as the loop leaves them.
-pub fn damping_command(plan: &Plan, dq: Option<[f64; JOINTS]>) -> LowCmd {
+/// A damping command as the loop sends it in Fault and Stopping: every driven leg's motors
+/// damp with `kd`, the velocity target pulled toward the joint's speed `dq` (by motor slot,
+/// when known) so the braking torque stays within the limit; the other motors as the loop
+/// leaves them.
+pub fn damping_command(plan: &Plan, dq: Option<[f64; NUM_LEG_MOTORS]>) -> LowCmd {
     let mut cmd = LowCmd::init(plan.robot);
-    for (j, &slot) in plan.motors.iter().enumerate() {
-        let kd = plan.damping_kd[j];
+    for slot in plan.motors() {
+        let kd = plan.damping_kd[slot % JOINTS];
         let dq_des = match dq {
-            Some(dq) => bound_pd(0.0, 0.0, 0.0, kd, 0.0, dq[j], plan.pd_torque_limit).1,
+            Some(dq) => bound_pd(0.0, 0.0, 0.0, kd, 0.0, dq[slot], plan.pd_torque_limit).1,
             None => 0.0,
         };
         cmd.motor_cmd[slot] = MotorCmd {
@@ -195,6 +211,17 @@ pub fn damping_command(plan: &Plan, dq: Option<[f64; JOINTS]>) -> LowCmd {
         };
     }
     cmd
+}
+
+/// The driven legs' last measured speeds, by motor slot (0 elsewhere).
+fn last_speeds(status: &leg_loop::LoopStatus) -> [f64; NUM_LEG_MOTORS] {
+    let mut dq = [0.0; NUM_LEG_MOTORS];
+    for l in status.driven() {
+        for (j, m) in l.leg.motors().into_iter().enumerate() {
+            dq[m] = l.dq[j];
+        }
+    }
+    dq
 }
 
 /// Stop commands sent once more just before the exit, after the recording was dealt with: a
@@ -227,7 +254,7 @@ pub struct Report {
 pub fn send_last_gasp<C: Clock>(
     endpoint: &mut PcEndpoint,
     plan: &Plan,
-    mut dq: Option<[f64; JOINTS]>,
+    mut dq: Option<[f64; NUM_LEG_MOTORS]>,
     clock: &mut C,
 ) -> Report {
     let mut report = Report {
@@ -243,7 +270,8 @@ pub fn send_last_gasp<C: Clock>(
         let cmd = if damping {
             if let Some(s) = endpoint.recv_latest() {
                 report.states_received += 1;
-                let measured = plan.motors.map(|m| f64::from(s.motor_state[m].dq));
+                let measured: [f64; NUM_LEG_MOTORS] =
+                    std::array::from_fn(|m| f64::from(s.motor_state[m].dq));
                 if measured.iter().all(|v| v.is_finite()) {
                     dq = Some(measured);
                 }
@@ -310,7 +338,7 @@ impl Watchdog {
                     self.silencer.store(true, Ordering::SeqCst);
                     let plan = self.plan.get();
                     let last = self.status.latest();
-                    let dq = last.connected.then_some(last.dq);
+                    let dq = last.connected.then(|| last_speeds(&last));
                     let report = send_last_gasp(&mut self.endpoint, &plan, dq, clock);
                     return Some(Fired {
                         verdict,
@@ -560,7 +588,7 @@ mod tests {
     fn plan() -> Plan {
         Plan {
             robot: Robot::A1,
-            motors: a1_proto::Leg::FL.motors(),
+            driven: std::array::from_fn(|m| a1_proto::Leg::FL.motors().contains(&m)),
             period_ns: MS,
             damping_kd: [2.0, 3.0, 4.0],
             damping_commands: 12,
@@ -573,19 +601,24 @@ mod tests {
     fn damping_commands_damp_the_leg_within_the_torque_bound_and_leave_the_rest() {
         let p = plan();
         let cmd = damping_command(&p, None);
-        for (j, &m) in p.motors.iter().enumerate() {
+        let fl = a1_proto::Leg::FL.motors();
+        for (j, &m) in fl.iter().enumerate() {
             let c = cmd.motor_cmd[m];
             assert_eq!(c.mode, MODE_SERVO);
             assert_eq!((c.tau, c.kp, c.dq), (0.0, 0.0, 0.0));
             assert_eq!(f64::from(c.kd), p.damping_kd[j]);
         }
-        for m in (0..a1_proto::NUM_MOTORS).filter(|m| !p.motors.contains(m)) {
+        for m in (0..a1_proto::NUM_MOTORS).filter(|m| !fl.contains(m)) {
             assert_eq!(cmd.motor_cmd[m], MotorCmd::init(), "motor {m}");
         }
         // At 4 rad/s, kd 2 would brake with 8 N m: the target follows the joint to keep 5.
-        let cmd = damping_command(&p, Some([4.0, 0.5, -4.0]));
+        let mut speeds = [0.0; NUM_LEG_MOTORS];
         for (j, dq) in [4.0, 0.5, -4.0].into_iter().enumerate() {
-            let c = cmd.motor_cmd[p.motors[j]];
+            speeds[fl[j]] = dq;
+        }
+        let cmd = damping_command(&p, Some(speeds));
+        for (j, dq) in [4.0, 0.5, -4.0].into_iter().enumerate() {
+            let c = cmd.motor_cmd[fl[j]];
             let implied = p.damping_kd[j] * (f64::from(c.dq) - dq);
             assert!(implied.abs() <= 5.0 + 1e-5, "joint {j}: {implied} N m");
             assert!(f64::from(c.kd) > 0.0);
@@ -604,7 +637,7 @@ mod tests {
     fn received(robot: &mut RobotEndpoint, answer_dq: f32) -> Vec<LowCmd> {
         let mut out = Vec::new();
         let mut state = LowState::default_for(Robot::A1);
-        for m in plan().motors {
+        for m in plan().motors() {
             state.motor_state[m].dq = answer_dq;
         }
         while let Ok(Some((cmd, from))) = robot.recv_cmd(Some(Duration::from_millis(200))) {
@@ -692,7 +725,10 @@ mod tests {
                 damping_kd: [1.0, 1.5, 2.5],
                 ..plan()
             };
-            assert_eq!(c.motor_cmd, damping_command(&p, Some([0.0; 3])).motor_cmd);
+            assert_eq!(
+                c.motor_cmd,
+                damping_command(&p, Some([0.0; NUM_LEG_MOTORS])).motor_cmd
+            );
         }
         for c in &cmds[12..] {
             assert!(c.motor_cmd.iter().all(|m| m.mode == MODE_STOP));
@@ -815,7 +851,7 @@ mod tests {
         assert!(fired.report.states_received >= 5, "{:?}", fired.report);
         // The first command knew no speed; the last damping ones are bounded against 6 rad/s.
         let last = &cmds[11];
-        for (j, &m) in plan().motors.iter().enumerate() {
+        for (j, m) in plan().motors().enumerate() {
             let implied = plan().damping_kd[j] * (f64::from(last.motor_cmd[m].dq) - 6.0);
             assert!(implied.abs() <= 5.0 + 1e-5, "joint {j}: {implied} N m");
         }

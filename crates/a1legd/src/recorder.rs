@@ -21,7 +21,7 @@
 //! URDF (`/robot_description`, once), so a recording opens in Foxglove as the live view does.
 
 use crate::fanout::Feed;
-use a1legd_api::recording::estimate_error::EstimateTruth;
+use a1legd_api::recording::estimate_error::LegTruths;
 use a1legd_api::recording::robot_view::RobotView;
 use a1legd_api::recording::writer;
 pub use a1legd_api::recording::{
@@ -56,7 +56,7 @@ pub struct RecorderConfig {
     /// Where every drained sample and event is offered next (the live view, ROS 2).
     pub feeds: Vec<Feed>,
     /// The truth `/estimates` takes the estimates' error against, when known.
-    pub truth: Option<EstimateTruth>,
+    pub truth: LegTruths,
 }
 
 /// Ticks between two `/tf` messages in a recording (100 Hz at 1 kHz: a 3D view needs no
@@ -73,7 +73,7 @@ impl Default for RecorderConfig {
             metadata: BTreeMap::new(),
             view: None,
             feeds: Vec::new(),
-            truth: None,
+            truth: Default::default(),
         }
     }
 }

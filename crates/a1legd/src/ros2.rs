@@ -40,6 +40,8 @@ pub struct Ros2BridgeOptions {
     pub node: Ros2Options,
     /// Ticks between two joint states.
     pub every: u64,
+    /// The leg whose joints the interface carries (its joint names are that leg's).
+    pub leg: a1_proto::Leg,
     /// The recorder's: stamps match the recording's log times.
     pub time_base: TimeBase,
     /// What setpoints may ask for; `None`: none are accepted.
@@ -105,6 +107,7 @@ impl Ros2Bridge {
         let publisher = Publisher {
             node,
             every: options.every.max(1),
+            leg: options.leg,
             time_base: options.time_base,
             last: None,
             limits: options.setpoints,
@@ -183,6 +186,7 @@ fn run(
 struct Publisher {
     node: Ros2Node,
     every: u64,
+    leg: a1_proto::Leg,
     time_base: TimeBase,
     /// The last sample whose diagnostics went out.
     last: Option<Sample>,
@@ -200,7 +204,9 @@ struct Publisher {
 impl Publisher {
     fn drain(&mut self, consumer: &mut rtrb::Consumer<FeedItem>) {
         while let Ok(item) = consumer.pop() {
-            if let FeedItem::Sample { sample, .. } = item {
+            if let FeedItem::Sample { sample, .. } = item
+                && sample.leg == self.leg
+            {
                 self.publish(&sample);
             }
         }

@@ -6,12 +6,18 @@
 //! goes back through a second ring so that it is dropped (deallocated) on the control
 //! plane's thread, never in the loop.
 
-use crate::names::ControllerMode;
+use crate::names::{ControllerMode, FaultScope};
 use crate::supervisor::SupervisorParams;
 use crate::telemetry::JOINTS;
-use a1_proto::{MotorCmd, Robot};
+use a1_proto::{Leg, MotorCmd, Robot};
 use adaptive::Controller;
 use adaptive::reference::PathReference;
+
+/// The legs of a robot, indexed by [`Leg::index`]: `None` for a leg the loop does not drive.
+pub type PerLeg<T> = [Option<T>; LEGS];
+
+/// Legs of the robot.
+pub const LEGS: usize = 4;
 
 /// Everything the loop needs from a configuration. Fixed size but for a path of points, which
 /// is shared ([`PathReference::Points`]): the loop swaps parameters and sends the old ones
@@ -19,12 +25,21 @@ use adaptive::reference::PathReference;
 #[derive(Debug, Clone, PartialEq)]
 pub struct LoopParams {
     pub generation: u64,
-    pub mode: ControllerMode,
     pub period_ns: u64,
     pub robot: Robot,
-    pub motors: [usize; JOINTS],
     /// What the motors the loop does not drive are sent every tick (passive or brake).
     pub other_motors: MotorCmd,
+    /// What a fault on one leg damps.
+    pub fault_scope: FaultScope,
+    /// Each driven leg's parameters, at its leg's index.
+    pub legs: PerLeg<LegParams>,
+}
+
+/// One driven leg's parameters.
+#[derive(Debug, Clone, PartialEq)]
+pub struct LegParams {
+    pub leg: Leg,
+    pub mode: ControllerMode,
     pub torque_limit: [f64; JOINTS],
     pub supervisor: SupervisorParams,
     pub trajectory: PathReference,
@@ -36,10 +51,51 @@ pub struct LoopParams {
     pub switch_max_step: f64,
 }
 
+impl LegParams {
+    /// The leg's motor slots: hip, thigh, calf.
+    pub fn motors(&self) -> [usize; JOINTS] {
+        self.leg.motors()
+    }
+}
+
+impl LoopParams {
+    /// The parameters of the driven legs, in leg order.
+    pub fn driven(&self) -> impl Iterator<Item = &LegParams> {
+        self.legs.iter().flatten()
+    }
+
+    /// The driven leg `leg`'s parameters.
+    pub fn leg(&self, leg: Leg) -> Option<&LegParams> {
+        self.legs[leg.index()].as_ref()
+    }
+
+    /// The first driven leg's parameters (a loop drives at least one).
+    pub fn first(&self) -> Option<&LegParams> {
+        self.driven().next()
+    }
+
+    /// Whether both drive the same legs.
+    pub fn same_legs(&self, other: &LoopParams) -> bool {
+        (0..LEGS).all(|i| self.legs[i].is_some() == other.legs[i].is_some())
+    }
+
+    /// Robot-wide parameters with the legs `legs`, each at its own index.
+    pub fn with_legs(mut self, legs: impl IntoIterator<Item = LegParams>) -> LoopParams {
+        self.legs = Default::default();
+        for l in legs {
+            let i = l.leg.index();
+            self.legs[i] = Some(l);
+        }
+        self
+    }
+}
+
 /// A new configuration, ready to run.
 pub struct Handover {
     pub params: LoopParams,
-    pub controller: Box<Controller>,
+    /// A fresh controller for each leg whose controller or parameters changed; `None` keeps
+    /// the leg's running controller (a switch on one leg leaves the others undisturbed).
+    pub controllers: PerLeg<Box<Controller>>,
     /// The loop's heartbeat when the control plane pushed it.
     pub pushed_at_tick: u64,
 }

@@ -16,8 +16,13 @@ pub mod supervisor;
 pub mod telemetry;
 pub mod tick;
 
-pub use handover::{Handover, HandoverReceiver, HandoverSender, LoopParams, handover_channel};
-pub use names::{ControllerMode, FaultReason, SupervisorState};
+pub use handover::{
+    Handover, HandoverReceiver, HandoverSender, LEGS, LegParams, LoopParams, PerLeg,
+    handover_channel,
+};
+pub use names::{ControllerMode, FaultReason, FaultScope, SupervisorState};
 pub use seam::{Clock, LinkCounters, ManualClock, RobotLink};
-pub use shared::{LoopShared, LoopStatus, StatusPublisher, StatusReader, status_channel};
-pub use tick::{ControlLoop, TickOutcome};
+pub use shared::{
+    LegStatus, LoopShared, LoopStatus, StatusPublisher, StatusReader, robot_state, status_channel,
+};
+pub use tick::{ControlLoop, LegOutcome, TickOutcome};

@@ -116,6 +116,20 @@ named_enum! {
         RemoteEstop = "remote_estop",
         /// E-stop commanded by the operator (status socket).
         OperatorEstop = "operator_estop",
+        /// Another leg faulted and the fault scope is the whole robot.
+        OtherLeg = "other_leg",
+    }
+}
+
+named_enum! {
+    /// What a fault on one leg damps.
+    #[derive(Default)]
+    pub enum FaultScope {
+        /// Every driven leg: the robot moves as one or not at all.
+        #[default]
+        Robot = "robot",
+        /// Only the leg that faulted; the others go on.
+        Leg = "leg",
     }
 }
 
@@ -138,7 +152,7 @@ mod tests {
         for f in FaultReason::ALL {
             assert_eq!(FaultReason::from_name(f.as_str()), Some(*f));
         }
-        assert_eq!(FaultReason::ALL.len(), 12);
+        assert_eq!(FaultReason::ALL.len(), 13);
         assert_eq!(FaultReason::StateTimeout.to_string(), "state_timeout");
     }
 

@@ -2,11 +2,13 @@
 //! its heartbeat and timing histograms (atomics), and one published status sample per tick
 //! (a triple buffer: wait-free for the loop, the newest sample for readers).
 
+use crate::handover::{LEGS, PerLeg};
 use crate::histogram::Histogram;
 use crate::names::{ControllerMode, FaultReason, SupervisorState};
 use crate::seam::LinkCounters;
 use crate::supervisor::OperatorRequest;
 use crate::telemetry::{ESTIMATES_IN_SAMPLE, JOINTS, TimingSummary};
+use a1_proto::Leg;
 use std::sync::atomic::{AtomicBool, AtomicU8, AtomicU64, Ordering};
 use std::sync::{Arc, Mutex, PoisonError};
 
@@ -136,15 +138,29 @@ pub struct LoopCounts {
 pub struct LoopStatus {
     /// Ticks run (the tick that published this is `ticks - 1`).
     pub ticks: u64,
+    /// The robot's state: the gravest of its legs' (see [`robot_state`]).
+    pub state: SupervisorState,
+    /// The first driven leg's fault, in leg order (`None` if no leg faulted).
+    pub fault: FaultReason,
+    /// Generation of the configuration the loop runs with.
+    pub generation: u64,
+    /// Whether a valid state has ever arrived.
+    pub connected: bool,
+    pub counts: LoopCounts,
+    pub link: LinkCounters,
+    /// Each driven leg, at its leg's index.
+    pub legs: PerLeg<LegStatus>,
+}
+
+/// One driven leg after a tick.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct LegStatus {
+    pub leg: Leg,
     pub state: SupervisorState,
     pub fault: FaultReason,
     /// Joint that tripped the fault, if one did.
     pub fault_joint: Option<usize>,
     pub mode: ControllerMode,
-    /// Generation of the configuration the loop runs with.
-    pub generation: u64,
-    /// Whether a valid state has ever arrived.
-    pub connected: bool,
     pub q: [f64; JOINTS],
     /// Measured joint speeds: what damping commands are bounded against.
     pub dq: [f64; JOINTS],
@@ -161,8 +177,6 @@ pub struct LoopStatus {
     pub sigma_min: f64,
     /// Largest |q - q_d| of the last controlled tick, rad.
     pub tracking_error: f64,
-    pub counts: LoopCounts,
-    pub link: LinkCounters,
 }
 
 impl Default for LoopStatus {
@@ -171,10 +185,24 @@ impl Default for LoopStatus {
             ticks: 0,
             state: SupervisorState::Connecting,
             fault: FaultReason::None,
-            fault_joint: None,
-            mode: ControllerMode::Damping,
             generation: 0,
             connected: false,
+            counts: LoopCounts::default(),
+            link: LinkCounters::default(),
+            legs: [None; LEGS],
+        }
+    }
+}
+
+impl LegStatus {
+    /// A leg before its first tick.
+    pub fn new(leg: Leg, mode: ControllerMode) -> LegStatus {
+        LegStatus {
+            leg,
+            state: SupervisorState::Connecting,
+            fault: FaultReason::None,
+            fault_joint: None,
+            mode,
             q: [0.0; JOINTS],
             dq: [0.0; JOINTS],
             q_d: [0.0; JOINTS],
@@ -186,17 +214,47 @@ impl Default for LoopStatus {
             prediction_error_norm: 0.0,
             sigma_min: 0.0,
             tracking_error: 0.0,
-            counts: LoopCounts::default(),
-            link: LinkCounters::default(),
         }
     }
-}
 
-impl LoopStatus {
     /// The meaningful leading estimates.
     pub fn leading_estimates(&self) -> &[f64] {
         &self.estimates[..self.estimates_count.min(ESTIMATES_IN_SAMPLE)]
     }
+}
+
+impl LoopStatus {
+    /// The driven legs, in leg order.
+    pub fn driven(&self) -> impl Iterator<Item = &LegStatus> {
+        self.legs.iter().flatten()
+    }
+
+    /// Leg `leg`, if driven.
+    pub fn leg(&self, leg: Leg) -> Option<&LegStatus> {
+        self.legs[leg.index()].as_ref()
+    }
+
+    /// The first driven leg (the one leg of a one-leg setup).
+    pub fn first(&self) -> Option<&LegStatus> {
+        self.driven().next()
+    }
+}
+
+/// The robot's state from its legs': stopping and stopped first, then a fault, then the
+/// least advanced of connecting, ramp and run (the robot runs when every leg does).
+pub fn robot_state(legs: impl IntoIterator<Item = SupervisorState>) -> SupervisorState {
+    use SupervisorState::*;
+    let gravity = |s: SupervisorState| match s {
+        Stopped => 5,
+        Stopping => 4,
+        Fault => 3,
+        Connecting => 2,
+        Ramp => 1,
+        Run => 0,
+    };
+    legs.into_iter()
+        .max_by_key(|s| gravity(*s))
+        .unwrap_or(Connecting)
 }
 
 /// The loop's end: writes a sample without waiting or allocating.

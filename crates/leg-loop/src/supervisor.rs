@@ -436,7 +436,9 @@ impl Supervisor {
         None
     }
 
-    fn damping_or_zero(&self) -> Action {
+    /// What a leg that is not to move gets: damping once a valid state has been seen, zero
+    /// torque before.
+    pub fn damping_or_zero(&self) -> Action {
         // Never a gain before a valid state.
         if self.ever_connected {
             Action::Damping {
@@ -614,7 +616,31 @@ impl Supervisor {
         Some(self.begin_ramp(q))
     }
 
-    fn rearm_check(&mut self, now_ns: u64) -> Result<[f64; JOINTS], RearmRefusal> {
+    /// Another leg faulted and the fault scope is the robot: latches [`FaultReason::OtherLeg`]
+    /// unless this leg is already faulted or stopping.
+    pub fn trip_for_other_leg(&mut self) -> Option<Transition> {
+        match self.state {
+            SupervisorState::Connecting | SupervisorState::Ramp | SupervisorState::Run => {
+                Some(self.trip(FaultReason::OtherLeg, None))
+            }
+            _ => None,
+        }
+    }
+
+    /// Why a re-arm at `now_ns` would be refused, if it would (a leg in Fault only).
+    pub fn rearm_refusal(&self, now_ns: u64) -> Option<RearmRefusal> {
+        match self.state {
+            SupervisorState::Fault => self.rearm_check(now_ns).err(),
+            _ => None,
+        }
+    }
+
+    /// Records a re-arm refused for the robot's sake (another leg could not re-arm).
+    pub fn refuse_rearm(&mut self, refusal: RearmRefusal) {
+        self.last_rearm_refusal = Some(refusal);
+    }
+
+    fn rearm_check(&self, now_ns: u64) -> Result<[f64; JOINTS], RearmRefusal> {
         if self.timed_out(now_ns).is_some() {
             return Err(RearmRefusal::NoFreshState);
         }

@@ -6,6 +6,7 @@
 //! owns a [`TelemetryConsumer`] and drains both.
 
 pub use crate::names::{ControllerMode, FaultReason, SupervisorState};
+use a1_proto::Leg;
 use serde::{Deserialize, Serialize};
 use std::sync::Arc;
 use std::sync::atomic::{AtomicU64, Ordering};
@@ -19,11 +20,16 @@ pub const ESTIMATES_IN_SAMPLE: usize = 40;
 /// Bytes of text an [`Event`] carries (longer messages are cut at a char boundary).
 pub const EVENT_MESSAGE_BYTES: usize = 160;
 
-/// One tick of the RT loop. Fixed size, `Copy`: pushing it never allocates.
+/// One tick of one driven leg of the RT loop (a tick pushes one per driven leg, in leg order,
+/// with the same `tick`). Fixed size, `Copy`: pushing it never allocates.
 #[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
 pub struct Sample {
     /// Tick index since the loop started.
     pub tick: u64,
+    /// The leg this sample is of (recordings made before there were several have FR's
+    /// field missing: their one leg).
+    #[serde(default = "first_leg")]
+    pub leg: Leg,
     /// CLOCK_MONOTONIC at the tick's deadline, ns.
     pub time_ns: u64,
     /// Generation of the configuration the tick ran with.
@@ -69,10 +75,15 @@ pub struct Sample {
     pub sigma_min: f64,
 }
 
+fn first_leg() -> Leg {
+    Leg::FR
+}
+
 impl Default for Sample {
     fn default() -> Self {
         Self {
             tick: 0,
+            leg: Leg::FR,
             time_ns: 0,
             config_generation: 0,
             state: SupervisorState::Connecting,
@@ -245,6 +256,9 @@ pub struct Event {
     #[serde(flatten)]
     pub kind: EventKind,
     pub message: EventMessage,
+    /// The leg it happened to; `None` for the robot or the daemon as a whole.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub leg: Option<Leg>,
 }
 
 impl Event {
@@ -254,6 +268,15 @@ impl Event {
             time_ns,
             kind,
             message: EventMessage::new(message),
+            leg: None,
+        }
+    }
+
+    /// The same event, of leg `leg`.
+    pub fn on_leg(self, leg: Leg) -> Self {
+        Self {
+            leg: Some(leg),
+            ..self
         }
     }
 }

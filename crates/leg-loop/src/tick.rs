@@ -15,26 +15,25 @@
 // Joint loops index several parallel fixed-size arrays at once.
 #![allow(clippy::needless_range_loop)]
 
-use crate::handover::{HandoverReceiver, LoopParams};
+use crate::handover::{HandoverReceiver, LEGS, LegParams, LoopParams, PerLeg};
 use crate::limits::{TorqueLimiter, bound_pd};
-use crate::names::{FaultReason, SupervisorState};
+use crate::names::{ControllerMode, FaultReason, FaultScope, SupervisorState};
 use crate::seam::{Clock, RobotLink};
-use crate::shared::{LoopCounts, LoopShared, LoopStatus, StatusPublisher};
-use crate::supervisor::{Action, Measured, Supervisor, TickInput, Transition};
+use crate::shared::{LegStatus, LoopCounts, LoopShared, LoopStatus, StatusPublisher, robot_state};
+use crate::supervisor::{Action, Measured, OperatorRequest, Supervisor, TickInput, Transition};
 use crate::telemetry::{
     ESTIMATES_IN_SAMPLE, Event, EventKind, EventMessage, JOINTS, RtTelemetry, Sample,
 };
-use a1_proto::{LowCmd, LowState, MotorCmd, NUM_MOTORS};
+use a1_proto::{Leg, LowCmd, LowState, MotorCmd, NUM_LEG_MOTORS, NUM_MOTORS};
 use adaptive::reference::ReferenceModel;
 use adaptive::{ControlInput, Controller, Diagnostics};
 use leg_dynamics::Vec3;
 use std::sync::Arc;
 
-/// Read: the newest valid state of this tick, in joint order, if the robot's clock says it
-/// is new.
+/// Read: the newest valid state of this tick, if the robot's clock says it is new.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct Reading {
-    pub fresh: Option<Measured>,
+    pub fresh: Option<LowState>,
     /// A valid datagram arrived (fresh, duplicate or reordered).
     pub arrived: bool,
 }
@@ -51,22 +50,39 @@ enum Arrival {
 
 /// Freshness from the robot's own clock: a state is used only if its `tick` advanced
 /// (wrap-aware). A robot that never fills `tick` (it stays 0) is judged by its motor records
-/// instead: a state is fresh if the leg's records changed.
-#[derive(Debug, Clone, Copy, Default, PartialEq)]
+/// instead: a state is fresh if the driven legs' records changed.
+#[derive(Debug, Clone, Copy, PartialEq)]
 struct Freshness {
+    /// The motor slots of the driven legs.
+    driven: [bool; NUM_LEG_MOTORS],
     last_tick: Option<u32>,
     tick_filled: bool,
-    last_record: [u32; 9],
+    last_record: [u32; 3 * NUM_LEG_MOTORS],
 }
 
 impl Freshness {
-    fn classify(&mut self, s: &LowState, motors: [usize; JOINTS]) -> Arrival {
-        let mut record = [0u32; 9];
-        for (j, &m) in motors.iter().enumerate() {
+    fn new(params: &LoopParams) -> Freshness {
+        let mut driven = [false; NUM_LEG_MOTORS];
+        for l in params.driven() {
+            for m in l.motors() {
+                driven[m] = true;
+            }
+        }
+        Freshness {
+            driven,
+            last_tick: None,
+            tick_filled: false,
+            last_record: [0; 3 * NUM_LEG_MOTORS],
+        }
+    }
+
+    fn classify(&mut self, s: &LowState) -> Arrival {
+        let mut record = [0u32; 3 * NUM_LEG_MOTORS];
+        for m in (0..NUM_LEG_MOTORS).filter(|&m| self.driven[m]) {
             let r = &s.motor_state[m];
-            record[3 * j] = r.q.to_bits();
-            record[3 * j + 1] = r.dq.to_bits();
-            record[3 * j + 2] = r.tau_est.to_bits();
+            record[3 * m] = r.q.to_bits();
+            record[3 * m + 1] = r.dq.to_bits();
+            record[3 * m + 2] = r.tau_est.to_bits();
         }
         self.tick_filled |= s.tick != 0;
         let arrival = match self.last_tick {
@@ -140,14 +156,53 @@ struct TickTimes {
     done_ns: u64,
 }
 
-/// What one tick did.
+/// What one tick did to one leg.
 #[derive(Debug, Clone, Copy, PartialEq)]
-pub struct TickOutcome {
+pub struct LegOutcome {
     pub sample: Sample,
     /// The controller's diagnostics, on ticks it ran.
     pub diagnostics: Option<Diagnostics>,
+}
+
+/// What one tick did.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct TickOutcome {
+    /// Each driven leg, at its leg's index.
+    pub legs: PerLeg<LegOutcome>,
     /// The supervisor has sent its stop commands: the loop ends.
     pub exit: bool,
+}
+
+impl TickOutcome {
+    /// The driven legs' outcomes, in leg order.
+    pub fn driven(&self) -> impl Iterator<Item = &LegOutcome> {
+        self.legs.iter().flatten()
+    }
+
+    /// Leg `leg`'s outcome, if driven.
+    pub fn leg(&self, leg: Leg) -> Option<&LegOutcome> {
+        self.legs[leg.index()].as_ref()
+    }
+
+    /// The first driven leg's sample (the one leg of a one-leg setup).
+    pub fn sample(&self) -> &Sample {
+        &self
+            .driven()
+            .next()
+            .expect("a loop drives at least one leg")
+            .sample
+    }
+}
+
+/// Why a loop could not be built.
+#[derive(Debug, Clone, PartialEq, Eq, thiserror::Error)]
+pub enum LoopBuildError {
+    #[error("the loop's parameters drive no leg")]
+    NoLeg,
+    #[error("leg {0} is driven but has no controller")]
+    MissingController(&'static str),
+    #[error("leg {0} has a controller but is not driven")]
+    ExtraController(&'static str),
 }
 
 /// The controller with its reference model.
@@ -160,14 +215,23 @@ struct ControlStage {
     applied_tau: [f64; JOINTS],
 }
 
-/// The loop: its stages' state and the seams. `tick` is one period's work, `run` the
-/// periodic driver.
-pub struct ControlLoop<L: RobotLink> {
-    link: L,
-    params: LoopParams,
+/// One driven leg's stages: its supervisor, controller and limiter.
+struct LegChannel {
+    leg: Leg,
+    motors: [usize; JOINTS],
     supervisor: Supervisor,
     control: ControlStage,
     limiter: TorqueLimiter,
+    temperature_warned: [bool; JOINTS],
+    tracking_error: f64,
+}
+
+/// The loop: its legs' stages, the robot-wide state and the seams. `tick` is one period's
+/// work, `run` the periodic driver.
+pub struct ControlLoop<L: RobotLink> {
+    link: L,
+    params: LoopParams,
+    legs: PerLeg<LegChannel>,
     cmd: LowCmd,
     handover: Option<HandoverReceiver>,
     telemetry: Option<RtTelemetry>,
@@ -175,8 +239,6 @@ pub struct ControlLoop<L: RobotLink> {
     shared: Arc<LoopShared>,
     counts: LoopCounts,
     freshness: Freshness,
-    temperature_warned: [bool; JOINTS],
-    tracking_error: f64,
     tick: u64,
 }
 
@@ -188,32 +250,60 @@ fn arr(v: &Vec3) -> [f64; 3] {
     [v[0], v[1], v[2]]
 }
 
-impl<L: RobotLink> ControlLoop<L> {
-    /// A loop in Connecting with `controller` (allocated by the caller, off the RT thread).
-    pub fn new(link: L, params: LoopParams, controller: Box<Controller>) -> Self {
-        let start = arr(&params.trajectory.at(0.0).q);
-        Self {
-            link,
-            cmd: LowCmd::init(params.robot),
-            supervisor: Supervisor::new(params.supervisor, start),
+impl LegChannel {
+    fn new(p: &LegParams, controller: Box<Controller>, period_ns: u64) -> LegChannel {
+        let start = arr(&p.trajectory.at(0.0).q);
+        LegChannel {
+            leg: p.leg,
+            motors: p.motors(),
+            supervisor: Supervisor::new(p.supervisor, start),
             control: ControlStage {
                 controller,
-                reference: ReferenceModel::new(params.omega, params.period_ns as f64 * 1e-9),
+                reference: ReferenceModel::new(p.omega, period_ns as f64 * 1e-9),
                 live: false,
                 applied_tau: [0.0; JOINTS],
             },
-            params,
             limiter: TorqueLimiter::default(),
+            temperature_warned: [false; JOINTS],
+            tracking_error: 0.0,
+        }
+    }
+}
+
+impl<L: RobotLink> ControlLoop<L> {
+    /// A loop in Connecting with one controller per driven leg (allocated by the caller, off
+    /// the RT thread), at its leg's index.
+    pub fn new(
+        link: L,
+        params: LoopParams,
+        mut controllers: PerLeg<Box<Controller>>,
+    ) -> Result<Self, LoopBuildError> {
+        if params.driven().next().is_none() {
+            return Err(LoopBuildError::NoLeg);
+        }
+        let mut legs: PerLeg<LegChannel> = Default::default();
+        for leg in Leg::ALL {
+            let i = leg.index();
+            match (&params.legs[i], controllers[i].take()) {
+                (Some(p), Some(c)) => legs[i] = Some(LegChannel::new(p, c, params.period_ns)),
+                (Some(_), None) => return Err(LoopBuildError::MissingController(leg.name())),
+                (None, Some(_)) => return Err(LoopBuildError::ExtraController(leg.name())),
+                (None, None) => {}
+            }
+        }
+        Ok(Self {
+            link,
+            cmd: LowCmd::init(params.robot),
+            freshness: Freshness::new(&params),
+            params,
+            legs,
             handover: None,
             telemetry: None,
             status: None,
             shared: Arc::new(LoopShared::new()),
             counts: LoopCounts::default(),
-            freshness: Freshness::default(),
-            temperature_warned: [false; JOINTS],
-            tracking_error: 0.0,
             tick: 0,
-        }
+        })
     }
 
     /// Takes new configurations from the control plane.
@@ -222,7 +312,7 @@ impl<L: RobotLink> ControlLoop<L> {
         self
     }
 
-    /// Pushes every tick's sample and every event into these rings.
+    /// Pushes every tick's samples and every event into these rings.
     pub fn with_telemetry(mut self, telemetry: RtTelemetry) -> Self {
         self.telemetry = Some(telemetry);
         self
@@ -230,11 +320,17 @@ impl<L: RobotLink> ControlLoop<L> {
 
     /// Publishes the status after every tick.
     pub fn with_status(mut self, mut status: StatusPublisher) -> Self {
-        let before_the_first_tick = Sample {
-            config_generation: self.params.generation,
-            mode: self.params.mode,
-            ..Sample::default()
-        };
+        let mut before_the_first_tick: PerLeg<Sample> = [None; LEGS];
+        for (i, p) in self.params.legs.iter().enumerate() {
+            if let Some(p) = p {
+                before_the_first_tick[i] = Some(Sample {
+                    leg: p.leg,
+                    config_generation: self.params.generation,
+                    mode: p.mode,
+                    ..Sample::default()
+                });
+            }
+        }
         status.publish(self.status_of(&before_the_first_tick));
         self.status = Some(status);
         self
@@ -253,12 +349,34 @@ impl<L: RobotLink> ControlLoop<L> {
         &mut self.link
     }
 
-    pub fn supervisor(&self) -> &Supervisor {
-        &self.supervisor
+    /// Leg `leg`'s supervisor, if it is driven.
+    pub fn leg_supervisor(&self, leg: Leg) -> Option<&Supervisor> {
+        self.legs[leg.index()].as_ref().map(|c| &c.supervisor)
     }
 
+    /// Leg `leg`'s controller, if it is driven.
+    pub fn leg_controller(&self, leg: Leg) -> Option<&Controller> {
+        self.legs[leg.index()]
+            .as_ref()
+            .map(|c| &*c.control.controller)
+    }
+
+    fn first_leg(&self) -> &LegChannel {
+        self.legs
+            .iter()
+            .flatten()
+            .next()
+            .expect("a loop drives at least one leg")
+    }
+
+    /// The first driven leg's supervisor (the one leg of a one-leg setup).
+    pub fn supervisor(&self) -> &Supervisor {
+        &self.first_leg().supervisor
+    }
+
+    /// The first driven leg's controller (the one leg of a one-leg setup).
     pub fn controller(&self) -> &Controller {
-        &self.control.controller
+        &self.first_leg().control.controller
     }
 
     pub fn params(&self) -> &LoopParams {
@@ -307,14 +425,24 @@ impl<L: RobotLink> ControlLoop<L> {
         next + behind * period
     }
 
-    /// One period's work for the deadline `deadline_ns` of `clock`.
+    /// One period's work for the deadline `deadline_ns` of `clock`: every driven leg from the
+    /// same state datagram into the same command datagram.
     pub fn tick<C: Clock>(&mut self, clock: &C, deadline_ns: u64) -> TickOutcome {
         let wake_ns = clock.now_ns();
         self.apply_handover(wake_ns);
         let reading = self.read();
         let read_ns = clock.now_ns();
-        let supervised = self.supervise(&reading, wake_ns);
-        let controlled = self.control(supervised);
+        let operator = self.operator_request(wake_ns);
+        let stop = self.shared.stop_requested();
+        let mut controlled: PerLeg<Controlled> = [None; LEGS];
+        for (i, ch) in self.legs.iter_mut().enumerate() {
+            if let (Some(ch), Some(p)) = (ch.as_mut(), self.params.legs[i].as_ref()) {
+                let fresh = reading.fresh.as_ref().map(|s| measured(s, ch.motors));
+                let supervised = ch.supervise(fresh, reading.arrived, operator, stop, wake_ns);
+                controlled[i] = Some(ch.control(supervised, p));
+            }
+        }
+        self.contain_faults(&mut controlled);
         let commanded = self.command(&controlled);
         self.link.send(&self.cmd);
         let times = TickTimes {
@@ -323,28 +451,20 @@ impl<L: RobotLink> ControlLoop<L> {
             read_ns,
             done_ns: clock.now_ns(),
         };
-        let sample = self.publish(&times, &reading, &controlled, &commanded);
-        TickOutcome {
-            sample,
-            diagnostics: controlled.diagnostics,
-            exit: commanded.exit,
-        }
+        self.publish(&times, &reading, &controlled, &commanded)
     }
 
     // ---- read ----
 
     fn read(&mut self) -> Reading {
-        let motors = self.params.motors;
         let state = self.link.recv_latest();
-        let arrival = state.as_ref().map(|s| self.freshness.classify(s, motors));
+        let arrival = state.as_ref().map(|s| self.freshness.classify(s));
         match arrival {
             Some(Arrival::Duplicate) => self.counts.duplicate_states += 1,
             Some(Arrival::Reordered) => self.counts.reordered_states += 1,
             _ => {}
         }
-        let fresh = state
-            .filter(|_| arrival == Some(Arrival::Fresh))
-            .map(|s| measured(&s, motors));
+        let fresh = state.filter(|_| arrival == Some(Arrival::Fresh));
         if fresh.is_none() {
             self.counts.stale_ticks += 1;
         }
@@ -356,18 +476,376 @@ impl<L: RobotLink> ControlLoop<L> {
 
     // ---- supervise ----
 
-    fn supervise(&mut self, reading: &Reading, now_ns: u64) -> Supervised {
+    /// The operator's request of this tick, as every leg is to see it. With the robot as the
+    /// fault scope a re-arm happens on every faulted leg or on none: if one of them could not
+    /// re-arm, none is asked to (the refusal is recorded on the leg that could not).
+    fn operator_request(&mut self, now_ns: u64) -> OperatorRequest {
         let operator = self.shared.take_request();
-        if operator == crate::supervisor::OperatorRequest::Rearm {
-            self.supervisor.refuse_if_not_fault();
+        if operator != OperatorRequest::Rearm {
+            return operator;
         }
+        let mut any_faulted = false;
+        let mut blocked = false;
+        for ch in self.legs.iter_mut().flatten() {
+            let sup = &mut ch.supervisor;
+            any_faulted |= sup.state() == SupervisorState::Fault;
+            if let Some(refusal) = sup.rearm_refusal(now_ns) {
+                blocked = true;
+                sup.refuse_rearm(refusal);
+            }
+        }
+        if !any_faulted {
+            for ch in self.legs.iter_mut().flatten() {
+                ch.supervisor.refuse_if_not_fault();
+            }
+            return OperatorRequest::None;
+        }
+        if blocked && self.params.fault_scope == FaultScope::Robot {
+            return OperatorRequest::None;
+        }
+        operator
+    }
+
+    /// With the robot as the fault scope, a leg in Fault damps every other leg too (it
+    /// latches [`FaultReason::OtherLeg`] on them in the same tick).
+    fn contain_faults(&mut self, controlled: &mut PerLeg<Controlled>) {
+        if self.params.fault_scope != FaultScope::Robot {
+            return;
+        }
+        let faulted = self
+            .legs
+            .iter()
+            .flatten()
+            .any(|ch| ch.supervisor.state() == SupervisorState::Fault);
+        if !faulted {
+            return;
+        }
+        for (ch, c) in self.legs.iter_mut().zip(controlled.iter_mut()) {
+            if let (Some(ch), Some(c)) = (ch.as_mut(), c.as_mut())
+                && let Some(t) = ch.supervisor.trip_for_other_leg()
+            {
+                c.transition = Some(t);
+                c.action = ch.supervisor.damping_or_zero();
+                c.tau_raw = [0.0; JOINTS];
+                c.desired = None;
+                ch.control.live = false;
+            }
+        }
+    }
+
+    // ---- command ----
+
+    fn command(&mut self, controlled: &PerLeg<Controlled>) -> PerLeg<Commanded> {
+        for m in 0..NUM_MOTORS {
+            self.cmd.motor_cmd[m] = self.params.other_motors;
+        }
+        for ch in self.legs.iter().flatten() {
+            for &m in &ch.motors {
+                self.cmd.motor_cmd[m] = MotorCmd::init();
+            }
+        }
+        let mut out: PerLeg<Commanded> = [None; LEGS];
+        let mut clipped = false;
+        let mut blend_peak: f64 = 0.0;
+        for (i, ch) in self.legs.iter_mut().enumerate() {
+            if let (Some(ch), Some(p), Some(c)) =
+                (ch.as_mut(), self.params.legs[i].as_ref(), controlled[i])
+            {
+                let cmd = ch.command(&c, p, &mut self.cmd);
+                clipped |= cmd.limited.iter().any(|&l| l);
+                blend_peak = blend_peak.max(ch.limiter.blend_peak_step());
+                out[i] = Some(cmd);
+            }
+        }
+        if clipped {
+            self.counts.limited_ticks += 1;
+        }
+        self.counts.switch_max_torque_step = blend_peak;
+        out
+    }
+
+    // ---- publish ----
+
+    fn publish(
+        &mut self,
+        times: &TickTimes,
+        reading: &Reading,
+        controlled: &PerLeg<Controlled>,
+        commanded: &PerLeg<Commanded>,
+    ) -> TickOutcome {
+        let mut legs: PerLeg<LegOutcome> = [None; LEGS];
+        let mut samples: PerLeg<Sample> = [None; LEGS];
+        let mut exit = true;
+        for i in 0..LEGS {
+            let (Some(c), Some(cmd)) = (controlled[i], commanded[i]) else {
+                continue;
+            };
+            let Some(sample) = self.sample_of(i, times, reading, &c, &cmd) else {
+                continue;
+            };
+            if let Some(t) = self.telemetry.as_mut() {
+                t.push_sample(sample);
+            }
+            if let Some(t) = c.transition {
+                self.transition_events(times.done_ns, sample.leg, t, c.prev_state);
+            }
+            self.temperature_events(times.done_ns, i, &sample);
+            exit &= cmd.exit;
+            samples[i] = Some(sample);
+            legs[i] = Some(LegOutcome {
+                sample,
+                diagnostics: c.diagnostics,
+            });
+        }
+        let timing = &self.shared.timing;
+        let wake_latency = times.wake_ns.saturating_sub(times.deadline_ns);
+        timing.wake_latency.record(wake_latency);
+        timing
+            .compute
+            .record(times.done_ns.saturating_sub(times.wake_ns));
+        if reading.fresh.is_some() {
+            timing
+                .state_to_command
+                .record(times.done_ns.saturating_sub(times.read_ns));
+        }
+        self.tick += 1;
+        if self.status.is_some() {
+            let status = self.status_of(&samples);
+            if let Some(p) = self.status.as_mut() {
+                p.publish(status);
+            }
+        }
+        self.shared.beat();
+        TickOutcome { legs, exit }
+    }
+
+    fn sample_of(
+        &self,
+        i: usize,
+        times: &TickTimes,
+        reading: &Reading,
+        c: &Controlled,
+        cmd: &Commanded,
+    ) -> Option<Sample> {
+        let ch = self.legs[i].as_ref()?;
+        let p = self.params.legs[i].as_ref()?;
+        let mut sample = Sample {
+            tick: self.tick,
+            leg: ch.leg,
+            time_ns: times.deadline_ns,
+            config_generation: self.params.generation,
+            state: ch.supervisor.state(),
+            mode: p.mode,
+            fresh_state: reading.fresh.is_some(),
+            tau_raw: c.tau_raw,
+            tau_cmd: cmd.tau,
+            kp_cmd: cmd.kp,
+            kd_cmd: cmd.kd,
+            limited: cmd.limited,
+            fault: ch.supervisor.fault(),
+            wake_latency_ns: times.wake_ns.saturating_sub(times.deadline_ns),
+            compute_ns: times.done_ns.saturating_sub(times.wake_ns),
+            ..Sample::default()
+        };
+        if let Some(m) = ch.supervisor.last_measured() {
+            sample.q = m.q;
+            sample.dq = m.dq;
+            sample.tau_est = m.tau_est;
+            sample.temperature = m.temperature;
+        }
+        if let Some(d) = c.desired {
+            sample.q_d = d.q;
+            sample.dq_d = d.dq;
+            sample.q_r = d.q_r;
+        }
+        if let Action::Ramp { .. } | Action::Damping { .. } = c.action {
+            sample.q_d = cmd.q_des;
+            sample.dq_d = cmd.dq_des;
+        }
+        if let Some(d) = c.diagnostics {
+            sample.prediction_error_norm = d.prediction_error_norm;
+            sample.sigma_min = d.sigma_min;
+        }
+        let est = ch.control.controller.estimates();
+        let n = est.len().min(ESTIMATES_IN_SAMPLE);
+        sample.estimates[..n].copy_from_slice(&est[..n]);
+        sample.estimates_len = n as u8;
+        Some(sample)
+    }
+
+    fn status_of(&self, samples: &PerLeg<Sample>) -> LoopStatus {
+        let mut legs: PerLeg<LegStatus> = [None; LEGS];
+        for (i, (ch, s)) in self.legs.iter().zip(samples).enumerate() {
+            let (Some(ch), Some(s), Some(p)) = (ch, s, self.params.legs[i].as_ref()) else {
+                continue;
+            };
+            legs[i] = Some(LegStatus {
+                leg: ch.leg,
+                state: s.state,
+                fault: s.fault,
+                fault_joint: ch.supervisor.fault_joint(),
+                mode: p.mode,
+                q: s.q,
+                dq: s.dq,
+                q_d: s.q_d,
+                tau_cmd: s.tau_cmd,
+                temperature: s.temperature,
+                torque_derating: ch.supervisor.torque_derating(),
+                estimates: s.estimates,
+                estimates_count: ch.control.controller.estimates().len(),
+                prediction_error_norm: s.prediction_error_norm,
+                sigma_min: s.sigma_min,
+                tracking_error: ch.tracking_error,
+            });
+        }
+        let driven = legs.iter().flatten();
+        LoopStatus {
+            ticks: self.tick,
+            state: robot_state(driven.clone().map(|l| l.state)),
+            fault: driven
+                .clone()
+                .map(|l| l.fault)
+                .find(|f| *f != FaultReason::None)
+                .unwrap_or(FaultReason::None),
+            generation: self.params.generation,
+            connected: self.legs.iter().flatten().any(|c| c.supervisor.connected()),
+            counts: self.counts,
+            link: self.link.counters(),
+            legs,
+        }
+    }
+
+    fn event(&mut self, now: u64, leg: Option<Leg>, kind: EventKind) {
+        if let Some(t) = self.telemetry.as_mut() {
+            t.push_event(Event {
+                tick: self.tick,
+                time_ns: now,
+                kind,
+                message: EventMessage::EMPTY,
+                leg,
+            });
+        }
+    }
+
+    /// One warning each time a motor passes the warning threshold (re-armed 2 deg C below).
+    fn temperature_events(&mut self, now: u64, i: usize, sample: &Sample) {
+        let Some(ch) = self.legs[i].as_mut() else {
+            return;
+        };
+        let warn = ch.supervisor.params().temperature_warn;
+        let mut warnings = [None; JOINTS];
+        for j in 0..JOINTS {
+            let t = sample.temperature[j];
+            if t >= warn && !ch.temperature_warned[j] {
+                ch.temperature_warned[j] = true;
+                warnings[j] = Some(t);
+            } else if t < warn - 2.0 {
+                ch.temperature_warned[j] = false;
+            }
+        }
+        for (j, w) in warnings.iter().enumerate() {
+            if let Some(celsius) = *w {
+                let kind = EventKind::TemperatureWarning {
+                    joint: j as u8,
+                    celsius,
+                };
+                self.event(now, Some(sample.leg), kind);
+            }
+        }
+    }
+
+    fn transition_events(
+        &mut self,
+        now: u64,
+        leg: Leg,
+        t: Transition,
+        prev_state: SupervisorState,
+    ) {
+        let leg = Some(leg);
+        if t.to == SupervisorState::Fault {
+            self.event(now, leg, EventKind::Fault { reason: t.reason });
+        }
+        let from = if t.from == t.to { prev_state } else { t.from };
+        self.event(now, leg, EventKind::StateChange { from, to: t.to });
+        if t.from == SupervisorState::Fault && t.to == SupervisorState::Ramp {
+            self.event(now, leg, EventKind::Rearm);
+        }
+    }
+
+    // ---- configuration hand-over ----
+
+    fn apply_handover(&mut self, now: u64) {
+        let Some(rx) = self.handover.as_mut() else {
+            return;
+        };
+        if rx.retired.slots() == 0 {
+            // The control plane has not collected the last retired one: try next tick.
+            return;
+        }
+        let Ok(mut h) = rx.rx.pop() else {
+            return;
+        };
+        if !self.params.same_legs(&h.params) {
+            // The driven legs are fixed for a run (the control plane refuses such a reload);
+            // a handover that changes them is sent back unused.
+            let _ = rx.retired.push(h);
+            return;
+        }
+        // Swapped, not assigned: the old parameters go back with the handover, so a path of
+        // points they alone held is freed off the RT thread.
+        std::mem::swap(&mut self.params, &mut h.params);
+        let period_ns = self.params.period_ns;
+        for i in 0..LEGS {
+            let (Some(ch), Some(new), Some(old)) = (
+                self.legs[i].as_mut(),
+                self.params.legs[i].as_ref(),
+                h.params.legs[i].as_ref(),
+            ) else {
+                continue;
+            };
+            let reramped = ch.take_over(new, old, h.controllers[i].as_mut(), period_ns);
+            if let Some(t) = reramped {
+                let kind = EventKind::StateChange {
+                    from: t.from,
+                    to: t.to,
+                };
+                self.event(now, Some(new.leg), kind);
+            }
+        }
+        self.counts.switch_max_torque_step = 0.0;
+        self.counts.switch_latency_ticks = self.tick.saturating_sub(h.pushed_at_tick);
+        let generation = self.params.generation;
+        let mode = self
+            .params
+            .first()
+            .map_or(ControllerMode::Damping, |p| p.mode);
+        self.event(now, None, EventKind::ConfigApplied { generation, mode });
+        // The retired controllers go back to be dropped elsewhere (a slot is free: checked
+        // above).
+        if let Some(rx) = self.handover.as_mut() {
+            let _ = rx.retired.push(h);
+        }
+    }
+}
+
+impl LegChannel {
+    // ---- supervise ----
+
+    fn supervise(
+        &mut self,
+        fresh: Option<Measured>,
+        arrived: bool,
+        operator: OperatorRequest,
+        stop: bool,
+        now_ns: u64,
+    ) -> Supervised {
         let prev_state = self.supervisor.state();
         let (action, transition) = self.supervisor.step(&TickInput {
             now_ns,
-            fresh: reading.fresh,
-            arrived: reading.arrived,
+            fresh,
+            arrived,
             operator,
-            stop: self.shared.stop_requested(),
+            stop,
         });
         Supervised {
             action,
@@ -379,7 +857,7 @@ impl<L: RobotLink> ControlLoop<L> {
 
     // ---- control ----
 
-    fn control(&mut self, s: Supervised) -> Controlled {
+    fn control(&mut self, s: Supervised, p: &LegParams) -> Controlled {
         let mut out = Controlled {
             action: s.action,
             transition: s.transition,
@@ -399,7 +877,7 @@ impl<L: RobotLink> ControlLoop<L> {
         };
         let c = &mut self.control;
         let (q, dq) = (v3(&m.q), v3(&m.dq));
-        let r = self.params.trajectory.faded_in(t, self.params.fade_in_s);
+        let r = p.trajectory.faded_in(t, p.fade_in_s);
         if start || !c.live {
             c.controller.reset(&q, &dq);
             c.reference.reset(&q, &dq, &r);
@@ -449,8 +927,9 @@ impl<L: RobotLink> ControlLoop<L> {
 
     // ---- command ----
 
-    fn command(&mut self, c: &Controlled) -> Commanded {
-        let motors = self.params.motors;
+    /// Writes the leg's three motor records of `cmd`.
+    fn command(&mut self, c: &Controlled, p: &LegParams, cmd: &mut LowCmd) -> Commanded {
+        let motors = self.motors;
         let pd_limit = self.supervisor.params().pd_torque_limit;
         // Damping and the ramp only ever run after a valid state.
         let m = self.supervisor.last_measured().copied();
@@ -463,16 +942,10 @@ impl<L: RobotLink> ControlLoop<L> {
             limited: [false; JOINTS],
             exit: false,
         };
-        for m in 0..NUM_MOTORS {
-            self.cmd.motor_cmd[m] = self.params.other_motors;
-        }
-        for &m in &motors {
-            self.cmd.motor_cmd[m] = MotorCmd::init();
-        }
         match c.action {
             Action::ZeroTorque => {
                 for &m in &motors {
-                    self.cmd.motor_cmd[m] = MotorCmd::torque(0.0);
+                    cmd.motor_cmd[m] = MotorCmd::torque(0.0);
                 }
             }
             Action::Damping { kd } => {
@@ -481,7 +954,7 @@ impl<L: RobotLink> ControlLoop<L> {
                     // stays within the bound.
                     let dq = m.map_or(0.0, |m| m.dq[j]);
                     let (_, dq_des) = bound_pd(0.0, 0.0, 0.0, kd[j], 0.0, dq, pd_limit);
-                    self.cmd.motor_cmd[slot] = MotorCmd {
+                    cmd.motor_cmd[slot] = MotorCmd {
                         dq: dq_des as f32,
                         ..MotorCmd::damping(kd[j] as f32)
                     };
@@ -495,7 +968,7 @@ impl<L: RobotLink> ControlLoop<L> {
                         Some(m) => bound_pd(q[j], dq[j], kp[j], kd[j], m.q[j], m.dq[j], pd_limit),
                         None => (q[j], dq[j]),
                     };
-                    self.cmd.motor_cmd[slot] =
+                    cmd.motor_cmd[slot] =
                         MotorCmd::pd(q_des as f32, dq_des as f32, kp[j] as f32, kd[j] as f32, 0.0);
                     out.kp[j] = kp[j];
                     out.kd[j] = kd[j];
@@ -506,21 +979,17 @@ impl<L: RobotLink> ControlLoop<L> {
             Action::Control { .. } => {
                 // Hot motors get a lower limit (the hottest joint derates all three).
                 let derate = self.supervisor.torque_derating();
-                let limit = self.params.torque_limit.map(|l| l * derate);
+                let limit = p.torque_limit.map(|l| l * derate);
                 let limited = self.limiter.limit(c.tau_raw, limit);
-                if limited.any_clipped() {
-                    self.counts.limited_ticks += 1;
-                }
-                self.counts.switch_max_torque_step = self.limiter.blend_peak_step();
                 out.tau = limited.tau;
                 out.limited = limited.clipped;
                 for (j, &m) in motors.iter().enumerate() {
-                    self.cmd.motor_cmd[m] = MotorCmd::torque(out.tau[j] as f32);
+                    cmd.motor_cmd[m] = MotorCmd::torque(out.tau[j] as f32);
                 }
             }
-            Action::Stop => self.cmd.set_all(MotorCmd::stop()),
+            Action::Stop => cmd.set_all(MotorCmd::stop()),
             Action::Exit => {
-                self.cmd.set_all(MotorCmd::stop());
+                cmd.set_all(MotorCmd::stop());
                 out.exit = true;
             }
         }
@@ -533,187 +1002,33 @@ impl<L: RobotLink> ControlLoop<L> {
         out
     }
 
-    // ---- publish ----
-
-    fn publish(
-        &mut self,
-        times: &TickTimes,
-        reading: &Reading,
-        c: &Controlled,
-        cmd: &Commanded,
-    ) -> Sample {
-        let sample = self.sample(times, reading, c, cmd);
-        if let Some(t) = self.telemetry.as_mut() {
-            t.push_sample(sample);
-        }
-        if let Some(t) = c.transition {
-            self.transition_events(times.done_ns, t, c.prev_state);
-        }
-        self.temperature_events(times.done_ns, &sample);
-        let timing = &self.shared.timing;
-        timing.wake_latency.record(sample.wake_latency_ns);
-        timing.compute.record(sample.compute_ns);
-        if reading.fresh.is_some() {
-            timing
-                .state_to_command
-                .record(times.done_ns.saturating_sub(times.read_ns));
-        }
-        self.tick += 1;
-        if self.status.is_some() {
-            let status = self.status_of(&sample);
-            if let Some(p) = self.status.as_mut() {
-                p.publish(status);
-            }
-        }
-        self.shared.beat();
-        sample
-    }
-
-    fn sample(
-        &self,
-        times: &TickTimes,
-        reading: &Reading,
-        c: &Controlled,
-        cmd: &Commanded,
-    ) -> Sample {
-        let mut sample = Sample {
-            tick: self.tick,
-            time_ns: times.deadline_ns,
-            config_generation: self.params.generation,
-            state: self.supervisor.state(),
-            mode: self.params.mode,
-            fresh_state: reading.fresh.is_some(),
-            tau_raw: c.tau_raw,
-            tau_cmd: cmd.tau,
-            kp_cmd: cmd.kp,
-            kd_cmd: cmd.kd,
-            limited: cmd.limited,
-            fault: self.supervisor.fault(),
-            wake_latency_ns: times.wake_ns.saturating_sub(times.deadline_ns),
-            compute_ns: times.done_ns.saturating_sub(times.wake_ns),
-            ..Sample::default()
-        };
-        if let Some(m) = self.supervisor.last_measured() {
-            sample.q = m.q;
-            sample.dq = m.dq;
-            sample.tau_est = m.tau_est;
-            sample.temperature = m.temperature;
-        }
-        if let Some(d) = c.desired {
-            sample.q_d = d.q;
-            sample.dq_d = d.dq;
-            sample.q_r = d.q_r;
-        }
-        if let Action::Ramp { .. } | Action::Damping { .. } = c.action {
-            sample.q_d = cmd.q_des;
-            sample.dq_d = cmd.dq_des;
-        }
-        if let Some(d) = c.diagnostics {
-            sample.prediction_error_norm = d.prediction_error_norm;
-            sample.sigma_min = d.sigma_min;
-        }
-        let est = self.control.controller.estimates();
-        let n = est.len().min(ESTIMATES_IN_SAMPLE);
-        sample.estimates[..n].copy_from_slice(&est[..n]);
-        sample.estimates_len = n as u8;
-        sample
-    }
-
-    fn status_of(&self, sample: &Sample) -> LoopStatus {
-        LoopStatus {
-            ticks: self.tick,
-            state: sample.state,
-            fault: sample.fault,
-            fault_joint: self.supervisor.fault_joint(),
-            mode: self.params.mode,
-            generation: self.params.generation,
-            connected: self.supervisor.connected(),
-            q: sample.q,
-            dq: sample.dq,
-            q_d: sample.q_d,
-            tau_cmd: sample.tau_cmd,
-            temperature: sample.temperature,
-            torque_derating: self.supervisor.torque_derating(),
-            estimates: sample.estimates,
-            estimates_count: self.control.controller.estimates().len(),
-            prediction_error_norm: sample.prediction_error_norm,
-            sigma_min: sample.sigma_min,
-            tracking_error: self.tracking_error,
-            counts: self.counts,
-            link: self.link.counters(),
-        }
-    }
-
-    fn event(&mut self, now: u64, kind: EventKind) {
-        if let Some(t) = self.telemetry.as_mut() {
-            t.push_event(Event {
-                tick: self.tick,
-                time_ns: now,
-                kind,
-                message: EventMessage::EMPTY,
-            });
-        }
-    }
-
-    /// One warning each time a motor passes the warning threshold (re-armed 2 deg C below).
-    fn temperature_events(&mut self, now: u64, sample: &Sample) {
-        let warn = self.supervisor.params().temperature_warn;
-        for j in 0..JOINTS {
-            let t = sample.temperature[j];
-            if t >= warn && !self.temperature_warned[j] {
-                self.temperature_warned[j] = true;
-                let kind = EventKind::TemperatureWarning {
-                    joint: j as u8,
-                    celsius: t,
-                };
-                self.event(now, kind);
-            } else if t < warn - 2.0 {
-                self.temperature_warned[j] = false;
-            }
-        }
-    }
-
-    fn transition_events(&mut self, now: u64, t: Transition, prev_state: SupervisorState) {
-        if t.to == SupervisorState::Fault {
-            self.event(now, EventKind::Fault { reason: t.reason });
-        }
-        let from = if t.from == t.to { prev_state } else { t.from };
-        self.event(now, EventKind::StateChange { from, to: t.to });
-        if t.from == SupervisorState::Fault && t.to == SupervisorState::Ramp {
-            self.event(now, EventKind::Rearm);
-        }
-    }
-
     // ---- configuration hand-over ----
 
-    fn apply_handover(&mut self, now: u64) {
-        let Some(rx) = self.handover.as_mut() else {
-            return;
-        };
-        if rx.retired.slots() == 0 {
-            // The control plane has not collected the last retired one: try next tick.
-            return;
-        }
-        let Ok(mut h) = rx.rx.pop() else {
-            return;
-        };
+    /// Takes the leg's new parameters (`new`; `old` were running) and, if given, its new
+    /// controller (the old one is left in `controller`'s place to be retired). Returns the
+    /// re-ramp if the desired path moved.
+    fn take_over(
+        &mut self,
+        new: &LegParams,
+        old: &LegParams,
+        controller: Option<&mut Box<Controller>>,
+        period_ns: u64,
+    ) -> Option<Transition> {
         let c = &mut self.control;
-        // Carry the estimates over; the filter bank restarts at the next sample.
-        let _ = h.controller.set_estimates(c.controller.estimates());
-        std::mem::swap(&mut c.controller, &mut h.controller);
-        // Swapped, not assigned: the old parameters go back with the handover, so a path of
-        // points they alone held is freed off the RT thread.
-        std::mem::swap(&mut self.params, &mut h.params);
-        let old = &h.params;
-        let start = arr(&self.params.trajectory.at(0.0).q);
-        self.supervisor.set_params(self.params.supervisor, start);
-        if self.params.omega != old.omega || self.params.period_ns != old.period_ns {
-            c.reference =
-                ReferenceModel::new(self.params.omega, self.params.period_ns as f64 * 1e-9);
+        let swapped = controller.is_some();
+        if let Some(fresh) = controller {
+            // Carry the estimates over; the filter bank restarts at the next sample.
+            let _ = fresh.set_estimates(c.controller.estimates());
+            std::mem::swap(&mut c.controller, fresh);
         }
-        let path_moved = self.params.trajectory != old.trajectory
-            || self.params.omega != old.omega
-            || self.params.fade_in_s != old.fade_in_s;
+        let start = arr(&new.trajectory.at(0.0).q);
+        self.supervisor.set_params(new.supervisor, start);
+        if new.omega != old.omega {
+            c.reference = ReferenceModel::new(new.omega, period_ns as f64 * 1e-9);
+        }
+        let path_moved = new.trajectory != old.trajectory
+            || new.omega != old.omega
+            || new.fade_in_s != old.fade_in_s;
         let mut reramped = None;
         if path_moved {
             // Never a re-seeded reference: the ramp takes the leg from where it is to the new
@@ -721,31 +1036,17 @@ impl<L: RobotLink> ControlLoop<L> {
             c.live = false;
             reramped = self.supervisor.reramp();
         }
-        if c.live
+        if swapped
+            && c.live
             && let Some(m) = self.supervisor.last_measured()
         {
             c.controller.reset(&v3(&m.q), &v3(&m.dq));
         }
-        if let Some(t) = reramped {
-            self.event(
-                now,
-                EventKind::StateChange {
-                    from: t.from,
-                    to: t.to,
-                },
-            );
+        if swapped || new != old {
+            self.limiter
+                .begin_blend(new.switch_ticks, new.switch_max_step);
         }
-        self.limiter
-            .begin_blend(self.params.switch_ticks, self.params.switch_max_step);
-        self.counts.switch_max_torque_step = 0.0;
-        self.counts.switch_latency_ticks = self.tick.saturating_sub(h.pushed_at_tick);
-        let (generation, mode) = (self.params.generation, self.params.mode);
-        self.event(now, EventKind::ConfigApplied { generation, mode });
-        // The retired controller goes back to be dropped elsewhere (a slot is free: checked
-        // above).
-        if let Some(rx) = self.handover.as_mut() {
-            let _ = rx.retired.push(h);
-        }
+        reramped
     }
 }
 

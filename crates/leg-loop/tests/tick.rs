@@ -11,8 +11,8 @@ use leg_dynamics::{Leg, LegModel};
 use leg_loop::links::{ScriptedLink, leg_state};
 use leg_loop::supervisor::{OperatorRequest, SupervisorParams};
 use leg_loop::{
-    Clock, ControlLoop, FaultReason, Handover, HandoverSender, LoopParams, ManualClock,
-    SupervisorState, TickOutcome, handover_channel,
+    Clock, ControlLoop, FaultReason, FaultScope, Handover, HandoverSender, LegParams, LoopParams,
+    ManualClock, PerLeg, SupervisorState, TickOutcome, handover_channel,
 };
 
 const MS: u64 = 1_000_000;
@@ -23,11 +23,28 @@ const ESTOP: Buttons = Buttons(Buttons::L2.0 | Buttons::B.0);
 fn params() -> LoopParams {
     LoopParams {
         generation: 1,
-        mode: Mode::Proposed,
         period_ns: PERIOD_NS,
         robot: Robot::A1,
-        motors: MOTORS,
         other_motors: MotorCmd::init(),
+        fault_scope: FaultScope::Robot,
+        legs: [Some(leg_params()), None, None, None],
+    }
+}
+
+/// FR's parameters in [`params`].
+fn fr(p: &mut LoopParams) -> &mut LegParams {
+    p.legs[0].as_mut().expect("FR is driven")
+}
+
+/// `x` on FR, no other leg.
+fn on_fr<T>(x: T) -> PerLeg<T> {
+    [Some(x), None, None, None]
+}
+
+fn leg_params() -> LegParams {
+    LegParams {
+        leg: Leg::FR,
+        mode: Mode::Proposed,
         torque_limit: [33.5; 3],
         supervisor: SupervisorParams {
             ramp_min_ticks: 20,
@@ -85,8 +102,13 @@ struct Harness {
 impl Harness {
     fn new() -> Harness {
         let (handover, rx) = handover_channel();
-        let lp = ControlLoop::new(ScriptedLink::new(), params(), controller(Mode::Proposed))
-            .with_handover(rx);
+        let lp = ControlLoop::new(
+            ScriptedLink::new(),
+            params(),
+            on_fr(controller(Mode::Proposed)),
+        )
+        .expect("loop")
+        .with_handover(rx);
         Harness {
             lp,
             clock: ManualClock::new(0),
@@ -142,7 +164,7 @@ impl Harness {
     fn track(&mut self, ticks: usize) -> TickOutcome {
         let mut out = self.tick(Some(state_at(start())));
         for _ in 0..ticks {
-            out = self.tick(Some(state_at(out.sample.q_d)));
+            out = self.tick(Some(state_at(out.sample().q_d)));
         }
         out
     }
@@ -169,7 +191,7 @@ impl Harness {
 
     fn push_config(&mut self, mode: Mode, generation: u64) {
         let mut p = params();
-        p.mode = mode;
+        fr(&mut p).mode = mode;
         p.generation = generation;
         assert!(self.handover.tx.push(handover(p, self.lp.ticks())).is_ok());
     }
@@ -178,14 +200,14 @@ impl Harness {
 /// A new configuration `p` with its mode's controller, pushed at `tick`.
 fn handover(p: LoopParams, tick: u64) -> Box<Handover> {
     Box::new(Handover {
-        controller: controller(p.mode),
+        controllers: p.legs.clone().map(|l| l.map(|l| controller(l.mode))),
         params: p,
         pushed_at_tick: tick,
     })
 }
 
 /// The harmonic path of `p` (every test here starts from one).
-fn harmonic(p: &LoopParams) -> HarmonicReference {
+fn harmonic(p: &LegParams) -> HarmonicReference {
     match &p.trajectory {
         PathReference::Harmonic(h) => *h,
         PathReference::Points(_) => panic!("a harmonic path was expected"),
@@ -196,10 +218,11 @@ fn harmonic(p: &LoopParams) -> HarmonicReference {
 /// and omega 8 -> 50.
 fn with_moved_path(mut p: LoopParams) -> LoopParams {
     p.generation = 2;
-    let mut h = harmonic(&p);
+    let l = fr(&mut p);
+    let mut h = harmonic(l);
     h.offset[1] += 0.6;
-    p.trajectory = PathReference::Harmonic(h);
-    p.omega = 50.0;
+    l.trajectory = PathReference::Harmonic(h);
+    l.omega = 50.0;
     p
 }
 
@@ -221,20 +244,20 @@ fn connecting_then_ramp_then_run() {
     // Nothing from the robot: zero torque, never a gain.
     for _ in 0..50 {
         let out = h.tick(None);
-        assert_eq!(out.sample.state, SupervisorState::Connecting);
+        assert_eq!(out.sample().state, SupervisorState::Connecting);
         assert!(h.leg_cmd().iter().all(is_zero_torque));
     }
     // Three agreeing states start the ramp: PD toward the measured pose first.
     let pose = [0.0, 0.9, -1.8];
     for _ in 0..2 {
         assert_eq!(
-            h.tick(Some(state_at(pose))).sample.state,
+            h.tick(Some(state_at(pose))).sample().state,
             SupervisorState::Connecting
         );
         assert!(h.leg_cmd().iter().all(is_zero_torque));
     }
     let out = h.tick(Some(state_at(pose)));
-    assert_eq!(out.sample.state, SupervisorState::Ramp);
+    assert_eq!(out.sample().state, SupervisorState::Ramp);
     let c = h.leg_cmd();
     for j in 0..3 {
         assert!(c[j].kp > 0.0 && c[j].kd > 0.0, "{c:?}");
@@ -256,15 +279,15 @@ fn connecting_then_ramp_then_run() {
     assert_eq!(h.state(), SupervisorState::Run);
     let out = h.tick(Some(state_at(start())));
     assert!(h.leg_cmd().iter().all(is_torque));
-    assert!(out.diagnostics.is_some());
+    assert!(out.leg(Leg::FR).expect("FR").diagnostics.is_some());
     assert!(
-        out.sample.tau_cmd.iter().any(|t| *t != 0.0),
+        out.sample().tau_cmd.iter().any(|t| *t != 0.0),
         "{:?}",
-        out.sample
+        out.sample()
     );
     // The commanded torque is what went on the wire.
     for j in 0..3 {
-        assert_eq!(h.leg_cmd()[j].tau, out.sample.tau_cmd[j] as f32);
+        assert_eq!(h.leg_cmd()[j].tau, out.sample().tau_cmd[j] as f32);
     }
     // The other motors are left at the SDK's initial record.
     let cmd = h.lp.link().last_sent().unwrap();
@@ -275,14 +298,14 @@ fn connecting_then_ramp_then_run() {
 fn a_state_timeout_latches_damping() {
     let mut h = Harness::new();
     h.drive_to_run();
-    let timeout = params().supervisor.state_timeout_ns / PERIOD_NS;
+    let timeout = leg_params().supervisor.state_timeout_ns / PERIOD_NS;
     for _ in 0..timeout {
         h.tick(None);
         assert_eq!(h.state(), SupervisorState::Run);
     }
     let out = h.tick(None);
-    assert_eq!(out.sample.state, SupervisorState::Fault);
-    assert_eq!(out.sample.fault, FaultReason::StateTimeout);
+    assert_eq!(out.sample().state, SupervisorState::Fault);
+    assert_eq!(out.sample().fault, FaultReason::StateTimeout);
     assert!(h.leg_cmd().iter().all(is_damping));
     // Latched: states again do not resume control.
     for _ in 0..100 {
@@ -309,8 +332,8 @@ fn after_a_blackout_a_rearm_ramps_from_where_the_leg_is() {
     h.tick(Some(state_at(sagged)));
     h.lp.shared().request(OperatorRequest::Rearm);
     let out = h.tick(Some(state_at(sagged)));
-    assert_eq!(out.sample.state, SupervisorState::Ramp);
-    assert_eq!(out.sample.fault, FaultReason::None);
+    assert_eq!(out.sample().state, SupervisorState::Ramp);
+    assert_eq!(out.sample().fault, FaultReason::None);
     let c = h.leg_cmd();
     for j in 0..3 {
         assert!((f64::from(c[j].q) - sagged[j]).abs() < 1e-3, "{c:?}");
@@ -328,7 +351,7 @@ fn the_remote_chord_and_the_operator_each_stop_the_leg() {
     h.tick(Some(with_buttons(state_at(start()), Buttons::L2)));
     assert_eq!(h.state(), SupervisorState::Run);
     let out = h.tick(Some(with_buttons(state_at(start()), ESTOP)));
-    assert_eq!(out.sample.fault, FaultReason::RemoteEstop);
+    assert_eq!(out.sample().fault, FaultReason::RemoteEstop);
     assert!(h.leg_cmd().iter().all(is_damping));
     // A re-arm while the chord is held is refused.
     h.lp.shared().request(OperatorRequest::Rearm);
@@ -339,8 +362,8 @@ fn the_remote_chord_and_the_operator_each_stop_the_leg() {
     h.drive_to_run();
     h.lp.shared().request(OperatorRequest::Estop);
     let out = h.tick(Some(state_at(start())));
-    assert_eq!(out.sample.state, SupervisorState::Fault);
-    assert_eq!(out.sample.fault, FaultReason::OperatorEstop);
+    assert_eq!(out.sample().state, SupervisorState::Fault);
+    assert_eq!(out.sample().fault, FaultReason::OperatorEstop);
     assert!(h.leg_cmd().iter().all(is_damping));
 }
 
@@ -351,7 +374,7 @@ fn a_non_finite_state_trips_to_damping() {
     let mut s = state_at(start());
     s.motor_state[MOTORS[1]].dq = f32::NAN;
     let out = h.tick(Some(s));
-    assert_eq!(out.sample.fault, FaultReason::NonFinite);
+    assert_eq!(out.sample().fault, FaultReason::NonFinite);
     assert_eq!(h.lp.supervisor().fault_joint(), Some(1));
     assert!(h.leg_cmd().iter().all(is_damping));
 }
@@ -362,7 +385,7 @@ fn a_non_finite_first_state_keeps_the_loop_connecting() {
     let mut s = state_at(start());
     s.motor_state[MOTORS[0]].q = f32::INFINITY;
     let out = h.tick(Some(s));
-    assert_eq!(out.sample.state, SupervisorState::Connecting);
+    assert_eq!(out.sample().state, SupervisorState::Connecting);
     assert!(h.leg_cmd().iter().all(is_zero_torque));
 }
 
@@ -382,8 +405,8 @@ fn a_reload_applies_at_the_next_tick_in_every_state() {
         h.push_config(Mode::Composite, 2);
         let state = (target != SupervisorState::Connecting).then(|| state_at(start()));
         let out = h.tick(state);
-        assert_eq!(out.sample.config_generation, 2, "{target:?}");
-        assert_eq!(out.sample.mode, Mode::Composite);
+        assert_eq!(out.sample().config_generation, 2, "{target:?}");
+        assert_eq!(out.sample().mode, Mode::Composite);
         assert_eq!(h.state(), target, "a reload changed the state");
         assert_eq!(h.handover.collect_retired(), 1);
     }
@@ -394,29 +417,29 @@ fn a_switch_in_run_blends_the_torque() {
     let mut h = Harness::new();
     h.drive_to_run();
     let mut out = h.track(300);
-    let mut last = out.sample.tau_cmd;
+    let mut last = out.sample().tau_cmd;
     h.push_config(Mode::Damping, 2);
-    let max_step = params().switch_max_step;
+    let max_step = leg_params().switch_max_step;
     let mut limited = 0;
-    for _ in 0..params().switch_ticks {
-        out = h.tick(Some(state_at(out.sample.q_d)));
-        assert_eq!(out.sample.state, SupervisorState::Run);
+    for _ in 0..leg_params().switch_ticks {
+        out = h.tick(Some(state_at(out.sample().q_d)));
+        assert_eq!(out.sample().state, SupervisorState::Run);
         for j in 0..3 {
             assert!(
-                (out.sample.tau_cmd[j] - last[j]).abs() <= max_step + 1e-12,
+                (out.sample().tau_cmd[j] - last[j]).abs() <= max_step + 1e-12,
                 "step {} > {max_step}",
-                (out.sample.tau_cmd[j] - last[j]).abs()
+                (out.sample().tau_cmd[j] - last[j]).abs()
             );
         }
-        limited += usize::from(out.sample.limited.iter().any(|&l| l));
-        last = out.sample.tau_cmd;
+        limited += usize::from(out.sample().limited.iter().any(|&l| l));
+        last = out.sample().tau_cmd;
     }
     assert!(limited > 0, "the blend never had to act");
 }
 
 #[test]
 fn a_stop_in_every_state_damps_then_stops_then_ends() {
-    let p = params().supervisor;
+    let p = leg_params().supervisor;
     for target in [
         SupervisorState::Connecting,
         SupervisorState::Ramp,
@@ -476,20 +499,24 @@ fn only_states_whose_robot_tick_advanced_are_used() {
     h.drive_to_run();
     assert!(h.robot_tick < 1000, "the robot's tick did not wrap");
     let fresh = h.tick(Some(state_at(start())));
-    assert!(fresh.sample.fresh_state);
+    assert!(fresh.sample().fresh_state);
     // The same robot tick again (a repeated datagram) and an older one (reordered).
     let mut repeat = state_at(start());
     repeat.tick = h.robot_tick;
     let out = h.tick_as_is(Some(repeat));
-    assert!(!out.sample.fresh_state);
+    assert!(!out.sample().fresh_state);
     let mut old = state_at([0.3, 0.3, -2.0]);
     old.tick = h.robot_tick.wrapping_sub(5);
     let out = h.tick_as_is(Some(old));
-    assert!(!out.sample.fresh_state);
-    assert_ne!(out.sample.q, [0.3, 0.3, -2.0], "a reordered state was used");
+    assert!(!out.sample().fresh_state);
+    assert_ne!(
+        out.sample().q,
+        [0.3, 0.3, -2.0],
+        "a reordered state was used"
+    );
     let counts = h.lp.status_counts();
     assert_eq!((counts.duplicate_states, counts.reordered_states), (1, 1));
-    assert!(h.tick(Some(state_at(start()))).sample.fresh_state);
+    assert!(h.tick(Some(state_at(start()))).sample().fresh_state);
     assert_eq!(h.state(), SupervisorState::Run);
 }
 
@@ -499,14 +526,14 @@ fn state_to_command_is_timed_on_the_ticks_with_a_fresh_state_only() {
     let mut fresh = 0;
     for i in 0..50 {
         let state = (i % 3 != 0).then(|| state_at(start()));
-        if h.tick(state).sample.fresh_state {
+        if h.tick(state).sample().fresh_state {
             fresh += 1;
         }
     }
     // A repeated datagram is not fresh either.
     let mut repeat = state_at(start());
     repeat.tick = h.robot_tick;
-    assert!(!h.tick_as_is(Some(repeat)).sample.fresh_state);
+    assert!(!h.tick_as_is(Some(repeat)).sample().fresh_state);
     let t = h.lp.shared().timing.summary();
     assert_eq!(t.compute.count, 51);
     assert_eq!(t.state_to_command.count, fresh);
@@ -529,7 +556,7 @@ fn a_frozen_robot_ends_in_damping_within_the_frozen_timeout() {
         );
     }
     assert_eq!(h.lp.supervisor().fault(), FaultReason::FrozenState);
-    assert!(h.clock.now_ns() - frozen_at <= params().supervisor.frozen_timeout_ns + PERIOD_NS);
+    assert!(h.clock.now_ns() - frozen_at <= leg_params().supervisor.frozen_timeout_ns + PERIOD_NS);
     assert!(h.leg_cmd().iter().all(is_damping));
 }
 
@@ -572,7 +599,7 @@ fn timeouts_count_wall_time_when_deadlines_are_skipped() {
 #[test]
 fn a_glitched_first_sample_cannot_make_the_start_push_the_leg() {
     let mut h = Harness::new();
-    let limit = params().supervisor.pd_torque_limit;
+    let limit = leg_params().supervisor.pd_torque_limit;
     // The calf reads -0.3 rad (outside its range; the leg hangs at -1.5): refused.
     for _ in 0..20 {
         h.tick(Some(state_at([0.0, 0.8, -0.3])));
@@ -618,7 +645,7 @@ fn damping_a_fast_joint_stays_within_the_bound() {
     let c = h.leg_cmd();
     assert!(c.iter().all(|m| m.kp == 0.0 && m.tau == 0.0));
     let worst = implied(&c[1], 0.0, 15.0).abs();
-    let limit = params().supervisor.pd_torque_limit;
+    let limit = leg_params().supervisor.pd_torque_limit;
     assert!((worst - limit).abs() < 0.05, "damping implied {worst} N m");
     // A slow joint gets the plain damping command.
     assert!(is_damping(&c[0]));
@@ -628,11 +655,11 @@ fn damping_a_fast_joint_stays_within_the_bound() {
 fn a_reload_that_moves_the_path_goes_through_the_ramp() {
     let mut h = Harness::new();
     h.drive_to_run();
-    let here = h.track(200).sample.q_d;
+    let here = h.track(200).sample().q_d;
     let moved = handover(with_moved_path(params()), h.lp.ticks());
     assert!(h.handover.tx.push(moved).is_ok());
     let out = h.tick(Some(state_at(here)));
-    assert_eq!(out.sample.state, SupervisorState::Ramp);
+    assert_eq!(out.sample().state, SupervisorState::Ramp);
     // The ramp starts where the leg is, not at the new path.
     let c = h.leg_cmd();
     for j in 0..3 {
@@ -648,7 +675,7 @@ fn a_live_reload_of_offset_and_omega_keeps_the_torque_near_its_running_peak() {
     // The in-process plant: the real tick against the emulated leg, lockstep.
     let robot = leg_plant::EmulatedRobot::new(
         &leg_plant::Truth::a1_2022(),
-        Leg::FR,
+        &[Leg::FR],
         Robot::A1,
         leg_dynamics::Vec3::new(0.0, 0.9, -1.8),
         1,
@@ -656,20 +683,21 @@ fn a_live_reload_of_offset_and_omega_keeps_the_torque_near_its_running_peak() {
     )
     .expect("the emulated leg");
     let mut p = params();
-    let mut h = harmonic(&p);
+    let mut h = harmonic(fr(&mut p));
     h.offset[2] = -1.7;
-    p.trajectory = PathReference::Harmonic(h);
+    fr(&mut p).trajectory = PathReference::Harmonic(h);
     let mut lp = ControlLoop::new(
         leg_loop::links::PlantLink::new(robot, Robot::A1),
         p.clone(),
-        controller(Mode::Proposed),
-    );
+        on_fr(controller(Mode::Proposed)),
+    )
+    .expect("loop");
     let (mut tx, rx) = handover_channel();
     lp = lp.with_handover(rx);
     let mut clock = ManualClock::new(0);
     let mut step = |lp: &mut ControlLoop<_>| {
         clock.advance(PERIOD_NS);
-        lp.tick(&clock, clock.now_ns()).sample
+        *lp.tick(&clock, clock.now_ns()).sample()
     };
     let mut run_ticks = 0;
     let mut peak: f64 = 0.0;
@@ -706,7 +734,7 @@ fn a_blocked_leg_trips_the_following_error() {
     let mut tripped_after = None;
     for k in 0..2000 {
         let out = h.tick(Some(state_at(start())));
-        if out.sample.state == SupervisorState::Fault {
+        if out.sample().state == SupervisorState::Fault {
             tripped_after = Some(k);
             break;
         }
@@ -725,7 +753,8 @@ fn the_other_motors_get_the_configured_command_on_the_wire() {
         let mut p = params();
         p.other_motors = other;
         let mut h = Harness::new();
-        h.lp = ControlLoop::new(ScriptedLink::new(), p, controller(Mode::Proposed));
+        h.lp = ControlLoop::new(ScriptedLink::new(), p, on_fr(controller(Mode::Proposed)))
+            .expect("loop");
         h.drive_to_run();
         h.tick(Some(state_at(start())));
         // Encoded and decoded as the robot would: the leg's slots carry torque, the others
@@ -756,10 +785,11 @@ fn hot_motors_warn_then_derate_then_trip() {
     let mut h = Harness::new();
     // A low limit, so that the derated one is below what the controller asks.
     let mut lp = params();
-    lp.torque_limit = [1.0; 3];
-    h.lp =
-        ControlLoop::new(ScriptedLink::new(), lp, controller(Mode::Proposed)).with_telemetry(tel);
-    let p = params().supervisor;
+    fr(&mut lp).torque_limit = [1.0; 3];
+    h.lp = ControlLoop::new(ScriptedLink::new(), lp, on_fr(controller(Mode::Proposed)))
+        .expect("loop")
+        .with_telemetry(tel);
+    let p = leg_params().supervisor;
     let hot = |q: [f64; 3], t: f64| {
         let mut s = state_at(q);
         s.motor_state[MOTORS[1]].temperature = t as i8;
@@ -768,24 +798,28 @@ fn hot_motors_warn_then_derate_then_trip() {
     h.drive_to_run();
     let mut out = h.tick(Some(state_at(start())));
     for _ in 0..100 {
-        out = h.tick(Some(hot(out.sample.q_d, p.temperature_warn + 1.0)));
+        out = h.tick(Some(hot(out.sample().q_d, p.temperature_warn + 1.0)));
     }
-    assert_eq!(out.sample.temperature[1], p.temperature_warn + 1.0);
+    assert_eq!(out.sample().temperature[1], p.temperature_warn + 1.0);
     // Halfway between derating and the fault: half the torque limit.
     let mid = 0.5 * (p.temperature_derate + p.temperature_fault);
     let (mut worst, mut clipped): (f64, usize) = (0.0, 0);
     for _ in 0..100 {
-        out = h.tick(Some(hot(out.sample.q_d, mid.floor())));
-        worst = out.sample.tau_cmd.iter().fold(worst, |a, t| a.max(t.abs()));
-        clipped += usize::from(out.sample.limited.iter().any(|&l| l));
+        out = h.tick(Some(hot(out.sample().q_d, mid.floor())));
+        worst = out
+            .sample()
+            .tau_cmd
+            .iter()
+            .fold(worst, |a, t| a.max(t.abs()));
+        clipped += usize::from(out.sample().limited.iter().any(|&l| l));
     }
     let derated =
         (p.temperature_fault - mid.floor()) / (p.temperature_fault - p.temperature_derate);
     assert!(worst <= derated + 1e-9, "{worst} > {derated}");
     assert!(clipped > 0, "the derated limit never acted");
     assert_eq!(h.state(), SupervisorState::Run);
-    let out = h.tick(Some(hot(out.sample.q_d, p.temperature_fault)));
-    assert_eq!(out.sample.fault, FaultReason::Overheat);
+    let out = h.tick(Some(hot(out.sample().q_d, p.temperature_fault)));
+    assert_eq!(out.sample().fault, FaultReason::Overheat);
     assert!(h.leg_cmd().iter().all(is_damping));
     let mut warnings = 0;
     while let Ok(e) = consumer.rt_events.pop() {

@@ -25,6 +25,8 @@ pub enum PlantError {
     Model(String),
     #[error("initial joint position {found:?} is not finite")]
     InitialState { found: [f64; 3] },
+    #[error("an emulated robot needs at least one simulated leg")]
+    NoLeg,
 }
 
 /// What the robot reports for the leg's three motors.

@@ -16,15 +16,22 @@ pub const STANDING_POSE: [f64; 3] = [0.0, 0.8, -1.5];
 const AMBIENT_TEMPERATURE: i8 = 30;
 const GRAVITY: f32 = 9.81;
 
-/// One simulated leg behind the wire records of a whole robot.
+/// One simulated leg: its plant and the commands it runs.
 #[derive(Debug, Clone)]
-pub struct EmulatedRobot {
-    plant: Plant,
+struct EmulatedLeg {
     leg: Leg,
-    period: Duration,
+    plant: Plant,
     /// The leg's current motor commands (what the plant runs).
     command: [MotorCommand; 3],
-    /// A robot-side watchdog has put the leg in brake.
+}
+
+/// Simulated legs (any of the four, each its own plant and truth) behind the wire records of
+/// a whole robot; the motors of the legs not simulated hold the standing pose.
+#[derive(Debug, Clone)]
+pub struct EmulatedRobot {
+    legs: [Option<EmulatedLeg>; 4],
+    period: Duration,
+    /// A robot-side watchdog has put the legs in brake.
     braked: bool,
     /// The latest state (motor records, tick, remote), ready to encode.
     state: LowState,
@@ -32,18 +39,34 @@ pub struct EmulatedRobot {
     ticks: u64,
 }
 
+/// The seed of leg `leg`'s noise: the robot's seed for FR, so a one-leg FR robot keeps the
+/// noise it always had, and a different stream for each other leg.
+fn leg_seed(seed: u64, leg: Leg) -> u64 {
+    seed ^ (leg.index() as u64).wrapping_mul(0x9E37_79B9_7F4A_7C15)
+}
+
 impl EmulatedRobot {
-    /// The leg at rest at `q0` (the other legs' motors at the standing pose), brakes on until
-    /// the first command.
+    /// The legs `legs` at rest at `q0` (every other motor at the standing pose), brakes on
+    /// until the first command. A leg named twice is simulated once.
     pub fn new(
         truth: &Truth,
-        leg: Leg,
+        legs: &[Leg],
         robot: Robot,
         q0: Vec3,
         seed: u64,
         period: Duration,
     ) -> Result<EmulatedRobot, PlantError> {
-        let plant = Plant::new(truth, leg, q0, seed)?;
+        if legs.is_empty() {
+            return Err(PlantError::NoLeg);
+        }
+        let mut simulated: [Option<EmulatedLeg>; 4] = Default::default();
+        for &leg in legs {
+            simulated[leg.index()] = Some(EmulatedLeg {
+                leg,
+                plant: Plant::new(truth, leg, q0, leg_seed(seed, leg))?,
+                command: [MotorCommand::BRAKE; 3],
+            });
+        }
         let mut state = LowState::default_for(robot);
         state.imu.accelerometer = [0.0, 0.0, GRAVITY];
         state.imu.temperature = AMBIENT_TEMPERATURE;
@@ -56,10 +79,8 @@ impl EmulatedRobot {
             m.temperature = AMBIENT_TEMPERATURE;
         }
         let mut robot = EmulatedRobot {
-            plant,
-            leg,
+            legs: simulated,
             period,
-            command: [MotorCommand::BRAKE; 3],
             braked: false,
             state,
             ticks: 0,
@@ -68,56 +89,62 @@ impl EmulatedRobot {
         Ok(robot)
     }
 
-    /// Takes the leg's three motor records from a valid command; the other slots only echo
-    /// their mode.
+    /// Takes the simulated legs' motor records from a valid command; the other slots only
+    /// echo their mode.
     pub fn accept(&mut self, cmd: &LowCmd) {
-        let base = 3 * self.leg.index();
-        for (j, c) in self.command.iter_mut().enumerate() {
-            let m = &cmd.motor_cmd[base + j];
-            *c = MotorCommand {
-                mode: m.mode,
-                q: f64::from(m.q),
-                dq: f64::from(m.dq),
-                tau: f64::from(m.tau),
-                kp: f64::from(m.kp),
-                kd: f64::from(m.kd),
-            };
+        for slot in (0..NUM_LEG_MOTORS).filter(|s| self.legs[s / 3].is_none()) {
+            self.state.motor_state[slot].mode = cmd.motor_cmd[slot].mode;
         }
-        for slot in 0..NUM_LEG_MOTORS {
-            if slot / 3 != self.leg.index() {
-                self.state.motor_state[slot].mode = cmd.motor_cmd[slot].mode;
+        for l in self.legs.iter_mut().flatten() {
+            let base = 3 * l.leg.index();
+            for (j, c) in l.command.iter_mut().enumerate() {
+                let m = &cmd.motor_cmd[base + j];
+                *c = MotorCommand {
+                    mode: m.mode,
+                    q: f64::from(m.q),
+                    dq: f64::from(m.dq),
+                    tau: f64::from(m.tau),
+                    kp: f64::from(m.kp),
+                    kd: f64::from(m.kd),
+                };
             }
         }
     }
 
-    /// One physics period with the current commands (the brake while braked).
+    /// One physics period of every simulated leg with its current commands (the brake while
+    /// braked).
     pub fn advance(&mut self) {
-        let commands = if self.braked {
-            [MotorCommand::BRAKE; 3]
-        } else {
-            self.command
-        };
-        self.plant.step(&commands, self.period.as_secs_f64());
+        let dt = self.period.as_secs_f64();
+        for l in self.legs.iter_mut().flatten() {
+            let commands = if self.braked {
+                [MotorCommand::BRAKE; 3]
+            } else {
+                l.command
+            };
+            l.plant.step(&commands, dt);
+        }
         self.ticks += 1;
     }
 
-    /// Writes the plant's sensors, the robot's tick and the remote's 40 bytes into the state.
+    /// Writes the plants' sensors, the robot's tick and the remote's 40 bytes into the state.
     pub fn refresh_state(&mut self, wireless_remote: [u8; 40]) {
-        let sensors = self.plant.sensors();
-        let base = 3 * self.leg.index();
-        for j in 0..3 {
-            let m = &mut self.state.motor_state[base + j];
-            m.mode = if self.braked {
-                MODE_BRAKE
-            } else {
-                self.command[j].mode
-            };
-            m.q = sensors.q[j] as f32;
-            m.dq = sensors.dq[j] as f32;
-            m.q_raw = m.q;
-            m.dq_raw = m.dq;
-            m.tau_est = sensors.tau_est[j] as f32;
-            m.temperature = sensors.temperature[j];
+        for l in self.legs.iter().flatten() {
+            let sensors = l.plant.sensors();
+            let base = 3 * l.leg.index();
+            for j in 0..3 {
+                let m = &mut self.state.motor_state[base + j];
+                m.mode = if self.braked {
+                    MODE_BRAKE
+                } else {
+                    l.command[j].mode
+                };
+                m.q = sensors.q[j] as f32;
+                m.dq = sensors.dq[j] as f32;
+                m.q_raw = m.q;
+                m.dq_raw = m.dq;
+                m.tau_est = sensors.tau_est[j] as f32;
+                m.temperature = sensors.temperature[j];
+            }
         }
         // The robot's tick counts milliseconds of its own clock.
         let period_ns = self.period.as_nanos() as u64;
@@ -125,7 +152,7 @@ impl EmulatedRobot {
         self.state.wireless_remote = wireless_remote;
     }
 
-    /// Puts the leg in brake (a robot-side watchdog) or releases it.
+    /// Puts the legs in brake (a robot-side watchdog) or releases them.
     pub fn set_braked(&mut self, braked: bool) {
         self.braked = braked;
     }
@@ -139,8 +166,25 @@ impl EmulatedRobot {
         &self.state
     }
 
+    /// The simulated legs, in leg order.
+    pub fn legs(&self) -> impl Iterator<Item = Leg> + '_ {
+        self.legs.iter().flatten().map(|l| l.leg)
+    }
+
+    /// Leg `leg`'s plant, if it is simulated.
+    pub fn leg_plant(&self, leg: Leg) -> Option<&Plant> {
+        self.legs[leg.index()].as_ref().map(|l| &l.plant)
+    }
+
+    /// The first simulated leg's plant (the one leg of a one-leg robot).
     pub fn plant(&self) -> &Plant {
-        &self.plant
+        &self
+            .legs
+            .iter()
+            .flatten()
+            .next()
+            .expect("an emulated robot simulates at least one leg")
+            .plant
     }
 
     /// Physics periods advanced since the start.
@@ -161,13 +205,69 @@ mod tests {
     fn robot() -> EmulatedRobot {
         EmulatedRobot::new(
             &Truth::a1_2022(),
-            Leg::RL,
+            &[Leg::RL],
             Robot::A1,
             Vec3::new(0.0, 0.9, -1.8),
             3,
             Duration::from_millis(1),
         )
         .expect("robot")
+    }
+
+    #[test]
+    fn four_legs_each_run_their_own_plant_from_their_own_slots() {
+        let mut r = EmulatedRobot::new(
+            &Truth::a1_2022(),
+            &Leg::ALL,
+            Robot::A1,
+            Vec3::new(0.0, 0.9, -1.8),
+            3,
+            Duration::from_millis(1),
+        )
+        .expect("robot");
+        assert_eq!(r.legs().count(), 4);
+        // A torque on one joint of each leg, of a different sign per leg: each leg moves its
+        // own way and no leg sees another's command.
+        let mut cmd = LowCmd::init(Robot::A1);
+        for leg in Leg::ALL {
+            let sign = if leg.index() % 2 == 0 { 1.0 } else { -1.0 };
+            cmd.motor_cmd[3 * leg.index() + 1] = MotorCmd::torque(sign * 4.0);
+        }
+        for _ in 0..100 {
+            r.accept(&cmd);
+            r.advance();
+            r.refresh_state([0; 40]);
+        }
+        for leg in Leg::ALL {
+            let q = r.state().motor_state[3 * leg.index() + 1].q;
+            let moved = f64::from(q) - 0.9;
+            let sign = if leg.index() % 2 == 0 { 1.0 } else { -1.0 };
+            assert!(moved * sign > 1e-3, "{leg:?} thigh moved {moved}");
+            let (q_true, _) = r.leg_plant(leg).expect("simulated").true_state();
+            assert!(
+                (q_true[1] - f64::from(q)).abs() < 1e-3,
+                "{leg:?}: slot is its plant's"
+            );
+        }
+        // Different noise streams: the legs' velocity readings differ at rest-free joints.
+        let hips: Vec<f32> = Leg::ALL
+            .iter()
+            .map(|l| r.state().motor_state[3 * l.index()].dq)
+            .collect();
+        assert!(hips.windows(2).any(|w| w[0] != w[1]), "{hips:?}");
+    }
+
+    #[test]
+    fn a_robot_without_a_simulated_leg_is_refused() {
+        let e = EmulatedRobot::new(
+            &Truth::a1_2022(),
+            &[],
+            Robot::A1,
+            Vec3::new(0.0, 0.9, -1.8),
+            3,
+            Duration::from_millis(1),
+        );
+        assert!(matches!(e, Err(PlantError::NoLeg)));
     }
 
     #[test]

@@ -1,6 +1,6 @@
-//! An emulated Unitree A1 (or Go1) behind the real low-level UDP protocol: one leg runs the
-//! true-leg plant (leg-plant), the nine other leg motors hold a standing pose, and seeded
-//! network faults can be injected. Every valid command is answered with one state sent to the
+//! An emulated Unitree A1 (or Go1) behind the real low-level UDP protocol: each simulated leg
+//! (any of the four) runs its own true-leg plant (leg-plant), the motors of the others hold a
+//! standing pose, and seeded network faults can be injected. Every valid command is answered with one state sent to the
 //! command's source; malformed datagrams get no answer and are counted.
 //!
 //! [`spawn`] runs the server on its own thread; the `mock-motor` binary wraps it.
@@ -16,7 +16,7 @@ use std::sync::{Arc, Mutex, PoisonError};
 use std::thread::JoinHandle;
 use std::time::Duration;
 
-pub use a1_proto::Robot;
+pub use a1_proto::{LegSet, Robot};
 pub use embedded::{EmbeddedConfig, EmbeddedConfigError, EmbeddedSettings};
 pub use faults::{DEFAULT_ESTOP_BUTTONS, Fate, FaultInjector, FaultSpec, FaultSpecError};
 pub use leg_plant::{Leg, Truth, Vec3};
@@ -67,8 +67,9 @@ pub struct MockMotorConfig {
     pub listen: SocketAddr,
     pub robot: Robot,
     pub clock: Clock,
-    /// The simulated leg; its three motor slots run the plant.
-    pub leg: Leg,
+    /// The simulated legs, each its own plant on its three motor slots (the others hold the
+    /// standing pose).
+    pub legs: LegSet,
     pub truth: Truth,
     pub faults: FaultSpec,
     /// Seeds the sensor noise and the fault decisions.
@@ -84,14 +85,14 @@ pub struct MockMotorConfig {
 }
 
 impl Default for MockMotorConfig {
-    /// 127.0.0.1:8007, A1, realtime, FR, the embedded 2022 truth, no faults, seed 0, no
+    /// 127.0.0.1:8007, A1, realtime, all four legs, the embedded 2022 truth, no faults, seed 0, no
     /// watchdog, 1 ms.
     fn default() -> MockMotorConfig {
         MockMotorConfig {
             listen: SocketAddr::from(([127, 0, 0, 1], 8007)),
             robot: Robot::A1,
             clock: Clock::Realtime,
-            leg: Leg::FR,
+            legs: LegSet::ALL,
             truth: Truth::a1_2022(),
             faults: FaultSpec::default(),
             seed: 0,

@@ -55,9 +55,10 @@ impl Server {
             ));
         }
         let q0 = config.initial_q.unwrap_or(Vec3::from(STANDING_POSE));
+        let legs: Vec<_> = config.legs.legs().collect();
         let robot = EmulatedRobot::new(
             &config.truth,
-            config.leg,
+            &legs,
             config.robot,
             q0,
             config.seed,

@@ -8,7 +8,7 @@ use std::time::Duration;
 use a1_proto::{Buttons, LowCmd, MotorCmd, Remote, Robot};
 use common::{ANSWER, Client, SILENCE, leg_command};
 use mock_motor::{
-    Clock, FaultSpec, Leg, MockMotorConfig, MockMotorHandle, STANDING_POSE, Stats, Truth,
+    Clock, FaultSpec, Leg, LegSet, MockMotorConfig, MockMotorHandle, STANDING_POSE, Stats, Truth,
 };
 
 fn config(robot: Robot, clock: Clock, faults: &str) -> MockMotorConfig {
@@ -16,7 +16,7 @@ fn config(robot: Robot, clock: Clock, faults: &str) -> MockMotorConfig {
         listen: "127.0.0.1:0".parse().unwrap(),
         robot,
         clock,
-        leg: Leg::FR,
+        legs: LegSet::of(&[Leg::FR]),
         truth: Truth::a1_2022(),
         faults: faults.parse::<FaultSpec>().unwrap(),
         seed: 11,
@@ -327,7 +327,7 @@ fn watchdog_brakes_until_commands_resume() {
 #[test]
 fn the_simulated_leg_is_a_setting() {
     let mut c = config(Robot::A1, Clock::Lockstep, "");
-    c.leg = Leg::RL;
+    c.legs = LegSet::of(&[Leg::RL]);
     let handle = mock_motor::spawn(c).unwrap();
     let mut client = Client::new(handle.local_addr(), Robot::A1);
     let torque = leg_command(Robot::A1, 9, [MotorCmd::torque(3.0); 3]);
@@ -339,6 +339,36 @@ fn the_simulated_leg_is_a_setting() {
     assert!((9..12).all(|s| moved(s) > 0.01), "RL moves");
     assert!((0..9).all(|s| moved(s) == 0.0), "the others hold the pose");
     handle.stop();
+}
+
+#[test]
+fn four_legs_answer_in_one_state_each_from_its_own_commands() {
+    let mut c = config(Robot::A1, Clock::Lockstep, "");
+    c.legs = LegSet::ALL;
+    let handle = mock_motor::spawn(c).unwrap();
+    let mut client = Client::new(handle.local_addr(), Robot::A1);
+    // Each leg's thigh gets its own torque: +3, -3, +3, -3 N m (FR, FL, RR, RL).
+    let mut cmd = LowCmd::init(Robot::A1);
+    for leg in Leg::ALL {
+        let sign = if leg.index() % 2 == 0 { 1.0 } else { -1.0 };
+        for j in 0..3 {
+            cmd.motor_cmd[3 * leg.index() + j] = MotorCmd::torque(0.0);
+        }
+        cmd.motor_cmd[3 * leg.index() + 1] = MotorCmd::torque(sign * 3.0);
+    }
+    let mut state = client.exchange(&cmd);
+    for _ in 0..80 {
+        state = client.exchange(&cmd);
+    }
+    for leg in Leg::ALL {
+        let sign = if leg.index() % 2 == 0 { 1.0 } else { -1.0 };
+        let thigh = state.motor_state[3 * leg.index() + 1].q - STANDING_POSE[1] as f32;
+        assert!(
+            f64::from(thigh) * sign > 0.01,
+            "{leg:?} thigh moved {thigh}"
+        );
+    }
+    assert_eq!(handle.stop().commands_received, 81);
 }
 
 fn wait_for(handle: &MockMotorHandle, done: impl Fn(&Stats) -> bool) -> Stats {

@@ -2,9 +2,10 @@
 //! controller. Used by the daemon and by `a1leg experiment`, so both run the same thing.
 
 use super::Config;
+use a1_proto::Leg;
 use adaptive::Controller;
 use leg_dynamics::{LegModel, ModelError};
-use leg_loop::LoopParams;
+use leg_loop::{LegParams, LoopParams, PerLeg};
 use std::path::PathBuf;
 
 /// Why a configuration's controller could not be built.
@@ -21,9 +22,9 @@ pub enum ControllerBuildError {
 }
 
 impl Config {
-    /// The nominal model the controller starts from: `model.urdf`, or the built-in A1 set.
-    pub fn nominal_model(&self) -> Result<LegModel, ControllerBuildError> {
-        let leg = self.robot.leg;
+    /// The nominal model leg `leg`'s controller starts from: `model.urdf`, or the built-in A1
+    /// set.
+    pub fn nominal_model(&self, leg: Leg) -> Result<LegModel, ControllerBuildError> {
         match &self.urdf {
             Some(p) => {
                 LegModel::from_urdf_path(p, leg).map_err(|source| ControllerBuildError::Urdf {
@@ -35,31 +36,52 @@ impl Config {
         }
     }
 
-    /// The configuration's controller on its nominal model (allocates: never on the RT
-    /// thread).
-    pub fn build_controller(&self) -> Result<Box<Controller>, ControllerBuildError> {
-        let model = self.nominal_model()?;
-        let c =
-            Controller::new(&self.controller, &model).map_err(ControllerBuildError::Controller)?;
+    /// Leg `leg`'s controller on its nominal model (allocates: never on the RT thread).
+    pub fn build_controller(&self, leg: Leg) -> Result<Box<Controller>, ControllerBuildError> {
+        let model = self.nominal_model(leg)?;
+        let c = Controller::new(self.leg(leg).controller, &model)
+            .map_err(ControllerBuildError::Controller)?;
         Ok(Box::new(c))
+    }
+
+    /// Every driven leg's controller, at its leg's index.
+    pub fn build_controllers(&self) -> Result<PerLeg<Box<Controller>>, ControllerBuildError> {
+        let mut out: PerLeg<Box<Controller>> = Default::default();
+        for leg in self.driven_legs() {
+            out[leg.index()] = Some(self.build_controller(leg)?);
+        }
+        Ok(out)
+    }
+
+    /// Leg `leg`'s part of the loop's parameters.
+    pub fn leg_params(&self, leg: Leg) -> LegParams {
+        let l = self.leg(leg);
+        LegParams {
+            leg,
+            mode: l.controller.mode,
+            torque_limit: l.limits.torque,
+            supervisor: *l.supervisor,
+            trajectory: l.trajectory.path(),
+            fade_in_s: l.trajectory.fade_in_s,
+            omega: l.trajectory.omega,
+            switch_ticks: l.controller.switching.ramp_ticks,
+            switch_max_step: l.controller.switching.max_torque_step,
+        }
     }
 
     /// The loop's parameters of this configuration, as generation `generation`.
     pub fn loop_params(&self, generation: u64) -> LoopParams {
+        let mut legs: PerLeg<LegParams> = Default::default();
+        for leg in self.driven_legs() {
+            legs[leg.index()] = Some(self.leg_params(leg));
+        }
         LoopParams {
             generation,
-            mode: self.mode(),
             period_ns: self.realtime.period_ns,
             robot: self.robot.variant,
-            motors: self.robot.leg.motors(),
             other_motors: self.other_motors.command(),
-            torque_limit: self.limits.torque,
-            supervisor: self.supervisor,
-            trajectory: self.trajectory.path(),
-            fade_in_s: self.trajectory.fade_in_s,
-            omega: self.trajectory.omega,
-            switch_ticks: self.controller.switching.ramp_ticks,
-            switch_max_step: self.controller.switching.max_torque_step,
+            fault_scope: self.robot.fault_scope,
+            legs,
         }
     }
 }

@@ -10,8 +10,12 @@ use std::path::PathBuf;
 pub(super) struct RawRobot {
     #[serde(default = "default_variant")]
     variant: String,
-    #[serde(default = "default_leg")]
-    leg: String,
+    /// One driven leg (the form of one-leg configurations).
+    leg: Option<String>,
+    /// The driven legs: "all", "FR,RL" or ["FR", "RL"].
+    legs: Option<toml::Value>,
+    #[serde(default)]
+    fault_scope: Option<String>,
     #[serde(default = "default_local")]
     local: String,
     #[serde(default = "default_robot_address")]
@@ -20,9 +24,6 @@ pub(super) struct RawRobot {
 
 fn default_variant() -> String {
     "a1".into()
-}
-fn default_leg() -> String {
-    "FR".into()
 }
 fn default_local() -> String {
     "0.0.0.0:8080".into()
@@ -34,7 +35,10 @@ fn default_robot_address() -> String {
 #[derive(Debug, Clone, PartialEq)]
 pub struct RobotConfig {
     pub variant: a1_proto::Robot,
-    pub leg: a1_proto::Leg,
+    /// The driven legs (at least one).
+    pub legs: a1_proto::LegSet,
+    /// What a fault on one leg damps: the whole robot or that leg.
+    pub fault_scope: leg_loop::FaultScope,
     pub local: SocketAddr,
     /// The robot's address (ignored when the embedded emulator runs: it gets the emulator's).
     pub address: SocketAddr,
@@ -49,13 +53,17 @@ impl RawRobot {
                 "expected \"a1\" or \"go1\"",
             )
         })?;
-        let leg: a1_proto::Leg = self.leg.parse().map_err(|_| {
-            cx.err(
-                "robot.leg",
-                format!("{:?}", self.leg),
-                "expected one of FR, FL, RR, RL",
-            )
-        })?;
+        let legs = driven_legs(self.leg.as_deref(), self.legs.as_ref(), cx)?;
+        let fault_scope = match self.fault_scope.as_deref() {
+            None => leg_loop::FaultScope::Robot,
+            Some(text) => leg_loop::FaultScope::from_name(text).ok_or_else(|| {
+                cx.err(
+                    "robot.fault_scope",
+                    format!("{text:?}"),
+                    "expected \"robot\" (a fault on any leg damps every leg) or \"leg\" (only that leg)",
+                )
+            })?,
+        };
         let local = cx.addr("robot.local", &self.local)?;
         let address = cx.addr("robot.address", &self.address)?;
         if address.port() == 0 {
@@ -88,11 +96,61 @@ impl RawRobot {
         }
         Ok(RobotConfig {
             variant,
-            leg,
+            legs,
+            fault_scope,
             local,
             address,
         })
     }
+}
+
+/// `robot.leg` (one leg) or `robot.legs` (a set); neither is FR alone.
+fn driven_legs(
+    leg: Option<&str>,
+    legs: Option<&toml::Value>,
+    cx: &Cx,
+) -> Result<a1_proto::LegSet, ConfigError> {
+    const EXPECTED: &str =
+        "expected \"all\" or leg names (FR, FL, RR, RL), as \"FR,RL\" or [\"FR\", \"RL\"]";
+    let set = match (leg, legs) {
+        (Some(_), Some(v)) => {
+            return Err(cx.err(
+                "robot.legs",
+                v,
+                "give robot.leg (one leg) or robot.legs, not both",
+            ));
+        }
+        (Some(one), None) => one
+            .parse::<a1_proto::Leg>()
+            .map(|l| a1_proto::LegSet::of(&[l]))
+            .map_err(|_| {
+                cx.err(
+                    "robot.leg",
+                    format!("{one:?}"),
+                    "expected one of FR, FL, RR, RL",
+                )
+            })?,
+        (None, None) => a1_proto::LegSet::of(&[a1_proto::Leg::FR]),
+        (None, Some(toml::Value::String(text))) => text
+            .parse::<a1_proto::LegSet>()
+            .map_err(|_| cx.err("robot.legs", format!("{text:?}"), EXPECTED))?,
+        (None, Some(toml::Value::Array(names))) => {
+            let mut legs = Vec::new();
+            for n in names {
+                let leg = n
+                    .as_str()
+                    .and_then(|t| t.parse::<a1_proto::Leg>().ok())
+                    .ok_or_else(|| cx.err("robot.legs", n, EXPECTED))?;
+                legs.push(leg);
+            }
+            a1_proto::LegSet::of(&legs)
+        }
+        (None, Some(other)) => return Err(cx.err("robot.legs", other, EXPECTED)),
+    };
+    if set.is_empty() {
+        return Err(cx.err("robot.legs", "[]", "expected at least one leg"));
+    }
+    Ok(set)
 }
 
 #[derive(Debug, Deserialize, Default)]

@@ -379,18 +379,28 @@ impl RawSafety {
     }
 }
 
+/// The sections every leg shares: sequencing, timeouts and the e-stop.
+pub(super) struct Common {
+    pub(super) joint_limits: [(f64, f64); JOINTS],
+    pub(super) period: f64,
+    pub(super) timeouts: Timeouts,
+    pub(super) ramp: Ramp,
+    pub(super) stopping: Stopping,
+    pub(super) estop_buttons: u16,
+}
+
 /// The supervisor's parameters from the checked sections.
-pub(super) fn supervisor_params(
-    joint_limits: [(f64, f64); JOINTS],
-    period: f64,
-    limits: &Limits,
-    timeouts: Timeouts,
-    ramp: Ramp,
-    stopping: Stopping,
-    safety: &Safety,
-) -> SupervisorParams {
-    SupervisorParams {
+pub(super) fn supervisor_params(common: &Common, limits: &Limits) -> SupervisorParams {
+    let Common {
         joint_limits,
+        period,
+        timeouts,
+        ramp,
+        stopping,
+        estop_buttons,
+    } = common;
+    SupervisorParams {
+        joint_limits: *joint_limits,
         position_band: limits.position_band,
         velocity_limit: limits.velocity,
         power_limit: limits.power,
@@ -412,7 +422,7 @@ pub(super) fn supervisor_params(
         damping_kd: stopping.damping_kd,
         stop_damping_ticks: stopping.damping_ticks,
         stop_command_ticks: stopping.stop_commands,
-        estop_buttons: safety.estop_buttons,
-        period,
+        estop_buttons: *estop_buttons,
+        period: *period,
     }
 }

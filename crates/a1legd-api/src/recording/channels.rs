@@ -8,6 +8,7 @@
 //! here turn them back into NaN.
 
 use super::estimate_error::EstimateTruth;
+use a1_proto::Leg;
 use leg_loop::telemetry::{ControllerMode, Event, FaultReason, JOINTS, Sample, SupervisorState};
 use serde::{Deserialize, Serialize};
 use serde_json::{Value, json};
@@ -35,6 +36,10 @@ pub const ROBOT_DESCRIPTION_SCHEMA_NAME: &str = "std_msgs/String";
 pub struct StateMessage {
     pub tick: u64,
     pub time_ns: u64,
+    /// The leg (recordings made before there were several have it missing: FR, their one
+    /// leg).
+    #[serde(default = "first_leg")]
+    pub leg: Leg,
     pub config_generation: u64,
     pub state: SupervisorState,
     pub mode: ControllerMode,
@@ -56,6 +61,10 @@ pub struct StateMessage {
 pub struct CommandMessage {
     pub tick: u64,
     pub time_ns: u64,
+    /// The leg (recordings made before there were several have it missing: FR, their one
+    /// leg).
+    #[serde(default = "first_leg")]
+    pub leg: Leg,
     #[serde(with = "nullable_array")]
     pub q_d: [f64; JOINTS],
     #[serde(with = "nullable_array")]
@@ -78,6 +87,10 @@ pub struct CommandMessage {
 pub struct EstimatesMessage {
     pub tick: u64,
     pub time_ns: u64,
+    /// The leg (recordings made before there were several have it missing: FR, their one
+    /// leg).
+    #[serde(default = "first_leg")]
+    pub leg: Leg,
     pub mode: ControllerMode,
     #[serde(with = "nullable_vec")]
     pub estimates: Vec<f64>,
@@ -103,11 +116,16 @@ pub struct TimingMessage {
     pub events_dropped: u64,
 }
 
+fn first_leg() -> Leg {
+    Leg::FR
+}
+
 impl StateMessage {
     pub fn from_sample(s: &Sample) -> Self {
         StateMessage {
             tick: s.tick,
             time_ns: s.time_ns,
+            leg: s.leg,
             config_generation: s.config_generation,
             state: s.state,
             mode: s.mode,
@@ -126,6 +144,7 @@ impl CommandMessage {
         CommandMessage {
             tick: s.tick,
             time_ns: s.time_ns,
+            leg: s.leg,
             q_d: s.q_d,
             dq_d: s.dq_d,
             q_r: s.q_r,
@@ -152,6 +171,7 @@ impl EstimatesMessage {
         EstimatesMessage {
             tick: s.tick,
             time_ns: s.time_ns,
+            leg: s.leg,
             mode: s.mode,
             estimates: s.estimates().to_vec(),
             prediction_error_norm: s.prediction_error_norm,
@@ -298,6 +318,11 @@ fn per_joint(description: &str) -> Value {
     })
 }
 
+fn leg_property() -> Value {
+    json!({ "type": "string", "enum": Leg::ALL.map(|l| l.name()),
+            "description": "the leg: FR, FL, RR or RL (one message per driven leg and tick)" })
+}
+
 fn supervisor_state_enum() -> Vec<Value> {
     SupervisorState::names().map(Value::from).collect()
 }
@@ -339,6 +364,7 @@ pub fn state_schema() -> Value {
         "a1legd.State",
         "Measured joint state and supervisor state at one tick",
         with_tick_and_time(json!({
+            "leg": leg_property(),
             "config_generation": counter("generation of the configuration the tick ran with"),
             "state": { "type": "string", "enum": supervisor_state_enum(),
                        "description": "safety supervisor state" },
@@ -356,6 +382,7 @@ pub fn state_schema() -> Value {
         &[
             "tick",
             "time_ns",
+            "leg",
             "config_generation",
             "state",
             "mode",
@@ -374,6 +401,7 @@ pub fn command_schema() -> Value {
         "a1legd.Command",
         "References and the command sent at one tick",
         with_tick_and_time(json!({
+            "leg": leg_property(),
             "q_d": per_joint("desired position (reference model output), rad"),
             "dq_d": per_joint("desired velocity, rad/s"),
             "q_r": per_joint("raw reference trajectory position, rad"),
@@ -390,8 +418,8 @@ pub fn command_schema() -> Value {
             },
         })),
         &[
-            "tick", "time_ns", "q_d", "dq_d", "q_r", "tau_raw", "tau_cmd", "kp_cmd", "kd_cmd",
-            "limited",
+            "tick", "time_ns", "leg", "q_d", "dq_d", "q_r", "tau_raw", "tau_cmd", "kp_cmd",
+            "kd_cmd", "limited",
         ],
     )
 }
@@ -401,6 +429,7 @@ pub fn estimates_schema() -> Value {
         "a1legd.Estimates",
         "Parameter estimates and adaptation health at one tick",
         with_tick_and_time(json!({
+            "leg": leg_property(),
             "mode": { "type": "string", "enum": controller_mode_enum(),
                       "description": "controller mode" },
             "estimates": {
@@ -418,6 +447,7 @@ pub fn estimates_schema() -> Value {
         &[
             "tick",
             "time_ns",
+            "leg",
             "mode",
             "estimates",
             "prediction_error_norm",
@@ -468,6 +498,8 @@ pub fn event_schema() -> Value {
         with_tick_and_time(json!({
             "kind": { "type": "string", "enum": kinds, "description": "what happened" },
             "message": { "type": "string", "description": "human-readable detail" },
+            "leg": { "type": "string", "enum": Leg::ALL.map(|l| l.name()),
+                     "description": "the leg it happened to (absent: the robot or the daemon as a whole)" },
             "generation": counter("configuration generation (config_reloaded, config_applied)"),
             "mode": { "type": "string", "enum": controller_mode_enum(),
                       "description": "controller mode of the applied configuration (config_applied)" },

@@ -8,6 +8,9 @@
 
 use nalgebra::{DMatrix, DVector};
 
+/// Each leg's truth, at its leg's index (`None` where it is not known).
+pub type LegTruths = [Option<EstimateTruth>; 4];
+
 /// The true parameters in the controller's relative scaling, and its identifiable projector.
 #[derive(Clone, Debug, PartialEq)]
 pub struct EstimateTruth {

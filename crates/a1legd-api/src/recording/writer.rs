@@ -7,7 +7,7 @@ use super::channels::{
     ROBOT_DESCRIPTION_TOPIC, RobotDescriptionMessage, STATE_TOPIC, StateMessage, TIMING_TOPIC,
     TimingMessage, channel_specs, event_json, slot,
 };
-use super::estimate_error::EstimateTruth;
+use super::estimate_error::LegTruths;
 use super::robot_view::{RobotView, RobotViewError};
 use leg_loop::telemetry::{Event, Sample};
 use mcap::records::{MessageHeader, Metadata};
@@ -148,7 +148,9 @@ pub struct McapRecording {
     /// Reused encoding buffer of the `/tf` messages.
     scratch: Vec<u8>,
     /// The truth the estimates' error is taken against, when it is known.
-    estimate_truth: Option<EstimateTruth>,
+    estimate_truth: LegTruths,
+    /// The tick whose `/timing` message was written last (one per tick, not per leg).
+    timing_tick: Option<u64>,
     time_base: TimeBase,
     samples: u64,
     events: u64,
@@ -237,7 +239,8 @@ impl McapRecording {
             channels: ids,
             sequences: [0; slot::COUNT],
             scratch: Vec::with_capacity(512),
-            estimate_truth: None,
+            estimate_truth: Default::default(),
+            timing_tick: None,
             time_base,
             samples: 0,
             events: 0,
@@ -246,7 +249,7 @@ impl McapRecording {
     }
 
     /// From now on, `/estimates` carries the estimates' error against `truth`.
-    pub fn set_estimate_truth(&mut self, truth: Option<EstimateTruth>) {
+    pub fn set_estimate_truth(&mut self, truth: LegTruths) {
         self.estimate_truth = truth;
     }
 
@@ -299,8 +302,8 @@ impl McapRecording {
             })
     }
 
-    /// Writes one sample to `/state`, `/command`, `/estimates` and `/timing`, with the
-    /// drop counters current when it is written.
+    /// Writes one sample to `/state`, `/command` and `/estimates` and, for the first of its
+    /// tick's legs, to `/timing`, with the drop counters current when it is written.
     pub fn write_sample(
         &mut self,
         sample: &Sample,
@@ -322,7 +325,7 @@ impl McapRecording {
             ESTIMATES_TOPIC,
             serde_json::to_vec(&EstimatesMessage::from_sample_and_truth(
                 sample,
-                self.estimate_truth.as_ref(),
+                self.estimate_truth[sample.leg.index()].as_ref(),
             )),
         )?;
         let timing = encode(
@@ -336,7 +339,10 @@ impl McapRecording {
         self.put(slot::STATE, sample.time_ns, &state)?;
         self.put(slot::COMMAND, sample.time_ns, &command)?;
         self.put(slot::ESTIMATES, sample.time_ns, &estimates)?;
-        self.put(slot::TIMING, sample.time_ns, &timing)?;
+        if self.timing_tick != Some(sample.tick) {
+            self.put(slot::TIMING, sample.time_ns, &timing)?;
+            self.timing_tick = Some(sample.tick);
+        }
         self.samples += 1;
         Ok(())
     }

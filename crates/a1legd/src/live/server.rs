@@ -292,18 +292,25 @@ impl Publisher {
         }
     }
 
+    /// Every leg's state, command and estimates (each message names its leg); the timing and
+    /// the 3D view's transforms once per tick, from the leg the view draws.
     fn publish_sample(&mut self, s: &Sample, samples_dropped: u64, events_dropped: u64) {
+        let drawn = s.leg == self.view.model().leg();
         if LiveRates::due(self.rates.state_every, s.tick) {
             self.log_json(slot::STATE, s.time_ns, &StateMessage::from_sample(s));
             self.log_json(slot::COMMAND, s.time_ns, &CommandMessage::from_sample(s));
-            let timing = TimingMessage::from_sample(s, samples_dropped, events_dropped);
-            self.log_json(slot::TIMING, s.time_ns, &timing);
+            if drawn {
+                let timing = TimingMessage::from_sample(s, samples_dropped, events_dropped);
+                self.log_json(slot::TIMING, s.time_ns, &timing);
+            }
         }
         if LiveRates::due(self.rates.estimates_every, s.tick) {
-            let estimates = EstimatesMessage::from_sample_and_truth(s, self.truth.as_ref());
+            let truth = self.truth.as_ref().filter(|_| drawn);
+            let estimates = EstimatesMessage::from_sample_and_truth(s, truth);
             self.log_json(slot::ESTIMATES, s.time_ns, &estimates);
         }
-        if LiveRates::due(self.rates.transforms_every, s.tick)
+        if drawn
+            && LiveRates::due(self.rates.transforms_every, s.tick)
             && self.channels[slot::TF].has_sinks()
         {
             let unix_ns = self.time_base.log_time(s.time_ns);

@@ -8,7 +8,7 @@ use std::time::{Duration, Instant};
 
 use anyhow::{Context, Result};
 use clap::Parser;
-use mock_motor::{Clock, FaultSpec, Leg, MockMotorConfig, Robot, Truth};
+use mock_motor::{Clock, FaultSpec, LegSet, MockMotorConfig, Robot, Truth};
 
 #[derive(Debug, Parser)]
 #[command(
@@ -25,9 +25,9 @@ struct Args {
     /// realtime (physics follows the wall clock) or lockstep (one period per command).
     #[arg(long, default_value = "realtime")]
     clock: Clock,
-    /// The simulated leg: FR, FL, RR or RL.
-    #[arg(long, default_value = "FR")]
-    leg: Leg,
+    /// The simulated legs: "all" or names separated by commas (FR, FL, RR, RL).
+    #[arg(long, alias = "leg", default_value = "all")]
+    legs: LegSet,
     /// Truth file (default: the built-in assets/truth/a1-2022.toml).
     #[arg(long)]
     truth: Option<PathBuf>,
@@ -98,7 +98,7 @@ fn run(args: Args) -> Result<()> {
         listen: args.listen,
         robot: args.robot,
         clock: args.clock,
-        leg: args.leg,
+        legs: args.legs,
         truth,
         faults: args.faults,
         seed: args.seed,
@@ -121,10 +121,10 @@ fn run(args: Args) -> Result<()> {
     }
     let handle = mock_motor::spawn(config)?;
     eprintln!(
-        "mock-motor: serving {} {:?} leg {} on {}",
+        "mock-motor: serving {} {:?} legs {} on {}",
         args.robot,
         args.clock,
-        args.leg,
+        args.legs,
         handle.local_addr()
     );
     let start = Instant::now();

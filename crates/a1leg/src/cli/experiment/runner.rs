@@ -108,11 +108,9 @@ pub fn experiment_loop<L: RobotLink>(
     nominal: &LegModel,
 ) -> anyhow::Result<ControlLoop<L>> {
     let controller = Controller::new(&cfg.controller, nominal).context("controller")?;
-    Ok(ControlLoop::new(
-        link,
-        cfg.loop_params(1),
-        Box::new(controller),
-    ))
+    let mut controllers: leg_loop::PerLeg<Box<Controller>> = Default::default();
+    controllers[cfg.first_leg().index()] = Some(Box::new(controller));
+    ControlLoop::new(link, cfg.loop_params(1), controllers).context("the experiment's loop")
 }
 
 /// Runs `config` on the scenario. `progress` is called with the Run tick every 100 ticks.
@@ -128,7 +126,7 @@ pub fn run(
     let truth = &scenario.truth;
     let robot = EmulatedRobot::new(
         truth,
-        Leg::FR,
+        &[Leg::FR],
         Robot::A1,
         Vec3::from(START_POSE),
         scenario.seed,
@@ -168,7 +166,7 @@ pub fn run(
         // The true state the state about to be read was sampled from.
         let (q_true, _) = lp.link().robot().plant().true_state();
         let out = lp.tick(&clock, clock.now_ns());
-        let s = &out.sample;
+        let s = out.sample();
         if s.state == SupervisorState::Fault {
             let t = run_start.map_or(0.0, |r| (k - r) as f64 * period);
             failure = Some(format!(
@@ -180,7 +178,7 @@ pub fn run(
             ));
             break;
         }
-        let Some(d) = out.diagnostics else {
+        let Some(d) = out.driven().next().and_then(|o| o.diagnostics) else {
             if run_start.is_none() && k > start_budget {
                 failure = Some(format!(
                     "the loop did not reach Run within {START_BUDGET_S} s (state {})",
