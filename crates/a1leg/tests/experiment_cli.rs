@@ -466,3 +466,50 @@ fn bad_seeds_are_refused_naming_the_option() {
     );
     assert!(!out.exists(), "nothing may run on a bad --seeds");
 }
+
+#[test]
+fn legs_run_the_experiment_on_each_leg_with_its_own_model() {
+    let tmp = tempfile::tempdir().unwrap();
+    let out = tmp.path().join("legs");
+    experiment_ok(
+        &[
+            "--controller",
+            "proposed",
+            "--duration",
+            "1.5",
+            "--legs",
+            "FR,RL",
+        ],
+        &out,
+    );
+    for leg in ["FR", "RL"] {
+        assert!(out.join(leg).join("metrics.json").is_file(), "{leg}");
+    }
+    assert!(!out.join("FL").exists() && !out.join("metrics.json").exists());
+    let table = json(&out.join("legs.json"));
+    let rows = table["per_leg"].as_array().unwrap();
+    assert_eq!(rows.len(), 2);
+    assert_eq!(
+        (rows[0]["leg"].as_str(), rows[1]["leg"].as_str()),
+        (Some("FR"), Some("RL"))
+    );
+    // Each leg is its own chain: RL (rear, left: mirrored) does not track exactly as FR.
+    let rms = |leg: &str| {
+        json(&out.join(leg).join("metrics.json"))["controllers"]["proposed"]
+            ["rms_tracking_error_last_2s_rad"]
+            .as_f64()
+            .unwrap()
+    };
+    assert!(rms("FR") > 0.0 && rms("RL") > 0.0);
+    assert_ne!(rms("FR"), rms("RL"));
+    let md = std::fs::read_to_string(out.join("legs.md")).unwrap();
+    assert!(md.contains("| FR |") && md.contains("| RL |"), "{md}");
+    // A leg name that is not one is refused, naming it.
+    let o = Command::new(env!("CARGO_BIN_EXE_a1leg"))
+        .args(["experiment", "--legs", "FR,XX", "--out"])
+        .arg(tmp.path().join("bad"))
+        .output()
+        .unwrap();
+    assert!(!o.status.success());
+    assert!(String::from_utf8_lossy(&o.stderr).contains("XX"));
+}

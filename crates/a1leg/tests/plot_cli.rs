@@ -204,3 +204,64 @@ fn a_missing_or_foreign_file_is_refused_naming_it() {
     );
     assert!(!dir.path().join("plots").exists(), "nothing written");
 }
+
+#[test]
+fn plot_takes_one_leg_of_a_robot_recording_and_names_the_legs_it_has() {
+    let dir = tempfile::tempdir().unwrap();
+    let (mut rt, consumer, _events) = telemetry::channel(8192, 16);
+    let recorder = Recorder::start(
+        RecorderConfig {
+            dir: Some(dir.path().join("rec")),
+            ..RecorderConfig::default()
+        },
+        consumer,
+    )
+    .unwrap();
+    // FR and RL at every tick; RL's thigh far from FR's.
+    for k in 0..1500 {
+        let fr = synthetic(k);
+        let mut rl = Sample {
+            leg: a1_proto::Leg::RL,
+            ..fr
+        };
+        rl.q[1] += 1.0;
+        assert!(rt.push_sample(fr));
+        assert!(rt.push_sample(rl));
+    }
+    let recording = recorder.stop().unwrap().unwrap().path;
+    let read = a1legd_api::recording::read_recording(&recording).unwrap();
+    assert_eq!(read.legs(), [a1_proto::Leg::FR, a1_proto::Leg::RL]);
+    let rl = read.of_leg(Some(a1_proto::Leg::RL)).unwrap();
+    assert_eq!(rl.states.len(), 1500);
+    assert!(rl.states.iter().all(|s| s.leg == a1_proto::Leg::RL));
+    assert_eq!(
+        rl.timing.len(),
+        1500,
+        "one timing message per tick, not per leg"
+    );
+    let fr = read.of_leg(None).unwrap();
+    assert!((rl.states[7].q[1] - fr.states[7].q[1] - 1.0).abs() < 1e-12);
+
+    let plot = |leg: &str| {
+        Command::new(env!("CARGO_BIN_EXE_a1leg"))
+            .arg("plot")
+            .arg(&recording)
+            .arg("--out")
+            .arg(dir.path().join(format!("plots-{leg}")))
+            .args(["--leg", leg])
+            .output()
+            .unwrap()
+    };
+    let ok = plot("RL");
+    let stdout = String::from_utf8_lossy(&ok.stdout);
+    assert!(
+        ok.status.success(),
+        "{stdout}{}",
+        String::from_utf8_lossy(&ok.stderr)
+    );
+    assert!(stdout.contains("1500 samples"), "{stdout}");
+    let missing = plot("FL");
+    assert!(!missing.status.success());
+    let stderr = String::from_utf8_lossy(&missing.stderr);
+    assert!(stderr.contains("no leg FL (it has: FR, RL)"), "{stderr}");
+}

@@ -93,6 +93,11 @@ pub struct Args {
     /// Also run a robustness sweep.
     #[arg(long, value_enum)]
     pub sweep: Option<Sweep>,
+    /// The legs to run the experiment on: "all" or names separated by commas. Each leg is
+    /// its own 3-DoF chain (trunk fixed) with its own nominal model and truth (rear legs
+    /// mirrored); several legs write OUT/<leg>/ each and a table of the legs, legs.md.
+    #[arg(long, default_value = "FR")]
+    pub legs: a1_proto::LegSet,
 }
 
 fn preset_config(args: &Args) -> anyhow::Result<ControllerConfig> {
@@ -219,34 +224,41 @@ pub fn run(args: &Args) -> anyhow::Result<()> {
         .as_ref()
         .map_or_else(|| vec![args.seed], |s| s.list.clone());
     let multi = seeds.len() > 1;
-    let scenarios: Vec<Scenario> = seeds
-        .iter()
-        .map(|&seed| Scenario {
-            truth: truth.clone(),
-            nominal: LegModel::a1_nominal(Leg::FR),
-            daemon: daemon.clone(),
-            duration: args.duration,
-            seed,
-        })
-        .collect();
-    // One seed writes into OUT itself, as before `--seeds` existed.
-    let dirs: Vec<PathBuf> = seeds
-        .iter()
-        .map(|s| {
-            if multi {
-                args.out.join(format!("seed-{s}"))
+    let legs: Vec<Leg> = args.legs.legs().collect();
+    let several_legs = legs.len() > 1;
+    // Scenarios leg by leg, each leg's seeds in order.
+    let mut scenarios = Vec::new();
+    let mut dirs = Vec::new();
+    for &leg in &legs {
+        let leg_out = if several_legs {
+            args.out.join(leg.name())
+        } else {
+            args.out.clone()
+        };
+        for &seed in &seeds {
+            scenarios.push(Scenario {
+                truth: truth.clone(),
+                nominal: LegModel::a1_nominal(leg),
+                daemon: runner::daemon_config_for_leg(&daemon, leg),
+                duration: args.duration,
+                seed,
+                leg,
+            });
+            // One seed writes into the leg's folder itself, as before `--seeds` existed.
+            dirs.push(if multi {
+                leg_out.join(format!("seed-{seed}"))
             } else {
-                args.out.clone()
-            }
-        })
-        .collect();
+                leg_out.clone()
+            });
+        }
+    }
     for dir in &dirs {
         std::fs::create_dir_all(dir)
             .with_context(|| format!("creating output directory {}", dir.display()))?;
     }
     let preset = preset_name(args.preset);
     let plan = plan(&base, args.controller, args.sweep);
-    let tasks = seeds.len() * plan.len();
+    let tasks = scenarios.len() * plan.len();
     let jobs = args
         .jobs
         .map_or_else(
@@ -288,20 +300,47 @@ pub fn run(args: &Args) -> anyhow::Result<()> {
     }
     let (seed_metrics, timings) = result?;
 
-    if multi {
-        let per_seed: Vec<(u64, &serde_json::Value)> =
-            seeds.iter().copied().zip(&seed_metrics).collect();
-        let text = args.seeds.as_ref().map_or("", |s| s.text.as_str());
-        let names: Vec<&str> = plan.iter().map(|(n, _)| n.as_str()).collect();
-        let (table, markdown) = seeds::seeds_table(preset, text, &names, &per_seed);
-        let path = args.out.join("seeds.json");
+    let names: Vec<&str> = plan.iter().map(|(n, _)| n.as_str()).collect();
+    for (k, &leg) in legs.iter().enumerate() {
+        let leg_metrics = &seed_metrics[k * seeds.len()..(k + 1) * seeds.len()];
+        let leg_out = if several_legs {
+            args.out.join(leg.name())
+        } else {
+            args.out.clone()
+        };
+        if several_legs {
+            eprintln!("{leg}:");
+        }
+        if multi {
+            let per_seed: Vec<(u64, &serde_json::Value)> =
+                seeds.iter().copied().zip(leg_metrics).collect();
+            let text = args.seeds.as_ref().map_or("", |s| s.text.as_str());
+            let (table, markdown) = seeds::seeds_table(preset, text, &names, &per_seed);
+            let path = leg_out.join("seeds.json");
+            std::fs::write(&path, serde_json::to_string_pretty(&table)? + "\n")
+                .with_context(|| format!("writing {}", path.display()))?;
+            let path = leg_out.join("seeds.md");
+            std::fs::write(&path, &markdown)
+                .with_context(|| format!("writing {}", path.display()))?;
+            eprint!("{markdown}");
+        } else if let Some(m) = leg_metrics.first() {
+            print_summary(&plan, m);
+        }
+    }
+    if several_legs {
+        // The first seed's figures of every leg side by side.
+        let per_leg: Vec<(Leg, &serde_json::Value)> = legs
+            .iter()
+            .enumerate()
+            .map(|(k, &l)| (l, &seed_metrics[k * seeds.len()]))
+            .collect();
+        let (table, markdown) = seeds::legs_table(preset, seeds[0], &per_leg);
+        let path = args.out.join("legs.json");
         std::fs::write(&path, serde_json::to_string_pretty(&table)? + "\n")
             .with_context(|| format!("writing {}", path.display()))?;
-        let path = args.out.join("seeds.md");
+        let path = args.out.join("legs.md");
         std::fs::write(&path, &markdown).with_context(|| format!("writing {}", path.display()))?;
         eprint!("{markdown}");
-    } else if let Some(m) = seed_metrics.first() {
-        print_summary(&plan, m);
     }
     report_timing(&args.out, jobs, wall_s, &plan, &timings)?;
     eprintln!("wrote {}", args.out.display());

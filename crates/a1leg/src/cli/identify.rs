@@ -39,6 +39,9 @@ pub struct Args {
     /// Singular values below this fraction of the largest are treated as unidentifiable.
     #[arg(long, default_value_t = 1e-4)]
     pub rank_tolerance: f64,
+    /// The leg of a recording to identify (FR, FL, RR, RL); default: the first it has.
+    #[arg(long)]
+    pub leg: Option<a1_proto::Leg>,
 }
 
 /// One recorded sample.
@@ -121,11 +124,17 @@ pub fn read_csv(text: &str, origin: &str) -> anyhow::Result<Vec<Record>> {
 /// is the commanded one as the wire carries it. Ticks with motor gains (ramp, hold, damping)
 /// or a stale state end a run: the torque that acted there is not known exactly. `bytes` is
 /// the file's content, `path` names it in errors.
-pub fn read_recording_records(path: &std::path::Path, bytes: &[u8]) -> anyhow::Result<Vec<Record>> {
+pub fn read_recording_records(
+    path: &std::path::Path,
+    bytes: &[u8],
+    leg: Option<a1_proto::Leg>,
+) -> anyhow::Result<Vec<Record>> {
     use a1legd_api::recording::parse_recording;
     use leg_loop::telemetry::SupervisorState;
     let origin = path.display();
-    let rec = parse_recording(path, bytes)?;
+    let rec = parse_recording(path, bytes)?
+        .of_leg(leg)
+        .map_err(|e| anyhow::anyhow!("{origin}: {e}"))?;
     let mut commands = rec.commands.iter().peekable();
     // (tick, time_ns, record) of every usable tick, in tick order.
     let mut usable: Vec<(u64, u64, Record)> = Vec::new();
@@ -336,7 +345,7 @@ pub fn run(args: &Args) -> anyhow::Result<()> {
     let origin = args.data.display().to_string();
     let bytes = std::fs::read(&args.data).with_context(|| format!("reading {origin}"))?;
     let records = if bytes.starts_with(mcap::MAGIC) {
-        read_recording_records(&args.data, &bytes)?
+        read_recording_records(&args.data, &bytes, args.leg)?
     } else {
         let text = String::from_utf8(bytes)
             .with_context(|| format!("{origin} is neither an MCAP recording nor a text CSV"))?;

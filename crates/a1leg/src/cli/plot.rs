@@ -20,13 +20,18 @@ pub struct Args {
     /// Most points drawn per line (longer runs are decimated evenly).
     #[arg(long, default_value_t = 4000)]
     pub max_points: usize,
+    /// The leg to plot (FR, FL, RR, RL); default: the first leg the recording has.
+    #[arg(long)]
+    pub leg: Option<a1_proto::Leg>,
 }
 
 const JOINT_NAMES: [&str; JOINTS] = ["hip", "thigh", "calf"];
 const SIZE_3: (u32, u32) = (1400, 1200);
 
 pub fn run(args: &Args) -> anyhow::Result<()> {
-    let recording = read_recording(&args.recording)?;
+    let recording = read_recording(&args.recording)?
+        .of_leg(args.leg)
+        .map_err(|e| anyhow::anyhow!("{}: {e}", args.recording.display()))?;
     let written = write_plots(&recording, &args.out, args.max_points)
         .with_context(|| format!("plotting {}", args.recording.display()))?;
     print!("{}", describe(&recording, &args.recording));

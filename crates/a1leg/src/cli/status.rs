@@ -230,6 +230,28 @@ pub fn format_summary(
         "motors:       {:.0} / {:.0} / {:.0} deg C{derating}",
         s.temperature[0], s.temperature[1], s.temperature[2]
     );
+    if s.legs.len() > 1 {
+        // Several legs: the lines above are the first one's; one line each here.
+        for l in &s.legs {
+            let fault = if l.fault_detail.is_empty() {
+                String::new()
+            } else {
+                format!("  fault {}", l.fault_detail)
+            };
+            let _ = writeln!(
+                o,
+                "leg {}:       {:<10} {:<12} |q-q_d| {:.4} rad  tau {}  motors {:.0} / {:.0} / {:.0} deg C{fault}",
+                l.leg,
+                l.state.as_str(),
+                l.controller_mode.name(),
+                l.tracking_error,
+                joints(&l.tau_cmd),
+                l.temperature[0],
+                l.temperature[1],
+                l.temperature[2],
+            );
+        }
+    }
     let e = &s.estimates;
     let shown: Vec<String> = e
         .leading
@@ -348,6 +370,47 @@ mod tests {
         assert!(text.contains("DEGRADED"), "{text}");
         assert!(text.contains("SCHED_FIFO refused: EPERM"), "{text}");
         assert!(text.contains("p99.9 42.0"), "{text}");
+    }
+
+    #[test]
+    fn summary_shows_each_leg_when_several_are_driven() {
+        use a1legd_api::status::{EstimatesSummary, LegSnapshot};
+        let leg = |leg: a1_proto::Leg, state, fault_detail: &str| LegSnapshot {
+            leg,
+            state,
+            fault_reason: FaultReason::None,
+            fault_detail: fault_detail.into(),
+            controller_mode: ControllerMode::Proposed,
+            q: [0.0; 3],
+            q_d: [0.0; 3],
+            tau_cmd: [1.5, -2.0, 0.25],
+            temperature: [31.0, 32.0, 33.0],
+            torque_derating: 1.0,
+            tracking_error: 0.0123,
+            estimates: EstimatesSummary::default(),
+        };
+        let s = StatusSnapshot {
+            legs: vec![
+                leg(a1_proto::Leg::FR, SupervisorState::Fault, "other_leg"),
+                leg(
+                    a1_proto::Leg::RL,
+                    SupervisorState::Fault,
+                    "position_band on joint 2",
+                ),
+            ],
+            ..StatusSnapshot::default()
+        };
+        let text = format_summary(&s, None, None);
+        assert!(text.contains("leg FR:"), "{text}");
+        assert!(text.contains("fault position_band on joint 2"), "{text}");
+        assert!(text.contains("|q-q_d| 0.0123 rad"), "{text}");
+        assert!(text.contains("31 / 32 / 33 deg C"), "{text}");
+        // One leg: no per-leg block (the lines above are that leg's).
+        let one = StatusSnapshot {
+            legs: vec![leg(a1_proto::Leg::FR, SupervisorState::Run, "")],
+            ..StatusSnapshot::default()
+        };
+        assert!(!format_summary(&one, None, None).contains("leg FR:"));
     }
 
     #[test]

@@ -64,6 +64,66 @@ pub struct Recording {
     pub truncated: Option<String>,
 }
 
+impl Recording {
+    /// The legs the recording has states of, in leg order.
+    pub fn legs(&self) -> Vec<a1_proto::Leg> {
+        let set: Vec<a1_proto::Leg> = self.states.iter().map(|s| s.leg).collect();
+        a1_proto::LegSet::of(&set).legs().collect()
+    }
+
+    /// The recording of one leg: its states, commands and estimates, the events of that leg
+    /// and of the robot as a whole, and the timing. `None` picks the first recorded leg. An
+    /// error names the legs the recording has.
+    pub fn of_leg(&self, leg: Option<a1_proto::Leg>) -> Result<Recording, String> {
+        let legs = self.legs();
+        let leg = match leg {
+            Some(l) if legs.contains(&l) => l,
+            Some(l) => {
+                let names: Vec<&str> = legs.iter().map(|l| l.name()).collect();
+                return Err(format!(
+                    "the recording has no leg {l} (it has: {})",
+                    if names.is_empty() {
+                        "none".to_string()
+                    } else {
+                        names.join(", ")
+                    }
+                ));
+            }
+            None => match legs.first() {
+                Some(&l) => l,
+                None => return Ok(self.clone()),
+            },
+        };
+        Ok(Recording {
+            states: self
+                .states
+                .iter()
+                .filter(|m| m.leg == leg)
+                .cloned()
+                .collect(),
+            commands: self
+                .commands
+                .iter()
+                .filter(|m| m.leg == leg)
+                .cloned()
+                .collect(),
+            estimates: self
+                .estimates
+                .iter()
+                .filter(|m| m.leg == leg)
+                .cloned()
+                .collect(),
+            events: self
+                .events
+                .iter()
+                .filter(|e| e.leg.is_none_or(|l| l == leg))
+                .copied()
+                .collect(),
+            ..self.clone()
+        })
+    }
+}
+
 /// Reads the whole recording at `path`.
 pub fn read_recording(path: &Path) -> Result<Recording, RecordingReadError> {
     let bytes = std::fs::read(path).map_err(|source| RecordingReadError::Io {

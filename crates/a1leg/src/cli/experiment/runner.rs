@@ -75,6 +75,19 @@ pub struct Scenario {
     pub daemon: Config,
     pub duration: f64,
     pub seed: u64,
+    /// The leg the experiment runs on (its nominal model is `nominal`).
+    pub leg: Leg,
+}
+
+/// `daemon` driving leg `leg` alone, with the robot-wide settings (any leg tables of
+/// `daemon` for that leg apply).
+pub fn daemon_config_for_leg(daemon: &Config, leg: Leg) -> Config {
+    let mut cfg = daemon.clone();
+    let own = cfg.legs[leg.index()].take();
+    cfg.legs = Default::default();
+    cfg.legs[leg.index()] = own;
+    cfg.robot.legs = a1_proto::LegSet::of(&[leg]);
+    cfg
 }
 
 /// The daemon's built-in configuration for the experiment: exactly its defaults (a config
@@ -126,7 +139,7 @@ pub fn run(
     let truth = &scenario.truth;
     let robot = EmulatedRobot::new(
         truth,
-        &[Leg::FR],
+        &[scenario.leg],
         Robot::A1,
         Vec3::from(START_POSE),
         scenario.seed,

@@ -272,9 +272,70 @@ pub fn seeds_table(
     (table, md)
 }
 
+/// legs.json and legs.md: the same figures as the seeds table, one row per leg (one seed's
+/// runs each). A missing transient is "never", any other missing figure "n/a".
+pub fn legs_table(preset: &str, seed: u64, per_leg: &[(a1_proto::Leg, &Value)]) -> (Value, String) {
+    let mut rows = Vec::new();
+    let mut md = format!(
+        "The experiment on each leg (seed {seed}, {preset} preset; rear legs mirrored):\n\n\
+         | leg | proposed transient 0.02 / 0.05 rad (s) | proposed RMS, last 2 s (rad) \
+         | conventional / proposed RMS | proposed parameter error end / start |\n\
+         |---|---|---|---|---|\n"
+    );
+    for (leg, metrics) in per_leg {
+        let f = seed_figures(metrics);
+        let mut row = serde_json::Map::new();
+        row.insert("leg".into(), json!(leg.name()));
+        for (k, v) in SEED_KEYS.iter().zip(&f) {
+            row.insert((*k).into(), json!(v));
+        }
+        rows.push(Value::Object(row));
+        let one = |v: Option<f64>| spread(&[v]);
+        md.push_str(&format!(
+            "| {leg} | {} / {} | {} | {} | {} |\n",
+            transient_cell(&one(f[0])),
+            transient_cell(&one(f[1])),
+            value_cell(&one(f[2])),
+            value_cell(&one(f[3])),
+            value_cell(&one(f[4])),
+        ));
+    }
+    let table = json!({ "preset": preset, "seed": seed, "per_leg": rows });
+    (table, md)
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn the_legs_table_has_a_row_per_leg_with_never_for_a_missing_transient() {
+        let fr = json!({ "controllers": {
+            "proposed": { "transient_time_s_by_threshold": { "0.02": 0.61 },
+                          "transient_time_s": 0.474, "rms_tracking_error_last_2s_rad": 0.002,
+                          "param_error_final": 0.1, "param_error_initial": 1.0 },
+            "conventional": { "rms_tracking_error_last_2s_rad": 0.02 } } });
+        let rl = json!({ "controllers": { "proposed": {
+            "transient_time_s": null, "rms_tracking_error_last_2s_rad": 0.003 } } });
+        let (table, md) = legs_table(
+            "tuned",
+            1,
+            &[(a1_proto::Leg::FR, &fr), (a1_proto::Leg::RL, &rl)],
+        );
+        assert_eq!(table["per_leg"][1]["leg"], "RL");
+        assert_eq!(
+            table["per_leg"][0]["conventional_over_proposed_rms"],
+            json!(10.0)
+        );
+        assert!(
+            md.contains("| FR | 0.610 / 0.474 | 0.00200 | 10.0 | 0.100 |"),
+            "{md}"
+        );
+        assert!(
+            md.contains("| RL | never / never | 0.00300 | n/a | n/a |"),
+            "{md}"
+        );
+    }
 
     #[test]
     fn seed_cells_show_the_spread_and_never() {
