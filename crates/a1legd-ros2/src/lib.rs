@@ -68,8 +68,8 @@ pub struct Ros2Options {
     pub node_name: String,
     /// The only networks DDS uses (discovery and data); empty: every interface.
     pub networks: Vec<IpAddr>,
-    /// URDF names of the driven joints, hip first.
-    pub joint_names: [String; 3],
+    /// URDF names of the driven joints: hip, thigh, calf of each driven leg, in leg order.
+    pub joint_names: Vec<String>,
     /// `header.frame_id` of every message.
     pub frame_id: String,
     /// Subscribe to `joint_trajectory` and `commands`.
@@ -227,20 +227,27 @@ impl Ros2Node {
         }
     }
 
+    /// One message of every leg's joints (`legs` in leg order, as the names are).
     fn joint_state(
         &self,
         unix_ns: u64,
-        q: &[f64; 3],
-        dq: &[f64; 3],
-        effort: &[f64; 3],
+        legs: &[Sample],
+        values: impl Fn(&Sample) -> [&[f64; 3]; 3],
     ) -> JointState {
-        JointState {
+        let mut m = JointState {
             header: self.header(unix_ns),
-            name: self.options.joint_names.to_vec(),
-            position: q.to_vec(),
-            velocity: dq.to_vec(),
-            effort: effort.to_vec(),
+            name: self.options.joint_names.clone(),
+            position: Vec::with_capacity(3 * legs.len()),
+            velocity: Vec::with_capacity(3 * legs.len()),
+            effort: Vec::with_capacity(3 * legs.len()),
+        };
+        for s in legs {
+            let [q, dq, effort] = values(s);
+            m.position.extend_from_slice(q);
+            m.velocity.extend_from_slice(dq);
+            m.effort.extend_from_slice(effort);
         }
+        m
     }
 
     fn count<M>(&self, result: Result<(), ros2_client::WriteError<M>>) {
@@ -251,18 +258,27 @@ impl Ros2Node {
         counter.fetch_add(1, Ordering::Relaxed);
     }
 
-    /// The measured joints on `joint_states` (effort: the motors' torque estimate) and the
-    /// reference model's desired joints on `joint_states_desired` (effort: the torque sent).
-    pub fn publish_sample(&self, s: &Sample, unix_ns: u64) {
-        let measured = self.joint_state(unix_ns, &s.q, &s.dq, &s.tau_est);
+    /// One tick of every driven leg (`legs`: one sample each, in leg order): the measured
+    /// joints on `joint_states` (effort: the motors' torque estimate) and the reference
+    /// model's desired joints on `joint_states_desired` (effort: the torque sent).
+    pub fn publish_sample(&self, legs: &[Sample], unix_ns: u64) {
+        let measured = self.joint_state(unix_ns, legs, |s| [&s.q, &s.dq, &s.tau_est]);
         self.count(self.joint_states.publish(measured));
-        let desired = self.joint_state(unix_ns, &s.q_d, &s.dq_d, &s.tau_cmd);
+        let desired = self.joint_state(unix_ns, legs, |s| [&s.q_d, &s.dq_d, &s.tau_cmd]);
         self.count(self.desired.publish(desired));
     }
 
-    /// Supervisor state, controller mode and fault of `s` on `diagnostics`; `source` says
-    /// what drives the path (the config, or ROS 2 setpoints).
-    pub fn publish_diagnostics(&self, s: &Sample, unix_ns: u64, source: &str) {
+    /// Each leg's supervisor state, controller mode and fault on `diagnostics`, one status
+    /// per leg; `source` says what drives the path (the config, or ROS 2 setpoints).
+    pub fn publish_diagnostics(&self, legs: &[Sample], unix_ns: u64, source: &str) {
+        let array = DiagnosticArray {
+            header: self.header(unix_ns),
+            status: legs.iter().map(|s| self.leg_status(s, source)).collect(),
+        };
+        self.count(self.diagnostics.publish(array));
+    }
+
+    fn leg_status(&self, s: &Sample, source: &str) -> DiagnosticStatus {
         let level = match s.state {
             SupervisorState::Run => 0,
             SupervisorState::Fault => 2,
@@ -272,9 +288,9 @@ impl Ros2Node {
             key: key.to_string(),
             value,
         };
-        let status = DiagnosticStatus {
+        DiagnosticStatus {
             level,
-            name: format!("{}: {} leg", self.options.node_name, leg_of(&self.options)),
+            name: format!("{}: {} leg", self.options.node_name, s.leg),
             message: format!("{}, mode {}, fault {}", s.state, s.mode.name(), s.fault),
             hardware_id: "unitree-a1".to_string(),
             values: vec![
@@ -285,12 +301,7 @@ impl Ros2Node {
                 kv("tick", s.tick.to_string()),
                 kv("setpoint_source", source.to_string()),
             ],
-        };
-        let array = DiagnosticArray {
-            header: self.header(unix_ns),
-            status: vec![status],
-        };
-        self.count(self.diagnostics.publish(array));
+        }
     }
 }
 
@@ -301,9 +312,4 @@ fn creation_error<E: std::fmt::Debug>(what: &str) -> impl FnOnce(E) -> Ros2Error
         what,
         reason: format!("{e:?}"),
     }
-}
-
-/// "FR" from "FR_hip_joint".
-fn leg_of(options: &Ros2Options) -> &str {
-    options.joint_names[0].split('_').next().unwrap_or_default()
 }

@@ -221,10 +221,10 @@ fn robot_view(cfg: &Config) -> Option<RobotView> {
         },
         None => leg_dynamics::A1_NOMINAL_URDF.to_string(),
     };
-    let view = cfg
-        .nominal_model(cfg.first_leg())
+    let models: Result<Vec<_>, _> = cfg.driven_legs().map(|l| cfg.nominal_model(l)).collect();
+    let view = models
         .map_err(anyhow::Error::new)
-        .and_then(|m| RobotView::new(m, &text).map_err(anyhow::Error::new));
+        .and_then(|m| RobotView::of_legs(m, &text).map_err(anyhow::Error::new));
     match view {
         Ok(v) => Some(v),
         Err(e) => {
@@ -239,7 +239,7 @@ fn robot_view(cfg: &Config) -> Option<RobotView> {
 fn start_live_view(
     cfg: &Config,
     view: Option<&RobotView>,
-    truth: Option<EstimateTruth>,
+    truth: LegTruths,
     time_base: a1legd_api::recording::TimeBase,
 ) -> Option<(LiveView, Feed)> {
     if !cfg.live.enabled {
@@ -285,13 +285,18 @@ fn start_ros2(
     if !r.enabled {
         return None;
     }
-    let joint_names = match cfg.nominal_model(cfg.first_leg()) {
-        Ok(m) => m.joints().clone().map(|j| j.name),
-        Err(e) => {
-            tracing::error!(error = %e, "ROS 2 interface unavailable");
-            return None;
+    // Every driven leg's joints, in leg order; setpoints drive the first leg.
+    let mut joint_names = Vec::new();
+    for leg in cfg.driven_legs() {
+        match cfg.nominal_model(leg) {
+            Ok(m) => joint_names.extend(m.joints().clone().map(|j| j.name)),
+            Err(e) => {
+                tracing::error!(error = %e, "ROS 2 interface unavailable");
+                return None;
+            }
         }
-    };
+    }
+    let first_names: [String; 3] = std::array::from_fn(|j| joint_names[j].clone());
     let period_s = cfg.realtime.period_ns as f64 * 1e-9;
     let options = Ros2BridgeOptions {
         node: Ros2Options {
@@ -304,10 +309,10 @@ fn start_ros2(
             accept_setpoints: r.accept_setpoints,
         },
         every: (1.0 / (r.rate_hz * period_s)).round().max(1.0) as u64,
-        leg: cfg.first_leg(),
+        legs: cfg.driven_legs().count(),
         time_base,
         setpoints: r.accept_setpoints.then_some(SetpointLimits {
-            joint_names,
+            joint_names: first_names,
             joint_limits: cfg.leg(cfg.first_leg()).supervisor.joint_limits,
             band: cfg.leg(cfg.first_leg()).supervisor.position_band,
             velocity: cfg.leg(cfg.first_leg()).trajectory.max_velocity,
@@ -507,8 +512,7 @@ pub fn run(options: &RunOptions) -> anyhow::Result<()> {
     let time_base = a1legd_api::recording::TimeBase::from_system_clocks();
     let view = robot_view(&cfg);
     let truth = estimate_truth(&cfg);
-    let first_truth = truth[cfg.first_leg().index()].clone();
-    let live = start_live_view(&cfg, view.as_ref(), first_truth, time_base);
+    let live = start_live_view(&cfg, view.as_ref(), truth.clone(), time_base);
     let mut feeds = Vec::new();
     let live = live.map(|(l, f)| {
         feeds.push(f);

@@ -481,7 +481,7 @@ impl Worker {
         let written = self.with_recording(|r| {
             r.write_sample(s, dropped_samples, dropped_events)?;
             if s.tick.is_multiple_of(TRANSFORMS_EVERY) {
-                r.write_transforms(&view, s.time_ns, &s.q)?;
+                r.write_transforms(&view, s.leg, s.time_ns, &s.q)?;
             }
             Ok(())
         });

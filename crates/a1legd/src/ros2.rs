@@ -40,8 +40,8 @@ pub struct Ros2BridgeOptions {
     pub node: Ros2Options,
     /// Ticks between two joint states.
     pub every: u64,
-    /// The leg whose joints the interface carries (its joint names are that leg's).
-    pub leg: a1_proto::Leg,
+    /// How many legs are driven: a tick's joint states go out once all of them arrived.
+    pub legs: usize,
     /// The recorder's: stamps match the recording's log times.
     pub time_base: TimeBase,
     /// What setpoints may ask for; `None`: none are accepted.
@@ -107,9 +107,10 @@ impl Ros2Bridge {
         let publisher = Publisher {
             node,
             every: options.every.max(1),
-            leg: options.leg,
+            legs: options.legs.max(1),
+            tick: Vec::with_capacity(4),
             time_base: options.time_base,
-            last: None,
+            last: Vec::with_capacity(4),
             limits: options.setpoints,
             commands: options.commands,
             info: options.info,
@@ -186,10 +187,12 @@ fn run(
 struct Publisher {
     node: Ros2Node,
     every: u64,
-    leg: a1_proto::Leg,
+    legs: usize,
+    /// The samples of the tick being gathered, in leg order.
+    tick: Vec<Sample>,
     time_base: TimeBase,
-    /// The last sample whose diagnostics went out.
-    last: Option<Sample>,
+    /// The last tick whose diagnostics went out (its legs' samples).
+    last: Vec<Sample>,
     limits: Option<SetpointLimits>,
     commands: crossbeam_channel::Sender<Command>,
     info: Arc<Mutex<PlaneInfo>>,
@@ -204,10 +207,8 @@ struct Publisher {
 impl Publisher {
     fn drain(&mut self, consumer: &mut rtrb::Consumer<FeedItem>) {
         while let Ok(item) = consumer.pop() {
-            if let FeedItem::Sample { sample, .. } = item
-                && sample.leg == self.leg
-            {
-                self.publish(&sample);
+            if let FeedItem::Sample { sample, .. } = item {
+                self.gather(sample);
             }
         }
         self.take_setpoints();
@@ -251,20 +252,43 @@ impl Publisher {
         }
     }
 
-    fn publish(&mut self, s: &Sample) {
-        let unix_ns = self.time_base.log_time(s.time_ns);
-        if s.tick.is_multiple_of(self.every) {
-            self.node.publish_sample(s, unix_ns);
-        }
-        let changed = self
-            .last
-            .is_none_or(|l| (l.state, l.mode, l.fault) != (s.state, s.mode, s.fault));
-        if changed || s.tick.is_multiple_of(DIAGNOSTICS_EVERY) {
-            let source = self.path_source();
-            self.node.publish_diagnostics(s, unix_ns, &source);
-            self.last = Some(*s);
+    fn gather(&mut self, sample: Sample) {
+        if gather(&mut self.tick, self.legs, sample) {
+            let legs = std::mem::take(&mut self.tick);
+            self.publish(&legs);
+            self.tick = legs;
+            self.tick.clear();
         }
     }
+
+    fn publish(&mut self, legs: &[Sample]) {
+        let Some(first) = legs.first() else {
+            return;
+        };
+        let unix_ns = self.time_base.log_time(first.time_ns);
+        if first.tick.is_multiple_of(self.every) {
+            self.node.publish_sample(legs, unix_ns);
+        }
+        let key = |s: &Sample| (s.leg, s.state, s.mode, s.fault);
+        let changed = !self.last.iter().map(key).eq(legs.iter().map(key));
+        if changed || first.tick.is_multiple_of(DIAGNOSTICS_EVERY) {
+            let source = self.path_source();
+            self.node.publish_diagnostics(legs, unix_ns, &source);
+            self.last.clear();
+            self.last.extend_from_slice(legs);
+        }
+    }
+}
+
+/// Collects one tick's legs into `tick`; true once all `legs` driven legs' samples of the
+/// tick are in. A tick the fan-out lost a leg of is dropped when the next one begins: its
+/// names and values would not match.
+fn gather(tick: &mut Vec<Sample>, legs: usize, sample: Sample) -> bool {
+    if tick.first().is_some_and(|s| s.tick != sample.tick) {
+        tick.clear();
+    }
+    tick.push(sample);
+    tick.len() == legs
 }
 
 /// Counts a refused setpoint and logs its reason the first time it is seen.
@@ -281,4 +305,31 @@ fn refuse(counts: &SetpointCounts, logged: &mut HashSet<&'static str>, refusal: 
         .last_refusal
         .lock()
         .unwrap_or_else(PoisonError::into_inner) = Some(text);
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn a_tick_goes_out_once_every_leg_is_in_and_a_torn_tick_is_dropped() {
+        let sample = |tick, leg| Sample {
+            tick,
+            leg,
+            ..Sample::default()
+        };
+        let mut tick = Vec::new();
+        use a1_proto::Leg::*;
+        assert!(!gather(&mut tick, 2, sample(1, FR)));
+        assert!(gather(&mut tick, 2, sample(1, RL)));
+        tick.clear();
+        // Tick 2 lost RL in the fan-out: tick 3 starts afresh.
+        assert!(!gather(&mut tick, 2, sample(2, FR)));
+        assert!(!gather(&mut tick, 2, sample(3, FR)));
+        assert!(gather(&mut tick, 2, sample(3, RL)));
+        assert_eq!(
+            tick.iter().map(|s| (s.tick, s.leg)).collect::<Vec<_>>(),
+            [(3, FR), (3, RL)]
+        );
+    }
 }

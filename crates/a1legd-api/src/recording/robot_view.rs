@@ -29,46 +29,84 @@ pub enum RobotViewError {
     Encode(#[from] prost::EncodeError),
 }
 
-/// The driven leg as a viewer draws it: the model its transforms come from and the display
-/// URDF. Built once before the run (parses and allocates); cheap to clone.
+/// The driven legs as a viewer draws them: the models their transforms come from and the
+/// display URDF. Built once before the run (parses and allocates); cheap to clone.
 #[derive(Clone, Debug)]
 pub struct RobotView {
-    model: std::sync::Arc<LegModel>,
+    models: [Option<std::sync::Arc<LegModel>>; 4],
     urdf: std::sync::Arc<str>,
 }
 
 impl RobotView {
     /// The view of `model`'s leg, drawn from `urdf` (the text the model was loaded from).
     pub fn new(model: LegModel, urdf: &str) -> Result<Self, RobotViewError> {
-        let display = display_urdf(urdf, model.leg())?;
+        Self::of_legs(vec![model], urdf)
+    }
+
+    /// The view of every model's leg (one model per leg), drawn from `urdf`.
+    pub fn of_legs(models: Vec<LegModel>, urdf: &str) -> Result<Self, RobotViewError> {
+        let legs: Vec<Leg> = models.iter().map(LegModel::leg).collect();
+        let display = display_urdf_of(urdf, &legs)?;
+        let mut by_leg: [Option<std::sync::Arc<LegModel>>; 4] = Default::default();
+        for m in models {
+            let i = m.leg().index();
+            by_leg[i] = Some(std::sync::Arc::new(m));
+        }
         Ok(RobotView {
-            model: std::sync::Arc::new(model),
+            models: by_leg,
             urdf: display.into(),
         })
     }
 
+    /// The first drawn leg's model.
     pub fn model(&self) -> &LegModel {
-        &self.model
+        self.models
+            .iter()
+            .flatten()
+            .next()
+            .expect("a view draws at least one leg")
     }
 
-    /// The display URDF (trunk and driven leg, with visuals).
+    /// Whether leg `leg` is drawn.
+    pub fn draws(&self, leg: Leg) -> bool {
+        self.models[leg.index()].is_some()
+    }
+
+    /// The display URDF (trunk and the drawn legs, with visuals).
     pub fn urdf(&self) -> &str {
         &self.urdf
     }
 
-    /// Encodes the transforms at `q` into `out`; false (and nothing encoded) when `q` is not
-    /// finite, as after a glitched state: no pose is better than a broken one.
+    /// Encodes the first drawn leg's transforms at `q` into `out` (see
+    /// [`RobotView::encode_leg_transforms`]).
     pub fn encode_transforms(
         &self,
         q: &[f64; 3],
         unix_ns: u64,
         out: &mut Vec<u8>,
     ) -> Result<bool, RobotViewError> {
+        self.encode_leg_transforms(self.model().leg(), q, unix_ns, out)
+    }
+
+    /// Encodes leg `leg`'s transforms at `q` into `out`; false (and nothing encoded) when the
+    /// leg is not drawn or `q` is not finite, as after a glitched state: no pose is better
+    /// than a broken one.
+    pub fn encode_leg_transforms(
+        &self,
+        leg: Leg,
+        q: &[f64; 3],
+        unix_ns: u64,
+        out: &mut Vec<u8>,
+    ) -> Result<bool, RobotViewError> {
+        let Some(model) = &self.models[leg.index()] else {
+            out.clear();
+            return Ok(false);
+        };
         if !q.iter().all(|v| v.is_finite()) {
             out.clear();
             return Ok(false);
         }
-        encode_frame_transforms(&self.model, q, unix_ns, out)?;
+        encode_frame_transforms(model, q, unix_ns, out)?;
         Ok(true)
     }
 }
@@ -136,19 +174,29 @@ fn quaternion(rotation: &Mat3) -> Quaternion {
 
 /// `urdf` reduced to the trunk and `leg`, with visual geometry on every link.
 pub fn display_urdf(urdf: &str, leg: Leg) -> Result<String, RobotViewError> {
+    display_urdf_of(urdf, &[leg])
+}
+
+/// `urdf` reduced to the trunk and `legs`, with visual geometry on every link.
+pub fn display_urdf_of(urdf: &str, legs: &[Leg]) -> Result<String, RobotViewError> {
     let mut robot =
         urdf_rs::read_from_string(urdf).map_err(|e| RobotViewError::Parse(e.to_string()))?;
-    let prefix = format!("{leg}_");
-    let keep = |name: &str| name == BASE_FRAME || name.starts_with(&prefix);
+    let prefixes: Vec<String> = legs.iter().map(|l| format!("{l}_")).collect();
+    let keep =
+        |name: &str| name == BASE_FRAME || prefixes.iter().any(|p| name.starts_with(p.as_str()));
     robot.links.retain(|l| keep(&l.name));
     robot
         .joints
         .retain(|j| keep(&j.parent.link) && keep(&j.child.link));
-    let names = frame_names(leg);
-    for name in &names {
-        if !robot.links.iter().any(|l| &l.name == name) {
-            return Err(RobotViewError::MissingLink(name.clone()));
+    let mut feet = Vec::new();
+    for &leg in legs {
+        let names = frame_names(leg);
+        for name in &names {
+            if !robot.links.iter().any(|l| &l.name == name) {
+                return Err(RobotViewError::MissingLink(name.clone()));
+            }
         }
+        feet.push(names[4].clone());
     }
     robot.materials = vec![
         material("trunk_grey", [0.35, 0.35, 0.4, 1.0]),
@@ -170,7 +218,7 @@ pub fn display_urdf(urdf: &str, leg: Leg) -> Result<String, RobotViewError> {
                 [0.0; 3],
                 "trunk_grey",
             )]
-        } else if link.name == names[4] {
+        } else if feet.contains(&link.name) {
             vec![visual(
                 urdf_rs::Geometry::Sphere { radius: 0.02 },
                 [0.0; 3],
@@ -300,6 +348,37 @@ mod tests {
         assert!((v.origin.xyz.0[2] + 0.1).abs() < 1e-12);
         let (roll, pitch) = (v.origin.rpy.0[0], v.origin.rpy.0[1]);
         assert!(roll.abs() < 1e-12 && (pitch.abs() - std::f64::consts::PI).abs() < 1e-12);
+    }
+
+    #[test]
+    fn a_view_of_several_legs_draws_each_from_its_own_model() {
+        let models = vec![LegModel::a1_nominal(Leg::FR), LegModel::a1_nominal(Leg::RL)];
+        let view = RobotView::of_legs(models, leg_dynamics::A1_NOMINAL_URDF).unwrap();
+        let robot = urdf_rs::read_from_string(view.urdf()).unwrap();
+        let links: Vec<&str> = robot.links.iter().map(|l| l.name.as_str()).collect();
+        assert!(
+            links.contains(&"FR_foot") && links.contains(&"RL_foot"),
+            "{links:?}"
+        );
+        assert!(!links.iter().any(|l| l.starts_with("FL_")), "{links:?}");
+        assert!(view.draws(Leg::RL) && !view.draws(Leg::FL));
+        let q = [0.1, 0.9, -1.7];
+        let mut out = Vec::new();
+        assert!(
+            !view
+                .encode_leg_transforms(Leg::FL, &q, 0, &mut out)
+                .unwrap()
+        );
+        assert!(out.is_empty());
+        assert!(
+            view.encode_leg_transforms(Leg::RL, &q, 0, &mut out)
+                .unwrap()
+        );
+        let t = FrameTransforms::decode(out.as_slice()).unwrap();
+        assert_eq!(t.transforms[3].child_frame_id, "RL_foot");
+        let (_, foot) = compose(&t);
+        let expected = LegModel::a1_nominal(Leg::RL).foot_position(&Vec3::from(q));
+        assert!((foot - expected).norm() < 1e-9, "{foot} vs {expected}");
     }
 
     #[test]

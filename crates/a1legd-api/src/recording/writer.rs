@@ -358,17 +358,19 @@ impl McapRecording {
         Ok(())
     }
 
-    /// Writes the leg's `foxglove.FrameTransforms` at joint positions `q` to `/tf`, stamped
-    /// with the log time of `time_ns` (nothing when `q` is not finite).
+    /// Writes leg `leg`'s `foxglove.FrameTransforms` at joint positions `q` to `/tf`,
+    /// stamped with the log time of `time_ns` (nothing when `q` is not finite or the view
+    /// does not draw the leg).
     pub fn write_transforms(
         &mut self,
         view: &RobotView,
+        leg: a1_proto::Leg,
         time_ns: u64,
         q: &[f64; 3],
     ) -> Result<(), RecordingError> {
         let unix_ns = self.time_base.log_time(time_ns);
         let mut encoded = std::mem::take(&mut self.scratch);
-        let result = match view.encode_transforms(q, unix_ns, &mut encoded) {
+        let result = match view.encode_leg_transforms(leg, q, unix_ns, &mut encoded) {
             Ok(true) => self.put(slot::TF, time_ns, &encoded),
             Ok(false) => Ok(()),
             Err(e) => Err(RecordingError::Transforms(e)),

@@ -8,7 +8,7 @@ use a1legd_api::recording::channels::{
     CommandMessage, EstimatesMessage, ROBOT_DESCRIPTION_TOPIC, RobotDescriptionMessage,
     StateMessage, TimingMessage, channel_specs, event_json, slot,
 };
-use a1legd_api::recording::estimate_error::EstimateTruth;
+use a1legd_api::recording::estimate_error::LegTruths;
 use a1legd_api::recording::robot_view::RobotView;
 use a1legd_api::status::LiveCounters;
 use foxglove::websocket::{Client, ServerListener};
@@ -46,8 +46,8 @@ pub struct LiveOptions {
     pub view: RobotView,
     /// The recorder's, so live and recorded log times agree.
     pub time_base: TimeBase,
-    /// The truth `/estimates` takes the estimates' error against, when known.
-    pub truth: Option<EstimateTruth>,
+    /// Each leg's truth `/estimates` takes the estimates' error against, when known.
+    pub truth: LegTruths,
 }
 
 /// The live view's counters, shared with the status socket.
@@ -226,7 +226,9 @@ struct Publisher {
     rates: LiveRates,
     view: RobotView,
     time_base: TimeBase,
-    truth: Option<EstimateTruth>,
+    truth: LegTruths,
+    /// The tick whose `/timing` went out last (one per tick, not per leg).
+    timing_tick: Option<u64>,
     resend_description: Arc<AtomicBool>,
     buffer: Vec<u8>,
 }
@@ -258,6 +260,7 @@ impl Publisher {
             view: options.view.clone(),
             time_base: options.time_base,
             truth: options.truth.clone(),
+            timing_tick: None,
             resend_description: Arc::new(AtomicBool::new(true)),
             buffer: Vec::with_capacity(4096),
         })
@@ -292,30 +295,33 @@ impl Publisher {
         }
     }
 
-    /// Every leg's state, command and estimates (each message names its leg); the timing and
-    /// the 3D view's transforms once per tick, from the leg the view draws.
+    /// Every leg's state, command, estimates and transforms (each message names its leg);
+    /// the timing once per tick, with the first leg's sample.
     fn publish_sample(&mut self, s: &Sample, samples_dropped: u64, events_dropped: u64) {
-        let drawn = s.leg == self.view.model().leg();
+        let first_of_tick = self.timing_tick != Some(s.tick);
+        self.timing_tick = Some(s.tick);
         if LiveRates::due(self.rates.state_every, s.tick) {
             self.log_json(slot::STATE, s.time_ns, &StateMessage::from_sample(s));
             self.log_json(slot::COMMAND, s.time_ns, &CommandMessage::from_sample(s));
-            if drawn {
+            if first_of_tick {
                 let timing = TimingMessage::from_sample(s, samples_dropped, events_dropped);
                 self.log_json(slot::TIMING, s.time_ns, &timing);
             }
         }
         if LiveRates::due(self.rates.estimates_every, s.tick) {
-            let truth = self.truth.as_ref().filter(|_| drawn);
+            let truth = self.truth[s.leg.index()].as_ref();
             let estimates = EstimatesMessage::from_sample_and_truth(s, truth);
             self.log_json(slot::ESTIMATES, s.time_ns, &estimates);
         }
-        if drawn
-            && LiveRates::due(self.rates.transforms_every, s.tick)
+        if LiveRates::due(self.rates.transforms_every, s.tick)
             && self.channels[slot::TF].has_sinks()
         {
             let unix_ns = self.time_base.log_time(s.time_ns);
             let mut buffer = std::mem::take(&mut self.buffer);
-            if let Ok(true) = self.view.encode_transforms(&s.q, unix_ns, &mut buffer) {
+            if let Ok(true) = self
+                .view
+                .encode_leg_transforms(s.leg, &s.q, unix_ns, &mut buffer)
+            {
                 self.log(slot::TF, s.time_ns, &buffer);
             }
             self.buffer = buffer;
