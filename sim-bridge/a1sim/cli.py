@@ -1,4 +1,5 @@
-"""python -m a1sim: the MuJoCo A1 leg behind the Unitree low-level UDP protocol."""
+"""python -m a1sim: MuJoCo A1 legs (any set, the trunk welded) behind the Unitree low-level
+UDP protocol."""
 
 from __future__ import annotations
 
@@ -10,9 +11,9 @@ import sys
 from pathlib import Path
 
 from . import truth as truth_file
-from .leg import LegSim
-from .model import FRICTION_MODELS, LEGS, ModelError
-from .server import STANDING_POSE, LegServer, parse_listen, serve
+from .leg import RobotSim
+from .model import FRICTION_MODELS, LEGS, ModelError, parse_legs
+from .server import STANDING_POSE, RobotServer, parse_listen, serve
 
 DEFAULT_TRUTH = Path(__file__).resolve().parents[2] / "assets" / "truth" / "a1-2022.toml"
 
@@ -26,6 +27,13 @@ def _triple(text: str) -> tuple[float, float, float]:
     if len(values) != 3 or not all(math.isfinite(v) for v in values):
         raise argparse.ArgumentTypeError(f"{text!r}: expected three finite numbers HIP,THIGH,CALF")
     return values  # type: ignore[return-value]
+
+
+def _legs(text: str) -> tuple[str, ...]:
+    try:
+        return parse_legs(text)
+    except ModelError as e:
+        raise argparse.ArgumentTypeError(str(e)) from None
 
 
 def _positive(text: str) -> float:
@@ -53,7 +61,12 @@ def parser() -> argparse.ArgumentParser:
     p.add_argument("--listen", default="127.0.0.1:8007", help="HOST:PORT to serve on (port 0: any free port)")
     p.add_argument("--robot", choices=("a1", "go1"), default="a1", help="wire variant")
     p.add_argument("--clock", choices=("realtime", "lockstep"), default="realtime")
-    p.add_argument("--leg", choices=LEGS, default="FR", help="which leg is simulated")
+    # All four by default, as mock-motor and the daemon's default configuration: a client
+    # driving fewer legs meets the same robot from either emulator (the legs it leaves alone
+    # hang under what it sends them, as on mock-motor).
+    p.add_argument("--legs", "--leg", dest="legs", type=_legs, default=LEGS, metavar="all|FR,FL,RR,RL",
+                   help="the simulated legs: all (the default), or names separated by commas "
+                        "(--leg FR: that one leg); the others hold the standing pose")
     p.add_argument("--truth", type=Path, default=None, help=f"truth file (default {DEFAULT_TRUTH})")
     p.add_argument("--urdf", type=Path, default=None, help="use this URDF instead of the truth file's")
     p.add_argument("--seed", type=int, default=0, help="seed of the velocity noise")
@@ -65,7 +78,8 @@ def parser() -> argparse.ArgumentParser:
     p.add_argument("--period-ms", type=_positive, default=1.0, help="control period, ms (lockstep: per command)")
     p.add_argument("--watchdog-ms", type=_positive, default=None,
                    help="realtime: brake after this long without a valid command (default off)")
-    p.add_argument("--q0", type=_triple, default=STANDING_POSE, help="initial joint position HIP,THIGH,CALF, rad")
+    p.add_argument("--q0", type=_triple, default=STANDING_POSE,
+                   help="initial joint position HIP,THIGH,CALF of every simulated leg, rad")
     p.add_argument("--rt-priority", type=int, default=None,
                    help="run under SCHED_FIFO at this priority (1..99; needs the privilege), so the "
                         "realtime clock keeps up on a busy machine")
@@ -92,9 +106,9 @@ def main(argv: list[str] | None = None) -> int:
             truth = dataclasses.replace(truth, velocity_noise_std=0.0)
         if args.rt_priority is not None:
             set_realtime_priority(args.rt_priority)
-        sim = LegSim(truth, args.leg, args.q0, args.seed, args.friction_model, args.implicit_damping)
-        server = LegServer(
-            sim, args.robot, args.leg, args.clock, args.period_ms / 1000.0,
+        sim = RobotSim(truth, args.legs, args.q0, args.seed, args.friction_model, args.implicit_damping)
+        server = RobotServer(
+            sim, args.robot, args.legs, args.clock, args.period_ms / 1000.0,
             None if args.watchdog_ms is None else args.watchdog_ms / 1000.0,
         )
         serve(server, listen, args.duration, args.stats_json, ready=lambda m: print(m, flush=True))

@@ -349,16 +349,23 @@ def decode_low_state(data: bytes, robot: str = "a1") -> LowState:
 def decode_leg_commands(data: bytes, robot: str, first_motor: int) -> tuple[list[MotorCmd], bytes]:
     """The server's fast path: validates a LowCmd like `decode_low_cmd` and returns only the
     three records from `first_motor` on and the mode bytes of the twelve leg motors."""
+    return decode_motor_commands(data, robot, range(first_motor, first_motor + 3))
+
+
+def decode_motor_commands(data: bytes, robot: str, slots) -> tuple[list[MotorCmd], bytes]:
+    """The server's fast path: validates a LowCmd like `decode_low_cmd` and returns only the
+    records of the motor slots `slots` (in that order) and the mode bytes of the twelve leg
+    motors."""
     lay = _layout(robot)
     what = f"{robot.upper()} LowCmd"
     _check_frame(data, robot, lay.cmd_len, what)
     _check_crc(data, lay.cmd_crc_words, what)
-    leg = []
-    for i in range(first_motor, first_motor + 3):
+    records = []
+    for i in slots:
         mode, q, dq, tau, kp, kd, r0, r1, r2 = _MOTOR_CMD.unpack_from(data, lay.cmd_motors + 27 * i)
-        leg.append(MotorCmd(mode, q, dq, tau / TAU_SCALE, kp / KP_SCALE, kd / KD_SCALE, (r0, r1, r2)))
+        records.append(MotorCmd(mode, q, dq, tau / TAU_SCALE, kp / KP_SCALE, kd / KD_SCALE, (r0, r1, r2)))
     modes = bytes(data[lay.cmd_motors + 27 * i] for i in range(12))
-    return leg, modes
+    return records, modes
 
 
 class StateWriter:

@@ -1,19 +1,28 @@
-"""The simulated leg: MuJoCo rigid-body physics under mock-motor's motor law and sensors.
+"""The simulated legs: MuJoCo rigid-body physics under mock-motor's motor law and sensors.
 
-Mirrors crates/leg-plant (Plant::step): a period is split into ceil(period / dt) equal
-substeps; at the start of every substep the motor law, the actuator limits and the hard
-stops are evaluated from the current state and held over the substep (the driver's fast
-inner loop); then MuJoCo takes one step. Sensors are taken at the end of the period.
+Mirrors crates/leg-plant (Plant::step, one plant per simulated leg in EmulatedRobot): a
+period is split into ceil(period / dt) equal substeps; at the start of every substep the
+motor law, the actuator limits and the hard stops are evaluated from the current state and
+held over the substep (the driver's fast inner loop); then MuJoCo takes one step. Sensors
+are taken at the end of the period.
 
-Two ways to run a period, with the same result up to round-off:
+Any set of legs runs in one MuJoCo model (model.py): the legs hang from the welded trunk as
+separate kinematic trees, so MuJoCo computes each leg's dynamics with exactly the operations
+of the one-leg model. Every leg has its own motor law, sensors and noise stream.
+
+Two ways to run a leg's period, with the same result up to round-off:
 - fast: the servo law is MuJoCo's affine actuator (force = tau_ff + Kp q_des + Kd dq_des
-  - Kp q - Kd dq, clamped to the peak torque), so MuJoCo evaluates it at every substep and
-  the period is one call. Valid while no joint is near a hard stop or near the speed where
-  the driving torque starts to fade: checked before and after the period with margins that
+  - Kp q - Kd dq, clamped to the peak torque), so MuJoCo evaluates it at every substep.
+  Valid while none of the leg's joints is near a hard stop or near the speed where the
+  driving torque starts to fade: checked before and after the period with margins that
   cover what the largest possible acceleration can do within it; otherwise the period is
-  undone and run the slow way.
+  undone and the leg run the slow way.
 - slow: the law, the speed fade, the hard stops and the smooth dry friction in Python at
   every substep, the actuator fed the resulting torque.
+When every leg runs fast the period is one MuJoCo call; otherwise it is stepped substep by
+substep, the slow legs' torques set from Python, the fast legs' still MuJoCo's affine law.
+The choice is made per leg from that leg's state alone, so each leg takes the way (and gets
+the result) it would get simulated on its own.
 """
 
 from __future__ import annotations
@@ -23,6 +32,8 @@ from dataclasses import dataclass
 
 import mujoco
 import numpy as np
+
+from collections.abc import Iterable, Sequence
 
 from . import model as leg_model
 from .codec import MODE_BRAKE, MODE_SERVO, POS_STOP_F, VEL_STOP_F, MotorCmd
@@ -37,6 +48,9 @@ THERMAL_TIME_CONSTANT = 120.0
 
 # Periods of velocity noise drawn at once.
 NOISE_BLOCK = 1000
+# mock-motor's leg_seed: FR keeps the robot's seed, every other leg its own stream.
+_SEED_STRIDE = 0x9E37_79B9_7F4A_7C15
+_U64 = (1 << 64) - 1
 
 IDLE = MotorCmd()
 BRAKE = MotorCmd(mode=MODE_BRAKE)
@@ -77,156 +91,206 @@ def round_half_away(x: float) -> float:
     return math.copysign(math.floor(abs(x) + 0.5), x)
 
 
+def leg_seed(seed: int, leg: str) -> int:
+    """The seed of `leg`'s velocity noise (leg-plant's leg_seed): the robot's seed for FR, so
+    a one-leg FR robot keeps the noise it always had, and a different stream for each other
+    leg, so legs at rest do not report the same noise."""
+    return seed ^ ((leg_model.LEGS.index(leg) * _SEED_STRIDE) & _U64)
+
+
 @dataclass
 class Sensors:
-    q: tuple[float, float, float]
-    dq: tuple[float, float, float]
-    tau_est: tuple[float, float, float]
-    temperature: tuple[int, int, int]
+    """What the robot reports for the simulated joints: 3 per leg, in leg order."""
+
+    q: tuple[float, ...]
+    dq: tuple[float, ...]
+    tau_est: tuple[float, ...]
+    temperature: tuple[int, ...]
 
 
-class LegSim:
-    """One leg at rest at `q0`; `seed` drives the velocity noise."""
+class RobotSim:
+    """The legs `legs` (one leg's name or several; simulated in leg order FR, FL, RR, RL),
+    each at rest at `q0` (hip, thigh, calf, as mock-motor starts every leg); `seed` drives
+    the velocity noise (leg_seed per leg).
+
+    Joint k is leg legs[k // 3]'s joint k % 3: commands, sensors, `applied` and the true
+    state are all laid out that way (for one leg, simply hip, thigh, calf)."""
 
     def __init__(
         self,
         truth: Truth,
-        leg: str = "FR",
+        legs: str | Iterable[str] = "FR",
         q0: tuple[float, float, float] = (0.0, 0.0, 0.0),
         seed: int = 0,
         friction_model: str = "frictionloss",
         implicit_damping: bool = False,
         fast: bool = True,
     ) -> None:
-        if not all(math.isfinite(v) for v in q0):
-            raise ValueError(f"initial joint position {tuple(q0)} is not finite")
+        if len(q0) != 3 or not all(math.isfinite(v) for v in q0):
+            raise ValueError(f"initial joint position {tuple(q0)} is not three finite numbers")
         if friction_model == "smooth" and truth.coulomb_smoothing is None and any(truth.coulomb):
             raise ValueError("friction model 'smooth' needs `coulomb_smoothing` in the truth file")
         self.truth = truth
         self.friction_model = friction_model
         self.fast = fast
-        self.leg_model = leg_model.build(truth, leg, friction_model, implicit_damping)
+        self.leg_model = leg_model.build(truth, legs, friction_model, implicit_damping)
+        self.legs = self.leg_model.legs
+        self.n_joints = 3 * len(self.legs)
+        # Where each leg's three joints start in the joint order.
+        self.first_joint = {leg: 3 * k for k, leg in enumerate(self.legs)}
         self.model = self.leg_model.model
         self.data = mujoco.MjData(self.model)
-        self.data.qpos[:] = q0
+        self.data.qpos[:] = tuple(q0) * len(self.legs)
         mujoco.mj_forward(self.model, self.data)
         self.lower = [float(v) for v in self.leg_model.lower]
         self.upper = [float(v) for v in self.leg_model.upper]
-        self.applied = [0.0, 0.0, 0.0]
-        self.temperature = [AMBIENT_TEMPERATURE] * 3
+        self.applied = [0.0] * self.n_joints
+        self.temperature = [AMBIENT_TEMPERATURE] * self.n_joints
         self._blend_for = math.nan
         self.time = 0.0
-        self.rng = np.random.default_rng(seed)
-        self._noise_block: list[float] = []
-        self._noise_next = 0
+        self.rngs = [np.random.default_rng(leg_seed(seed, leg)) for leg in self.legs]
+        self._noise_blocks: list[list[float]] = [[] for _ in self.legs]
+        self._noise_next = [0] * len(self.legs)
         self._dt = self.model.opt.timestep
-        self._a_max = self._acceleration_bound()
+        self._a_max = self._acceleration_bounds()
         self._margins_for = math.nan
+        # Periods run as one MuJoCo call (every leg fast) and substep by substep (any leg slow).
         self.fast_periods = 0
         self.slow_periods = 0
         self.measured = self._measure()
 
-    def _acceleration_bound(self) -> float:
-        """An upper bound of |ddq| anywhere: (peak torque + gravity, Coriolis and friction
-        at top speed) over half the smallest mass-matrix eigenvalue found on a grid of thigh
-        and calf angles (the mass matrix does not depend on the hip angle)."""
+    def _acceleration_bounds(self) -> list[float]:
+        """Per leg, an upper bound of |ddq| anywhere: (peak torque + gravity, Coriolis and
+        friction at top speed) over half the smallest eigenvalue of the leg's mass matrix
+        found on a grid of thigh and calf angles (it does not depend on the hip angle, nor
+        on another leg: the legs' blocks of the mass matrix are separate)."""
         m = self.model
         d = mujoco.MjData(m)
-        mass = np.zeros((3, 3))
-        smallest = math.inf
+        n = self.n_joints
+        mass = np.zeros((n, n))
+        smallest = [math.inf] * len(self.legs)
         for thigh in np.linspace(-math.pi, math.pi, 13):
             for calf in np.linspace(-math.pi, math.pi, 13):
-                d.qpos[:] = (0.0, thigh, calf)
+                d.qpos[:] = (0.0, thigh, calf) * len(self.legs)
                 mujoco.mj_forward(m, d)
                 mujoco.mj_fullM(m, d, mass)
-                smallest = min(smallest, float(np.linalg.eigvalsh(mass)[0]))
+                for k in range(len(self.legs)):
+                    block = mass[3 * k : 3 * k + 3, 3 * k : 3 * k + 3]
+                    smallest[k] = min(smallest[k], float(np.linalg.eigvalsh(block)[0]))
         t = self.truth
         other = 10.0 + max(t.coulomb) + max(t.viscous) * t.velocity_limit
-        return (t.torque_limit + other) / (0.5 * smallest)
+        return [(t.torque_limit + other) / (0.5 * s) for s in smallest]
 
-    def step(self, commands: list[MotorCmd] | tuple[MotorCmd, ...], period: float) -> None:
-        """Advances by `period` seconds under the three joint commands (hip, thigh, calf)."""
+    def step(self, commands: Sequence[MotorCmd], period: float) -> None:
+        """Advances by `period` seconds under the joint commands: 3 per leg (hip, thigh,
+        calf), the legs in the order of `legs`."""
         if not (math.isfinite(period) and period > 0.0):
             return
+        if len(commands) < self.n_joints:
+            raise ValueError(f"{len(commands)} motor commands for {self.n_joints} simulated joints")
         t = self.truth
         substeps = max(1, math.ceil(period / t.integrator_dt - 1e-9))
         h = period / substeps
         if h != self._dt:
             self.model.opt.timestep = h
             self._dt = h
-        m, d = self.model, self.data
         smooth = self.friction_model == "smooth" and any(t.coulomb)
-        laws = [_compile_law(c) for c in commands[:3]]
-        if self.fast and not smooth and self._fast_period(laws, substeps, period):
+        laws = [_compile_law(c) for c in commands[: self.n_joints]]
+        if self.fast and not smooth:
+            fast = self._clear_of_stops_and_speed_fade(period)
+        else:
+            fast = [False] * len(self.legs)
+        d = self.data
+        while True:
+            saved = (d.time, d.qpos.copy(), d.qvel.copy(), d.qacc_warmstart.copy()) if any(fast) else None
+            self._run_period(laws, fast, substeps)
+            if saved is None:
+                break
+            after = self._clear_of_stops_and_speed_fade(period)
+            if all(a or not f for f, a in zip(fast, after)):
+                break
+            # A fast leg came near a stop or the fade within the period: undo the period,
+            # that leg goes the slow way (the others' trajectories do not depend on it).
+            d.time = saved[0]
+            d.qpos[:], d.qvel[:], d.qacc_warmstart[:] = saved[1], saved[2], saved[3]
+            fast = [f and a for f, a in zip(fast, after)]
+        if all(fast):
             self.fast_periods += 1
         else:
             self.slow_periods += 1
-            self._slow_period(laws, substeps)
         self.time += period
         self._heat(period)
         self.measured = self._measure()
 
-    def _far_from_stops_and_speed_fade(self, period: float) -> bool:
-        """Within one period from here no joint can reach a hard stop or the speed at which
-        the driving torque starts to fade (the fast period's law would then be wrong)."""
+    def _clear_of_stops_and_speed_fade(self, period: float) -> list[bool]:
+        """Per leg: within one period from here none of its joints can reach a hard stop or
+        the speed at which the driving torque starts to fade (the fast way's law would then
+        be wrong)."""
         if self._margins_for != period:
             fade = self.truth.velocity_limit - VELOCITY_LIMIT_BAND
-            # Over a period a joint's speed can rise by at most a_max * period / 2 above the
-            # larger of its start and end speeds; its position moves at most fade * period.
-            top_speed = fade - self._a_max * period / 2
-            margin = fade * period + self._a_max * period**2 / 8
-            if self.truth.limits_enabled:
-                self._box = [(lo + margin, hi - margin) for lo, hi in zip(self.lower, self.upper)]
-            else:
-                self._box = [(-math.inf, math.inf)] * 3
-            self._top_speed = top_speed
+            self._top_speed = []
+            self._box = []
+            for i in range(self.n_joints):
+                a_max = self._a_max[i // 3]
+                # Over a period a joint's speed can rise by at most a_max * period / 2 above
+                # the larger of its start and end speeds; its position moves at most
+                # fade * period.
+                self._top_speed.append(fade - a_max * period / 2)
+                margin = fade * period + a_max * period**2 / 8
+                if self.truth.limits_enabled:
+                    self._box.append((self.lower[i] + margin, self.upper[i] - margin))
+                else:
+                    self._box.append((-math.inf, math.inf))
             self._margins_for = period
-        top = self._top_speed
-        for dq in self.data.qvel.tolist():
-            if not -top < dq < top:
-                return False
-        for q, (lo, hi) in zip(self.data.qpos.tolist(), self._box):
-            if not lo < q < hi:
-                return False
-        return True
+        top, box = self._top_speed, self._box
+        dq = self.data.qvel.tolist()
+        q = self.data.qpos.tolist()
+        clear = []
+        for k in range(len(self.legs)):
+            ok = True
+            for i in range(3 * k, 3 * k + 3):
+                if not (-top[i] < dq[i] < top[i] and box[i][0] < q[i] < box[i][1]):
+                    ok = False
+                    break
+            clear.append(ok)
+        return clear
 
-    def _fast_period(self, laws, substeps: int, period: float) -> bool:
-        m, d = self.model, self.data
-        if not self._far_from_stops_and_speed_fade(period):
-            return False
-        saved = (d.time, d.qpos.copy(), d.qvel.copy(), d.qacc_warmstart.copy())
-        b = self.truth.brake_damping
-        for i, law in enumerate(laws):
-            if law is not None:
-                ff, kp, q_des, kd, dq_des = law
-                ctrl = ff + kp * q_des + kd * dq_des
-            if law is None or not math.isfinite(ctrl):
-                ctrl, kp, kd = 0.0, 0.0, b  # the brake, as for non-finite set points
-            d.ctrl[i] = ctrl
-            m.actuator_biasprm[i, :3] = (0.0, -kp, -kd)
-        d.qfrc_applied[:] = 0.0
-        mujoco.mj_step(m, d, substeps)
-        if not self._far_from_stops_and_speed_fade(period):
-            d.time = saved[0]
-            d.qpos[:], d.qvel[:], d.qacc_warmstart[:] = saved[1], saved[2], saved[3]
-            return False
-        # The force MuJoCo applied during the last substep, after its clamp.
-        self.applied = d.actuator_force.tolist()
-        return True
-
-    def _slow_period(self, laws, substeps: int) -> None:
+    def _run_period(self, laws, fast: list[bool], substeps: int) -> None:
+        """One period: the fast legs' law as MuJoCo's affine actuator, the slow legs' torques
+        from Python at every substep; one MuJoCo call when no leg is slow."""
         m, d = self.model, self.data
         t = self.truth
+        b = t.brake_damping
+        n = self.n_joints
+        ctrl = [0.0] * n
+        slow = []
+        for i, law in enumerate(laws):
+            if not fast[i // 3]:
+                slow.append(i)
+                m.actuator_biasprm[i, :3] = 0.0
+                continue
+            if law is not None:
+                ff, kp, q_des, kd, dq_des = law
+                c = ff + kp * q_des + kd * dq_des
+            if law is None or not math.isfinite(c):
+                c, kp, kd = 0.0, 0.0, b  # the brake, as for non-finite set points
+            ctrl[i] = c
+            m.actuator_biasprm[i, :3] = (0.0, -kp, -kd)
+        d.qfrc_applied[:] = 0.0
+        if not slow:
+            d.ctrl[:] = ctrl
+            mujoco.mj_step(m, d, substeps)
+            # The force MuJoCo applied during the last substep, after its clamp.
+            self.applied = d.actuator_force.tolist()
+            return
         smooth = self.friction_model == "smooth" and any(t.coulomb)
-        b, tau_max, v_max = t.brake_damping, t.torque_limit, t.velocity_limit
+        tau_max, v_max = t.torque_limit, t.velocity_limit
         stops = t.limits_enabled
-        m.actuator_biasprm[:, :3] = 0.0
+        extra = [0.0] * n
         for _ in range(substeps):
             q = d.qpos.tolist()
             dq = d.qvel.tolist()
-            motor = [0.0, 0.0, 0.0]
-            extra = [0.0, 0.0, 0.0]
-            for i in range(3):
+            for i in slow:
                 law = laws[i]
                 if law is None:
                     tau = -b * dq[i]
@@ -236,15 +300,17 @@ class LegSim:
                     if not math.isfinite(tau):
                         # A driver fed NaN or infinite set points refuses to servo: brake.
                         tau = -b * dq[i]
-                motor[i] = limit_torque(tau, dq[i], tau_max, v_max)
-                if stops:
-                    extra[i] = self._hard_stop(i, q[i], dq[i])
+                ctrl[i] = limit_torque(tau, dq[i], tau_max, v_max)
+                e = self._hard_stop(i, q[i], dq[i]) if stops else 0.0
                 if smooth:
-                    extra[i] -= t.coulomb[i] * math.tanh(dq[i] / t.coulomb_smoothing)
-            d.ctrl[:] = motor
+                    e -= t.coulomb[i % 3] * math.tanh(dq[i] / t.coulomb_smoothing)
+                extra[i] = e
+            d.ctrl[:] = ctrl
             d.qfrc_applied[:] = extra
             mujoco.mj_step(m, d)
-            self.applied = motor
+        force = d.actuator_force.tolist()
+        # Slow joints: the torque fed to the last substep; fast ones: MuJoCo's force there.
+        self.applied = [ctrl[i] if not fast[i // 3] else force[i] for i in range(n)]
 
     def _hard_stop(self, i: int, q: float, dq: float) -> float:
         """Penalty spring-damper beyond a joint limit; the damper acts only while moving in."""
@@ -260,18 +326,19 @@ class LegSim:
             self._blend = 1.0 - math.exp(-period / THERMAL_TIME_CONSTANT)
             self._blend_for = period
         blend = self._blend
-        for i in range(3):
+        for i in range(self.n_joints):
             target = AMBIENT_TEMPERATURE + TEMPERATURE_RISE_PER_TAU_SQ * self.applied[i] ** 2
             self.temperature[i] += blend * (target - self.temperature[i])
 
-    def _noise(self) -> list[float]:
-        """Three standard normal draws; drawn in blocks (the same sequence, fewer calls)."""
-        if self._noise_next + 3 > len(self._noise_block):
-            self._noise_block = self.rng.standard_normal(3 * NOISE_BLOCK).tolist()
-            self._noise_next = 0
-        k = self._noise_next
-        self._noise_next = k + 3
-        return self._noise_block[k : k + 3]
+    def _noise(self, k: int) -> list[float]:
+        """Three standard normal draws from leg k's stream; drawn in blocks (the same
+        sequence, fewer calls)."""
+        if self._noise_next[k] + 3 > len(self._noise_blocks[k]):
+            self._noise_blocks[k] = self.rngs[k].standard_normal(3 * NOISE_BLOCK).tolist()
+            self._noise_next[k] = 0
+        i = self._noise_next[k]
+        self._noise_next[k] = i + 3
+        return self._noise_blocks[k][i : i + 3]
 
     def _measure(self) -> Sensors:
         t = self.truth
@@ -280,7 +347,7 @@ class LegSim:
         if res > 0.0:
             q = [round_half_away(v / res) * res for v in q]
         # Always draw, so the noise sequence does not depend on the configured level.
-        noise = self._noise()
+        noise = [x for k in range(len(self.legs)) for x in self._noise(k)]
         std = t.velocity_noise_std
         dq = [v + std * n for v, n in zip(self.data.qvel.tolist(), noise)]
         tau_est = [math.trunc(v * 256.0) / 256.0 for v in self.applied]
@@ -292,3 +359,7 @@ class LegSim:
 
     def true_state(self) -> tuple[np.ndarray, np.ndarray]:
         return self.data.qpos.copy(), self.data.qvel.copy()
+
+
+# The name callers simulating one leg use: LegSim(truth, "FR", q0) is a one-leg RobotSim.
+LegSim = RobotSim

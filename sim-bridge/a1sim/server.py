@@ -1,4 +1,8 @@
-"""The robot side of the Unitree low-level protocol over UDP, with the MuJoCo leg behind it.
+"""The robot side of the Unitree low-level protocol over UDP, with the MuJoCo legs behind it.
+
+The simulated legs (any set of the four, see leg.RobotSim) take their motor records from
+every command: leg FR slots 0-2, FL 3-5, RR 6-8, RL 9-11 (hip, thigh, calf); the motors of
+the legs not simulated report the standing pose and echo their commanded mode.
 
 Every valid LowCmd is answered with exactly one LowState, sent to the command's source.
 Malformed datagrams (wrong length, levelFlag or head, bad CRC) are counted and get no answer.
@@ -10,8 +14,8 @@ Clocks:
   command; each command is answered at once with the newest state.
 
 Watchdog (realtime only; in lockstep simulated time only moves with commands; off unless
-set): no valid command for `watchdog` seconds puts the leg's motors in mode 0x00 (brake) until
-the next one. Before the first command the leg's motors brake.
+set): no valid command for `watchdog` seconds puts the simulated legs' motors in mode 0x00
+(brake) until the next one. Before the first command they brake.
 
 The behaviour, state contents and counters mirror crates/mock-motor (without its faults).
 """
@@ -24,16 +28,18 @@ import selectors
 import signal
 import socket
 import time
+from collections.abc import Iterable
 from dataclasses import dataclass, field
 from pathlib import Path
 
 from . import codec
 from .codec import MODE_BRAKE, N_MOTORS, Imu, LowState, MotorState
-from .leg import AMBIENT_TEMPERATURE, BRAKE, LegSim
+from .leg import AMBIENT_TEMPERATURE, BRAKE, RobotSim
+from .model import LEGS, leg_set
 
-LEG_INDEX = {"FR": 0, "FL": 1, "RR": 2, "RL": 3}
-# The pose the nine other motors hold and report, and the simulated leg's default start
-# (hip, thigh, calf), rad: mock-motor's STANDING_POSE.
+LEG_INDEX = {leg: i for i, leg in enumerate(LEGS)}
+# The pose the motors of the legs not simulated hold and report, and the simulated legs'
+# default start (hip, thigh, calf), rad: mock-motor's STANDING_POSE.
 STANDING_POSE = (0.0, 0.8, -1.5)
 GRAVITY = 9.81
 # A realtime server this many periods behind skips ahead instead of catching up.
@@ -77,32 +83,40 @@ class Stats:
         return out
 
 
-class LegServer:
+class RobotServer:
+    """The robot behind `sim`'s legs. `legs`, if given, names them again (as the one-leg
+    server's `leg` argument did) and must be the simulation's."""
+
     def __init__(
         self,
-        sim: LegSim,
+        sim: RobotSim,
         robot: str = "a1",
-        leg: str = "FR",
+        legs: str | Iterable[str] | None = None,
         clock: str = "lockstep",
         period: float = 0.001,
         watchdog: float | None = None,
     ) -> None:
         if robot not in codec.ROBOTS:
             raise ValueError(f"unknown robot {robot!r}, expected one of {', '.join(codec.ROBOTS)}")
-        if leg not in LEG_INDEX:
-            raise ValueError(f"unknown leg {leg!r}, expected one of {', '.join(LEG_INDEX)}")
+        if legs is not None and leg_set(legs) != sim.legs:
+            raise ValueError(f"legs {','.join(leg_set(legs))} given, the simulation has {','.join(sim.legs)}")
         if clock not in ("lockstep", "realtime"):
             raise ValueError(f"unknown clock {clock!r}, expected lockstep or realtime")
         if not (math.isfinite(period) and period > 0):
             raise ValueError(f"period {period} s, expected a finite number > 0")
         self.sim = sim
         self.robot = robot
-        self.first_motor = 3 * LEG_INDEX[leg]
+        self.legs = sim.legs
+        # The motor slot of each simulated joint (joint k of the simulation is slot
+        # slots[k]), and the slots that only echo their mode.
+        self.slots = [3 * LEG_INDEX[leg] + j for leg in self.legs for j in range(3)]
+        self._echo_slots = [s for s in range(12) if s not in self.slots]
         self.clock = clock
         self.period = period
         self.watchdog = watchdog
         self.stats = Stats()
-        self.commands = [BRAKE, BRAKE, BRAKE]
+        self._brake = [BRAKE] * sim.n_joints
+        self.commands = list(self._brake)
         # Modes echoed for the twelve leg motor slots (the other legs' echo their command).
         self.modes = [MODE_BRAKE] * 12
         self.braking = False
@@ -115,7 +129,7 @@ class LegServer:
     # One datagram in, at most one datagram out.
     def handle(self, data: bytes, now: float | None = None) -> bytes | None:
         try:
-            self.commands, modes = codec.decode_leg_commands(data, self.robot, self.first_motor)
+            self.commands, modes = codec.decode_motor_commands(data, self.robot, self.slots)
         except codec.DecodeError as e:
             self.stats.count_malformed(e.kind)
             return None
@@ -132,7 +146,7 @@ class LegServer:
 
     def advance(self) -> None:
         """One period of physics under the current commands (brake while the watchdog holds)."""
-        cmds = [BRAKE, BRAKE, BRAKE] if self.braking else self.commands
+        cmds = self._brake if self.braking else self.commands
         self.sim.step(cmds, self.period)
         self.periods += 1
         self.stats.time_simulated_s = self.sim.time
@@ -149,18 +163,20 @@ class LegServer:
     def _compose(self) -> bytes:
         s = self.sim.sensors()
         w = self._writer
-        for slot in range(12):
-            if self.first_motor <= slot < self.first_motor + 3:
-                i = slot - self.first_motor
-                mode = MODE_BRAKE if self.braking else self.modes[slot]
-                w.motor(slot, MotorState(
-                    mode=mode, q=s.q[i], dq=s.dq[i], tau_est=s.tau_est[i],
-                    q_raw=s.q[i], dq_raw=s.dq[i], temperature=s.temperature[i],
-                ))
-            else:
-                w.mode(slot, self.modes[slot])
+        for i, slot in enumerate(self.slots):
+            mode = MODE_BRAKE if self.braking else self.modes[slot]
+            w.motor(slot, MotorState(
+                mode=mode, q=s.q[i], dq=s.dq[i], tau_est=s.tau_est[i],
+                q_raw=s.q[i], dq_raw=s.dq[i], temperature=s.temperature[i],
+            ))
+        for slot in self._echo_slots:
+            w.mode(slot, self.modes[slot])
         # The robot's tick counts milliseconds of its own clock.
         return w.finish(self.periods * self._period_ns // 1_000_000)
+
+
+# The name of the one-leg days: LegServer(LegSim(truth, "RL"), "a1", "RL") still works.
+LegServer = RobotServer
 
 
 def _template(robot: str) -> codec.StateWriter:
@@ -190,7 +206,7 @@ def parse_listen(text: str) -> tuple[str, int]:
 
 
 def serve(
-    server: LegServer,
+    server: RobotServer,
     listen: tuple[str, int],
     duration: float | None = None,
     stats_json: Path | None = None,
@@ -201,7 +217,7 @@ def serve(
     sock.bind(listen)
     sock.setblocking(False)
     host, port = sock.getsockname()[:2]
-    ready(f"a1sim listening on {host}:{port} ({server.robot}, {server.clock})")
+    ready(f"a1sim listening on {host}:{port} ({server.robot}, {server.clock}, legs {','.join(server.legs)})")
     stop = {"now": False}
 
     def on_signal(signum, frame):  # noqa: ARG001
@@ -244,7 +260,7 @@ def serve(
     return server.stats
 
 
-def _drain(sock: socket.socket, server: LegServer) -> None:
+def _drain(sock: socket.socket, server: RobotServer) -> None:
     while True:
         try:
             data, addr = sock.recvfrom(2048)

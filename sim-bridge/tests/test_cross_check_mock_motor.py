@@ -15,9 +15,15 @@ nearest f32 (error <= half a unit in the last place). Two f64 values within PHYS
 therefore arrive within PHYSICS_BOUND + one f32 spacing at their magnitude (1.2e-7 rad near
 1 rad): that is the asserted bound, sample by sample, for 2000 periods.
 
-Measured: the f32 q, dq and tauEst of the two emulators are identical at every sample of both
-sequences. The last test shows the bound can fail: a 1 % armature change in sim-bridge alone
-exceeds it.
+Four legs (mock-motor --legs all against sim-bridge --legs all, a different sequence per leg):
+the same bound, leg by leg. mock-motor runs a plant per leg; sim-bridge runs the four legs as
+separate trees of one MuJoCo model, each computed with the one-leg model's operations (its
+mass-matrix block and forces bit for bit, test_dynamics_vs_pinocchio; its trajectory that of
+the leg simulated alone, test_leg), so each leg's discrepancy is the one-leg case's.
+
+Measured: the f32 q, dq and tauEst of the two emulators are identical at every sample of every
+sequence, one leg or four. The armature test shows the bound can fail: a 1 % armature change
+in sim-bridge alone exceeds it.
 """
 
 from __future__ import annotations
@@ -93,9 +99,11 @@ def f32_spacing(x: np.ndarray) -> np.ndarray:
 
 
 def run_both(tmp_path: Path, sequence, sim_armature: float | None = None, effects: bool = False,
-             sim_args: tuple[str, ...] = ()) -> tuple[dict, dict, dict, dict]:
+             sim_args: tuple[str, ...] = (), legs: str = "FR") -> tuple[dict, dict, dict, dict]:
     """Runs both emulators on the same commands; `sim_armature` gives sim-bridge a different
-    armature (to show the comparison can fail); `effects` keeps friction and hard stops on."""
+    armature (to show the comparison can fail); `effects` keeps friction and hard stops on.
+    `legs` ("FR" or "all") is both emulators' --legs; `sequence(k)` gives the records of
+    motor slots 0, 1, ... (3 per simulated leg), and the traces hold those slots."""
     truth = write_truth(tmp_path, friction=effects, limits=effects, noise=False, encoder_resolution=0.0)
     sim_truth = truth
     if sim_armature is not None:
@@ -106,13 +114,13 @@ def run_both(tmp_path: Path, sequence, sim_armature: float | None = None, effect
     mm_stats, sim_stats = tmp_path / "mock-motor.json", tmp_path / "sim.json"
     mock = Emulator(
         [str(mock_motor_binary()), "--listen", "127.0.0.1:0", "--robot", "a1", "--clock", "lockstep",
-         "--leg", "FR", "--truth", str(truth), "--stats-json", str(mm_stats)],
+         "--legs", legs, "--truth", str(truth), "--stats-json", str(mm_stats)],
         "serving", "stderr",
     )
     try:
         sim = Emulator(
             [sys.executable, "-m", "a1sim", "--listen", "127.0.0.1:0", "--robot", "a1", "--clock", "lockstep",
-             "--leg", "FR", "--truth", str(sim_truth), "--stats-json", str(sim_stats), *sim_args],
+             "--legs", legs, "--truth", str(sim_truth), "--stats-json", str(sim_stats), *sim_args],
             "listening on", "stdout", cwd=SIM_BRIDGE,
         )
     except BaseException:
@@ -122,13 +130,15 @@ def run_both(tmp_path: Path, sequence, sim_armature: float | None = None, effect
     try:
         for k in range(PERIODS):
             cmd = LowCmd()
-            cmd.motors[0:3] = sequence(k)
+            records = sequence(k)
+            n = len(records)
+            cmd.motors[0:n] = records
             raw = codec.encode_low_cmd(cmd)
             for name, emu in (("mock", mock), ("sim", sim)):
                 st = emu.exchange(raw)
-                traces[name]["q"].append([m.q for m in st.motors[:3]])
-                traces[name]["dq"].append([m.dq for m in st.motors[:3]])
-                traces[name]["tau"].append([m.tau_est for m in st.motors[:3]])
+                traces[name]["q"].append([m.q for m in st.motors[:n]])
+                traces[name]["dq"].append([m.dq for m in st.motors[:n]])
+                traces[name]["tau"].append([m.tau_est for m in st.motors[:n]])
     finally:
         rc_mock, rc_sim = mock.stop(), sim.stop()
     assert (rc_mock, rc_sim) == (0, 0)
@@ -142,27 +152,74 @@ def excess_over_bound(mock: np.ndarray, sim: np.ndarray) -> np.ndarray:
     return np.abs(mock - sim) - bound
 
 
-@pytest.mark.parametrize("sequence", [open_loop, servo], ids=["open-loop-torque", "servo-law"])
-def test_trajectories_agree_with_mock_motor(tmp_path, sequence):
-    mock, sim, mm_stats, sim_stats = run_both(tmp_path, sequence)
-    # The motion is large, so agreement is not trivial.
-    assert np.ptp(sim["q"], axis=0).min() > 0.2
+def assert_within_the_bound(mock: dict, sim: dict) -> None:
+    """q and dq within PHYSICS_BOUND + one f32 spacing and tauEst as below, at every sample
+    of every traced joint (a column per motor slot), each leg on its own."""
+    legs = ("FR", "FL", "RR", "RL")
     for key in ("q", "dq"):
         bound = PHYSICS_BOUND + f32_spacing(np.maximum(np.abs(mock[key]), np.abs(sim[key])))
         excess = excess_over_bound(mock[key], sim[key])
         worst = np.unravel_index(np.argmax(excess), excess.shape)
         assert excess.max() <= 0, (
-            f"{key} differs by {abs(mock[key] - sim[key])[worst]:.3e} at period {worst[0]}, joint {worst[1]} "
-            f"(bound {bound[worst]:.3e})"
+            f"{key} differs by {abs(mock[key] - sim[key])[worst]:.3e} at period {worst[0]}, "
+            f"leg {legs[worst[1] // 3]} joint {worst[1] % 3} (bound {bound[worst]:.3e})"
         )
     # tauEst is the applied torque truncated to 1/256 N m: equal unless a truncation boundary
     # falls between two applied torques that differ by round-off.
-    assert np.abs(mock["tau"] - sim["tau"]).max() <= 1 / 256
-    assert np.mean(mock["tau"] != sim["tau"]) < 0.01
+    for leg in range(mock["tau"].shape[1] // 3):
+        joints = slice(3 * leg, 3 * leg + 3)
+        assert np.abs(mock["tau"][:, joints] - sim["tau"][:, joints]).max() <= 1 / 256, legs[leg]
+        assert np.mean(mock["tau"][:, joints] != sim["tau"][:, joints]) < 0.01, legs[leg]
+
+
+def assert_counted(mm_stats: dict, sim_stats: dict) -> None:
     for stats in (mm_stats, sim_stats):
         assert stats["commands_received"] == PERIODS and stats["states_sent"] == PERIODS
         assert stats["malformed"]["total"] == 0
         assert stats["time_simulated_s"] == pytest.approx(PERIODS * 0.001)
+
+
+@pytest.mark.parametrize("sequence", [open_loop, servo], ids=["open-loop-torque", "servo-law"])
+def test_trajectories_agree_with_mock_motor(tmp_path, sequence):
+    mock, sim, mm_stats, sim_stats = run_both(tmp_path, sequence)
+    # The motion is large, so agreement is not trivial.
+    assert np.ptp(sim["q"], axis=0).min() > 0.2
+    assert_within_the_bound(mock, sim)
+    assert_counted(mm_stats, sim_stats)
+
+
+def four_legs(k: int) -> list[MotorCmd]:
+    """A different program per leg (12 records, FR FL RR RL): FR open-loop torque, FL the
+    servo law, RR open-loop torque of other frequencies and signs, RL the servo law about
+    other set points with other gains."""
+    t = k * 0.001
+    rr = (-0.25 * np.sin(3.1 * t + 0.5), -0.15 * np.sin(1.7 * t), 0.05 * np.sin(2.9 * t + 1.0))
+    q_des = (-0.15 * np.sin(2.5 * t), 1.0 + 0.3 * np.sin(3.0 * t), -1.3 - 0.3 * np.sin(2.2 * t))
+    dq_des = (-0.375 * np.cos(2.5 * t), 0.9 * np.cos(3.0 * t), -0.66 * np.cos(2.2 * t))
+    rl = [MotorCmd(q=float(q_des[j]), dq=float(dq_des[j]), kp=25.0, kd=1.0, tau=-0.3 if j == 2 else 0.0)
+          for j in range(3)]
+    return [*open_loop(k), *servo(k), *(MotorCmd(tau=float(x)) for x in rr), *rl]
+
+
+def test_four_legs_agree_with_mock_motor_leg_by_leg(tmp_path):
+    """mock-motor --legs all (four plants) against sim-bridge --legs all (four trees of one
+    MuJoCo model), a different command sequence per leg: every leg within the one-leg bound.
+    The bound carries over leg by leg: each of mock-motor's legs is its own plant, and each
+    of sim-bridge's legs is computed with the one-leg model's very operations (its block of
+    the mass matrix and its forces are bit for bit the one-leg model's,
+    test_dynamics_vs_pinocchio; its state is the leg simulated alone, test_leg). The rear
+    legs are mirrored in both as the URDF has them; a leg-order or mirroring mistake on
+    either side would move a leg by far more than the bound."""
+    mock, sim, mm_stats, sim_stats = run_both(tmp_path, four_legs, legs="all")
+    assert sim["q"].shape == (PERIODS, 12)
+    # Every joint of every leg moves a lot, and the legs move differently.
+    assert np.ptp(sim["q"], axis=0).min() > 0.2
+    per_leg = sim["q"].reshape(PERIODS, 4, 3)
+    for a in range(4):
+        for b in range(a + 1, 4):
+            assert np.abs(per_leg[:, a] - per_leg[:, b]).max() > 0.1, (a, b)
+    assert_within_the_bound(mock, sim)
+    assert_counted(mm_stats, sim_stats)
 
 
 def test_the_bound_catches_a_one_percent_armature_difference(tmp_path):

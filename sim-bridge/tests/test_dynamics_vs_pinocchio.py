@@ -4,7 +4,8 @@ Both load the same file; Pinocchio's model is the full fixed-base robot reduced 
 locking the other nine joints, MuJoCo's is sim-bridge's reduced URDF. Agreement to 1e-12 of
 the mass matrix and bias forces says the model (fusion of the foot, inertia frames, joint
 axes, gravity) is the same robot; the trajectory check says sim-bridge steps it with the same
-semi-implicit Euler scheme as mock-motor's plant.
+semi-implicit Euler scheme as mock-motor's plant. The four-leg model is checked against
+Pinocchio's full fixed-base robot (nothing locked) and against the one-leg models.
 """
 
 from __future__ import annotations
@@ -150,3 +151,49 @@ def test_implicit_damping_differs_from_explicit_by_the_derived_amount(urdf):
     h = truth.integrator_dt
     assert diff > 1e-9  # the flag does change the scheme
     assert diff <= 2 * h * 0.05 / min(truth.armature) * excursion
+
+
+def test_four_leg_model_is_pinocchios_fixed_base_robot_and_the_one_leg_models_side_by_side(urdf):
+    """One model of all four legs on the welded trunk: its mass matrix and bias forces equal
+    Pinocchio's for the full fixed-base robot (12 joints, nothing locked) to 1e-12, the mass
+    matrix is block diagonal (no leg's motion loads another through the fixed trunk), and
+    each leg's block and forces are the one-leg model's bit for bit (the rear legs mirrored
+    as the URDF has them)."""
+    truth = truth_for(urdf)
+    robot = build(truth, LEGS)
+    m, d = robot.model, mujoco.MjData(robot.model)
+    assert m.nv == 12 and robot.joint_names == tuple(f"{leg}_{j}_joint" for leg in LEGS for j in JOINTS)
+    full = pin.buildModelFromUrdf(str(urdf))
+    assert sorted(full.names[1:]) == sorted(robot.joint_names)
+    # Pinocchio numbers the legs its own way: its index of each of our joints.
+    at = np.array([full.joints[full.getJointId(n)].idx_v for n in robot.joint_names])
+    pd = full.createData()
+    singles = [build(truth, leg) for leg in LEGS]
+    single_data = [mujoco.MjData(s.model) for s in singles]
+    arm = np.diag(np.tile(truth.armature, 4))
+    rng = np.random.default_rng(11)
+    mass = np.zeros((12, 12))
+    for _ in range(10):
+        q, dq = rng.uniform(robot.lower, robot.upper), rng.uniform(-15.0, 15.0, 12)
+        d.qpos[:], d.qvel[:] = q, dq
+        mujoco.mj_forward(m, d)
+        mujoco.mj_fullM(m, d, mass)
+        pq, pdq = np.zeros(12), np.zeros(12)
+        pq[at], pdq[at] = q, dq
+        ref = pin.crba(full, pd, pq)
+        ref = (np.triu(ref) + np.triu(ref, 1).T)[np.ix_(at, at)]
+        np.testing.assert_allclose(mass - arm, ref, rtol=0, atol=1e-12)
+        bias = pin.nonLinearEffects(full, pd, pq, pdq)[at]
+        np.testing.assert_allclose(d.qfrc_bias, bias, rtol=0, atol=1e-12)
+        for k, (s, sd) in enumerate(zip(singles, single_data)):
+            leg = slice(3 * k, 3 * k + 3)
+            sd.qpos[:], sd.qvel[:] = q[leg], dq[leg]
+            mujoco.mj_forward(s.model, sd)
+            block = np.zeros((3, 3))
+            mujoco.mj_fullM(s.model, sd, block)
+            np.testing.assert_array_equal(mass[leg, leg], block)
+            np.testing.assert_array_equal(d.qfrc_bias[leg], sd.qfrc_bias)
+            np.testing.assert_array_equal(robot.lower[leg], s.lower)
+            np.testing.assert_array_equal(robot.upper[leg], s.upper)
+            others = np.delete(mass[leg], np.arange(3 * k, 3 * k + 3), axis=1)
+            assert not others.any()

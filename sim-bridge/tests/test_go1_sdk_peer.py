@@ -23,7 +23,9 @@ def free_port() -> int:
 
 
 def test_go1_sdk_accepts_the_states(tmp_path):
-    proc = Process(["--robot", "go1", "--clock", "lockstep", "--truth", str(write_truth(tmp_path, noise=False))])
+    # One simulated leg, so that the state also carries a standing leg (slot 4, FL's thigh).
+    proc = Process(["--robot", "go1", "--clock", "lockstep", "--legs", "FR",
+                    "--truth", str(write_truth(tmp_path, noise=False))])
     try:
         udp = sdk.UDP(0xFF, free_port(), "127.0.0.1", proc.port)
         cmd, state = sdk.LowCmd(), sdk.LowState()

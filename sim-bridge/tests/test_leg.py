@@ -187,3 +187,81 @@ def test_near_a_stop_the_period_is_run_substep_by_substep(urdf):
     # the substep law's.
     assert fast.slow_periods > 100 and fast.fast_periods > 0
     assert np.abs(a - b).max() < 1e-10
+
+
+def four_leg_commands(k):
+    """A different program per leg, each taking another way through a period: FR servoed
+    (fast), FL pushed into its calf stop (slow), RR braking then servoed, RL tracking with
+    a torque offset."""
+    t = k * 0.001
+    return [
+        MotorCmd(tau=0.3 * math.sin(2.7 * t)), MotorCmd(q=0.8 + 0.4 * math.sin(2 * t), kp=40.0, kd=1.5),
+        MotorCmd(q=-1.5, kp=20.0, kd=1.0),
+        MotorCmd(), MotorCmd(), MotorCmd(tau=5.0),
+        *([BRAKE] * 3 if 300 < k < 600 else [MotorCmd(q=0.1, kp=30.0, kd=1.0)] * 3),
+        MotorCmd(q=0.2 * math.sin(3 * t), dq=0.6 * math.cos(3 * t), kp=40.0, kd=1.5), MotorCmd(tau=-0.5),
+        MotorCmd(q=-1.2, kp=60.0, kd=2.0),
+    ]
+
+
+@pytest.mark.parametrize(
+    "changes, friction_model, tolerance",
+    [({"viscous": (0.05,) * 3, "coulomb": (0.0,) * 3}, "frictionloss", 0.0),
+     ({}, "smooth", 0.0),
+     ({}, "frictionloss", 1e-9)],
+    ids=["no-dry-friction", "smooth-friction", "frictionloss"],
+)
+def test_each_of_four_legs_is_the_leg_simulated_alone(urdf, changes, friction_model, tolerance):
+    """The four legs share one MuJoCo model but are separate trees on the welded trunk, and
+    each leg chooses the fast or the slow way from its own state: every leg's state and
+    sensors (noise included, its own stream) equal those of that leg simulated alone, bit for
+    bit. MuJoCo's frictionloss constraints are solved together, to the solver's tolerance
+    (measured 5e-13 rad), hence the bound of that case."""
+    t = truth(urdf, **changes)
+    legs = ("FR", "FL", "RR", "RL")
+    robot = LegSim(t, legs, (0.0, 0.8, -1.5), seed=4, friction_model=friction_model)
+    alone = [LegSim(t, leg, (0.0, 0.8, -1.5), seed=4, friction_model=friction_model) for leg in legs]
+    mixed = 0
+    for k in range(1000):
+        cmds = four_leg_commands(k)
+        before = [s.fast_periods for s in alone]
+        robot.step(cmds, 0.001)
+        for i, sim in enumerate(alone):
+            sim.step(cmds[3 * i : 3 * i + 3], 0.001)
+        went_fast = [s.fast_periods > b for s, b in zip(alone, before)]
+        mixed += any(went_fast) and not all(went_fast)
+        q, dq = robot.true_state()
+        s = robot.sensors()
+        for i, sim in enumerate(alone):
+            lq, ldq = sim.true_state()
+            assert np.abs(q[3 * i : 3 * i + 3] - lq).max() <= tolerance, (k, legs[i])
+            assert np.abs(dq[3 * i : 3 * i + 3] - ldq).max() <= tolerance, (k, legs[i])
+            if tolerance == 0.0:
+                one = sim.sensors()
+                assert (s.q[3 * i : 3 * i + 3], s.dq[3 * i : 3 * i + 3], s.tau_est[3 * i : 3 * i + 3],
+                        s.temperature[3 * i : 3 * i + 3]) == (one.q, one.dq, one.tau_est, one.temperature)
+    # Periods did mix fast and slow legs (fast ones stepped by MuJoCo's affine law beside
+    # slow ones stepped from Python), and every leg moved.
+    if friction_model != "smooth":
+        assert mixed > 100
+    moved = np.abs(robot.true_state()[0] - np.tile((0.0, 0.8, -1.5), 4)).reshape(4, 3).max(axis=1)
+    assert moved.min() > 0.1, moved
+
+
+def test_legs_have_their_own_noise_streams_and_fr_keeps_the_robot_seed(urdf):
+    t = truth(urdf)
+    robot = LegSim(t, ("FR", "FL", "RR", "RL"), (0.0, 0.8, -1.5), seed=9)
+    fr = LegSim(t, "FR", (0.0, 0.8, -1.5), seed=9)
+    for sim in (robot, fr):
+        sim.step([BRAKE] * sim.n_joints, 0.001)
+    noise = np.array(robot.sensors().dq) - robot.true_state()[1]
+    assert robot.sensors().dq[:3] == fr.sensors().dq
+    assert len({tuple(noise[3 * i : 3 * i + 3]) for i in range(4)}) == 4
+
+
+def test_legs_are_simulated_in_leg_order_each_once(urdf):
+    sim = LegSim(truth(urdf), ["RL", "FR", "RL"], (0.0, 0.8, -1.5))
+    assert sim.legs == ("FR", "RL") and sim.n_joints == 6
+    assert sim.leg_model.joint_names[3:] == ("RL_hip_joint", "RL_thigh_joint", "RL_calf_joint")
+    with pytest.raises(ValueError, match="3 motor commands for 6"):
+        sim.step([MotorCmd()] * 3, 0.001)

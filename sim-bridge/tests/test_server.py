@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import dataclasses
 import json
+import math
 import signal
 import socket
 import subprocess
@@ -16,8 +17,9 @@ from conftest import SIM_BRIDGE, TRUTH, write_truth
 from a1sim import codec
 from a1sim import truth as truth_file
 from a1sim.codec import MODE_BRAKE, LowCmd, MotorCmd
-from a1sim.leg import LegSim
-from a1sim.server import STANDING_POSE, LegServer
+from a1sim.leg import LegSim, RobotSim
+from a1sim.model import LEGS
+from a1sim.server import STANDING_POSE, LegServer, RobotServer
 
 # A reply from a lockstep server on an idle loopback takes well under a millisecond; this
 # only bounds how long a broken server can hang the test.
@@ -27,6 +29,13 @@ REPLY_TIMEOUT = 10.0
 def make_server(urdf, robot="a1", leg="FR", clock="lockstep", **kw):
     t = dataclasses.replace(truth_file.load(TRUTH), urdf=urdf)
     return LegServer(LegSim(t, leg, STANDING_POSE), robot, leg, clock, **kw)
+
+
+def robot_server(urdf, legs=LEGS, seed=2):
+    """A lockstep server of `legs` with every effect of the truth on (friction, stops,
+    noise), dry friction mock-motor's tanh law."""
+    t = dataclasses.replace(truth_file.load(TRUTH), urdf=urdf)
+    return RobotServer(RobotSim(t, legs, STANDING_POSE, seed, friction_model="smooth"))
 
 
 def torque_cmd(first_motor=0, tau=(0.0, 0.0, 0.0)):
@@ -83,6 +92,66 @@ def test_state_reports_the_leg_and_the_fixed_pose_of_the_others(urdf):
     assert all(m.q == 0.0 for m in st.motors[12:])
 
 
+def per_leg_commands(k, changed_leg=None):
+    """A program of its own for each leg: the thigh pushed one way or the other with a
+    torque of its own, the hip servoed, the calf braked; `changed_leg` gets a strong calf
+    torque and a servoed thigh instead."""
+    cmd = LowCmd()
+    for i, leg in enumerate(LEGS):
+        sign = 1.0 if i % 2 == 0 else -1.0
+        cmd.motors[3 * i] = MotorCmd(q=0.1 * sign, dq=0.0, kp=20.0, kd=1.0)
+        cmd.motors[3 * i + 1] = MotorCmd(tau=sign * (2.0 + i))
+        cmd.motors[3 * i + 2] = MotorCmd(mode=MODE_BRAKE)
+        if leg == changed_leg:
+            cmd.motors[3 * i + 1] = MotorCmd(q=0.5 * math.sin(0.01 * k), dq=0.0, kp=40.0, kd=1.5)
+            cmd.motors[3 * i + 2] = MotorCmd(tau=-4.0)
+    return codec.encode_low_cmd(cmd)
+
+
+def test_four_legs_each_move_under_their_own_commands(urdf):
+    server = robot_server(urdf)
+    assert server.slots == list(range(12))
+    for k in range(150):
+        st = codec.decode_low_state(server.handle(per_leg_commands(k)))
+    q_true = server.sim.true_state()[0]
+    for i, leg in enumerate(LEGS):
+        sign = 1.0 if i % 2 == 0 else -1.0
+        hip, thigh, calf = st.motors[3 * i : 3 * i + 3]
+        # Each slot is its own leg's joint, as simulated.
+        for j in range(3):
+            assert st.motors[3 * i + j].q == pytest.approx(q_true[3 * i + j], abs=1e-5), (leg, j)
+        # The thigh went the way of its own torque, the hip towards its own set point.
+        assert (thigh.q - STANDING_POSE[1]) * sign > 0.05, (leg, thigh.q)
+        assert thigh.tau_est == sign * (2.0 + i)
+        assert 0.05 < hip.q * sign < 0.2, (leg, hip.q)
+        assert calf.mode == MODE_BRAKE and hip.mode == thigh.mode == 0x0A
+    # The thighs moved by different amounts: no two legs report the same motion.
+    assert len({round(st.motors[3 * i + 1].q, 4) for i in range(4)}) == 4
+
+
+def test_a_legs_slots_do_not_depend_on_another_legs_commands(urdf):
+    """Two four-leg robots get the same commands except for FL's; a one-leg robot per leg
+    gets that leg's commands. Every leg but FL reports exactly (noise included: each leg
+    has its own stream) what it reports in the other four-leg robot and alone."""
+    same, changed = robot_server(urdf), robot_server(urdf)
+    alone = {leg: robot_server(urdf, legs=leg) for leg in LEGS}
+    for k in range(300):
+        a = codec.decode_low_state(same.handle(per_leg_commands(k)))
+        b = codec.decode_low_state(changed.handle(per_leg_commands(k, changed_leg="FL")))
+        for i, leg in enumerate(LEGS):
+            one = codec.decode_low_state(alone[leg].handle(per_leg_commands(k)))
+            legs_slots = slice(3 * i, 3 * i + 3)
+            assert a.motors[legs_slots] == one.motors[legs_slots], (k, leg)
+            if leg != "FL":
+                assert b.motors[legs_slots] == a.motors[legs_slots], (k, leg)
+            # The one-leg robot's other slots stand.
+            rest = [m for slot, m in enumerate(one.motors[:12]) if slot // 3 != i]
+            assert all(m.q == pytest.approx(STANDING_POSE[n % 3], abs=1e-7) and m.dq == 0.0
+                       for n, m in enumerate(rest))
+    fl = slice(3, 6)
+    assert abs(b.motors[5].q - a.motors[5].q) > 0.1 and b.motors[fl] != a.motors[fl]
+
+
 def test_before_any_command_the_leg_brakes(urdf):
     server = make_server(urdf)
     st = codec.decode_low_state(server._state)
@@ -126,6 +195,7 @@ class Process:
         if "listening on" not in line:
             self.proc.kill()
             raise AssertionError(f"a1sim did not start: {line!r} {self.proc.stderr.read()}")
+        self.announce = line
         self.port = int(line.split("listening on ")[1].split()[0].rsplit(":", 1)[1])
 
     def stop(self):
@@ -221,6 +291,34 @@ def test_realtime_process_advances_with_the_wall_clock(tmp_path, client):
     assert counters["commands_received"] == 2 and counters["states_sent"] == 2
     # 0.5 s without a command with a 50 ms watchdog.
     assert counters["watchdog_trips"] == 1
+
+
+@pytest.mark.parametrize("args, legs", [([], LEGS), (["--legs", "rl,FR"], ("FR", "RL")), (["--leg", "RR"], ("RR",))],
+                         ids=["default-all", "legs-list", "leg-alias"])
+def test_process_simulates_the_legs_of_the_command_line(tmp_path, client, args, legs):
+    proc = Process(["--clock", "lockstep", "--truth", str(write_truth(tmp_path)), *args])
+    try:
+        assert f"legs {','.join(legs)})" in proc.announce
+        cmd = LowCmd()
+        for i in range(4):
+            cmd.motors[3 * i + 1] = MotorCmd(tau=3.0)
+        for _ in range(50):
+            client.sendto(codec.encode_low_cmd(cmd), ("127.0.0.1", proc.port))
+            st = codec.decode_low_state(client.recvfrom(2048)[0])
+    finally:
+        assert proc.stop() == 0
+    for i, leg in enumerate(LEGS):
+        thigh = st.motors[3 * i + 1]
+        if leg in legs:
+            assert thigh.q > STANDING_POSE[1] + 0.01 and thigh.tau_est == 3.0, leg
+        else:
+            assert thigh.q == pytest.approx(STANDING_POSE[1], abs=1e-7) and thigh.tau_est == 0.0, leg
+
+
+def test_an_unknown_leg_is_refused():
+    out = subprocess.run([sys.executable, "-m", "a1sim", "--legs", "FR,XX", "--duration", "0.1"],
+                         cwd=SIM_BRIDGE, capture_output=True, text=True, timeout=60)
+    assert out.returncode == 2 and "unknown leg 'XX'" in out.stderr
 
 
 def test_bad_arguments_exit_2_with_a_message(tmp_path):

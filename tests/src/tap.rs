@@ -102,6 +102,8 @@ pub struct ForwardedState {
     pub at: Instant,
     pub tick: u32,
     pub buttons: Buttons,
+    /// The hottest leg motor's reported temperature, deg C.
+    pub max_temperature: i8,
 }
 
 #[derive(Default)]
@@ -267,6 +269,11 @@ fn forward(tx: &UdpSocket, log: &Mutex<Log>, bytes: &[u8], shown: Option<&LowSta
             at,
             tick: s.tick,
             buttons: Remote::decode(&s.wireless_remote).buttons,
+            max_temperature: s.motor_state[..a1_proto::NUM_LEG_MOTORS]
+                .iter()
+                .map(|m| m.temperature)
+                .max()
+                .unwrap_or(i8::MIN),
         });
     }
     drop(l);

@@ -60,6 +60,11 @@ fn rig(name: &'static str, faults: &str, fault: StateFault, extra: &str) -> Rig 
     rig_with_file_limit(name, faults, fault, extra, None)
 }
 
+/// [`rig`] with every leg driven (the tap watches FR).
+fn rig_of_four_legs(name: &'static str, faults: &str) -> Rig {
+    rig_with(name, faults, StateFault::None, "", None, true)
+}
+
 /// [`rig`] with the daemon's file writes limited to `file_limit` bytes (a disk that fills).
 fn rig_with_file_limit(
     name: &'static str,
@@ -67,6 +72,17 @@ fn rig_with_file_limit(
     fault: StateFault,
     extra: &str,
     file_limit: Option<u64>,
+) -> Rig {
+    rig_with(name, faults, fault, extra, file_limit, false)
+}
+
+fn rig_with(
+    name: &'static str,
+    faults: &str,
+    fault: StateFault,
+    extra: &str,
+    file_limit: Option<u64>,
+    four_legs: bool,
 ) -> Rig {
     let serial = SERIAL
         .lock()
@@ -98,6 +114,11 @@ fn rig_with_file_limit(
             recordings.display()
         ),
     );
+    let base = if four_legs {
+        base.replace("leg = \"FR\"", "legs = \"all\"")
+    } else {
+        base
+    };
     let config = dir.path().join("a1legd.toml");
     std::fs::write(&config, &base).unwrap();
     let args = ["--config".to_string(), config.display().to_string()];
@@ -299,7 +320,9 @@ fn assert_others_passive(name: &str, cmds: &[TappedCmd]) {
 }
 
 fn check_recording(path: &Path) -> RecordingCheck {
+    // The tapped leg's part (the first driven one: FR).
     let r = a1legd_api::recording::reader::read_recording(path)
+        .and_then(|r| Ok(r.of_leg(None).unwrap_or(r)))
         .unwrap_or_else(|e| panic!("{}: {e}", path.display()));
     let first = r.states.first().map_or(0, |s| s.tick);
     let last = r.states.last().map_or(0, |s| s.tick);
@@ -354,7 +377,7 @@ fn write_row(row: &Row) {
 /// Where a row goes in the table: network, robot, start, stop, reload, recording.
 fn group_of(test: &str) -> u32 {
     let groups: [(&[&str], u32); 5] = [
-        (&["blackout", "exit", "estop", "frozen"], 1),
+        (&["blackout", "exit", "estop", "frozen", "overheat"], 1),
         (&["glitched"], 2),
         (&["sigterm"], 3),
         (&["reload", "restart"], 4),
@@ -1225,5 +1248,73 @@ fn the_other_nine_motors_can_be_braked() {
         for c in &cmds {
             assert_eq!(c.others, OthersCmd::Brake, "{name}: {c:?}");
         }
+    });
+}
+
+#[test]
+fn one_leg_overheating_damps_the_whole_robot() {
+    retried("one_leg_overheating_damps_the_whole_robot", || {
+        let name = "one_leg_overheating_damps_the_whole_robot";
+        let faults = "overheat=RL:3s";
+        let mut r = rig_of_four_legs(name, faults);
+        r.wait_for("run");
+        let s = wait_status(&r.socket, LONG, "fault", |s| state_is(s, "fault"));
+        let legs = s["legs"].as_array().expect("legs").clone();
+        assert_eq!(legs.len(), 4, "{name}: {s:#}");
+        for l in &legs {
+            let want = if l["leg"] == "RL" {
+                "overheat"
+            } else {
+                "other_leg"
+            };
+            assert_eq!(l["state"], "fault", "{name}: {l:#}");
+            assert_eq!(l["fault_reason"], want, "{name}: {l:#}");
+        }
+        let onset = r
+            .tap
+            .forwarded()
+            .into_iter()
+            .find(|f| f.max_temperature >= 100)
+            .map(|f| f.at)
+            .expect("a state with RL overheated");
+        std::thread::sleep(Duration::from_millis(300));
+        assert!(
+            state_is(&status(&r.socket).expect("status"), "fault"),
+            "latched"
+        );
+        let (path, stopped, _) = r.stop();
+        // FR (the tapped leg) damps within the tick that saw RL overheat.
+        let after = AfterOnset::of(&r.tap, onset);
+        let to_safe = after.to_safe_ms.expect("FR damps after RL overheats");
+        assert!(
+            to_safe <= 1.0 + SCHEDULING_SLACK_MS,
+            "{name}: FR damping {to_safe:.1} ms after RL overheated"
+        );
+        after.assert_stays_safe(name);
+        let rec = a1legd_api::recording::reader::read_recording(&path).expect("recording");
+        assert_eq!(rec.legs().len(), 4, "every leg recorded");
+        let tripped = |leg: a1_proto::Leg, reason: &str| {
+            rec.events.iter().any(|e| {
+                e.leg == Some(leg)
+                    && matches!(e.kind, leg_loop::telemetry::EventKind::Fault { reason: f } if f.as_str() == reason)
+            })
+        };
+        assert!(
+            tripped(a1_proto::Leg::RL, "overheat"),
+            "{name}: RL's fault event"
+        );
+        assert!(
+            tripped(a1_proto::Leg::FR, "other_leg"),
+            "{name}: FR's fault event"
+        );
+        let check = check_recording(&path);
+        write_row(&Row {
+            test: name,
+            fault: faults,
+            reached: "fault (RL overheat, FR/FL/RR other_leg)".to_string(),
+            peak: after.peak_before(stopped),
+            to_safe_ms: after.to_safe_ms,
+            recording: recording_text(&check),
+        });
     });
 }

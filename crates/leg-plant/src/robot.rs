@@ -152,6 +152,14 @@ impl EmulatedRobot {
         self.state.wireless_remote = wireless_remote;
     }
 
+    /// Makes leg `leg`'s three motors report `celsius` until the next refresh (an injected
+    /// fault: the plant's own thermal model is left as it is).
+    pub fn report_temperature(&mut self, leg: Leg, celsius: i8) {
+        for m in leg.motors() {
+            self.state.motor_state[m].temperature = celsius;
+        }
+    }
+
     /// Puts the legs in brake (a robot-side watchdog) or releases them.
     pub fn set_braked(&mut self, braked: bool) {
         self.braked = braked;

@@ -5,7 +5,7 @@ use std::fmt;
 use std::str::FromStr;
 use std::time::Duration;
 
-use a1_proto::Buttons;
+use a1_proto::{Buttons, Leg};
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
 
@@ -40,7 +40,14 @@ pub struct FaultSpec {
     pub estop_at: Option<Duration>,
     /// The buttons reported from `estop_at` on (default L2+B).
     pub estop_buttons: Buttons,
+    /// From this time on one leg's three motors report [`OVERHEAT_CELSIUS`] (a fault of one
+    /// leg, not of the link).
+    pub overheat: Option<(Leg, Duration)>,
 }
+
+/// What an overheated leg's motors report, deg C (above every fault threshold a
+/// configuration may set).
+pub const OVERHEAT_CELSIUS: i8 = 121;
 
 /// Buttons pressed at `estop_at` unless `estop_buttons` says otherwise.
 pub const DEFAULT_ESTOP_BUTTONS: Buttons = Buttons(Buttons::L2.0 | Buttons::B.0);
@@ -60,6 +67,7 @@ impl Default for FaultSpec {
             exit: None,
             estop_at: None,
             estop_buttons: DEFAULT_ESTOP_BUTTONS,
+            overheat: None,
         }
     }
 }
@@ -68,7 +76,7 @@ impl Default for FaultSpec {
 #[derive(Debug, Clone, PartialEq, thiserror::Error)]
 pub enum FaultSpecError {
     #[error(
-        "unknown fault {key:?}; expected one of drop, burst, delay, jitter, duplicate, reorder, corrupt, truncate, blackout, exit, estop_at, estop_buttons"
+        "unknown fault {key:?}; expected one of drop, burst, delay, jitter, duplicate, reorder, corrupt, truncate, blackout, exit, estop_at, estop_buttons, overheat"
     )]
     UnknownKey { key: String },
     #[error("fault entry {entry:?} has no value; expected key=value")]
@@ -136,6 +144,13 @@ impl FromStr for FaultSpec {
                     }
                     spec.burst = Some((p, n));
                 }
+                "overheat" => {
+                    const OVERHEAT: &str = "LEG:TIME, e.g. RL:3s (a leg of FR, FL, RR, RL)";
+                    let (leg, t) = value.split_once(':').ok_or_else(|| bad(OVERHEAT))?;
+                    let leg: Leg = leg.parse().map_err(|_| bad(OVERHEAT))?;
+                    let t = parse_duration(t).ok_or_else(|| bad(OVERHEAT))?;
+                    spec.overheat = Some((leg, t));
+                }
                 "blackout" => {
                     const BLACKOUT: &str = "START+LENGTH durations, e.g. 1.0s+0.2s";
                     let (s, l) = value.split_once('+').ok_or_else(|| bad(BLACKOUT))?;
@@ -191,6 +206,9 @@ impl fmt::Display for FaultSpec {
         }
         if self.estop_buttons != DEFAULT_ESTOP_BUTTONS {
             parts.push(format!("estop_buttons={}", self.estop_buttons));
+        }
+        if let Some((leg, t)) = &self.overheat {
+            parts.push(format!("overheat={leg}:{}", secs(t)));
         }
         f.write_str(&parts.join(","))
     }
@@ -284,6 +302,14 @@ impl FaultInjector {
             .is_some_and(|t| now_ns >= t.as_nanos() as u64)
     }
 
+    /// The leg that reports overheated motors at `now_ns`, if one does.
+    pub fn overheated(&self, now_ns: u64) -> Option<Leg> {
+        self.spec
+            .overheat
+            .filter(|(_, t)| now_ns >= t.as_nanos() as u64)
+            .map(|(leg, _)| leg)
+    }
+
     /// Decides the fate of the next state, a datagram of `len` bytes, sent at `now_ns`.
     pub fn next(&mut self, now_ns: u64, len: usize) -> Fate {
         let u: [f64; 8] = std::array::from_fn(|_| self.rng.r#gen::<f64>());
@@ -339,9 +365,10 @@ mod tests {
     fn full_example_parses() {
         let s: FaultSpec = "drop=0.05,burst=0.01:20,delay=2ms,jitter=1ms,duplicate=0.01,\
             reorder=0.01,corrupt=0.01,truncate=0.01,blackout=1.0s+0.2s,exit=5s,estop_at=3,\
-            estop_buttons=select+A"
+            estop_buttons=select+A,overheat=rl:2.5s"
             .parse()
             .unwrap();
+        assert_eq!(s.overheat, Some((Leg::RL, Duration::from_millis(2500))));
         assert_eq!(s.drop, 0.05);
         assert_eq!(s.burst, Some((0.01, 20)));
         assert_eq!(s.delay, Duration::from_millis(2));
@@ -354,6 +381,15 @@ mod tests {
         assert_eq!(s.estop_at, Some(Duration::from_secs(3)));
         assert_eq!(s.estop_buttons, Buttons::SELECT | Buttons::A);
         assert_eq!(s.to_string().parse::<FaultSpec>().unwrap(), s);
+    }
+
+    #[test]
+    fn an_overheat_names_its_leg_and_starts_at_its_time() {
+        let f = FaultInjector::new("overheat=FL:1s".parse().unwrap(), 0);
+        assert_eq!(f.overheated(999_999_999), None);
+        assert_eq!(f.overheated(1_000_000_000), Some(Leg::FL));
+        let e = "overheat=XX:1s".parse::<FaultSpec>().unwrap_err();
+        assert!(e.to_string().contains("LEG:TIME"), "{e}");
     }
 
     #[test]

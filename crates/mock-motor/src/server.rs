@@ -235,6 +235,10 @@ impl Server {
             [0; 40]
         };
         self.robot.refresh_state(remote);
+        if let Some(leg) = self.faults.overheated(now_ns) {
+            self.robot
+                .report_temperature(leg, crate::faults::OVERHEAT_CELSIUS);
+        }
     }
 
     /// Encodes the latest state and sends it to `to` through the fault injector.
