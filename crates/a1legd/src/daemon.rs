@@ -387,10 +387,11 @@ pub fn run(options: &RunOptions) -> anyhow::Result<()> {
     }
 
     let controllers = cfg.build_controllers()?;
-    // One sample per driven leg and tick: the ring holds the configured time for every leg.
-    let legs = cfg.driven_legs().count();
+    // Samples, not ticks: with four legs the ring holds a quarter of the time (2 s at the
+    // default), which the recorder, draining it every few ms, never needs; the locked
+    // memory stays what the configuration says.
     let (rt_tel, consumer, events) =
-        leg_loop::telemetry::channel(cfg.telemetry.ring_capacity * legs, 1024 * legs);
+        leg_loop::telemetry::channel(cfg.telemetry.ring_capacity, 1024);
     let (handover_tx, handover_rx) = leg_loop::handover_channel();
     let (status_tx, status) = leg_loop::status_channel();
     let link = UdpLink::new(endpoint);
