@@ -128,12 +128,13 @@ async def observe(url, seconds):
         if topic == "/state":
             body = json.loads(payload)
             ticks.append(body["tick"])
-            states[log_time] = body["q"]
+            states[(log_time, body.get("leg", "FR"))] = body["q"]
         elif topic == "/tf":
             msg = tf_class.FromString(payload)
             pos, chain = compose(msg.transforms)
             stamp = msg.transforms[0].timestamp
-            feet[log_time] = {
+            leg = chain[-1][1].split("_")[0] if chain else "?"
+            feet[(log_time, leg)] = {
                 "foot": pos,
                 "chain": chain,
                 "stamp_ns": stamp.seconds * 1_000_000_000 + stamp.nanos,
@@ -145,9 +146,13 @@ async def observe(url, seconds):
             estimate_errors.append(body["estimate_error"])
             estimate_counts.add(len(body["estimates"]))
     await ws.close()
-    pairs = [
-        {"log_time": t, "q": states[t], **feet[t]} for t in sorted(feet) if t in states
-    ]
+    # /tf and /state of the same log time and leg; the first few of each leg.
+    pairs = []
+    per_leg = {}
+    for key in sorted(feet):
+        if key in states and per_leg.get(key[1], 0) < 8:
+            per_leg[key[1]] = per_leg.get(key[1], 0) + 1
+            pairs.append({"log_time": key[0], "leg": key[1], "q": states[key], **feet[key]})
     return {
         "subprotocol": ws.subprotocol,
         "server_info": server_info,
@@ -166,8 +171,9 @@ async def observe(url, seconds):
         "first_tick": min(ticks) if ticks else None,
         "last_tick": max(ticks) if ticks else None,
         "distinct_ticks": len(set(ticks)),
-        "pairs": pairs[:20],
+        "pairs": pairs,
         "pair_count": len(pairs),
+        "state_legs": sorted({leg for (_, leg) in states}),
         "urdf": urdf,
         "estimate_errors": estimate_errors[-5:],
         "estimate_counts": sorted(estimate_counts),

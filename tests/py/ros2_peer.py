@@ -213,9 +213,9 @@ def scenario_out(dp, sock_path, seconds):
                 desired_states.append([stamp_ns(s.header), list(s.position)])
         for s in diag.take(N=50):
             if isinstance(s, IdlStruct):
-                st = s.status[0]
-                diagnostics.append({"level": st.level, "message": st.message,
-                                    "values": {kv.key: kv.value for kv in st.values}})
+                diagnostics.append([{"name": st.name, "level": st.level, "message": st.message,
+                                     "values": {kv.key: kv.value for kv in st.values}}
+                                    for st in s.status])
         time.sleep(0.002)
     # Deadline misses: 10 s with the readers above gone quiet, then 20 s with a subscriber
     # that never reads.

@@ -2,9 +2,10 @@
 //! Foxglove's WebSocket protocol, and tests/py/live_client.py (Python `websockets` and
 //! `protobuf` from PyPI, written from the protocol's description) connects to it.
 //!
-//! One daemon serves the whole test, in order: a client observes (channels and schemas,
-//! the share of the loop's states that arrive, the foot placed by the transforms against
-//! `a1leg model eval`, the URDF); the loop runs 10 s with no client (the baseline); a client
+//! One daemon drives all four legs and serves the whole test, in order: a client observes
+//! (channels and schemas, the share of the loop's states that arrive, every leg's `/state`,
+//! each leg's foot placed by the transforms against `a1leg model eval` of that leg, the URDF
+//! with every leg); the loop runs 10 s with no client (the baseline); a client
 //! subscribes to everything and then reads nothing for 30 s (deadline misses and memory
 //! against the baseline); the daemon stops and the recording, read with the PyPI `mcap`
 //! package, has the channels and schemas the live view advertised.
@@ -24,12 +25,16 @@ use std::time::Duration;
 /// at 3000 messages a second would pass it in seconds.
 const STALL_RSS_BOUND_KIB: u64 = 8 * 1024;
 
+/// The whole robot: every leg driven, drawn and plotted.
 fn config(dir: &Path, port: u16) -> String {
     embedded_daemon_config(
         dir,
         &format!("[live]\nenabled = true\nlisten = \"127.0.0.1:{port}\"\n"),
     )
+    .replace("leg = \"FR\"", "legs = \"all\"")
 }
+
+const LEGS: [&str; 4] = ["FR", "FL", "RR", "RL"];
 
 fn script(name: &str) -> PathBuf {
     Path::new(env!("CARGO_MANIFEST_DIR")).join("py").join(name)
@@ -137,59 +142,78 @@ fn check_observation(o: &Value) {
     let urdf = o["urdf"]
         .as_str()
         .expect("the URDF arrived on /robot_description");
-    for link in ["trunk", "FR_hip", "FR_thigh", "FR_calf", "FR_foot"] {
-        assert!(urdf.contains(&format!("<link name=\"{link}\">")), "{link}");
+    assert!(urdf.contains("<link name=\"trunk\">"), "{urdf}");
+    for leg in LEGS {
+        for link in ["hip", "thigh", "calf", "foot"] {
+            let name = format!("{leg}_{link}");
+            assert!(urdf.contains(&format!("<link name=\"{name}\">")), "{name}");
+        }
     }
-    assert!(
-        urdf.contains("<visual>") && !urdf.contains("RL_hip"),
-        "{urdf}"
+    assert!(urdf.contains("<visual>"), "{urdf}");
+    assert_eq!(
+        o["state_legs"],
+        serde_json::json!(["FL", "FR", "RL", "RR"]),
+        "every leg's /state"
     );
 }
 
-/// The foot the transforms place, against `a1leg model eval` at the same tick's angles.
+/// Each leg's foot the transforms place, against `a1leg model eval` of that leg at the same
+/// tick's angles.
 fn check_foot_against_the_model(o: &Value) {
     let pairs = o["pairs"].as_array().expect("pairs");
-    assert!(pairs.len() >= 10, "only {} /tf-/state pairs", pairs.len());
-    for pair in pairs.iter().step_by(pairs.len() / 3) {
-        assert_eq!(
-            pair["stamp_ns"], pair["log_time"],
-            "stamped with the log time"
+    for leg in LEGS {
+        let of_leg: Vec<&Value> = pairs.iter().filter(|p| p["leg"] == leg).collect();
+        assert!(
+            of_leg.len() >= 4,
+            "only {} /tf-/state pairs of {leg}",
+            of_leg.len()
         );
-        let chain = &pair["chain"];
-        assert_eq!(
-            chain,
-            &serde_json::json!([
-                ["trunk", "FR_hip"],
-                ["FR_hip", "FR_thigh"],
-                ["FR_thigh", "FR_calf"],
-                ["FR_calf", "FR_foot"]
-            ])
-        );
-        let q: Vec<String> = pair["q"]
-            .as_array()
-            .unwrap()
-            .iter()
-            .map(|v| format!("{}", v.as_f64().unwrap()))
-            .collect();
-        let eval = run_json(
-            Command::new(hil_tests::bin_path("a1leg")).args([
-                "model",
-                "eval",
-                "--leg",
-                "FR",
-                "--q",
-                &q.join(","),
-            ]),
-            "a1leg model eval",
-        );
-        for k in 0..3 {
-            let tf = pair["foot"][k].as_f64().unwrap();
-            let model = eval["foot_position"][k].as_f64().unwrap();
-            assert!(
-                (tf - model).abs() <= 1e-6,
-                "foot[{k}]: transforms {tf} vs model {model} at q = {q:?}"
-            );
+        for pair in of_leg.iter().step_by(of_leg.len() / 2) {
+            check_pair(leg, pair);
         }
+    }
+}
+
+fn check_pair(leg: &str, pair: &Value) {
+    assert_eq!(
+        pair["stamp_ns"], pair["log_time"],
+        "stamped with the log time"
+    );
+    let chain = &pair["chain"];
+    let frame = |link: &str| format!("{leg}_{link}");
+    assert_eq!(
+        chain,
+        &serde_json::json!([
+            ["trunk", frame("hip")],
+            [frame("hip"), frame("thigh")],
+            [frame("thigh"), frame("calf")],
+            [frame("calf"), frame("foot")]
+        ])
+    );
+    let q: Vec<String> = pair["q"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .map(|v| format!("{}", v.as_f64().unwrap()))
+        .collect();
+    let eval = run_json(
+        Command::new(hil_tests::bin_path("a1leg")).args([
+            "model",
+            "eval",
+            "--leg",
+            leg,
+            "--q",
+            &q.join(","),
+        ]),
+        "a1leg model eval",
+    );
+    for k in 0..3 {
+        let tf = pair["foot"][k].as_f64().unwrap();
+        let model = eval["foot_position"][k].as_f64().unwrap();
+        assert!(
+            (tf - model).abs() <= 1e-6,
+            "{leg} foot[{k}]: transforms {tf} vs model {model} at q = {q:?}"
+        );
     }
 }
 

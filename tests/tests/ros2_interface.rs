@@ -3,10 +3,10 @@
 //! it starts run in a network namespace of their own with only loopback up (`unshare -n`,
 //! or `unshare -rn` when not root): DDS discovery never leaves it.
 //!
-//! out: joint states with the URDF names at the configured rate, values equal to the
-//!      recording's; desired states equal to its `/command`; diagnostics; deadline misses
+//! out: four legs driven; joint states with the twelve URDF names at the configured rate, one
+//!      message per tick, values equal to the recording's of every leg; desired states equal to its `/command`; diagnostics; deadline misses
 //!      with a subscriber that never reads against a baseline.
-//! in:  a trajectory within the limits is followed (the recording's raw path after the
+//! in:  (one leg) a trajectory within the limits is followed (the recording's raw path after the
 //!      transition is the spline through its points); one outside the band, one with unknown
 //!      joints and a short command are refused, counted, and change nothing.
 
@@ -18,16 +18,29 @@ use serde_json::Value;
 use std::path::Path;
 use std::process::Command;
 
-const NAMES: [&str; 3] = ["FR_hip_joint", "FR_thigh_joint", "FR_calf_joint"];
+const LEGS: [a1_proto::Leg; 4] = a1_proto::Leg::ALL;
 
+/// Joints out: the whole robot. Setpoints in: one leg (they drive the first driven leg).
 fn config(dir: &Path, domain: u16, accept_setpoints: bool) -> String {
-    embedded_daemon_config(
+    let c = embedded_daemon_config(
         dir,
         &format!(
             "[ros2]\nenabled = true\ndomain_id = {domain}\nnetworks = [\"127.0.0.1\"]\n\
              accept_setpoints = {accept_setpoints}\n"
         ),
-    )
+    );
+    if accept_setpoints {
+        c
+    } else {
+        c.replace("leg = \"FR\"", "legs = \"all\"")
+    }
+}
+
+/// The twelve joint names, leg by leg as the URDF names them.
+fn robot_names() -> Vec<String> {
+    LEGS.iter()
+        .flat_map(|l| ["hip", "thigh", "calf"].map(|j| format!("{l}_{j}_joint")))
+        .collect()
 }
 
 /// Runs the peer's scenario in a fresh network namespace; its JSON and the recording.
@@ -98,41 +111,74 @@ fn a_dds_peer_receives_joint_states_that_match_the_recording() {
         states.len()
     );
     let offset = offset_ns(&rec);
-    let by_time: std::collections::HashMap<u64, usize> = rec
+    // The recording's messages of each (time, leg).
+    let by_time: std::collections::HashMap<(u64, a1_proto::Leg), usize> = rec
         .states
         .iter()
         .enumerate()
-        .map(|(i, s)| (s.time_ns, i))
+        .map(|(i, s)| ((s.time_ns, s.leg), i))
         .collect();
+    let robot = |time_ns: u64, part: &dyn Fn(usize) -> [f64; 3]| -> Vec<f64> {
+        LEGS.iter()
+            .flat_map(|&l| part(by_time[&(time_ns, l)]))
+            .collect()
+    };
     let mut matched = 0;
     let mut stamps = Vec::new();
     for s in states {
-        assert_eq!(s[1], serde_json::json!(NAMES));
+        assert_eq!(s[1], serde_json::json!(robot_names()));
         let stamp = s[0].as_u64().unwrap();
         stamps.push(stamp);
         let time_ns = u64::try_from(i128::from(stamp) - offset).unwrap();
-        let i = by_time[&time_ns];
-        let (state, command) = (&rec.states[i], &rec.commands[i]);
-        assert_eq!(state.tick, command.tick);
-        assert_eq!(f64s(&s[2]), state.q, "position at tick {}", state.tick);
-        assert_eq!(f64s(&s[3]), state.dq, "velocity at tick {}", state.tick);
-        assert_eq!(f64s(&s[4]), state.tau_est, "effort at tick {}", state.tick);
+        let state = &rec.states[by_time[&(time_ns, a1_proto::Leg::FR)]];
+        assert_eq!(
+            f64s(&s[2]),
+            robot(time_ns, &|i| rec.states[i].q),
+            "position, tick {}",
+            state.tick
+        );
+        assert_eq!(
+            f64s(&s[3]),
+            robot(time_ns, &|i| rec.states[i].dq),
+            "velocity, tick {}",
+            state.tick
+        );
+        assert_eq!(
+            f64s(&s[4]),
+            robot(time_ns, &|i| rec.states[i].tau_est),
+            "effort, tick {}",
+            state.tick
+        );
         assert_eq!(state.tick % 2, 0, "every other tick at 500 Hz");
         matched += 1;
     }
     assert_eq!(matched, states.len());
-    // Desired states: the reference model's q_d of the same tick.
+    // Desired states: the reference model's q_d of the same tick, every leg.
+    let by_command: std::collections::HashMap<(u64, a1_proto::Leg), usize> = rec
+        .commands
+        .iter()
+        .enumerate()
+        .map(|(i, c)| ((c.time_ns, c.leg), i))
+        .collect();
     for d in v["desired"].as_array().unwrap() {
         let time_ns = u64::try_from(i128::from(d[0].as_u64().unwrap()) - offset).unwrap();
-        assert_eq!(f64s(&d[1]), rec.commands[by_time[&time_ns]].q_d);
+        let q_d: Vec<f64> = LEGS
+            .iter()
+            .flat_map(|&l| rec.commands[by_command[&(time_ns, l)]].q_d)
+            .collect();
+        assert_eq!(f64s(&d[1]), q_d);
     }
     assert!(v["desired_count"].as_u64().unwrap() >= states.len() as u64 / 2);
-    // Diagnostics: OK in run, the path from the config.
-    let last = &v["diagnostics"][4];
-    assert_eq!(last["level"], 0, "{last}");
-    assert_eq!(last["values"]["state"], "run");
-    assert_eq!(last["values"]["mode"], "proposed");
-    assert_eq!(last["values"]["setpoint_source"], "config");
+    // Diagnostics: one status per leg, OK in run, the path from the config.
+    let last = v["diagnostics"][4].as_array().expect("a status array");
+    assert_eq!(last.len(), 4, "{last:?}");
+    for (status, leg) in last.iter().zip(LEGS) {
+        assert_eq!(status["name"], format!("a1legd: {leg} leg"), "{status}");
+        assert_eq!(status["level"], 0, "{status}");
+        assert_eq!(status["values"]["state"], "run");
+        assert_eq!(status["values"]["mode"], "proposed");
+        assert_eq!(status["values"]["setpoint_source"], "config");
+    }
     // A subscriber that never reads does not raise the deadline misses (the bound tells a
     // loop that waited, missing on most ticks, from a busy machine's bursts).
     let rate = |k: &str| v[k][1].as_f64().unwrap() / v[k][0].as_f64().unwrap();
