@@ -36,7 +36,8 @@ fn synthetic(k: u64) -> Sample {
     s
 }
 
-fn record(dir: &Path, samples: u64) -> PathBuf {
+/// A recording in `dir` of what `push` hands the loop's rings.
+fn record_with(dir: &Path, push: impl FnOnce(&mut telemetry::RtTelemetry)) -> PathBuf {
     let (mut rt, consumer, _events) = telemetry::channel(8192, 16);
     let recorder = Recorder::start(
         RecorderConfig {
@@ -46,6 +47,15 @@ fn record(dir: &Path, samples: u64) -> PathBuf {
         consumer,
     )
     .unwrap();
+    push(&mut rt);
+    recorder.stop().unwrap().unwrap().path
+}
+
+fn record(dir: &Path, samples: u64) -> PathBuf {
+    record_with(dir, |rt| record_one_leg(rt, samples))
+}
+
+fn record_one_leg(rt: &mut telemetry::RtTelemetry, samples: u64) {
     assert!(rt.push_event(Event::new(
         0,
         1_000_000_000,
@@ -63,7 +73,6 @@ fn record(dir: &Path, samples: u64) -> PathBuf {
         },
         "calf left its band",
     )));
-    recorder.stop().unwrap().unwrap().path
 }
 
 fn a1leg_plot(recording: &Path, out: &Path) -> Output {
@@ -208,27 +217,19 @@ fn a_missing_or_foreign_file_is_refused_naming_it() {
 #[test]
 fn plot_takes_one_leg_of_a_robot_recording_and_names_the_legs_it_has() {
     let dir = tempfile::tempdir().unwrap();
-    let (mut rt, consumer, _events) = telemetry::channel(8192, 16);
-    let recorder = Recorder::start(
-        RecorderConfig {
-            dir: Some(dir.path().join("rec")),
-            ..RecorderConfig::default()
-        },
-        consumer,
-    )
-    .unwrap();
     // FR and RL at every tick; RL's thigh far from FR's.
-    for k in 0..1500 {
-        let fr = synthetic(k);
-        let mut rl = Sample {
-            leg: a1_proto::Leg::RL,
-            ..fr
-        };
-        rl.q[1] += 1.0;
-        assert!(rt.push_sample(fr));
-        assert!(rt.push_sample(rl));
-    }
-    let recording = recorder.stop().unwrap().unwrap().path;
+    let recording = record_with(&dir.path().join("rec"), |rt| {
+        for k in 0..1500 {
+            let fr = synthetic(k);
+            let mut rl = Sample {
+                leg: a1_proto::Leg::RL,
+                ..fr
+            };
+            rl.q[1] += 1.0;
+            assert!(rt.push_sample(fr));
+            assert!(rt.push_sample(rl));
+        }
+    });
     let read = a1legd_api::recording::read_recording(&recording).unwrap();
     assert_eq!(read.legs(), [a1_proto::Leg::FR, a1_proto::Leg::RL]);
     let rl = read.of_leg(Some(a1_proto::Leg::RL)).unwrap();
