@@ -322,7 +322,7 @@ fn assert_others_passive(name: &str, cmds: &[TappedCmd]) {
 fn check_recording(path: &Path) -> RecordingCheck {
     // The tapped leg's part (the first driven one: FR).
     let r = a1legd_api::recording::reader::read_recording(path)
-        .and_then(|r| Ok(r.of_leg(None).unwrap_or(r)))
+        .map(|r| r.of_leg(None).unwrap_or(r))
         .unwrap_or_else(|e| panic!("{}: {e}", path.display()));
     let first = r.states.first().map_or(0, |s| s.tick);
     let last = r.states.last().map_or(0, |s| s.tick);
