@@ -880,6 +880,21 @@ mod tests {
         let d = Config::load(&root.join("default.toml")).unwrap();
         assert!(d.emulator.enabled);
         assert_eq!(d.mode(), ControllerMode::Proposed);
+        // The whole robot, the left legs' hips mirrored.
+        use a1_proto::Leg::*;
+        assert_eq!(d.driven_legs().count(), 4);
+        let e = Config::load(&root.join("experiment-legs.toml")).unwrap();
+        for c in [&d, &e] {
+            let (right, left) = (
+                &c.leg(FR).trajectory.reference,
+                &c.leg(FL).trajectory.reference,
+            );
+            assert_eq!(left.offset[0], -right.offset[0]);
+            assert_eq!(left.amplitude[0], -right.amplitude[0]);
+            assert_eq!(left.offset[1..], right.offset[1..]);
+            assert_eq!(c.leg(RL).trajectory.reference, *left);
+            assert_eq!(c.leg(RR).trajectory.reference, *right);
+        }
         let r = Config::load(&root.join("robot.toml")).unwrap();
         assert!(!r.emulator.enabled);
         assert_eq!(r.robot.address, "192.168.123.10:8007".parse().unwrap());

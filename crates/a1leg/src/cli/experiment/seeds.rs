@@ -277,7 +277,7 @@ pub fn seeds_table(
 pub fn legs_table(preset: &str, seed: u64, per_leg: &[(a1_proto::Leg, &Value)]) -> (Value, String) {
     let mut rows = Vec::new();
     let mut md = format!(
-        "The experiment on each leg (seed {seed}, {preset} preset; rear legs mirrored):\n\n\
+        "The experiment on each leg (seed {seed}, {preset} preset):\n\n\
          | leg | proposed transient 0.02 / 0.05 rad (s) | proposed RMS, last 2 s (rad) \
          | conventional / proposed RMS | proposed parameter error end / start |\n\
          |---|---|---|---|---|\n"
