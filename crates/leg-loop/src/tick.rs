@@ -787,8 +787,17 @@ impl<L: RobotLink> ControlLoop<L> {
         };
         if !self.params.same_legs(&h.params) {
             // The driven legs are fixed for a run (the control plane refuses such a reload);
-            // a handover that changes them is sent back unused.
+            // a handover that changes them is sent back unused, and said.
             let _ = rx.retired.push(h);
+            if let Some(t) = self.telemetry.as_mut() {
+                t.push_event(Event {
+                    tick: self.tick,
+                    time_ns: now,
+                    kind: EventKind::ConfigRefused,
+                    message: EventMessage::new("the driven legs cannot change while running"),
+                    leg: None,
+                });
+            }
             return;
         }
         // Swapped, not assigned: the old parameters go back with the handover, so a path of

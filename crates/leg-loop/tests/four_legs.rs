@@ -400,3 +400,40 @@ fn a_loop_needs_a_controller_for_each_driven_leg_and_no_other() {
         Some(leg_loop::tick::LoopBuildError::ExtraController("FL"))
     );
 }
+
+#[test]
+fn a_handover_that_changes_the_driven_legs_is_sent_back_unused_and_said() {
+    let p = params(FaultScope::Robot, Mode::Proposed);
+    let (tel, mut consumer, _events) = leg_loop::telemetry::channel(1 << 12, 64);
+    let (mut handover, rx) = handover_channel();
+    let mut lp = ControlLoop::new(ScriptedLink::new(), p.clone(), controllers(&p))
+        .expect("loop")
+        .with_handover(rx)
+        .with_telemetry(tel);
+    let mut fewer = p.clone();
+    fewer.generation = 2;
+    fewer.legs[Leg::RL.index()] = None;
+    let h = Box::new(Handover {
+        controllers: controllers(&fewer),
+        params: fewer,
+        pushed_at_tick: 0,
+    });
+    assert!(handover.tx.push(h).is_ok());
+    let clock = ManualClock::new(MS);
+    let out = lp.tick(&clock, MS);
+    assert_eq!(out.driven().count(), 4, "RL still driven");
+    assert_eq!(lp.params().generation, 1, "the running parameters stay");
+    assert_eq!(
+        handover.collect_retired(),
+        1,
+        "sent back to be dropped off the loop"
+    );
+    let mut refused = None;
+    while let Ok(e) = consumer.rt_events.pop() {
+        if e.kind == leg_loop::telemetry::EventKind::ConfigRefused {
+            refused = Some(e);
+        }
+    }
+    let e = refused.expect("a refusal event");
+    assert!(e.message.as_str().contains("driven legs"), "{e:?}");
+}
