@@ -297,6 +297,7 @@ fn start_ros2(
         }
     }
     let first_names: [String; 3] = std::array::from_fn(|j| joint_names[j].clone());
+    let first = cfg.leg(cfg.first_leg());
     let period_s = cfg.realtime.period_ns as f64 * 1e-9;
     let options = Ros2BridgeOptions {
         node: Ros2Options {
@@ -313,10 +314,10 @@ fn start_ros2(
         time_base,
         setpoints: r.accept_setpoints.then_some(SetpointLimits {
             joint_names: first_names,
-            joint_limits: cfg.leg(cfg.first_leg()).supervisor.joint_limits,
-            band: cfg.leg(cfg.first_leg()).supervisor.position_band,
-            velocity: cfg.leg(cfg.first_leg()).trajectory.max_velocity,
-            acceleration: cfg.leg(cfg.first_leg()).trajectory.max_acceleration,
+            joint_limits: first.supervisor.joint_limits,
+            band: first.supervisor.position_band,
+            velocity: first.trajectory.max_velocity,
+            acceleration: first.trajectory.max_acceleration,
         }),
         commands,
         info,

@@ -63,15 +63,9 @@ impl Plan {
         let s = params
             .first()
             .map_or_else(SupervisorParams::default, |l| l.supervisor);
-        let mut driven = [false; NUM_LEG_MOTORS];
-        for l in params.driven() {
-            for m in l.motors() {
-                driven[m] = true;
-            }
-        }
         Plan {
             robot: params.robot,
-            driven,
+            driven: params.driven_motors(),
             period_ns: params.period_ns,
             damping_kd: s.damping_kd,
             damping_commands: s.stop_damping_ticks,

@@ -9,7 +9,7 @@
 use crate::names::{ControllerMode, FaultScope};
 use crate::supervisor::SupervisorParams;
 use crate::telemetry::JOINTS;
-use a1_proto::{Leg, MotorCmd, Robot};
+use a1_proto::{Leg, MotorCmd, NUM_LEG_MOTORS, Robot};
 use adaptive::Controller;
 use adaptive::reference::PathReference;
 
@@ -72,6 +72,18 @@ impl LoopParams {
     /// The first driven leg's parameters (a loop drives at least one).
     pub fn first(&self) -> Option<&LegParams> {
         self.driven().next()
+    }
+
+    /// The motor slots of the driven legs (what freshness is judged on and what the last
+    /// gasp damps).
+    pub fn driven_motors(&self) -> [bool; NUM_LEG_MOTORS] {
+        let mut driven = [false; NUM_LEG_MOTORS];
+        for l in self.driven() {
+            for m in l.motors() {
+                driven[m] = true;
+            }
+        }
+        driven
     }
 
     /// Whether both drive the same legs.

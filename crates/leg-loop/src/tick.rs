@@ -62,14 +62,8 @@ struct Freshness {
 
 impl Freshness {
     fn new(params: &LoopParams) -> Freshness {
-        let mut driven = [false; NUM_LEG_MOTORS];
-        for l in params.driven() {
-            for m in l.motors() {
-                driven[m] = true;
-            }
-        }
         Freshness {
-            driven,
+            driven: params.driven_motors(),
             last_tick: None,
             tick_filled: false,
             last_record: [0; 3 * NUM_LEG_MOTORS],
@@ -218,7 +212,6 @@ struct ControlStage {
 /// One driven leg's stages: its supervisor, controller and limiter.
 struct LegChannel {
     leg: Leg,
-    motors: [usize; JOINTS],
     supervisor: Supervisor,
     control: ControlStage,
     limiter: TorqueLimiter,
@@ -255,7 +248,6 @@ impl LegChannel {
         let start = arr(&p.trajectory.at(0.0).q);
         LegChannel {
             leg: p.leg,
-            motors: p.motors(),
             supervisor: Supervisor::new(p.supervisor, start),
             control: ControlStage {
                 controller,
@@ -437,7 +429,7 @@ impl<L: RobotLink> ControlLoop<L> {
         let mut controlled: PerLeg<Controlled> = [None; LEGS];
         for (i, ch) in self.legs.iter_mut().enumerate() {
             if let (Some(ch), Some(p)) = (ch.as_mut(), self.params.legs[i].as_ref()) {
-                let fresh = reading.fresh.as_ref().map(|s| measured(s, ch.motors));
+                let fresh = reading.fresh.as_ref().map(|s| measured(s, ch.leg.motors()));
                 let supervised = ch.supervise(fresh, reading.arrived, operator, stop, wake_ns);
                 controlled[i] = Some(ch.control(supervised, p));
             }
@@ -540,7 +532,7 @@ impl<L: RobotLink> ControlLoop<L> {
             self.cmd.motor_cmd[m] = self.params.other_motors;
         }
         for ch in self.legs.iter().flatten() {
-            for &m in &ch.motors {
+            for m in ch.leg.motors() {
                 self.cmd.motor_cmd[m] = MotorCmd::init();
             }
         }
@@ -938,7 +930,7 @@ impl LegChannel {
 
     /// Writes the leg's three motor records of `cmd`.
     fn command(&mut self, c: &Controlled, p: &LegParams, cmd: &mut LowCmd) -> Commanded {
-        let motors = self.motors;
+        let motors = self.leg.motors();
         let pd_limit = self.supervisor.params().pd_torque_limit;
         // Damping and the ramp only ever run after a valid state.
         let m = self.supervisor.last_measured().copied();

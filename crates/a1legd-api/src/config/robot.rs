@@ -14,7 +14,6 @@ pub(super) struct RawRobot {
     leg: Option<String>,
     /// The driven legs: "all", "FR,RL" or ["FR", "RL"].
     legs: Option<toml::Value>,
-    #[serde(default)]
     fault_scope: Option<String>,
     #[serde(default = "default_local")]
     local: String,

@@ -67,8 +67,14 @@ pub struct Recording {
 impl Recording {
     /// The legs the recording has states of, in leg order.
     pub fn legs(&self) -> Vec<a1_proto::Leg> {
-        let set: Vec<a1_proto::Leg> = self.states.iter().map(|s| s.leg).collect();
-        a1_proto::LegSet::of(&set).legs().collect()
+        let mut seen = [false; 4];
+        for s in &self.states {
+            seen[s.leg.index()] = true;
+        }
+        a1_proto::Leg::ALL
+            .into_iter()
+            .filter(|l| seen[l.index()])
+            .collect()
     }
 
     /// The recording of one leg: its states, commands and estimates, the events of that leg
@@ -119,7 +125,12 @@ impl Recording {
                 .filter(|e| e.leg.is_none_or(|l| l == leg))
                 .copied()
                 .collect(),
-            ..self.clone()
+            // The rest as it is (not `..self.clone()`, which would copy every message first).
+            timing: self.timing.clone(),
+            metadata: self.metadata.clone(),
+            has_summary: self.has_summary,
+            unknown_messages: self.unknown_messages,
+            truncated: self.truncated.clone(),
         })
     }
 }
