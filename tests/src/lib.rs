@@ -58,6 +58,27 @@ pub fn venv_python() -> PathBuf {
     python
 }
 
+/// Page faults (minor + major) the daemon's RT thread (`a1legd-rt`) has taken so far, from
+/// `/proc/PID/task/TID/stat`; None when the process or the thread is gone.
+pub fn rt_thread_page_faults(pid: i32) -> Option<u64> {
+    for entry in std::fs::read_dir(format!("/proc/{pid}/task")).ok()? {
+        let task = entry.ok()?.path();
+        let Ok(comm) = std::fs::read_to_string(task.join("comm")) else {
+            continue;
+        };
+        if comm.trim_end() != "a1legd-rt" {
+            continue;
+        }
+        let stat = std::fs::read_to_string(task.join("stat")).ok()?;
+        // After the ")" that closes the name: state is field 3, minflt 10, majflt 12.
+        let fields: Vec<&str> = stat[stat.rfind(')')? + 1..].split_whitespace().collect();
+        let minor: u64 = fields.get(7)?.parse().ok()?;
+        let major: u64 = fields.get(9)?.parse().ok()?;
+        return Some(minor + major);
+    }
+    None
+}
+
 /// A daemon on its embedded emulator (realtime clock), recording into `<dir>/rec`, status
 /// socket `<dir>/status.sock`; `extra` is appended (e.g. a `[live]` table).
 pub fn embedded_daemon_config(dir: &Path, extra: &str) -> String {

@@ -255,6 +255,53 @@ fn blackout_latches_damping_and_rearm_recovers() {
     assert!(ramping, "no ramp commands after re-arm");
 }
 
+/// With the memory locked (`realtime.lock_memory`, the default; needs CAP_IPC_LOCK or a large
+/// enough RLIMIT_MEMLOCK, else the test says so and checks nothing), the RT thread takes no
+/// page fault from its first tick on: not while it connects and ramps, nor in a reload (a new
+/// controller handed over), an e-stop, its damping, a re-arm and the ramp back. Everything
+/// it touches was made resident before the first tick (its stack, the telemetry ring, the
+/// code of every path) or written when it was built. Counted twice: by the daemon from the
+/// start of the loop (`rt.page_faults`) and here from `/proc` between Run and the end.
+#[test]
+fn the_locked_rt_thread_takes_no_page_fault_through_reload_estop_and_rearm() {
+    let r = rig("faults", None, 100, &mode_config("proposed"));
+    let s = wait_status(&r.socket, LONG, "Run", in_run);
+    if s["rt"]["memory_locked"] != true {
+        eprintln!(
+            "memory not locked here ({}): nothing to check",
+            s["rt"]["degraded_reasons"]
+        );
+        return;
+    }
+    let before = rt_thread_page_faults(r.daemon.pid()).expect("the RT thread's counters");
+    let base = std::fs::read_to_string(&r.config).unwrap();
+    replace_file(
+        &r.config,
+        &base.replace("mode = \"proposed\"", "mode = \"composite\""),
+    );
+    wait_status(&r.socket, LONG, "composite", |s| {
+        text(s, "controller_mode") == "composite"
+    });
+    let ans = status_request(&r.socket, r#"{"cmd":"estop","reason":"test"}"#).expect("answer");
+    assert_eq!(ans["ok"], true, "{ans}");
+    wait_status(&r.socket, LONG, "fault", |s| text(s, "state") == "fault");
+    std::thread::sleep(Duration::from_millis(300));
+    let ans = status_request(&r.socket, r#"{"cmd":"rearm"}"#).expect("answer");
+    assert_eq!(ans["ok"], true, "{ans}");
+    let s = wait_status(&r.socket, LONG, "Run again", in_run);
+    let after = rt_thread_page_faults(r.daemon.pid()).expect("the RT thread's counters");
+    assert_eq!(
+        after - before,
+        0,
+        "page faults from Run on: {before} -> {after}"
+    );
+    assert_eq!(
+        s["rt"]["page_faults"], 0,
+        "since the loop started: {:#}",
+        s["rt"]
+    );
+}
+
 /// (e) A flood of foreign datagrams at the loopback's full rate (the `udp-flood` binary: three
 /// threads at nice 19 and SCHED_IDLE, 1 to 1400 bytes, a quarter of exactly the A1 state's
 /// length, half of those valid encodings; it ends by itself after 2 s) against the daemon's

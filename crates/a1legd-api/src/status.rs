@@ -138,6 +138,10 @@ pub struct RtStatus {
     pub timer_slack_1ns: bool,
     /// Human-readable reasons for each missing piece ("" when fully real-time).
     pub degraded_reasons: Vec<String>,
+    /// Page faults (minor + major) the RT thread took since its loop started: with the memory
+    /// locked none is expected. None when unknown (no /proc).
+    #[serde(default)]
+    pub page_faults: Option<u64>,
 }
 
 /// UDP protocol counters.

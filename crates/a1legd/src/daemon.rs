@@ -7,15 +7,14 @@ use crate::last_gasp::{EndFlag, Plan, PlanSlot, Watchdog};
 use crate::live::{LiveOptions, LiveRates, LiveView};
 use crate::recorder::{Recorder, RecorderConfig};
 use crate::ros2::{Ros2Bridge, Ros2BridgeOptions};
-use crate::rt;
+use crate::rt::{self, RtSetup};
 use crate::status::{Command, RearmPolicy, StatusServer, StatusServerConfig};
 use crate::udp_link::UdpLink;
 use a1legd_api::config::Config;
 use a1legd_api::recording::estimate_error::{EstimateTruth, LegTruths};
 use a1legd_api::recording::robot_view::RobotView;
 use a1legd_api::status::{
-    EstimatesSummary, LegSnapshot, LoopCounters, ProtocolCounters, RtStatus, StatusProvider,
-    StatusSnapshot,
+    EstimatesSummary, LegSnapshot, LoopCounters, ProtocolCounters, StatusProvider, StatusSnapshot,
 };
 use a1legd_ros2::Ros2Options;
 use a1legd_ros2::setpoints::SetpointLimits;
@@ -115,17 +114,17 @@ pub fn status_provider(
     shared: Arc<LoopShared>,
     status: StatusReader,
     info: Arc<Mutex<PlaneInfo>>,
-    rt_status: Arc<Mutex<RtStatus>>,
+    rt_setup: Arc<Mutex<RtSetup>>,
     config_path: String,
     started: Instant,
     dropped: Arc<DropCounters>,
 ) -> StatusProvider {
     Arc::new(move || {
         let info = info.lock().unwrap_or_else(PoisonError::into_inner).clone();
-        let rt = rt_status
+        let rt = rt_setup
             .lock()
             .unwrap_or_else(PoisonError::into_inner)
-            .clone();
+            .status_now();
         let s = status.latest();
         let legs: Vec<LegSnapshot> = s.driven().map(leg_snapshot).collect();
         let first = legs.first().cloned().unwrap_or_else(|| {
@@ -406,7 +405,7 @@ pub fn run(options: &RunOptions) -> anyhow::Result<()> {
     let shared = rt_loop.shared().clone();
     let rt_ended = Arc::new(AtomicBool::new(false));
 
-    let rt_status = Arc::new(Mutex::new(RtStatus::default()));
+    let rt_setup = Arc::new(Mutex::new(RtSetup::default()));
     let info = Arc::new(Mutex::new(PlaneInfo {
         handed_over: 1,
         ..PlaneInfo::default()
@@ -415,42 +414,44 @@ pub fn run(options: &RunOptions) -> anyhow::Result<()> {
         shared.clone(),
         status.clone(),
         info.clone(),
-        rt_status.clone(),
+        rt_setup.clone(),
         cfg.path.display().to_string(),
         started,
         consumer.dropped.clone(),
     );
 
     // The RT thread reports its set-up before running, so require_rt can refuse to start.
-    let (setup_tx, setup_rx) = crossbeam_channel::bounded::<RtStatus>(1);
+    let (setup_tx, setup_rx) = crossbeam_channel::bounded::<RtSetup>(1);
     let (go_tx, go_rx) = crossbeam_channel::bounded::<bool>(1);
     let rtc = cfg.realtime.clone();
     let ended = EndFlag(rt_ended.clone());
+    // Everything the loop uses is built: lock it in memory now, before the RT thread and the
+    // service threads start (their stacks are then locked as they are touched).
+    let memory = rtc.lock_memory.then(rt::lock_process_memory);
     let rt_thread = std::thread::Builder::new()
         .name("a1legd-rt".into())
+        .stack_size(rt::RT_THREAD_STACK)
         .spawn(move || {
             // Dropped last, also when the loop panics: the watchdog sees the thread's end.
             let _ended = ended;
-            let st = rt::setup_current_thread(
-                rtc.cpu,
-                rtc.priority,
-                rtc.lock_memory,
-                rtc.cpu_latency_us,
-            );
-            let _ = setup_tx.send(st);
+            let setup = rt::setup_current_thread(rtc.cpu, rtc.priority, memory, rtc.cpu_latency_us);
+            let _ = setup_tx.send(setup.clone());
             if go_rx.recv().unwrap_or(false) {
                 #[cfg(feature = "stall-injection")]
                 let mut clock = crate::stall::StallClock::new(rt::MonotonicClock, stall);
                 #[cfg(not(feature = "stall-injection"))]
                 let mut clock = rt::MonotonicClock;
+                setup.start_counting();
                 rt_loop.run(&mut clock);
             }
+            setup.record_end();
             rt_loop.shared().set_finished();
         })
         .context("cannot start the RT thread")?;
-    let st = setup_rx
+    let setup = setup_rx
         .recv()
         .context("the RT thread ended during set-up")?;
+    let st = &setup.status;
     // Without SCHED_FIFO a busy machine can keep the loop off the CPU for 100 ms and more: a
     // tight last-gasp timeout would then kill a working daemon.
     let timeout_ns = if st.sched_fifo {
@@ -501,7 +502,7 @@ pub fn run(options: &RunOptions) -> anyhow::Result<()> {
         }
     }
     let refuse = cfg.realtime.require_rt && !st.sched_fifo;
-    *rt_status.lock().unwrap_or_else(PoisonError::into_inner) = st.clone();
+    *rt_setup.lock().unwrap_or_else(PoisonError::into_inner) = setup.clone();
     let _ = go_tx.send(!refuse);
     if refuse {
         let _ = rt_thread.join();

@@ -2,6 +2,7 @@
 //! CPU pin, SCHED_FIFO or 1 ns timer slack) and CLOCK_MONOTONIC as the loop's [`Clock`].
 
 use leg_loop::Clock;
+use std::sync::{Arc, OnceLock};
 
 /// CLOCK_MONOTONIC, ns.
 pub fn monotonic_ns() -> u64 {
@@ -48,13 +49,21 @@ impl Clock for MonotonicClock {
     }
 }
 
-/// Stack of the daemon's service threads (last gasp, recorder). mlockall (MCL_CURRENT |
-/// MCL_FUTURE) makes every thread's whole stack resident, so the default 2 MiB each would be
-/// 2 MiB of locked memory per thread; they use under 32 KiB in a normal run (smaps of an
-/// unlocked run). An overflow would abort the process that holds the leg, and error paths
-/// (the recorder's write errors, finishing a file) were not measured: 1 MiB keeps a wide
-/// margin. The RT thread keeps the default 2 MiB.
+/// Stack of the daemon's service threads (last gasp, recorder). They use under 32 KiB in a
+/// normal run (smaps of an unlocked run); an overflow would abort the process that holds the
+/// leg, and error paths (the recorder's write errors, finishing a file) were not measured:
+/// 1 MiB keeps a wide margin. Pages of it that are never touched cost no memory (see
+/// [`lock_process_memory`]).
 pub const SERVICE_THREAD_STACK: usize = 1024 * 1024;
+
+/// Stack of the RT thread (Rust's default, stated). Only [`RT_STACK_PREFAULT`] of it is made
+/// resident before the loop runs; a deeper call would cost a page fault, never an overflow.
+pub const RT_THREAD_STACK: usize = 2 * 1024 * 1024;
+
+/// How deep the RT thread's stack is made resident and locked before the first tick: the
+/// loop with four legs, through faults, an e-stop, a re-arm and a reload, touches about
+/// 100 KiB of it (an unlocked run's smaps), so 512 KiB leaves five times that.
+pub const RT_STACK_PREFAULT: usize = 512 * 1024;
 
 /// Stack of the status socket's threads (the server and one per client).
 pub const STATUS_THREAD_STACK: usize = 256 * 1024;
@@ -70,7 +79,7 @@ fn errno_text() -> String {
 
 /// The process's PM QoS request on the CPUs' wake-up latency, held open for its life (the
 /// kernel drops the request when the file is closed).
-static CPU_LATENCY_REQUEST: std::sync::OnceLock<std::fs::File> = std::sync::OnceLock::new();
+static CPU_LATENCY_REQUEST: OnceLock<std::fs::File> = OnceLock::new();
 
 /// Asks the kernel to keep every CPU out of idle states slower than `us` to leave
 /// (`/dev/cpu_dma_latency`): waking from a deep idle state, or on a virtual machine from a
@@ -91,15 +100,140 @@ fn request_cpu_latency(us: u32) -> Result<(), String> {
     Ok(())
 }
 
-/// Locks memory, pins the thread, asks for SCHED_FIFO (falling back to 1 ns timer slack) and
-/// for CPUs that wake within `cpu_latency_us` (None: no request). Call on the RT thread
-/// before the loop.
+/// Locks the process's memory for the RT loop (mlockall), called once everything the loop
+/// uses is built and before the RT thread starts:
+/// - MCL_CURRENT makes everything mapped now resident and locked: the code of the binary
+///   and its libraries (every path of the loop, also the rarely run ones, is in memory before
+///   the first tick), the loop, its controllers and the telemetry ring.
+/// - MCL_FUTURE | MCL_ONFAULT locks every page mapped later when it is first touched: it is
+///   never paged out, but what is reserved and never used (most of every thread's stack, a
+///   malloc arena's reserve) costs no memory. What the loop touches later is written when it
+///   is built (a reload's controllers) or made resident on purpose (the RT thread's stack,
+///   [`setup_current_thread`]).
+///
+/// A kernel without MCL_ONFAULT (before Linux 4.4) gets MCL_CURRENT | MCL_FUTURE.
+pub fn lock_process_memory() -> Result<(), String> {
+    // SAFETY: plain syscalls with flag arguments.
+    if unsafe { libc::mlockall(libc::MCL_CURRENT) } != 0 {
+        return Err(format!("mlockall refused: {}", errno_text()));
+    }
+    // SAFETY: as above.
+    if unsafe { libc::mlockall(libc::MCL_FUTURE | libc::MCL_ONFAULT) } == 0 {
+        return Ok(());
+    }
+    // SAFETY: as above.
+    if unsafe { libc::mlockall(libc::MCL_CURRENT | libc::MCL_FUTURE) } != 0 {
+        return Err(format!("mlockall refused: {}", errno_text()));
+    }
+    Ok(())
+}
+
+/// Makes the top [`RT_STACK_PREFAULT`] bytes of the calling thread's stack resident (and,
+/// with the memory locked, locked): the frame's zeroing touches every page of it.
+#[inline(never)]
+fn prefault_stack() {
+    let mut depth = [0u8; RT_STACK_PREFAULT];
+    std::hint::black_box(&mut depth);
+}
+
+/// A thread's page faults (minor + major) so far, from `/proc/self/task/TID/stat`.
+fn task_page_faults(tid: libc::pid_t) -> Option<u64> {
+    use std::io::Read;
+    let mut file = std::fs::File::open(format!("/proc/self/task/{tid}/stat")).ok()?;
+    // One read into the stack (procfs writes the whole line at once), and no allocation after
+    // it: on the RT thread one could touch a fresh page of its malloc arena, a fault the
+    // baseline would miss.
+    let mut line = [0u8; 1024];
+    let n = file.read(&mut line).ok()?;
+    let stat = std::str::from_utf8(&line[..n]).ok()?;
+    // After the ")" that closes the thread's name: state is field 3, minflt 10, majflt 12.
+    let mut fields = stat[stat.rfind(')')? + 1..].split_whitespace();
+    let minor: u64 = fields.nth(7)?.parse().ok()?;
+    let major: u64 = fields.nth(1)?.parse().ok()?;
+    Some(minor + major)
+}
+
+/// Counts one thread's page faults from a baseline, readable from any thread.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub struct PageFaultCounter {
+    tid: libc::pid_t,
+    baseline: u64,
+}
+
+impl PageFaultCounter {
+    /// Counts the calling thread's faults from now; None without /proc.
+    pub fn of_current_thread() -> Option<Self> {
+        // SAFETY: gettid has no arguments and cannot fail.
+        let tid = unsafe { libc::gettid() };
+        Some(Self {
+            tid,
+            baseline: task_page_faults(tid)?,
+        })
+    }
+
+    /// Faults since the baseline; None once the thread is gone.
+    pub fn since_start(&self) -> Option<u64> {
+        Some(task_page_faults(self.tid)?.saturating_sub(self.baseline))
+    }
+}
+
+/// What the RT thread's set-up achieved, and its page faults from the start of its loop.
+#[derive(Debug, Clone, Default, PartialEq)]
+pub struct RtSetup {
+    pub status: RtStatus,
+    /// Set by [`RtSetup::start_counting`] on the RT thread.
+    faults: Arc<OnceLock<PageFaultCounter>>,
+    /// The count when the thread's loop ended (its /proc entry goes with the thread).
+    at_end: Arc<OnceLock<u64>>,
+}
+
+impl RtSetup {
+    pub fn new(status: RtStatus) -> Self {
+        Self {
+            status,
+            ..Self::default()
+        }
+    }
+
+    /// The set-up's status with the page faults taken since the loop started (up to its end
+    /// once it ended).
+    pub fn status_now(&self) -> RtStatus {
+        RtStatus {
+            page_faults: self
+                .at_end
+                .get()
+                .copied()
+                .or_else(|| self.faults.get().and_then(PageFaultCounter::since_start)),
+            ..self.status.clone()
+        }
+    }
+
+    /// Counts the calling thread's page faults from now: call on the RT thread right before
+    /// its loop (after the set-up's own allocations and messages).
+    pub fn start_counting(&self) {
+        if let Some(counter) = PageFaultCounter::of_current_thread() {
+            let _ = self.faults.set(counter);
+        }
+    }
+
+    /// Keeps the count for [`RtSetup::status_now`]; call on the thread once its loop ended.
+    pub fn record_end(&self) {
+        if let Some(n) = self.faults.get().and_then(PageFaultCounter::since_start) {
+            let _ = self.at_end.set(n);
+        }
+    }
+}
+
+/// Records the memory lock's outcome (`memory`: None = disabled by configuration) and makes
+/// the thread's stack resident, pins the thread, asks for SCHED_FIFO (falling back to 1 ns
+/// timer slack) and for CPUs that wake within `cpu_latency_us` (None: no request). Call on
+/// the RT thread before the loop, after [`lock_process_memory`].
 pub fn setup_current_thread(
     cpu: Option<usize>,
     priority: i32,
-    lock_memory: bool,
+    memory: Option<Result<(), String>>,
     cpu_latency_us: Option<u32>,
-) -> RtStatus {
+) -> RtSetup {
     let mut st = RtStatus {
         priority,
         cpu,
@@ -111,18 +245,13 @@ pub fn setup_current_thread(
         st.degraded_reasons
             .push(format!("CPU wake-up latency request refused: {why}"));
     }
-    if lock_memory {
-        // SAFETY: plain syscall with flag arguments.
-        let r = unsafe { libc::mlockall(libc::MCL_CURRENT | libc::MCL_FUTURE) };
-        if r == 0 {
-            st.memory_locked = true;
-        } else {
-            st.degraded_reasons
-                .push(format!("mlockall refused: {}", errno_text()));
-        }
-    } else {
-        st.degraded_reasons
-            .push("memory locking disabled by configuration".into());
+    prefault_stack();
+    match memory {
+        Some(Ok(())) => st.memory_locked = true,
+        Some(Err(why)) => st.degraded_reasons.push(why),
+        None => st
+            .degraded_reasons
+            .push("memory locking disabled by configuration".into()),
     }
     match cpu {
         Some(cpu) => {
@@ -165,12 +294,38 @@ pub fn setup_current_thread(
         }
     }
     st.realtime = st.sched_fifo && st.memory_locked && (cpu.is_none() || st.pinned);
-    st
+    RtSetup::new(st)
 }
 
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn the_page_fault_counter_counts_a_threads_first_touches_only() {
+        std::thread::spawn(|| {
+            let counter = PageFaultCounter::of_current_thread().expect("/proc");
+            // Fresh pages (mmap'd by the allocator, not yet touched): a fault on each first
+            // write, none on the second pass.
+            let mut pages = Vec::<u8>::with_capacity(64 * 4096);
+            let after_nothing = counter.since_start().unwrap();
+            pages.resize(64 * 4096, 1);
+            let after_touch = counter.since_start().unwrap();
+            pages.iter_mut().for_each(|b| *b = 2);
+            let after_again = counter.since_start().unwrap();
+            std::hint::black_box(&pages);
+            assert!(
+                after_touch >= after_nothing + 32,
+                "{after_nothing} -> {after_touch}"
+            );
+            assert!(
+                after_again <= after_touch + 2,
+                "{after_touch} -> {after_again}"
+            );
+        })
+        .join()
+        .unwrap();
+    }
 
     #[test]
     fn the_monotonic_clock_sleeps_until_the_deadline() {

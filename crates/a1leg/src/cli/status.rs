@@ -180,6 +180,9 @@ pub fn format_summary(
     if rt.timer_slack_1ns {
         rt_line.push_str(", timer slack 1 ns");
     }
+    if let Some(n) = rt.page_faults {
+        let _ = write!(rt_line, ", {n} page faults in the loop");
+    }
     let _ = writeln!(
         o,
         "real-time:    {} — {}",
