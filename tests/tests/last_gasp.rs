@@ -72,7 +72,7 @@ fn check_recording(var: &str, dir: &Path) {
     let ticks: Vec<u64> = rec.states.iter().map(|m| m.tick).collect();
     let last_tick = ticks.last().copied().unwrap_or(0);
     // The loop stalls in the sleep after its STALL_AFTER_TICKS-th tick (samples count ticks
-    // from 0): every tick up to it is recorded (the rings hold 8192 samples, none dropped).
+    // from 0): every tick up to it is recorded (none dropped from the rings).
     assert!(
         ticks.len() >= STALL_AFTER_TICKS && last_tick + 1 >= STALL_AFTER_TICKS as u64,
         "{var}: {} samples up to tick {last_tick}, expected the {STALL_AFTER_TICKS} ticks \

@@ -9,9 +9,10 @@ use std::sync::Arc;
 use std::sync::atomic::{AtomicBool, AtomicU64, Ordering};
 use std::thread::JoinHandle;
 
-/// Items a consumer's ring holds: one second of samples at 1 kHz; the consumers drain every
-/// few milliseconds.
-pub const FEED_CAPACITY: usize = 1024;
+/// Items a consumer's ring holds: half a second of one leg's samples (an eighth of four
+/// legs'); the consumers drain every few milliseconds, and each item is 660 B of locked
+/// memory (1024 were 676 KiB).
+pub const FEED_CAPACITY: usize = 512;
 
 /// What the recorder hands on: a drained sample (with the drop counters of the moment, as
 /// `/timing` carries them) or an event.

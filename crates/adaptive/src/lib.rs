@@ -103,6 +103,19 @@ macro_rules! each {
     };
 }
 
+/// Builds one engine (141 KiB with 39 parameters) into a box allocated first. Not inlined:
+/// inlined into [`Controller::new`], the three sizes' engines and their moves took one 594 KiB
+/// stack frame, stack that the daemon's main thread (which builds controllers) then holds
+/// locked for good.
+#[inline(never)]
+fn boxed_engine<const L: usize>(
+    config: &ControllerConfig,
+    nominal: &LegModel,
+) -> Result<Box<Engine<L>>, ConfigError> {
+    let boxed = Box::<Engine<L>>::new_uninit();
+    Ok(Box::write(boxed, Engine::new(config, nominal)?))
+}
+
 /// One of the five control laws with its estimates and filter bank.
 #[derive(Debug, Clone)]
 pub struct Controller {
@@ -115,9 +128,9 @@ impl Controller {
     pub fn new(config: &ControllerConfig, nominal: &LegModel) -> Result<Controller, ConfigError> {
         config.validate()?;
         let inner = match config.parameter_count() {
-            21 => Instance::P21(Box::new(Engine::new(config, nominal)?)),
-            30 => Instance::P30(Box::new(Engine::new(config, nominal)?)),
-            39 => Instance::P39(Box::new(Engine::new(config, nominal)?)),
+            21 => Instance::P21(boxed_engine(config, nominal)?),
+            30 => Instance::P30(boxed_engine(config, nominal)?),
+            39 => Instance::P39(boxed_engine(config, nominal)?),
             n => {
                 return Err(config::invalid(
                     "parameters",

@@ -151,7 +151,7 @@ impl RawRecording {
 pub(super) struct RawTelemetry {
     /// Live one-line status on stderr when it is a terminal.
     status_line: bool,
-    /// Samples the RT ring holds (1 per tick).
+    /// Samples the RT ring holds (one per driven leg and tick).
     ring_capacity: usize,
 }
 
@@ -159,7 +159,9 @@ impl Default for RawTelemetry {
     fn default() -> Self {
         Self {
             status_line: true,
-            ring_capacity: 8192,
+            // 2 s of one leg, 0.5 s of four: the recorder drains it every 5 ms, and each
+            // sample is 600 B of locked memory (8192 were 4.7 MiB).
+            ring_capacity: 2048,
         }
     }
 }

@@ -18,6 +18,9 @@ use std::path::{Path, PathBuf};
 use std::sync::Arc;
 use std::sync::atomic::{AtomicU64, Ordering};
 
+/// Uncompressed bytes of one MCAP chunk (about a quarter second of one leg's messages).
+const CHUNK_BYTES: u64 = 256 * 1024;
+
 /// Why a recording could not be written.
 #[derive(Debug, thiserror::Error)]
 pub enum RecordingError {
@@ -193,12 +196,17 @@ impl McapRecording {
             path: path.to_path_buf(),
             source,
         };
-        // zstd on the calling thread only: the RT loop owns a core of a two-core PC.
+        // zstd on the calling thread only: the RT loop owns a core of a two-core PC. What the
+        // writer holds is locked memory of the daemon: level 1 (a 512 KiB window where the
+        // default level 3 has 2 MiB), 256 KiB chunks (each a zstd frame: only that much of
+        // the window is touched), a 64 KiB write buffer.
         let mut writer = mcap::WriteOptions::new()
             .compression(Some(mcap::Compression::Zstd))
+            .compression_level(1)
             .compression_threads(0)
+            .chunk_size(Some(CHUNK_BYTES))
             .library(format!("a1legd {}", env!("CARGO_PKG_VERSION")))
-            .create(BufWriter::with_capacity(256 * 1024, counting))
+            .create(BufWriter::with_capacity(64 * 1024, counting))
             .map_err(mcap_err)?;
         let mut ids = [0u16; slot::COUNT];
         for (id, spec) in ids.iter_mut().zip(channel_specs()) {
