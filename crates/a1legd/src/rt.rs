@@ -61,8 +61,8 @@ pub const SERVICE_THREAD_STACK: usize = 1024 * 1024;
 pub const RT_THREAD_STACK: usize = 2 * 1024 * 1024;
 
 /// How deep the RT thread's stack is made resident and locked before the first tick: the
-/// loop with four legs, through faults, an e-stop, a re-arm and a reload, touches about
-/// 100 KiB of it (an unlocked run's smaps), so 512 KiB leaves five times that.
+/// loop with four legs, through an e-stop, a re-arm and a reload, touched 60 KiB of it (a
+/// debug build without this prefault, smaps), so 512 KiB leaves eight times that.
 pub const RT_STACK_PREFAULT: usize = 512 * 1024;
 
 /// Stack of the status socket's threads (the server and one per client).
