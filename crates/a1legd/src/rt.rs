@@ -303,19 +303,38 @@ mod tests {
 
     #[test]
     fn the_page_fault_counter_counts_a_threads_first_touches_only() {
+        const LEN: usize = 64 * 4096;
         std::thread::spawn(|| {
+            // Fresh pages straight from the kernel (an allocator could hand back touched
+            // ones): a fault on each first write, none on the second pass.
+            // SAFETY: an anonymous private mapping, unmapped below; nothing else uses it.
+            let base = unsafe {
+                libc::mmap(
+                    std::ptr::null_mut(),
+                    LEN,
+                    libc::PROT_READ | libc::PROT_WRITE,
+                    libc::MAP_PRIVATE | libc::MAP_ANONYMOUS,
+                    -1,
+                    0,
+                )
+            };
+            assert_ne!(base, libc::MAP_FAILED);
+            // Small pages, one fault each (a transparent huge page would serve many at once);
+            // a kernel without THP refuses the advice, and has only small pages anyway.
+            // SAFETY: advice on the mapping just made.
+            let _ = unsafe { libc::madvise(base, LEN, libc::MADV_NOHUGEPAGE) };
+            // SAFETY: LEN writable bytes at base, ours alone until the munmap.
+            let pages = unsafe { std::slice::from_raw_parts_mut(base.cast::<u8>(), LEN) };
             let counter = PageFaultCounter::of_current_thread().expect("/proc");
-            // Fresh pages (mmap'd by the allocator, not yet touched): a fault on each first
-            // write, none on the second pass.
-            let mut pages = Vec::<u8>::with_capacity(64 * 4096);
             let after_nothing = counter.since_start().unwrap();
-            pages.resize(64 * 4096, 1);
+            pages.iter_mut().step_by(4096).for_each(|b| *b = 1);
             let after_touch = counter.since_start().unwrap();
-            pages.iter_mut().for_each(|b| *b = 2);
+            pages.iter_mut().step_by(4096).for_each(|b| *b = 2);
             let after_again = counter.since_start().unwrap();
-            std::hint::black_box(&pages);
+            // SAFETY: the mapping made above, no reference to it left after this.
+            unsafe { libc::munmap(base, LEN) };
             assert!(
-                after_touch >= after_nothing + 32,
+                after_touch >= after_nothing + 64,
                 "{after_nothing} -> {after_touch}"
             );
             assert!(
