@@ -10,8 +10,8 @@ use std::sync::atomic::{AtomicBool, AtomicU64, Ordering};
 use std::thread::JoinHandle;
 
 /// Items a consumer's ring holds: half a second of one leg's samples (an eighth of four
-/// legs'); the consumers drain every few milliseconds, and each item is 660 B of locked
-/// memory (1024 were 676 KiB).
+/// legs'); the consumers drain every few milliseconds, and each item is 672 B of locked
+/// memory (1024 were 672 KiB).
 pub const FEED_CAPACITY: usize = 512;
 
 /// What the recorder hands on: a drained sample (with the drop counters of the moment, as

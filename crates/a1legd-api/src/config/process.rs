@@ -160,7 +160,7 @@ impl Default for RawTelemetry {
         Self {
             status_line: true,
             // 2 s of one leg, 0.5 s of four: the recorder drains it every 5 ms, and each
-            // sample is 600 B of locked memory (8192 were 4.7 MiB).
+            // sample is 656 B of locked memory (8192 were 5.1 MiB).
             ring_capacity: 2048,
         }
     }
