@@ -70,11 +70,7 @@ pub fn rt_thread_page_faults(pid: i32) -> Option<u64> {
             continue;
         }
         let stat = std::fs::read_to_string(task.join("stat")).ok()?;
-        // After the ")" that closes the name: state is field 3, minflt 10, majflt 12.
-        let fields: Vec<&str> = stat[stat.rfind(')')? + 1..].split_whitespace().collect();
-        let minor: u64 = fields.get(7)?.parse().ok()?;
-        let major: u64 = fields.get(9)?.parse().ok()?;
-        return Some(minor + major);
+        return a1legd::rt::page_faults_in_stat(&stat);
     }
     None
 }

@@ -145,7 +145,11 @@ fn task_page_faults(tid: libc::pid_t) -> Option<u64> {
     // baseline would miss.
     let mut line = [0u8; 1024];
     let n = file.read(&mut line).ok()?;
-    let stat = std::str::from_utf8(&line[..n]).ok()?;
+    page_faults_in_stat(std::str::from_utf8(&line[..n]).ok()?)
+}
+
+/// The page faults (minor + major) in a `/proc/.../stat` line; None if it is not one.
+pub fn page_faults_in_stat(stat: &str) -> Option<u64> {
     // After the ")" that closes the thread's name: state is field 3, minflt 10, majflt 12.
     let mut fields = stat[stat.rfind(')')? + 1..].split_whitespace();
     let minor: u64 = fields.nth(7)?.parse().ok()?;
@@ -344,6 +348,15 @@ mod tests {
         })
         .join()
         .unwrap();
+    }
+
+    #[test]
+    fn page_faults_are_read_after_the_last_parenthesis_of_the_name() {
+        // A thread name may hold spaces and ")": fields count from the last ")".
+        let stat = "42 (a b) c) S 1 42 42 0 -1 4194560 17 0 5 0 1 2";
+        assert_eq!(page_faults_in_stat(stat), Some(22));
+        assert_eq!(page_faults_in_stat("42 (x) S 1 2"), None);
+        assert_eq!(page_faults_in_stat("no name here"), None);
     }
 
     #[test]
