@@ -19,6 +19,7 @@ use serde::Serialize;
 use socket2::{Domain, Protocol, Socket, Type};
 use std::io;
 use std::net::{SocketAddr, UdpSocket};
+use std::os::fd::AsRawFd;
 use std::time::{Duration, Instant};
 
 /// Receive buffer: longer than any valid datagram, so an oversized one shows up as a wrong
@@ -155,6 +156,33 @@ fn kernel_drops(socket: &UdpSocket) -> Option<u64> {
     };
     (rc == 0 && len as usize >= std::mem::size_of_val(&info))
         .then(|| u64::from(info[libc::SK_MEMINFO_DROPS as usize]))
+}
+
+/// Waits until `socket` has a datagram (or an error) queued, up to `timeout`; `Ok(false)`
+/// when the time ran out or a signal came first. ppoll waits on a high-resolution timer,
+/// where a socket's receive timeout (SO_RCVTIMEO) counts scheduler ticks: on a 250 Hz kernel
+/// a 0.3 ms receive timeout takes 8 ms.
+pub fn wait_readable(socket: &impl AsRawFd, timeout: Duration) -> io::Result<bool> {
+    let mut fd = libc::pollfd {
+        fd: socket.as_raw_fd(),
+        events: libc::POLLIN,
+        revents: 0,
+    };
+    let ts = libc::timespec {
+        tv_sec: timeout.as_secs() as libc::time_t,
+        tv_nsec: timeout.subsec_nanos() as libc::c_long,
+    };
+    // SAFETY: one valid pollfd, a valid timespec, no signal mask.
+    let rc = unsafe { libc::ppoll(&mut fd, 1, &ts, std::ptr::null()) };
+    if rc < 0 {
+        let e = io::Error::last_os_error();
+        return if e.kind() == io::ErrorKind::Interrupted {
+            Ok(false)
+        } else {
+            Err(e)
+        };
+    }
+    Ok(rc > 0)
 }
 
 fn is_nothing_queued(e: &io::Error) -> bool {
@@ -349,7 +377,6 @@ pub struct RobotEndpoint {
     socket: UdpSocket,
     robot_kind: Robot,
     peer_filter: Option<SocketAddr>,
-    blocking: bool,
     counters: Counters,
     tx: [u8; MAX_DATAGRAM_LEN],
     rx: [u8; RX_BUF_LEN],
@@ -363,7 +390,6 @@ impl RobotEndpoint {
             socket: bind_socket(listen)?,
             robot_kind,
             peer_filter: None,
-            blocking: false,
             counters: Counters::default(),
             tx: [0; MAX_DATAGRAM_LEN],
             rx: [0; RX_BUF_LEN],
@@ -375,14 +401,6 @@ impl RobotEndpoint {
         self.peer_filter = peer;
     }
 
-    fn set_blocking(&mut self, blocking: bool) -> io::Result<()> {
-        if self.blocking != blocking {
-            self.socket.set_nonblocking(!blocking)?;
-            self.blocking = blocking;
-        }
-        Ok(())
-    }
-
     /// Returns the next valid command and its source. Invalid and foreign datagrams are
     /// counted and skipped. `None` for the timeout: returns `Ok(None)` at once if nothing is
     /// queued; `Some(t)`: waits up to `t`, then `Ok(None)`.
@@ -392,18 +410,6 @@ impl RobotEndpoint {
     ) -> io::Result<Option<(LowCmd, SocketAddr)>> {
         let deadline = timeout.map(|t| Instant::now() + t);
         loop {
-            match deadline {
-                None => self.set_blocking(false)?,
-                Some(d) => {
-                    let left = d.saturating_duration_since(Instant::now());
-                    if left.is_zero() {
-                        self.set_blocking(false)?;
-                    } else {
-                        self.set_blocking(true)?;
-                        self.socket.set_read_timeout(Some(left))?;
-                    }
-                }
-            }
             match self.socket.recv_from(&mut self.rx) {
                 Ok((n, from)) => {
                     if self.peer_filter.is_some_and(|p| p != from) {
@@ -419,9 +425,15 @@ impl RobotEndpoint {
                     }
                 }
                 Err(e) if is_nothing_queued(&e) => {
-                    let expired = deadline.is_none_or(|d| Instant::now() >= d);
-                    if expired {
+                    let left = deadline.map_or(Duration::ZERO, |d| {
+                        d.saturating_duration_since(Instant::now())
+                    });
+                    if left.is_zero() {
                         return Ok(None);
+                    }
+                    if let Err(e) = wait_readable(&self.socket, left) {
+                        self.counters.recv_errors += 1;
+                        return Err(e);
                     }
                 }
                 Err(e) => {

@@ -230,6 +230,37 @@ fn recv_cmd_times_out_and_polls() {
 }
 
 #[test]
+fn recv_cmd_wakes_when_a_command_arrives_during_its_wait() {
+    let (mut pc, mut r) = pair(Robot::A1);
+    let sender = std::thread::spawn(move || {
+        std::thread::sleep(Duration::from_millis(30));
+        pc.send(&LowCmd::init(Robot::A1)).expect("send");
+    });
+    let start = Instant::now();
+    let got = r.recv_cmd(Some(WAIT)).expect("wait");
+    // Woken by the datagram, not by the end of the wait.
+    assert!(
+        got.is_some() && start.elapsed() < WAIT,
+        "{:?}",
+        start.elapsed()
+    );
+    sender.join().expect("sender");
+}
+
+#[test]
+fn wait_readable_reports_a_queued_datagram_and_an_empty_wait() {
+    use a1_proto::udp::wait_readable;
+    let socket = UdpSocket::bind(any_port()).expect("bind");
+    let start = Instant::now();
+    assert!(!wait_readable(&socket, Duration::from_millis(2)).expect("wait"));
+    assert!(start.elapsed() >= Duration::from_millis(2));
+    let peer = UdpSocket::bind(any_port()).expect("bind");
+    peer.send_to(b"x", socket.local_addr().expect("addr"))
+        .expect("send");
+    assert!(wait_readable(&socket, WAIT).expect("wait"));
+}
+
+#[test]
 fn limited_sends_are_reported_and_counted() {
     let (mut pc, mut r) = pair(Robot::A1);
     let mut cmd = LowCmd::init(Robot::A1);

@@ -128,6 +128,9 @@ impl Server {
         // The watchdog arms with the first command.
         let mut last_command_ns: Option<u64> = None;
         let mut next_deadline = self.period_ns;
+        // Waits are ppoll's (to the microsecond), never the socket's receive timeout (to the
+        // scheduler tick): a state delayed by 0.3 ms goes out 0.3 ms later.
+        self.socket.set_nonblocking(true)?;
         while !shared.stop.load(Ordering::Relaxed) {
             let mut now_ns = elapsed_ns();
             if now_ns >= next_deadline {
@@ -163,8 +166,9 @@ impl Server {
             if timeout < Duration::from_micros(5) {
                 continue;
             }
-            self.socket.set_read_timeout(Some(timeout))?;
-            if let Some((cmd, from)) = self.receive()? {
+            if a1_proto::udp::wait_readable(&self.socket, timeout)?
+                && let Some((cmd, from)) = self.receive()?
+            {
                 now_ns = elapsed_ns();
                 last_command_ns = Some(now_ns);
                 // The command runs from the next period on; the answer is the latest state
