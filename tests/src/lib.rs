@@ -13,6 +13,7 @@ use std::sync::{Arc, Mutex, PoisonError};
 use std::thread::JoinHandle;
 use std::time::{Duration, Instant};
 
+pub mod pause_probe;
 pub mod tap;
 
 /// A binary of the workspace, next to the test executable (target/<profile>/).

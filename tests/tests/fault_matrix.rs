@@ -10,6 +10,7 @@
 //! torque limit 5 N m, torque limit 20 N m) with recording on. Timing bounds are generous:
 //! the tap, the emulator and the daemon share two cores with the test.
 
+use hil_tests::pause_probe::PauseProbe;
 use hil_tests::tap::{CmdKind, OthersCmd, StateFault, TappedCmd, WireTap};
 use hil_tests::*;
 use serde_json::{Value, json};
@@ -51,6 +52,7 @@ struct Rig {
     daemon: Proc,
     tap: WireTap,
     _mock: Proc,
+    probe: PauseProbe,
     _serial: std::sync::MutexGuard<'static, ()>,
 }
 
@@ -87,6 +89,7 @@ fn rig_with(
     let serial = SERIAL
         .lock()
         .unwrap_or_else(std::sync::PoisonError::into_inner);
+    let probe = PauseProbe::start();
     let dir = tempfile::Builder::new().prefix(name).tempdir().unwrap();
     let mock_port = free_udp_port();
     // Real-time when allowed, below the daemon: a late emulator is not the fault under test.
@@ -136,6 +139,7 @@ fn rig_with(
         daemon,
         tap,
         _mock: mock,
+        probe,
         _serial: serial,
     }
 }
@@ -173,13 +177,25 @@ impl Rig {
     }
 
     fn unexpected_trip(&self, what: &str, s: &Value) -> ! {
-        if host_stalled(s) {
-            panic!(
-                "{HOST_PAUSE} {}: {what} after the loop stalled: {s:#}",
-                self.name
-            );
+        if let Some(pause) = self.machine_paused(s) {
+            panic!("{HOST_PAUSE} {}: {what} after {pause}: {s:#}", self.name);
         }
         panic!("{}: {what}: {s:#}", self.name);
+    }
+
+    /// What shows that the machine itself paused near the state timeout, if anything did:
+    /// the loop's own worst wake-up or tick, or a CPU held back from the probe ([`PAUSE_MS`]
+    /// or longer either). No tick's wake-up or work takes that long (their p99.9 is under a
+    /// millisecond at SCHED_FIFO) and the probe runs above every process of the rig: a
+    /// pause of this virtual machine does (tens of ms have been seen, on one CPU or both),
+    /// and then a state timeout is the host's, not the injected fault's.
+    fn machine_paused(&self, s: &Value) -> Option<String> {
+        let loop_worst =
+            num(s, "timing.compute.max_ns").max(num(s, "timing.wake_latency.max_ns")) / 1e6;
+        let probe_worst = self.probe.worst().as_secs_f64() * 1e3;
+        (loop_worst.max(probe_worst) >= PAUSE_MS).then(|| {
+            format!("the machine paused (the loop's worst {loop_worst:.1} ms, the probe's {probe_worst:.1} ms)")
+        })
     }
 
     /// An operator e-stop through the status socket, accepted.
@@ -423,6 +439,11 @@ fn finish(
     damps: bool,
 ) -> (AfterOnset, RecordingCheck) {
     let (path, stopped, ticks) = r.stop();
+    eprintln!(
+        "{}: the longest a CPU was held back: {:.1} ms",
+        r.name,
+        r.probe.worst().as_secs_f64() * 1e3
+    );
     let after = AfterOnset::of(&r.tap, onset);
     assert_others_passive(r.name, &r.tap.commands());
     let rec = check_recording(&path);
@@ -455,25 +476,24 @@ fn retried(name: &str, scenario: impl Fn()) {
             std::panic::resume_unwind(panic);
         }
         eprintln!(
-            "{name}: the machine paused: run {} of {ATTEMPTS}",
-            attempt + 1
+            "{name}: the machine paused: run {} of {ATTEMPTS} in {} s",
+            attempt + 1,
+            SPELL.as_secs()
         );
+        std::thread::sleep(SPELL);
     }
 }
 
 /// Runs of a scenario before it fails: a run in which the machine itself paused near the
-/// state timeout ([`host_stalled`]) trips whatever the fault, so it is run again.
-const ATTEMPTS: usize = 3;
+/// state timeout ([`Rig::machine_paused`]) trips whatever the fault, so it is run again.
+const ATTEMPTS: usize = 4;
 
-/// Whether the loop's own worst wake-up or tick came within 5 ms of the state timeout (the
-/// newest state is up to a tick or two old already when a pause begins). No tick's wake-up
-/// or work takes that long (their p99.9 is under a millisecond); a pause of this virtual
-/// machine does (tens of ms have been seen), and then a state timeout is the host's, not the
-/// injected fault's.
-fn host_stalled(s: &Value) -> bool {
-    let worst = num(s, "timing.compute.max_ns").max(num(s, "timing.wake_latency.max_ns"));
-    worst >= (STATE_TIMEOUT_MS - 5.0) * 1e6
-}
+/// The wait before a scenario is run again: the host's pauses come in spells.
+const SPELL: Duration = Duration::from_secs(2);
+
+/// A pause of the loop or of a CPU this long (half the state timeout) means the machine
+/// paused ([`Rig::machine_paused`]).
+const PAUSE_MS: f64 = STATE_TIMEOUT_MS / 2.0;
 
 /// A fault the loop must ride through: Run for 1.5 s under it, never a trip, the torque within
 /// its limit; `evidence` names the status counter that proves the fault happened (none for a
@@ -549,10 +569,13 @@ fn a_2ms_delay_is_ridden_through() {
 }
 
 #[test]
-fn a_1ms_jitter_is_ridden_through() {
+fn a_3ms_jitter_is_ridden_through() {
+    // Lockstep: a state comes one to three ticks after its command, the lag changing from
+    // state to state, so some ticks get two states and some none. (A jitter under one period
+    // is one tick for every state in lockstep: the steady delay above, no stale tick.)
     tolerated(
-        "a_1ms_jitter_is_ridden_through",
-        "jitter=1ms",
+        "a_3ms_jitter_is_ridden_through",
+        "jitter=3ms",
         "loop_counters.stale_ticks",
     );
 }
@@ -1310,7 +1333,7 @@ fn one_leg_overheating_damps_the_whole_robot() {
         let check = check_recording(&path);
         write_row(&Row {
             test: name,
-            fault: faults,
+            fault: "mock-motor `overheat=RL:3s` (four legs driven, the tap on FR)",
             reached: "fault (RL overheat, FR/FL/RR other_leg)".to_string(),
             peak: after.peak_before(stopped),
             to_safe_ms: after.to_safe_ms,
