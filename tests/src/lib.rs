@@ -16,6 +16,16 @@ use std::time::{Duration, Instant};
 pub mod pause_probe;
 pub mod tap;
 
+/// Whether a slow consumer (a stalled live-view client, a ROS 2 subscriber that never reads)
+/// left the loop's deadline misses per tick alone, against `baseline` with nobody there: at
+/// most three times the baseline plus 2e-3, or under one tick in ten. A loop that waited on
+/// the consumer would miss on most ticks; a busy machine's misses come in bursts that follow
+/// the host taking the CPUs away (a debug build of four legs has shown 1e-4 to 2e-2 per tick,
+/// with and without consumers, as the host took from 0 to 37 % of the CPUs), not the consumer.
+pub fn misses_unraised(baseline: f64, with_consumer: f64) -> bool {
+    with_consumer <= (3.0 * baseline + 2e-3).max(0.1)
+}
+
 /// A binary of the workspace, next to the test executable (target/<profile>/).
 pub fn bin_path(name: &str) -> PathBuf {
     let exe = std::env::current_exe().expect("the test executable has a path");
@@ -470,4 +480,20 @@ pub fn text<'a>(v: &'a serde_json::Value, path: &str) -> &'a str {
         cur = &cur[p];
     }
     cur.as_str().unwrap_or("")
+}
+
+#[cfg(test)]
+mod tests {
+    use super::misses_unraised;
+
+    #[test]
+    fn a_waiting_loop_is_told_from_a_busy_machine() {
+        // A busy machine: bursts up to one tick in ten, or three times the baseline.
+        assert!(misses_unraised(1e-4, 7e-3));
+        assert!(misses_unraised(1.3e-2, 9e-2));
+        assert!(misses_unraised(5e-2, 0.14));
+        // A loop that waited on the consumer: most ticks.
+        assert!(!misses_unraised(1e-3, 0.6));
+        assert!(!misses_unraised(0.0, 0.11));
+    }
 }

@@ -11,8 +11,8 @@
 //! package, has the channels and schemas the live view advertised.
 
 use hil_tests::{
-    Proc, embedded_daemon_config, free_tcp_port, num, only_recording_in, spawn_daemon,
-    status_request, venv_python, wait_status,
+    Proc, embedded_daemon_config, free_tcp_port, misses_unraised, num, only_recording_in,
+    spawn_daemon, status_request, venv_python, wait_status,
 };
 use serde_json::Value;
 use std::collections::BTreeMap;
@@ -250,11 +250,8 @@ fn a_foxglove_client_sees_the_leg_live_and_the_recording_matches() {
         "deadline misses per tick: baseline {baseline_rate:.2e}, stalled client {stalled_rate:.2e}; \
          RSS {rss_before} -> {rss_after} KiB"
     );
-    // Misses on a loaded machine come and go in bursts (about 1e-3 per tick in a debug build
-    // on a 2-core VM, with or without clients); a loop that waited on the live view would
-    // miss on most ticks. The bound tells the two apart without flaking on the first.
     assert!(
-        stalled_rate <= 3.0 * baseline_rate + 2e-3,
+        misses_unraised(baseline_rate, stalled_rate),
         "a stalled client raised the deadline misses from {baseline_rate:.2e} to {stalled_rate:.2e} per tick"
     );
     assert!(

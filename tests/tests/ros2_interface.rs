@@ -12,7 +12,9 @@
 
 use a1legd_api::recording::{Recording, read_recording};
 use adaptive::spline::{PathEnd, SplinePath};
-use hil_tests::{bin_path, embedded_daemon_config, only_recording_in, venv_python};
+use hil_tests::{
+    bin_path, embedded_daemon_config, misses_unraised, only_recording_in, venv_python,
+};
 use leg_loop::telemetry::{EventKind, SupervisorState};
 use serde_json::Value;
 use std::path::Path;
@@ -179,13 +181,12 @@ fn a_dds_peer_receives_joint_states_that_match_the_recording() {
         assert_eq!(status["values"]["mode"], "proposed");
         assert_eq!(status["values"]["setpoint_source"], "config");
     }
-    // A subscriber that never reads does not raise the deadline misses (the bound tells a
-    // loop that waited, missing on most ticks, from a busy machine's bursts).
+    // A subscriber that never reads does not raise the deadline misses.
     let rate = |k: &str| v[k][1].as_f64().unwrap() / v[k][0].as_f64().unwrap();
     let (baseline, slow) = (rate("baseline"), rate("slow_subscriber"));
     eprintln!("deadline misses per tick: baseline {baseline:.2e}, slow subscriber {slow:.2e}");
     assert!(
-        slow <= 3.0 * baseline + 2e-3,
+        misses_unraised(baseline, slow),
         "{baseline:.2e} -> {slow:.2e}"
     );
 }
