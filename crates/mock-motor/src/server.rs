@@ -158,10 +158,9 @@ impl Server {
                 return Ok(());
             }
             self.flush_due(now_ns);
-            let wake = self
-                .delayed
-                .first()
-                .map_or(next_deadline, |p| p.due_ns.min(next_deadline));
+            // Woken by a command or a delayed state's due time only: the periods passed in
+            // between are caught up above, the same physics as waking at each of them.
+            let wake = self.delayed.first().map_or(u64::MAX, |p| p.due_ns);
             let timeout = Duration::from_nanos(wake.saturating_sub(now_ns)).min(POLL);
             if timeout < Duration::from_micros(5) {
                 continue;
