@@ -21,6 +21,14 @@ const OUTBOX_CAPACITY: usize = 4096;
 /// A realtime server this many periods behind skips ahead instead of catching up.
 const MAX_LAG_PERIODS: u64 = 100;
 
+/// The realtime server's wall clock: the next period's end and the robot-side watchdog.
+struct WallClock {
+    period_ns: u64,
+    next_deadline_ns: u64,
+    watchdog_ns: Option<u64>,
+    last_command_ns: Option<u64>,
+}
+
 /// A datagram waiting for its due time.
 #[derive(Clone, Copy)]
 struct Pending {
@@ -124,42 +132,26 @@ impl Server {
     fn run_realtime(&mut self, shared: &Shared) -> Result<(), MockError> {
         let start = Instant::now();
         let elapsed_ns = || start.elapsed().as_nanos() as u64;
-        let watchdog_ns = self.config.watchdog.map(|w| w.as_nanos() as u64);
-        // The watchdog arms with the first command.
-        let mut last_command_ns: Option<u64> = None;
-        let mut next_deadline = self.period_ns;
+        let mut clock = WallClock {
+            period_ns: self.period_ns,
+            next_deadline_ns: self.period_ns,
+            watchdog_ns: self.config.watchdog.map(|w| w.as_nanos() as u64),
+            // The watchdog arms with the first command.
+            last_command_ns: None,
+        };
         // Waits are ppoll's (to the microsecond), never the socket's receive timeout (to the
         // scheduler tick): a state delayed by 0.3 ms goes out 0.3 ms later.
         self.socket.set_nonblocking(true)?;
         while !shared.stop.load(Ordering::Relaxed) {
-            let mut now_ns = elapsed_ns();
-            if now_ns >= next_deadline {
-                let behind = (now_ns - next_deadline) / self.period_ns;
-                if behind > MAX_LAG_PERIODS {
-                    self.stats.overruns += behind;
-                    next_deadline += behind * self.period_ns;
-                }
-                while now_ns >= next_deadline {
-                    if let (Some(w), Some(last)) = (watchdog_ns, last_command_ns)
-                        && !self.robot.braked()
-                        && next_deadline.saturating_sub(last) > w
-                    {
-                        self.robot.set_braked(true);
-                        self.stats.watchdog_trips += 1;
-                    }
-                    self.advance();
-                    next_deadline += self.period_ns;
-                }
-                self.refresh_state(now_ns);
-                shared.publish(&self.stats);
-            }
+            let now_ns = elapsed_ns();
+            self.catch_up(&mut clock, now_ns, shared);
             if self.faults.exited(now_ns) {
                 self.stats.exited_by_fault = true;
                 return Ok(());
             }
             self.flush_due(now_ns);
             // Woken by a command or a delayed state's due time only: the periods passed in
-            // between are caught up above, the same physics as waking at each of them.
+            // between are caught up when it wakes, the same physics as waking at each of them.
             let wake = self.delayed.first().map_or(u64::MAX, |p| p.due_ns);
             let timeout = Duration::from_nanos(wake.saturating_sub(now_ns)).min(POLL);
             if timeout < Duration::from_micros(5) {
@@ -168,10 +160,12 @@ impl Server {
             if a1_proto::udp::wait_readable(&self.socket, timeout)?
                 && let Some((cmd, from)) = self.receive()?
             {
-                now_ns = elapsed_ns();
-                last_command_ns = Some(now_ns);
-                // The command runs from the next period on; the answer is the latest state
-                // (which shows the brake if the watchdog had tripped).
+                let now_ns = elapsed_ns();
+                // The answer is the state of now (which shows the brake if the watchdog
+                // tripped in the silence before this command); the command runs from the next
+                // period on.
+                self.catch_up(&mut clock, now_ns, shared);
+                clock.last_command_ns = Some(now_ns);
                 self.accept(&cmd);
                 self.emit(from, now_ns)?;
                 self.robot.set_braked(false);
@@ -179,6 +173,32 @@ impl Server {
             }
         }
         Ok(())
+    }
+
+    /// Advances the plant through every period that ended by `now_ns` (the robot-side
+    /// watchdog judged at each), then refreshes the state; skips ahead when far behind.
+    fn catch_up(&mut self, clock: &mut WallClock, now_ns: u64, shared: &Shared) {
+        if now_ns < clock.next_deadline_ns {
+            return;
+        }
+        let behind = (now_ns - clock.next_deadline_ns) / clock.period_ns;
+        if behind > MAX_LAG_PERIODS {
+            self.stats.overruns += behind;
+            clock.next_deadline_ns += behind * clock.period_ns;
+        }
+        while now_ns >= clock.next_deadline_ns {
+            if let (Some(w), Some(last)) = (clock.watchdog_ns, clock.last_command_ns)
+                && !self.robot.braked()
+                && clock.next_deadline_ns.saturating_sub(last) > w
+            {
+                self.robot.set_braked(true);
+                self.stats.watchdog_trips += 1;
+            }
+            self.advance();
+            clock.next_deadline_ns += clock.period_ns;
+        }
+        self.refresh_state(now_ns);
+        shared.publish(&self.stats);
     }
 
     fn now_lockstep(&self) -> u64 {
