@@ -16,6 +16,18 @@ use std::time::{Duration, Instant};
 pub mod pause_probe;
 pub mod tap;
 
+/// Makes the calling thread SCHED_FIFO at `priority` when allowed (CI runs as root); without
+/// the privilege it stays as it is.
+pub(crate) fn make_current_thread_fifo(priority: i32) {
+    let param = libc::sched_param {
+        sched_priority: priority,
+    };
+    // SAFETY: sets the calling thread's own policy; failure changes nothing.
+    unsafe {
+        libc::sched_setscheduler(0, libc::SCHED_FIFO, &param);
+    }
+}
+
 /// Whether a slow consumer (a stalled live-view client, a ROS 2 subscriber that never reads)
 /// left the loop's deadline misses per tick alone, against `baseline` with nobody there: at
 /// most three times the baseline plus 2e-3, or under one tick in ten. A loop that waited on

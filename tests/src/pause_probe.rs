@@ -86,16 +86,13 @@ fn allowed_cpus() -> Vec<usize> {
 /// Pins the calling thread to `cpu` and makes it SCHED_FIFO; without the privilege it stays
 /// where and as it is (and then sees the machine's load too: a stricter watch, not a looser).
 fn pin_and_raise(cpu: usize) {
-    // SAFETY: as in `allowed_cpus`; both calls change only the calling thread.
+    // SAFETY: as in `allowed_cpus`; the call changes only the calling thread.
     unsafe {
         let mut set: libc::cpu_set_t = std::mem::zeroed();
         libc::CPU_SET(cpu, &mut set);
         libc::sched_setaffinity(0, std::mem::size_of::<libc::cpu_set_t>(), &set);
-        let param = libc::sched_param {
-            sched_priority: PRIORITY,
-        };
-        libc::sched_setscheduler(0, libc::SCHED_FIFO, &param);
     }
+    crate::make_current_thread_fifo(PRIORITY);
 }
 
 #[cfg(test)]

@@ -334,9 +334,5 @@ fn others_of(cmd: &LowCmd, motors: [usize; 3]) -> OthersCmd {
 /// SCHED_FIFO below the daemon's loop when allowed (CI runs as root), so that a tap the
 /// machine delays does not become the fault under test; nothing otherwise.
 fn raise_priority() {
-    let param = libc::sched_param { sched_priority: 50 };
-    // SAFETY: sets the calling thread's own policy; failure (no privilege) changes nothing.
-    unsafe {
-        libc::sched_setscheduler(0, libc::SCHED_FIFO, &param);
-    }
+    crate::make_current_thread_fifo(50);
 }

@@ -23,7 +23,6 @@ const MAX_LAG_PERIODS: u64 = 100;
 
 /// The realtime server's wall clock: the next period's end and the robot-side watchdog.
 struct WallClock {
-    period_ns: u64,
     next_deadline_ns: u64,
     watchdog_ns: Option<u64>,
     last_command_ns: Option<u64>,
@@ -133,7 +132,6 @@ impl Server {
         let start = Instant::now();
         let elapsed_ns = || start.elapsed().as_nanos() as u64;
         let mut clock = WallClock {
-            period_ns: self.period_ns,
             next_deadline_ns: self.period_ns,
             watchdog_ns: self.config.watchdog.map(|w| w.as_nanos() as u64),
             // The watchdog arms with the first command.
@@ -181,10 +179,10 @@ impl Server {
         if now_ns < clock.next_deadline_ns {
             return;
         }
-        let behind = (now_ns - clock.next_deadline_ns) / clock.period_ns;
+        let behind = (now_ns - clock.next_deadline_ns) / self.period_ns;
         if behind > MAX_LAG_PERIODS {
             self.stats.overruns += behind;
-            clock.next_deadline_ns += behind * clock.period_ns;
+            clock.next_deadline_ns += behind * self.period_ns;
         }
         while now_ns >= clock.next_deadline_ns {
             if let (Some(w), Some(last)) = (clock.watchdog_ns, clock.last_command_ns)
@@ -195,7 +193,7 @@ impl Server {
                 self.stats.watchdog_trips += 1;
             }
             self.advance();
-            clock.next_deadline_ns += clock.period_ns;
+            clock.next_deadline_ns += self.period_ns;
         }
         self.refresh_state(now_ns);
         shared.publish(&self.stats);
