@@ -493,6 +493,39 @@ fn a1leg() -> Process {
     Process::new(env!("CARGO_BIN_EXE_a1leg"))
 }
 
+/// A copy of `a1leg` that any user can run, whatever the modes of the directories above
+/// the checkout (a clone under root's 0700 home, or in a `mktemp -d` directory, is not
+/// reachable by another user).
+struct ReachableA1leg {
+    dir: tempfile::TempDir,
+}
+
+impl ReachableA1leg {
+    /// `None` when the temp directory's own parents keep other users out (TMPDIR set to
+    /// such a place): nothing placed there can be reached.
+    fn new() -> Option<Self> {
+        let dir = tempfile::Builder::new()
+            .prefix("a1leg-bin")
+            .tempdir()
+            .unwrap();
+        std::fs::set_permissions(dir.path(), std::fs::Permissions::from_mode(0o755)).unwrap();
+        let bin = dir.path().join("a1leg");
+        std::fs::copy(env!("CARGO_BIN_EXE_a1leg"), &bin).unwrap();
+        std::fs::set_permissions(&bin, std::fs::Permissions::from_mode(0o755)).unwrap();
+        every_parent_is_searchable(dir.path()).then_some(Self { dir })
+    }
+
+    fn command(&self) -> Process {
+        Process::new(self.dir.path().join("a1leg"))
+    }
+}
+
+/// Whether every directory from `/` down to `dir` lets others through (o+x).
+fn every_parent_is_searchable(dir: &Path) -> bool {
+    dir.ancestors()
+        .all(|d| std::fs::metadata(d).is_ok_and(|m| m.permissions().mode() & 0o001 != 0))
+}
+
 #[test]
 fn a1leg_status_prints_a_summary_and_json() {
     let f = start("cli");
@@ -732,6 +765,17 @@ fn rearm_by_another_user_is_refused_unless_in_the_group_over_the_socket() {
     let client_gid = if is_root { 0 } else { me().gid };
     // A group only the user database knows the client is in (its login group).
     let listed_gid = if is_root { 65534 } else { me().gid };
+    let client = match (is_root, ReachableA1leg::new()) {
+        (true, None) => {
+            eprintln!(
+                "skipped: the temp directory {} is not reachable by another user, so no \
+                 client can run as one (set TMPDIR to a directory others may enter)",
+                std::env::temp_dir().display()
+            );
+            return;
+        }
+        (_, client) => client,
+    };
     let rearm_as_client = |f: &Fixture| -> (bool, String) {
         if !is_root {
             let r = status::request(&f.socket, &Request::Rearm).unwrap();
@@ -740,7 +784,10 @@ fn rearm_by_another_user_is_refused_unless_in_the_group_over_the_socket() {
         let dir = f.socket.parent().unwrap();
         std::fs::set_permissions(dir, std::fs::Permissions::from_mode(0o750)).unwrap();
         use std::os::unix::process::CommandExt;
-        let out = a1leg()
+        let out = client
+            .as_ref()
+            .expect("a reachable a1leg as root")
+            .command()
             .args(["status", "--rearm", "--socket"])
             .arg(&f.socket)
             .uid(client_uid)
@@ -808,6 +855,106 @@ fn a1leg_status_exits_2_naming_the_socket_when_the_daemon_is_not_running() {
     assert!(stderr.contains("not running"), "{stderr}");
     assert!(stderr.contains(&*socket.to_string_lossy()), "{stderr}");
 }
+/// `a1leg status` tells a missing daemon (no socket, or a socket nobody serves) from a path
+/// that is not a socket and from a socket this user may not use (naming its owner, group and
+/// mode, or the directory that keeps the user out), each with what to do.
+#[test]
+fn a1leg_status_tells_not_running_from_not_allowed_from_not_a_socket() {
+    let status_of = |client: Process, socket: &Path| -> (Option<i32>, String) {
+        let mut client = client;
+        let out = client
+            .args(["status", "--socket"])
+            .arg(socket)
+            .output()
+            .unwrap();
+        (
+            out.status.code(),
+            String::from_utf8_lossy(&out.stderr).into_owned(),
+        )
+    };
+    let dir = tempfile::tempdir().unwrap();
+
+    let stale = dir.path().join("stale.sock");
+    drop(UnixListener::bind(&stale).unwrap());
+    for socket in [dir.path().join("missing.sock"), stale] {
+        let (code, stderr) = status_of(a1leg(), &socket);
+        assert_eq!(code, Some(2), "{stderr}");
+        assert!(stderr.contains("the daemon is not running"), "{stderr}");
+        assert!(stderr.contains("systemctl start a1legd"), "{stderr}");
+        assert!(stderr.contains(&*socket.to_string_lossy()), "{stderr}");
+    }
+
+    let regular = dir.path().join("regular");
+    std::fs::write(&regular, "").unwrap();
+    let (code, stderr) = status_of(a1leg(), &regular);
+    assert_eq!(code, Some(2), "{stderr}");
+    assert!(
+        stderr.contains("is not a socket but a regular file"),
+        "{stderr}"
+    );
+    assert!(!stderr.contains("not running"), "{stderr}");
+
+    // A running daemon's socket, mode 0660, that this client may not use.
+    let f = start("not-allowed");
+    let is_root = me().uid == 0;
+    let reachable = ReachableA1leg::new();
+    let (client, uid) = match (&reachable, is_root) {
+        (Some(r), true) => {
+            use std::os::unix::process::CommandExt;
+            let mut c = r.command();
+            c.uid(65534).gid(65534);
+            (c, 65534)
+        }
+        (None, true) => {
+            eprintln!("skipped the not-allowed cases: the temp directory is closed to others");
+            return;
+        }
+        // The owner without write permission is refused like a stranger.
+        (_, false) => {
+            std::fs::set_permissions(&f.socket, std::fs::Permissions::from_mode(0o000)).unwrap();
+            (a1leg(), me().uid)
+        }
+    };
+    let socket_dir = f.socket.parent().unwrap();
+    std::fs::set_permissions(socket_dir, std::fs::Permissions::from_mode(0o755)).unwrap();
+    let (code, stderr) = status_of(client, &f.socket);
+    assert_eq!(code, Some(2), "{stderr}");
+    assert!(
+        stderr.contains(&format!(
+            "not allowed to use the status socket {}",
+            f.socket.display()
+        )),
+        "{stderr}"
+    );
+    assert!(stderr.contains(&format!("you are uid {uid}")), "{stderr}");
+    assert!(stderr.contains("the socket is owned by user"), "{stderr}");
+    assert!(stderr.contains(&format!("(uid {})", me().uid)), "{stderr}");
+    let mode = if is_root { "mode 0660" } else { "mode 0000" };
+    assert!(stderr.contains(mode), "{stderr}");
+    assert!(stderr.contains("added to that group"), "{stderr}");
+    assert!(!stderr.contains("not running"), "{stderr}");
+
+    // As root, a directory above the socket that the client cannot enter is named instead.
+    if let Some(r) = &reachable
+        && is_root
+    {
+        use std::os::unix::process::CommandExt;
+        std::fs::set_permissions(socket_dir, std::fs::Permissions::from_mode(0o700)).unwrap();
+        let mut c = r.command();
+        c.uid(65534).gid(65534);
+        let (code, stderr) = status_of(c, &f.socket);
+        assert_eq!(code, Some(2), "{stderr}");
+        assert!(
+            stderr.contains(&format!(
+                "the directory {} is owned by user",
+                socket_dir.display()
+            )),
+            "{stderr}"
+        );
+        assert!(stderr.contains("mode 0700"), "{stderr}");
+    }
+}
+
 /// Everything logged in this test binary from the first call on (all tests: callers look for
 /// their own lines).
 fn captured_logs() -> Arc<Mutex<Vec<u8>>> {

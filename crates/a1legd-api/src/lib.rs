@@ -5,3 +5,4 @@
 pub mod config;
 pub mod recording;
 pub mod status;
+pub mod unix_users;

@@ -304,12 +304,32 @@ pub fn parse_request(line: &[u8]) -> Result<Request, String> {
 /// Why a client request failed.
 #[derive(Debug, thiserror::Error)]
 pub enum ClientError {
-    #[error("the daemon is not running: nothing is serving the status socket {path} ({source})")]
+    #[error(
+        "the daemon is not running: nothing is serving the status socket {path} ({source}); \
+         start it (systemctl start a1legd), or name its socket with --socket"
+    )]
     NotRunning {
         path: PathBuf,
         #[source]
         source: std::io::Error,
     },
+    #[error(
+        "not allowed to use the status socket {path}: {blocker} is {owner}, and you are \
+         uid {uid}; ask to be added to that group (then log in again), or run as its owner"
+    )]
+    NotAllowed {
+        path: PathBuf,
+        /// What keeps the client out: the socket itself, or a directory above it.
+        blocker: String,
+        /// Its owner, group and mode, as `ls -l` would tell.
+        owner: String,
+        uid: u32,
+    },
+    #[error(
+        "{path} is not a socket but a {kind}: the daemon's status socket is status.socket \
+         in its config (default {DEFAULT_SOCKET}); name it with --socket"
+    )]
+    NotASocket { path: PathBuf, kind: &'static str },
     #[error("talking to the daemon over {path} failed: {source}")]
     Io {
         path: PathBuf,
@@ -354,10 +374,7 @@ pub fn request_raw(path: &Path, request: &Request) -> Result<String, ClientError
 
 /// One connection, one request line, one response line.
 fn request_once(path: &Path, request: &Request) -> Result<String, ClientError> {
-    let stream = UnixStream::connect(path).map_err(|source| ClientError::NotRunning {
-        path: path.to_path_buf(),
-        source,
-    })?;
+    let stream = UnixStream::connect(path).map_err(|source| connect_error(path, source))?;
     let io = |source| ClientError::Io {
         path: path.to_path_buf(),
         source,
@@ -384,6 +401,89 @@ fn request_once(path: &Path, request: &Request) -> Result<String, ClientError> {
         )));
     }
     Ok(response)
+}
+
+/// Why `path` could not be connected to: not a socket, not allowed (the socket's or a
+/// directory's permissions), or nothing there serving it.
+fn connect_error(path: &Path, source: std::io::Error) -> ClientError {
+    use std::os::unix::fs::FileTypeExt;
+    // SAFETY: getuid cannot fail and touches no memory.
+    let uid = unsafe { libc::getuid() };
+    let not_allowed = |blocker: String, m: &std::fs::Metadata| ClientError::NotAllowed {
+        path: path.to_path_buf(),
+        blocker,
+        owner: describe_owner(m),
+        uid,
+    };
+    match std::fs::metadata(path) {
+        Ok(m) if !m.file_type().is_socket() => ClientError::NotASocket {
+            path: path.to_path_buf(),
+            kind: file_kind(&m.file_type()),
+        },
+        Ok(m) if source.kind() == std::io::ErrorKind::PermissionDenied => {
+            not_allowed("the socket".into(), &m)
+        }
+        _ if source.kind() == std::io::ErrorKind::PermissionDenied => {
+            // A directory on the way lets this user through no further.
+            let closed = path
+                .ancestors()
+                .skip(1)
+                .collect::<Vec<_>>()
+                .into_iter()
+                .rev()
+                .find(|d| !may_enter(d));
+            match closed.and_then(|d| std::fs::metadata(d).ok().map(|m| (d, m))) {
+                Some((d, m)) => not_allowed(format!("the directory {}", d.display()), &m),
+                None => ClientError::Io {
+                    path: path.to_path_buf(),
+                    source,
+                },
+            }
+        }
+        _ => ClientError::NotRunning {
+            path: path.to_path_buf(),
+            source,
+        },
+    }
+}
+
+/// Whether this process may pass through directory `dir`.
+fn may_enter(dir: &Path) -> bool {
+    use std::os::unix::ffi::OsStrExt;
+    let Ok(c) = std::ffi::CString::new(dir.as_os_str().as_bytes()) else {
+        return false;
+    };
+    // SAFETY: `c` is a NUL-terminated path that lives for the call.
+    unsafe { libc::access(c.as_ptr(), libc::X_OK) == 0 }
+}
+
+/// "owned by user NAME (uid N), group NAME (gid N), mode 0660".
+fn describe_owner(m: &std::fs::Metadata) -> String {
+    use std::os::unix::fs::MetadataExt;
+    let name = |n: std::io::Result<Option<String>>| n.ok().flatten().unwrap_or_else(|| "?".into());
+    format!(
+        "owned by user {} (uid {}), group {} (gid {}), mode {:04o}",
+        name(crate::unix_users::user_name(m.uid())),
+        m.uid(),
+        name(crate::unix_users::group_name(m.gid())),
+        m.gid(),
+        m.mode() & 0o7777
+    )
+}
+
+fn file_kind(t: &std::fs::FileType) -> &'static str {
+    use std::os::unix::fs::FileTypeExt;
+    if t.is_dir() {
+        "directory"
+    } else if t.is_file() {
+        "regular file"
+    } else if t.is_fifo() {
+        "named pipe"
+    } else if t.is_char_device() || t.is_block_device() {
+        "device"
+    } else {
+        "file of another kind"
+    }
 }
 
 #[cfg(test)]

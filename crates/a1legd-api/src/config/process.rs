@@ -3,7 +3,7 @@
 
 use super::{ConfigError, Cx, resolve};
 use serde::Deserialize;
-use std::ffi::{CStr, CString};
+use std::ffi::CString;
 use std::path::PathBuf;
 
 #[derive(Debug, Deserialize)]
@@ -238,7 +238,7 @@ impl RawStatus {
             let value = format!("{:?}", self.rearm_group);
             let name = CString::new(self.rearm_group.as_str())
                 .map_err(|_| cx.err(key, &value, "a group name cannot contain a NUL byte"))?;
-            match group_id(&name) {
+            match crate::unix_users::group_id(&name) {
                 Ok(Some(gid)) => Some(UnixGroup {
                     name: self.rearm_group,
                     gid,
@@ -261,48 +261,5 @@ impl RawStatus {
             socket,
             rearm_group,
         })
-    }
-}
-
-/// The id of the group called `name`; `None` if there is no such group.
-fn group_id(name: &CStr) -> std::io::Result<Option<u32>> {
-    // The group record's strings live in `buf`; a group with many members needs more.
-    let mut buf: Vec<libc::c_char> = vec![0; 1024];
-    loop {
-        // SAFETY: `group` is plain old data (integers and pointers); all-zero is a valid
-        // value, and getgrnam_r fills it.
-        let mut group: libc::group = unsafe { std::mem::zeroed() };
-        let mut found: *mut libc::group = std::ptr::null_mut();
-        // SAFETY: every pointer is valid for the call and `buf.len()` is its real length;
-        // the strings written into `buf` are not read after it.
-        let rc = unsafe {
-            libc::getgrnam_r(
-                name.as_ptr(),
-                &mut group,
-                buf.as_mut_ptr(),
-                buf.len(),
-                &mut found,
-            )
-        };
-        match rc {
-            0 if found.is_null() => return Ok(None),
-            0 => return Ok(Some(group.gr_gid)),
-            libc::ERANGE if buf.len() < 1 << 20 => buf.resize(buf.len() * 2, 0),
-            // Some NSS back ends report "not found" as an error.
-            libc::ENOENT | libc::ESRCH => return Ok(None),
-            e => return Err(std::io::Error::from_raw_os_error(e)),
-        }
-    }
-}
-
-#[cfg(test)]
-mod tests {
-    use super::*;
-
-    #[test]
-    fn root_group_resolves_and_a_missing_one_does_not() {
-        // Group 0 is "root" on Linux; its name is looked up rather than assumed.
-        assert_eq!(group_id(c"root").unwrap(), Some(0));
-        assert_eq!(group_id(c"no-such-group-a1legd-test").unwrap(), None);
     }
 }

@@ -7,7 +7,6 @@
 //! again, so it is kept to the daemon's own user, root, and members of `status.rearm_group`.
 
 use a1legd_api::config::UnixGroup;
-use std::ffi::CStr;
 use std::fmt;
 use std::os::fd::AsRawFd;
 use std::os::unix::net::UnixStream;
@@ -79,22 +78,8 @@ pub fn peer_credentials(stream: &UnixStream) -> std::io::Result<Peer> {
 /// The groups the user database lists for `uid` (its login group and its supplementary
 /// groups); `None` if `uid` has no user entry.
 pub fn user_groups(uid: u32) -> std::io::Result<Option<Vec<u32>>> {
-    let mut buf: Vec<libc::c_char> = vec![0; 1024];
-    let (name, login_gid) = loop {
-        // SAFETY: `passwd` is plain old data; all-zero is a valid value and getpwuid_r fills it.
-        let mut pw: libc::passwd = unsafe { std::mem::zeroed() };
-        let mut found: *mut libc::passwd = std::ptr::null_mut();
-        // SAFETY: every pointer is valid for the call and `buf.len()` is its real length.
-        let rc = unsafe { libc::getpwuid_r(uid, &mut pw, buf.as_mut_ptr(), buf.len(), &mut found) };
-        match rc {
-            0 if found.is_null() => return Ok(None),
-            // SAFETY: on success pw_name points to a NUL-terminated string inside `buf`,
-            // which lives until the copy is made.
-            0 => break (unsafe { CStr::from_ptr(pw.pw_name) }.to_owned(), pw.pw_gid),
-            libc::ERANGE if buf.len() < 1 << 20 => buf.resize(buf.len() * 2, 0),
-            libc::ENOENT | libc::ESRCH => return Ok(None),
-            e => return Err(std::io::Error::from_raw_os_error(e)),
-        }
+    let Some((name, login_gid)) = a1legd_api::unix_users::login_of(uid)? else {
+        return Ok(None);
     };
     let mut groups: Vec<libc::gid_t> = vec![0; 32];
     loop {
