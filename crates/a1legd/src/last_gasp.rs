@@ -16,7 +16,7 @@
 use crate::recorder::{FinishHandle, FinishOutcome};
 use a1_proto::udp::PcEndpoint;
 use a1_proto::{LowCmd, MotorCmd, NUM_LEG_MOTORS, Robot};
-use leg_loop::limits::bound_pd;
+use leg_loop::limits::damping_gain;
 use leg_loop::supervisor::SupervisorParams;
 use leg_loop::telemetry::{Event, EventKind, EventSender};
 use leg_loop::{Clock, LoopParams, LoopShared, StatusReader};
@@ -188,21 +188,17 @@ impl Detector {
 }
 
 /// A damping command as the loop sends it in Fault and Stopping: every driven leg's motors
-/// damp with `kd`, the velocity target pulled toward the joint's speed `dq` (by motor slot,
-/// when known) so the braking torque stays within the limit; the other motors as the loop
-/// leaves them.
+/// damp passively (kp 0, dq_des 0), with `kd` lowered for a joint whose speed `dq` (by motor
+/// slot, when known) would brake beyond the limit; the other motors as the loop leaves them.
 pub fn damping_command(plan: &Plan, dq: Option<[f64; NUM_LEG_MOTORS]>) -> LowCmd {
     let mut cmd = LowCmd::init(plan.robot);
     for slot in plan.motors() {
         let kd = plan.damping_kd[slot % JOINTS];
-        let dq_des = match dq {
-            Some(dq) => bound_pd(0.0, 0.0, 0.0, kd, 0.0, dq[slot], plan.pd_torque_limit).1,
-            None => 0.0,
+        let kd = match dq {
+            Some(dq) => damping_gain(kd, dq[slot], plan.pd_torque_limit),
+            None => kd,
         };
-        cmd.motor_cmd[slot] = MotorCmd {
-            dq: dq_des as f32,
-            ..MotorCmd::damping(kd as f32)
-        };
+        cmd.motor_cmd[slot] = MotorCmd::damping(kd as f32);
     }
     cmd
 }
@@ -605,7 +601,7 @@ mod tests {
         for m in (0..a1_proto::NUM_MOTORS).filter(|m| !fl.contains(m)) {
             assert_eq!(cmd.motor_cmd[m], MotorCmd::init(), "motor {m}");
         }
-        // At 4 rad/s, kd 2 would brake with 8 N m: the target follows the joint to keep 5.
+        // At 4 rad/s, kd 2 would brake with 8 N m: the gain falls to keep 5, the target stays 0.
         let mut speeds = [0.0; NUM_LEG_MOTORS];
         for (j, dq) in [4.0, 0.5, -4.0].into_iter().enumerate() {
             speeds[fl[j]] = dq;
@@ -613,9 +609,10 @@ mod tests {
         let cmd = damping_command(&p, Some(speeds));
         for (j, dq) in [4.0, 0.5, -4.0].into_iter().enumerate() {
             let c = cmd.motor_cmd[fl[j]];
-            let implied = p.damping_kd[j] * (f64::from(c.dq) - dq);
+            assert_eq!((c.kp, c.dq, c.tau), (0.0, 0.0, 0.0));
+            let implied = f64::from(c.kd) * dq;
             assert!(implied.abs() <= 5.0 + 1e-5, "joint {j}: {implied} N m");
-            assert!(f64::from(c.kd) > 0.0);
+            assert!(f64::from(c.kd) > 0.0 && f64::from(c.kd) <= p.damping_kd[j]);
         }
         let stop = stop_command(Robot::A1);
         assert!(stop.motor_cmd.iter().all(|c| *c == MotorCmd::stop()));
@@ -843,11 +840,15 @@ mod tests {
         let cmds = answering.join().unwrap();
         assert_eq!(cmds.len(), 17);
         assert!(fired.report.states_received >= 5, "{:?}", fired.report);
-        // The first command knew no speed; the last damping ones are bounded against 6 rad/s.
+        // The first command knew no speed; the last damping ones are bounded against 6 rad/s
+        // by a lower gain, passive always (no set-point).
         let last = &cmds[11];
         for (j, m) in plan().motors().enumerate() {
-            let implied = plan().damping_kd[j] * (f64::from(last.motor_cmd[m].dq) - 6.0);
-            assert!(implied.abs() <= 5.0 + 1e-5, "joint {j}: {implied} N m");
+            let c = last.motor_cmd[m];
+            assert_eq!((c.kp, c.dq, c.tau), (0.0, 0.0, 0.0), "joint {j}");
+            let implied = f64::from(c.kd) * 6.0;
+            assert!(implied <= 5.0 + 1e-5, "joint {j}: {implied} N m");
+            assert!(c.kd > 0.0, "joint {j}");
         }
     }
 }

@@ -96,10 +96,29 @@ impl TorqueLimiter {
     }
 }
 
-/// The PD set-point (q_des, dq_des) moved toward the measured (q, dq) so that
-/// |kp (q_des - q) + kd (dq_des - dq)| <= `limit`: what a ramp or damping command may ask of
-/// a motor, whatever the measured state.
-pub fn bound_pd(
+/// The damping gain for a joint the robot reports at `dq`: `kd`, lowered so that the braking
+/// torque at that speed stays within `limit`. Damping is passive by construction (kp 0,
+/// dq_des 0): a wrong speed can only weaken it, never drive the joint. An unknown speed
+/// (not finite) cannot be bounded against: the damping stays whole, since it can only take
+/// energy out of the leg (the loop passes only plausible, finite speeds).
+pub fn damping_gain(kd: f64, dq: f64, limit: f64) -> f64 {
+    let kd = kd.max(0.0);
+    if !dq.is_finite() {
+        return kd;
+    }
+    let implied = kd * dq.abs();
+    if implied <= limit {
+        kd
+    } else {
+        (limit / dq.abs()).max(0.0)
+    }
+}
+
+/// The share s in [0, 1] of a PD command's gains (kp, kd) that keeps what it implies at the
+/// measured state, |s (kp (q_des - q) + kd (dq_des - dq))|, within `limit`. The set-point
+/// stays where the plan has it: a wrong measurement can only weaken the command (smaller
+/// gains), never move its target. An unknown state gets no gain.
+pub fn pd_gain_scale(
     q_des: f64,
     dq_des: f64,
     kp: f64,
@@ -107,19 +126,16 @@ pub fn bound_pd(
     q: f64,
     dq: f64,
     limit: f64,
-) -> (f64, f64) {
-    let implied = kp * (q_des - q) + kd * (dq_des - dq);
-    // An unknown measured state cannot be bounded against: the set-point stays as asked
-    // (the supervisor has tripped on it already).
-    if implied.abs() <= limit || !(q.is_finite() && dq.is_finite()) {
-        return (q_des, dq_des);
+) -> f64 {
+    let implied = (kp * (q_des - q) + kd * (dq_des - dq)).abs();
+    if !implied.is_finite() {
+        return 0.0;
     }
-    let s = if implied.is_finite() {
-        limit / implied.abs()
+    if implied <= limit {
+        1.0
     } else {
-        0.0
-    };
-    (q + s * (q_des - q), dq + s * (dq_des - dq))
+        (limit / implied).clamp(0.0, 1.0)
+    }
 }
 
 #[cfg(test)]
@@ -159,20 +175,26 @@ mod tests {
         assert!(out.clipped[0]);
     }
 
-    /// Moves a PD set-point toward the measured state so that the torque it implies stays
-    /// within the bound; small errors pass unchanged.
+    /// A ramp command's gains shrink so that the torque it implies stays within the bound;
+    /// small errors keep the full gains. The set-point is not an input of the bound.
     #[test]
-    fn a_pd_set_point_is_pulled_in_to_the_torque_bound() {
+    fn a_pd_command_is_weakened_to_the_torque_bound_its_set_point_kept() {
         // 40 x 0.5 rad = 20 N m asked; the bound is 5.
-        let (q, dq) = bound_pd(-1.0, 0.0, 40.0, 1.5, -1.5, 0.0, 5.0);
-        let implied = 40.0 * (q + 1.5) + 1.5 * dq;
-        assert!((implied - 5.0).abs() < 1e-12, "{implied}");
-        assert_eq!(
-            bound_pd(-1.49, 0.0, 40.0, 1.5, -1.5, 0.0, 5.0),
-            (-1.49, 0.0)
-        );
-        // Damping of a fast joint: the velocity target follows the joint part way.
-        let (_, dq) = bound_pd(0.0, 0.0, 0.0, 2.0, 0.0, 10.0, 5.0);
-        assert!((2.0 * (dq - 10.0) + 5.0).abs() < 1e-12, "{dq}");
+        let s = pd_gain_scale(-1.0, 0.0, 40.0, 1.5, -1.5, 0.0, 5.0);
+        assert!((s * 40.0 * 0.5 - 5.0).abs() < 1e-12, "{s}");
+        assert_eq!(pd_gain_scale(-1.49, 0.0, 40.0, 1.5, -1.5, 0.0, 5.0), 1.0);
+        assert_eq!(pd_gain_scale(-1.0, 0.0, 40.0, 1.5, f64::NAN, 0.0, 5.0), 0.0);
+    }
+
+    /// Damping of a fast joint: the gain falls so the braking torque stays within the bound;
+    /// a glitched speed only weakens it; an unknown speed keeps the whole (passive) gain.
+    #[test]
+    fn damping_is_bounded_by_its_gain_never_by_a_set_point() {
+        assert_eq!(damping_gain(2.0, 1.0, 5.0), 2.0);
+        assert!((damping_gain(2.0, 10.0, 5.0) * 10.0 - 5.0).abs() < 1e-12);
+        assert!((damping_gain(2.0, -40.0, 5.0) - 0.125).abs() < 1e-12);
+        assert_eq!(damping_gain(2.0, f64::NAN, 5.0), 2.0);
+        assert_eq!(damping_gain(2.0, f64::INFINITY, 5.0), 2.0);
+        assert_eq!(damping_gain(-1.0, 1.0, 5.0), 0.0);
     }
 }

@@ -16,7 +16,7 @@
 #![allow(clippy::needless_range_loop)]
 
 use crate::handover::{HandoverReceiver, LEGS, LegParams, LoopParams, PerLeg};
-use crate::limits::{TorqueLimiter, bound_pd};
+use crate::limits::{TorqueLimiter, damping_gain, pd_gain_scale};
 use crate::names::{ControllerMode, FaultReason, FaultScope, SupervisorState};
 use crate::seam::{Clock, RobotLink};
 use crate::shared::{LegStatus, LoopCounts, LoopShared, LoopStatus, StatusPublisher, robot_state};
@@ -951,30 +951,30 @@ impl LegChannel {
             }
             Action::Damping { kd } => {
                 for (j, &slot) in motors.iter().enumerate() {
-                    // Velocity target 0, pulled toward the joint's speed so the braking torque
-                    // stays within the bound.
-                    let dq = m.map_or(0.0, |m| m.dq[j]);
-                    let (_, dq_des) = bound_pd(0.0, 0.0, 0.0, kd[j], 0.0, dq, pd_limit);
-                    cmd.motor_cmd[slot] = MotorCmd {
-                        dq: dq_des as f32,
-                        ..MotorCmd::damping(kd[j] as f32)
-                    };
-                    out.kd[j] = kd[j];
-                    out.dq_des[j] = dq_des;
+                    // Passive: no set-point; the gain falls with the reported speed so the
+                    // braking torque stays within the bound.
+                    let kd = damping_gain(kd[j], m.map_or(0.0, |m| m.dq[j]), pd_limit);
+                    cmd.motor_cmd[slot] = MotorCmd::damping(kd as f32);
+                    out.kd[j] = kd;
                 }
             }
             Action::Ramp { q, dq, kp, kd } => {
                 for (j, &slot) in motors.iter().enumerate() {
-                    let (q_des, dq_des) = match m {
-                        Some(m) => bound_pd(q[j], dq[j], kp[j], kd[j], m.q[j], m.dq[j], pd_limit),
-                        None => (q[j], dq[j]),
+                    // The plan's set-point, fixed when the ramp began; the gains, not the
+                    // target, give way to the torque bound at the measured state.
+                    let s = match m {
+                        Some(m) => {
+                            pd_gain_scale(q[j], dq[j], kp[j], kd[j], m.q[j], m.dq[j], pd_limit)
+                        }
+                        None => 1.0,
                     };
+                    let (kp, kd) = (kp[j] * s, kd[j] * s);
                     cmd.motor_cmd[slot] =
-                        MotorCmd::pd(q_des as f32, dq_des as f32, kp[j] as f32, kd[j] as f32, 0.0);
-                    out.kp[j] = kp[j];
-                    out.kd[j] = kd[j];
-                    out.q_des[j] = q_des;
-                    out.dq_des[j] = dq_des;
+                        MotorCmd::pd(q[j] as f32, dq[j] as f32, kp as f32, kd as f32, 0.0);
+                    out.kp[j] = kp;
+                    out.kd[j] = kd;
+                    out.q_des[j] = q[j];
+                    out.dq_des[j] = dq[j];
                 }
             }
             Action::Control { .. } => {
