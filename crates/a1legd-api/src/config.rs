@@ -34,7 +34,8 @@ use process::{RawRealtime, RawRecording, RawStatus, RawTelemetry};
 use robot::{RawModel, RawRobot};
 use ros2::RawRos2;
 use supervision::{
-    Common, RawLimits, RawRamp, RawSafety, RawStopping, RawTimeouts, supervisor_params,
+    Common, RawLimits, RawPlausibility, RawRamp, RawSafety, RawStopping, RawTimeouts,
+    supervisor_params,
 };
 use trajectory::RawTrajectory;
 
@@ -91,6 +92,8 @@ struct RawConfig {
     limits: RawLimits,
     #[serde(default)]
     timeouts: RawTimeouts,
+    #[serde(default)]
+    plausibility: RawPlausibility,
     #[serde(default)]
     stopping: RawStopping,
     #[serde(default)]
@@ -410,12 +413,14 @@ fn build(raw: RawConfig, document: &toml::Table, cx: &Cx) -> Result<Config, Conf
     let ramp = raw.ramp.build(period, cx)?;
     let stopping = raw.stopping.build(period, cx)?;
     let safety = raw.safety.build(cx)?;
+    let plausibility = raw.plausibility.build(limits.velocity, period, cx)?;
     let supervision = Common {
         joint_limits,
         period,
         timeouts,
         ramp,
         stopping,
+        plausibility,
         estop_buttons: safety.estop_buttons,
     };
     let supervisor = supervisor_params(&supervision, &limits);

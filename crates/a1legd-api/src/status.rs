@@ -164,7 +164,7 @@ pub struct ProtocolCounters {
 }
 
 /// Loop counters.
-#[derive(Clone, Copy, Debug, Default, PartialEq, Serialize, Deserialize)]
+#[derive(Clone, Debug, Default, PartialEq, Serialize, Deserialize)]
 pub struct LoopCounters {
     pub ticks: u64,
     /// Ticks without a fresh state.
@@ -175,6 +175,19 @@ pub struct LoopCounters {
     /// States not used because the robot's tick went back (late, out of order).
     #[serde(default)]
     pub reordered_states: u64,
+    /// States new by the robot's tick but older than `timeouts.max_state_age_ms` (not used).
+    #[serde(default)]
+    pub late_states: u64,
+    /// States whose robot tick leapt ahead of the wall clock (not used).
+    #[serde(default)]
+    pub tick_jumps: u64,
+    /// The last new state's age by the robot's clock, relative to the least late seen, ms.
+    #[serde(default)]
+    pub state_age_ms: f64,
+    /// States not used as implausible (what a motor cannot have done), by reason; reasons
+    /// never seen are left out.
+    #[serde(default)]
+    pub implausible_states: std::collections::BTreeMap<String, u64>,
     pub samples_dropped: u64,
     pub events_dropped: u64,
     /// Ticks whose torque the limiter clipped on at least one joint.

@@ -157,6 +157,15 @@ pub fn status_provider(
                 stale_ticks: s.counts.stale_ticks,
                 duplicate_states: s.counts.duplicate_states,
                 reordered_states: s.counts.reordered_states,
+                late_states: s.counts.late_states,
+                tick_jumps: s.counts.tick_jumps,
+                state_age_ms: s.counts.state_age_ns as f64 * 1e-6,
+                implausible_states: leg_loop::names::Implausible::ALL
+                    .iter()
+                    .zip(s.counts.implausible_states)
+                    .filter(|(_, n)| *n > 0)
+                    .map(|(r, n)| (r.as_str().to_string(), n))
+                    .collect(),
                 samples_dropped: dropped.samples.load(std::sync::atomic::Ordering::Relaxed),
                 events_dropped: dropped.events.load(std::sync::atomic::Ordering::Relaxed),
                 limited_ticks: s.counts.limited_ticks,

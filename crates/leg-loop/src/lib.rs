@@ -10,6 +10,7 @@ pub mod histogram;
 pub mod limits;
 pub mod links;
 pub mod names;
+pub mod plausibility;
 pub mod seam;
 pub mod shared;
 pub mod supervisor;

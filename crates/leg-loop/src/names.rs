@@ -118,6 +118,33 @@ named_enum! {
         OperatorEstop = "operator_estop",
         /// Another leg faulted and the fault scope is the whole robot.
         OtherLeg = "other_leg",
+        /// Every state was implausible (what the motor cannot have done) for longer than
+        /// `plausibility.fault_ms`.
+        Implausible = "implausible_state",
+        /// States kept arriving later than `timeouts.max_state_age_ms` by the robot's own
+        /// clock for longer than the frozen timeout.
+        StateLate = "late_state",
+    }
+}
+
+named_enum! {
+    /// Why a state was found implausible.
+    #[derive(Default)]
+    pub enum Implausible {
+        #[default]
+        None = "none",
+        /// A value of the state is not finite.
+        NonFinite = "non_finite",
+        /// |dq| beyond what the motor can reach.
+        Velocity = "velocity",
+        /// |tau_est| beyond what the motor can produce.
+        Torque = "torque",
+        /// The joint moved farther than the motor can since the last plausible state.
+        Position = "position",
+        /// The reported speed disagrees with the change of position.
+        VelocityMismatch = "velocity_mismatch",
+        /// The winding temperature jumped.
+        Temperature = "temperature",
     }
 }
 
@@ -152,7 +179,7 @@ mod tests {
         for f in FaultReason::ALL {
             assert_eq!(FaultReason::from_name(f.as_str()), Some(*f));
         }
-        assert_eq!(FaultReason::ALL.len(), 13);
+        assert_eq!(FaultReason::ALL.len(), 15);
         assert_eq!(FaultReason::StateTimeout.to_string(), "state_timeout");
     }
 

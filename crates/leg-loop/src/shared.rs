@@ -3,6 +3,10 @@
 //! (a triple buffer: wait-free for the loop, the newest sample for readers).
 
 use crate::handover::{LEGS, PerLeg};
+use crate::names::Implausible;
+
+/// Number of [`Implausible`] values, `None` included.
+pub const IMPLAUSIBLE_REASONS: usize = Implausible::ALL.len();
 use crate::histogram::Histogram;
 use crate::names::{ControllerMode, FaultReason, SupervisorState};
 use crate::seam::LinkCounters;
@@ -123,6 +127,16 @@ pub struct LoopCounts {
     pub duplicate_states: u64,
     /// Read: states whose robot tick went back (late, out of order).
     pub reordered_states: u64,
+    /// Read: states new by the robot's tick but older than the state age allows.
+    pub late_states: u64,
+    /// Read: states whose robot tick leapt ahead of the wall clock (not used).
+    pub tick_jumps: u64,
+    /// Read: the last new state's age by the robot's clock, relative to the least late
+    /// state seen (which is slowly forgotten), ns.
+    pub state_age_ns: u64,
+    /// Plausibility: states not used, by [`crate::names::Implausible`] reason (index: the
+    /// reason's position in `Implausible::ALL`).
+    pub implausible_states: [u64; IMPLAUSIBLE_REASONS],
     /// Command: ticks whose torque the limiter clipped on at least one joint.
     pub limited_ticks: u64,
     /// Handover: ticks between the control plane's push of the last configuration and the

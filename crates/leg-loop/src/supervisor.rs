@@ -64,6 +64,22 @@ pub struct SupervisorParams {
     /// Remote buttons (bit mask of the wireless remote) that trigger an e-stop when all are
     /// pressed; 0 disables the remote e-stop.
     pub estop_buttons: u16,
+    /// Plausibility ([`crate::plausibility`]): the largest |dq| a motor can report, rad/s;
+    pub plausible_velocity: f64,
+    /// the largest |tau_est|, N m;
+    pub plausible_torque: f64,
+    /// the largest disagreement between dq and the change of q over time, rad/s;
+    pub plausible_velocity_mismatch: f64,
+    /// how far beyond `plausible_velocity` times the time passed a joint may seem to move
+    /// (quantization, noise), rad;
+    pub plausible_position_margin: f64,
+    /// the largest temperature change between two states, deg C;
+    pub plausible_temperature_step: f64,
+    /// implausible states for longer than this latch a fault, ns.
+    pub implausible_fault_ns: u64,
+    /// A state older than this by the robot's own clock (relative to the best seen) is not
+    /// fresh, ns.
+    pub max_state_age_ns: u64,
     /// Period, s.
     pub period: f64,
 }
@@ -100,6 +116,13 @@ impl Default for SupervisorParams {
             stop_damping_ticks: 500,
             stop_command_ticks: 20,
             estop_buttons: 0,
+            plausible_velocity: 30.0,
+            plausible_torque: 50.0,
+            plausible_velocity_mismatch: 5.0,
+            plausible_position_margin: 0.02,
+            plausible_temperature_step: 5.0,
+            implausible_fault_ns: 20_000_000,
+            max_state_age_ns: 20_000_000,
             period: 1e-3,
         }
     }
@@ -138,6 +161,13 @@ pub struct TickInput {
     pub operator: OperatorRequest,
     /// SIGTERM / SIGINT / end of a bounded run.
     pub stop: bool,
+    /// A state arrived this tick, new by the robot's tick but older than the state age
+    /// allows (not fresh).
+    pub late: bool,
+    /// How long every fresh state has been implausible, ns (0: the last one was plausible),
+    /// and the fault that latches if it lasts (with its joint).
+    pub implausible_for_ns: u64,
+    pub implausible_fault: Option<(FaultReason, usize)>,
 }
 
 /// What to send this tick.
@@ -271,6 +301,10 @@ pub struct Supervisor {
     /// When the last fresh state and the last datagram of any kind arrived, ns.
     last_fresh_ns: Option<u64>,
     last_arrival_ns: Option<u64>,
+    /// When the last late state arrived, ns.
+    last_late_ns: Option<u64>,
+    /// The states are implausible now.
+    implausible: bool,
     /// A valid start was seen: damping (not zero torque) from then on.
     ever_connected: bool,
     start_window: StartWindow,
@@ -297,6 +331,8 @@ impl Supervisor {
             ticks_in_state: 0,
             last_fresh_ns: None,
             last_arrival_ns: None,
+            last_late_ns: None,
+            implausible: false,
             ever_connected: false,
             start_window: StartWindow::default(),
             following_since_ns: None,
@@ -455,6 +491,10 @@ impl Supervisor {
         if input.arrived || input.fresh.is_some() {
             self.last_arrival_ns = Some(input.now_ns);
         }
+        if input.late {
+            self.last_late_ns = Some(input.now_ns);
+        }
+        self.implausible = input.implausible_for_ns > 0 || input.implausible_fault.is_some();
         if let Some(m) = input.fresh {
             self.last = Some(m);
             self.last_fresh_ns = Some(input.now_ns);
@@ -496,6 +536,12 @@ impl Supervisor {
             SupervisorState::Ramp | SupervisorState::Run => {
                 if let Some(reason) = self.timed_out(input.now_ns) {
                     transition = Some(self.trip(reason, None));
+                    return (self.damping_or_zero(), transition);
+                }
+                if input.implausible_for_ns > self.params.implausible_fault_ns
+                    && let Some((reason, joint)) = input.implausible_fault
+                {
+                    transition = Some(self.trip(reason, Some(joint)));
                     return (self.damping_or_zero(), transition);
                 }
                 if let Some(m) = input.fresh {
@@ -565,7 +611,13 @@ impl Supervisor {
         if since(self.last_arrival_ns) > self.params.state_timeout_ns {
             Some(FaultReason::StateTimeout)
         } else if since(self.last_fresh_ns) > self.params.frozen_timeout_ns {
-            Some(FaultReason::FrozenState)
+            // States that came, new but late, are a lag, not a frozen robot.
+            let lagging = self.last_late_ns > self.last_fresh_ns;
+            Some(if lagging {
+                FaultReason::StateLate
+            } else {
+                FaultReason::FrozenState
+            })
         } else {
             None
         }
@@ -641,7 +693,7 @@ impl Supervisor {
     }
 
     fn rearm_check(&self, now_ns: u64) -> Result<[f64; JOINTS], RearmRefusal> {
-        if self.timed_out(now_ns).is_some() {
+        if self.timed_out(now_ns).is_some() || self.implausible {
             return Err(RearmRefusal::NoFreshState);
         }
         let Some(m) = self.last else {
@@ -709,6 +761,9 @@ mod tests {
             arrived: fresh.is_some(),
             operator,
             stop,
+            late: false,
+            implausible_for_ns: 0,
+            implausible_fault: None,
         }
     }
 

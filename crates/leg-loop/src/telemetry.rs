@@ -5,6 +5,7 @@
 //! Non-RT threads (control plane) send their events through a crossbeam channel. The recorder
 //! owns a [`TelemetryConsumer`] and drains both.
 
+use crate::names::Implausible;
 pub use crate::names::{ControllerMode, FaultReason, SupervisorState};
 use a1_proto::Leg;
 use serde::{Deserialize, Serialize};
@@ -38,6 +39,10 @@ pub struct Sample {
     pub mode: ControllerMode,
     /// Whether a new valid state datagram arrived during this tick.
     pub fresh_state: bool,
+    /// Why this tick's state was not used (`none`: it was, or none came): the sample's q,
+    /// dq, tau_est and temperature are then the last plausible state's.
+    #[serde(default)]
+    pub implausible: Implausible,
     /// Measured joint positions (rad) and velocities (rad/s).
     pub q: [f64; JOINTS],
     pub dq: [f64; JOINTS],
@@ -89,6 +94,7 @@ impl Default for Sample {
             state: SupervisorState::Connecting,
             mode: ControllerMode::Damping,
             fresh_state: false,
+            implausible: Implausible::None,
             q: [0.0; JOINTS],
             dq: [0.0; JOINTS],
             q_d: [0.0; JOINTS],

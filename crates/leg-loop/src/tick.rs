@@ -17,7 +17,8 @@
 
 use crate::handover::{HandoverReceiver, LEGS, LegParams, LoopParams, PerLeg};
 use crate::limits::{TorqueLimiter, damping_gain, pd_gain_scale};
-use crate::names::{ControllerMode, FaultReason, FaultScope, SupervisorState};
+use crate::names::{ControllerMode, FaultReason, FaultScope, Implausible, SupervisorState};
+use crate::plausibility::PlausibilityFilter;
 use crate::seam::{Clock, RobotLink};
 use crate::shared::{LegStatus, LoopCounts, LoopShared, LoopStatus, StatusPublisher, robot_state};
 use crate::supervisor::{Action, Measured, OperatorRequest, Supervisor, TickInput, Transition};
@@ -34,8 +35,12 @@ use std::sync::Arc;
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct Reading {
     pub fresh: Option<LowState>,
-    /// A valid datagram arrived (fresh, duplicate or reordered).
+    /// A valid datagram arrived (fresh, duplicate, reordered, late or with a jumped tick).
     pub arrived: bool,
+    /// It was new but older than the state age allows.
+    pub late: bool,
+    /// The robot fills its tick: the fresh state's tick, for the plausibility checks.
+    pub robot_tick: Option<u32>,
 }
 
 /// How a valid state relates to the last one used.
@@ -46,10 +51,26 @@ enum Arrival {
     Duplicate,
     /// The robot's tick went back (an older datagram arriving late).
     Reordered,
+    /// The robot's tick advanced, but the state is older than the state age allows.
+    Late,
+    /// The robot's tick leapt ahead of the wall clock (a glitch, or a clock that was reset).
+    Jumped,
 }
 
+/// A tick that leaps further ahead than the wall time since the last fresh state plus this
+/// is a glitch, ns.
+const TICK_JUMP_SLACK_NS: u64 = 100_000_000;
+/// Consecutive states that agree on a jumped clock before it is believed (a reset clock).
+const TICK_JUMP_ADOPT: u32 = 10;
+/// How fast the state age forgets its best (least late) state: a lag that lasts is taken as
+/// the new normal at this rate, ns per s. A path that keeps falling behind faster than this
+/// is noticed; a one-off step (a loaded machine, a lockstep emulator that missed a period)
+/// fades out.
+const STATE_AGE_FORGET_PER_S: f64 = 2e6;
+
 /// Freshness from the robot's own clock: a state is used only if its `tick` advanced
-/// (wrap-aware). A robot that never fills `tick` (it stays 0) is judged by its motor records
+/// (wrap-aware), no further than the wall clock allows, and it is not older than the state
+/// age allows. A robot that never fills `tick` (it stays 0) is judged by its motor records
 /// instead: a state is fresh if the driven legs' records changed.
 #[derive(Debug, Clone, Copy, PartialEq)]
 struct Freshness {
@@ -58,6 +79,18 @@ struct Freshness {
     last_tick: Option<u32>,
     tick_filled: bool,
     last_record: [u32; 3 * NUM_LEG_MOTORS],
+    /// When the last fresh (or late) state arrived, ns.
+    last_at_ns: u64,
+    /// The robot's clock since the first state, ms (unwrapped).
+    robot_ms: u64,
+    /// Wall time minus robot time of the least late state, creeping up (ns), and when it
+    /// was last updated.
+    best_offset_ns: Option<f64>,
+    best_at_ns: u64,
+    /// Age of the last new state, ns.
+    age_ns: u64,
+    /// Consecutive states with a jumped tick.
+    jumped: u32,
 }
 
 impl Freshness {
@@ -67,10 +100,16 @@ impl Freshness {
             last_tick: None,
             tick_filled: false,
             last_record: [0; 3 * NUM_LEG_MOTORS],
+            last_at_ns: 0,
+            robot_ms: 0,
+            best_offset_ns: None,
+            best_at_ns: 0,
+            age_ns: 0,
+            jumped: 0,
         }
     }
 
-    fn classify(&mut self, s: &LowState) -> Arrival {
+    fn classify(&mut self, s: &LowState, now_ns: u64, max_age_ns: u64) -> Arrival {
         let mut record = [0u32; 3 * NUM_LEG_MOTORS];
         for m in (0..NUM_LEG_MOTORS).filter(|&m| self.driven[m]) {
             let r = &s.motor_state[m];
@@ -81,19 +120,55 @@ impl Freshness {
         self.tick_filled |= s.tick != 0;
         let arrival = match self.last_tick {
             None => Arrival::Fresh,
-            Some(last) if self.tick_filled => match (s.tick.wrapping_sub(last) as i32).signum() {
-                1 => Arrival::Fresh,
-                0 => Arrival::Duplicate,
-                _ => Arrival::Reordered,
-            },
+            Some(last) if self.tick_filled => {
+                let ahead = s.tick.wrapping_sub(last) as i32;
+                match ahead.signum() {
+                    1 => self.judge_advance(ahead as u32, now_ns, max_age_ns),
+                    0 => Arrival::Duplicate,
+                    _ => Arrival::Reordered,
+                }
+            }
             Some(_) if record != self.last_record => Arrival::Fresh,
             Some(_) => Arrival::Duplicate,
         };
-        if arrival == Arrival::Fresh {
+        if matches!(arrival, Arrival::Fresh | Arrival::Late) {
             self.last_tick = Some(s.tick);
             self.last_record = record;
+            self.last_at_ns = now_ns;
+            if self.best_offset_ns.is_none() {
+                self.best_offset_ns = Some(now_ns as f64);
+                self.best_at_ns = now_ns;
+            }
         }
         arrival
+    }
+
+    /// A state whose tick is `ahead_ms` past the last one: fresh, late or jumped.
+    fn judge_advance(&mut self, ahead_ms: u32, now_ns: u64, max_age_ns: u64) -> Arrival {
+        let since_ns = now_ns.saturating_sub(self.last_at_ns);
+        if u64::from(ahead_ms) * 1_000_000 > since_ns + TICK_JUMP_SLACK_NS {
+            self.jumped += 1;
+            if self.jumped < TICK_JUMP_ADOPT {
+                return Arrival::Jumped;
+            }
+            // The robot's clock was reset: its new time is the baseline.
+            self.best_offset_ns = None;
+        }
+        self.jumped = 0;
+        self.robot_ms += u64::from(ahead_ms);
+        let offset = now_ns as f64 - self.robot_ms as f64 * 1e6;
+        let forget = now_ns.saturating_sub(self.best_at_ns) as f64 * 1e-9 * STATE_AGE_FORGET_PER_S;
+        let best = self
+            .best_offset_ns
+            .map_or(offset, |b| (b + forget).min(offset));
+        self.best_offset_ns = Some(best);
+        self.best_at_ns = now_ns;
+        self.age_ns = (offset - best).max(0.0) as u64;
+        if self.age_ns > max_age_ns {
+            Arrival::Late
+        } else {
+            Arrival::Fresh
+        }
     }
 }
 
@@ -217,6 +292,9 @@ struct LegChannel {
     limiter: TorqueLimiter,
     temperature_warned: [bool; JOINTS],
     tracking_error: f64,
+    plausibility: PlausibilityFilter,
+    /// Why this tick's state was not used, if it was not plausible.
+    rejected: Implausible,
 }
 
 /// The loop: its legs' stages, the robot-wide state and the seams. `tick` is one period's
@@ -258,6 +336,8 @@ impl LegChannel {
             limiter: TorqueLimiter::default(),
             temperature_warned: [false; JOINTS],
             tracking_error: 0.0,
+            plausibility: PlausibilityFilter::default(),
+            rejected: Implausible::None,
         }
     }
 }
@@ -422,7 +502,7 @@ impl<L: RobotLink> ControlLoop<L> {
     pub fn tick<C: Clock>(&mut self, clock: &C, deadline_ns: u64) -> TickOutcome {
         let wake_ns = clock.now_ns();
         self.apply_handover(wake_ns);
-        let reading = self.read();
+        let reading = self.read(wake_ns);
         let read_ns = clock.now_ns();
         let operator = self.operator_request(wake_ns);
         let stop = self.shared.stop_requested();
@@ -430,7 +510,8 @@ impl<L: RobotLink> ControlLoop<L> {
         for (i, ch) in self.legs.iter_mut().enumerate() {
             if let (Some(ch), Some(p)) = (ch.as_mut(), self.params.legs[i].as_ref()) {
                 let fresh = reading.fresh.as_ref().map(|s| measured(s, ch.leg.motors()));
-                let supervised = ch.supervise(fresh, reading.arrived, operator, stop, wake_ns);
+                let plausible = ch.plausible(fresh, &reading, wake_ns, &mut self.counts);
+                let supervised = ch.supervise(plausible, &reading, operator, stop, wake_ns);
                 controlled[i] = Some(ch.control(supervised, p));
             }
         }
@@ -448,21 +529,36 @@ impl<L: RobotLink> ControlLoop<L> {
 
     // ---- read ----
 
-    fn read(&mut self) -> Reading {
+    fn read(&mut self, now_ns: u64) -> Reading {
         let state = self.link.recv_latest();
-        let arrival = state.as_ref().map(|s| self.freshness.classify(s));
+        let max_age_ns = self
+            .params
+            .legs
+            .iter()
+            .flatten()
+            .map(|p| p.supervisor.max_state_age_ns)
+            .min()
+            .unwrap_or(u64::MAX);
+        let arrival = state
+            .as_ref()
+            .map(|s| self.freshness.classify(s, now_ns, max_age_ns));
         match arrival {
             Some(Arrival::Duplicate) => self.counts.duplicate_states += 1,
             Some(Arrival::Reordered) => self.counts.reordered_states += 1,
+            Some(Arrival::Late) => self.counts.late_states += 1,
+            Some(Arrival::Jumped) => self.counts.tick_jumps += 1,
             _ => {}
         }
+        self.counts.state_age_ns = self.freshness.age_ns;
         let fresh = state.filter(|_| arrival == Some(Arrival::Fresh));
         if fresh.is_none() {
             self.counts.stale_ticks += 1;
         }
         Reading {
+            robot_tick: fresh.filter(|_| self.freshness.tick_filled).map(|s| s.tick),
             fresh,
             arrived: arrival.is_some(),
+            late: arrival == Some(Arrival::Late),
         }
     }
 
@@ -629,6 +725,7 @@ impl<L: RobotLink> ControlLoop<L> {
             state: ch.supervisor.state(),
             mode: p.mode,
             fresh_state: reading.fresh.is_some(),
+            implausible: ch.rejected,
             tau_raw: c.tau_raw,
             tau_cmd: cmd.tau,
             kp_cmd: cmd.kp,
@@ -832,21 +929,51 @@ impl<L: RobotLink> ControlLoop<L> {
 impl LegChannel {
     // ---- supervise ----
 
+    /// The fresh state if it is plausible; an implausible one is counted by reason and the
+    /// leg goes on with its last plausible state.
+    fn plausible(
+        &mut self,
+        fresh: Option<Measured>,
+        reading: &Reading,
+        now_ns: u64,
+        counts: &mut LoopCounts,
+    ) -> Option<Measured> {
+        self.rejected = Implausible::None;
+        let m = fresh?;
+        let driven = matches!(
+            self.supervisor.state(),
+            SupervisorState::Ramp | SupervisorState::Run
+        );
+        let params = *self.supervisor.params();
+        let verdict = self
+            .plausibility
+            .judge(m, reading.robot_tick, now_ns, &params, !driven);
+        if let Some((reason, _)) = verdict.rejected {
+            self.rejected = reason;
+            counts.implausible_states[reason as usize] += 1;
+        }
+        verdict.plausible
+    }
+
     fn supervise(
         &mut self,
         fresh: Option<Measured>,
-        arrived: bool,
+        reading: &Reading,
         operator: OperatorRequest,
         stop: bool,
         now_ns: u64,
     ) -> Supervised {
         let prev_state = self.supervisor.state();
+        let params = *self.supervisor.params();
         let (action, transition) = self.supervisor.step(&TickInput {
             now_ns,
             fresh,
-            arrived,
+            arrived: reading.arrived,
             operator,
             stop,
+            late: reading.late,
+            implausible_for_ns: self.plausibility.implausible_for_ns(now_ns),
+            implausible_fault: self.plausibility.lasting_fault(&params),
         });
         Supervised {
             action,

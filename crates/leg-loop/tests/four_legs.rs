@@ -198,6 +198,27 @@ fn four_legs_track_the_plant_from_one_datagram_each_way_per_tick() {
     }
 }
 
+/// Ticks with `q` (one leg jumped away) until `leg` trips; the tick that tripped it. The other
+/// legs keep running until then.
+fn trip_by_a_lasting_jump(r: &mut Robot4, q: [[f64; 3]; 4], leg: Leg) -> leg_loop::TickOutcome {
+    for k in 0..100 {
+        let out = r.tick(q);
+        if out.leg(leg).expect("driven").sample.state == SupervisorState::Fault {
+            let lasted = k as u64 * MS;
+            assert!(
+                lasted >= 20 * MS,
+                "tripped after {lasted} ns: one sample is ridden through"
+            );
+            return out;
+        }
+        assert_eq!(
+            out.leg(leg).expect("driven").sample.implausible.as_str(),
+            "position"
+        );
+    }
+    panic!("{leg:?} never tripped on a lasting jump");
+}
+
 #[test]
 fn with_the_robot_as_fault_scope_one_leg_out_of_its_band_damps_all_four_in_that_tick() {
     let mut r = Robot4::new(FaultScope::Robot);
@@ -211,11 +232,13 @@ fn with_the_robot_as_fault_scope_one_leg_out_of_its_band_damps_all_four_in_that_
     for leg in Leg::ALL {
         q[leg.index()] = out.leg(leg).expect("driven").sample.q_d;
     }
-    q[Leg::RL.index()][2] = -0.5; // far above the calf's upper limit
-    let out = r.tick(q);
+    // Far above the calf's upper limit, at once: implausible (no motor moves so fast) until
+    // it has lasted `implausible_fault_ns`, then the leg trips.
+    q[Leg::RL.index()][2] = -0.5;
+    let out = trip_by_a_lasting_jump(&mut r, q, Leg::RL);
     let rl = out.leg(Leg::RL).expect("RL").sample;
     assert_eq!(rl.state, SupervisorState::Fault);
-    assert_eq!(rl.fault, FaultReason::PositionBand);
+    assert_eq!(rl.fault, FaultReason::Implausible);
     for leg in [Leg::FR, Leg::FL, Leg::RR] {
         let s = out.leg(leg).expect("driven").sample;
         assert_eq!(s.state, SupervisorState::Fault, "{leg:?}");
@@ -237,10 +260,10 @@ fn with_the_leg_as_fault_scope_the_other_legs_go_on() {
         q[leg.index()] = out.leg(leg).expect("driven").sample.q_d;
     }
     q[Leg::FL.index()][2] = -0.5;
-    out = r.tick(q);
+    out = trip_by_a_lasting_jump(&mut r, q, Leg::FL);
     assert_eq!(
         out.leg(Leg::FL).expect("FL").sample.fault,
-        FaultReason::PositionBand
+        FaultReason::Implausible
     );
     for _ in 0..200 {
         for leg in Leg::ALL {

@@ -9,6 +9,7 @@ use adaptive::reference::{HarmonicReference, PathReference};
 use adaptive::{Controller, ControllerConfig, Mode};
 use leg_dynamics::{Leg, LegModel};
 use leg_loop::links::{ScriptedLink, leg_state};
+use leg_loop::names::Implausible;
 use leg_loop::supervisor::{OperatorRequest, SupervisorParams};
 use leg_loop::{
     Clock, ControlLoop, FaultReason, FaultScope, Handover, HandoverSender, LegParams, LoopParams,
@@ -95,8 +96,10 @@ struct Harness {
     lp: ControlLoop<ScriptedLink>,
     clock: ManualClock,
     handover: HandoverSender,
-    /// The scripted robot's own clock, stamped on every state it sends.
+    /// The scripted robot's own clock, stamped on every state it sends: it runs with the
+    /// loop's clock, through silences too, as a robot's does.
     robot_tick: u32,
+    last_stamp_ns: u64,
 }
 
 impl Harness {
@@ -114,13 +117,17 @@ impl Harness {
             clock: ManualClock::new(0),
             handover,
             robot_tick: 0,
+            last_stamp_ns: 0,
         }
     }
 
     /// One tick that receives `state` (or nothing), stamped with the robot's next tick.
     fn tick(&mut self, state: Option<LowState>) -> TickOutcome {
+        let now = self.clock.now_ns() + PERIOD_NS;
         let stamped = state.map(|mut s| {
-            self.robot_tick = self.robot_tick.wrapping_add(1);
+            let ms = (now.saturating_sub(self.last_stamp_ns) / MS).max(1);
+            self.robot_tick = self.robot_tick.wrapping_add(ms as u32);
+            self.last_stamp_ns = now;
             s.tick = self.robot_tick;
             s
         });
@@ -152,6 +159,20 @@ impl Harness {
     fn drive_to_run(&mut self) {
         for _ in 0..1000 {
             self.tick(Some(state_at(start())));
+            if self.state() == SupervisorState::Run {
+                return;
+            }
+        }
+        panic!("never reached Run");
+    }
+
+    /// Ticks with the leg where the last command's set-point wanted it (through a ramp) until
+    /// the loop runs the controller.
+    fn follow_to_run(&mut self) {
+        for _ in 0..10_000 {
+            let c = self.leg_cmd();
+            let q = [0, 1, 2].map(|j| f64::from(c[j].q));
+            self.tick(Some(state_at(q)));
             if self.state() == SupervisorState::Run {
                 return;
             }
@@ -338,7 +359,7 @@ fn after_a_blackout_a_rearm_ramps_from_where_the_leg_is() {
     for j in 0..3 {
         assert!((f64::from(c[j].q) - sagged[j]).abs() < 1e-3, "{c:?}");
     }
-    h.drive_to_run();
+    h.follow_to_run();
     h.tick(Some(state_at(start())));
     assert!(h.leg_cmd().iter().all(is_torque));
 }
@@ -368,13 +389,32 @@ fn the_remote_chord_and_the_operator_each_stop_the_leg() {
 }
 
 #[test]
-fn a_non_finite_state_trips_to_damping() {
+fn a_non_finite_sample_is_ridden_through_and_a_lasting_one_trips_to_damping() {
     let mut h = Harness::new();
     h.drive_to_run();
     let mut s = state_at(start());
     s.motor_state[MOTORS[1]].dq = f32::NAN;
     let out = h.tick(Some(s));
-    assert_eq!(out.sample().fault, FaultReason::NonFinite);
+    assert_eq!(out.sample().state, SupervisorState::Run);
+    assert_eq!(out.sample().implausible, Implausible::NonFinite);
+    assert!(
+        out.sample().dq.iter().all(|v| v.is_finite()),
+        "the last plausible state"
+    );
+    assert!(h.leg_cmd().iter().all(is_torque));
+    let out = h.tick(Some(state_at(start())));
+    assert_eq!(out.sample().implausible, Implausible::None);
+    assert_eq!(
+        h.lp.status_counts().implausible_states[Implausible::NonFinite as usize],
+        1
+    );
+    // Lasting: a fault within the configured time, damping.
+    let lasting = leg_params().supervisor.implausible_fault_ns / PERIOD_NS;
+    for _ in 0..=lasting + 1 {
+        assert_eq!(h.state(), SupervisorState::Run);
+        h.tick(Some(s));
+    }
+    assert_eq!(h.lp.supervisor().fault(), FaultReason::NonFinite);
     assert_eq!(h.lp.supervisor().fault_joint(), Some(1));
     assert!(h.leg_cmd().iter().all(is_damping));
 }
@@ -624,7 +664,10 @@ fn a_glitched_first_sample_cannot_make_the_start_push_the_leg() {
             worst = worst.max(implied(&c[j], q[j], 0.0).abs());
         }
         if h.state() == SupervisorState::Ramp {
-            q = [0.0, 1.1, -1.2];
+            // Drifting at 2 rad/s to 0.3 rad off the set-point path (a plausible motion).
+            for (qj, to) in q.iter_mut().zip([0.0, 1.1, -1.2]) {
+                *qj += (to - *qj).clamp(-2e-3, 2e-3);
+            }
         } else if h.state() != SupervisorState::Connecting {
             break;
         }
@@ -638,10 +681,17 @@ fn damping_a_fast_joint_stays_within_the_bound() {
     let mut h = Harness::new();
     h.drive_to_run();
     h.lp.shared().request(OperatorRequest::Estop);
-    let mut s = state_at(start());
-    s.motor_state[MOTORS[1]].dq = 15.0;
-    h.tick(Some(s));
-    h.tick(Some(s));
+    // The thigh spins up to 15 rad/s in 30 ms (as a motor can), its position with it.
+    let mut q = start();
+    let mut s = state_at(q);
+    for k in 1..=40 {
+        let dq = (f64::from(k) * 0.5).min(15.0);
+        q[1] += dq * 1e-3;
+        s = state_at(q);
+        s.motor_state[MOTORS[1]].dq = dq as f32;
+        let out = h.tick(Some(s));
+        assert_eq!(out.sample().implausible, Implausible::None, "state {k}");
+    }
     let c = h.leg_cmd();
     assert!(c.iter().all(|m| m.kp == 0.0 && m.tau == 0.0));
     let worst = implied(&c[1], 0.0, 15.0).abs();
@@ -797,12 +847,19 @@ fn hot_motors_warn_then_derate_then_trip() {
     };
     h.drive_to_run();
     let mut out = h.tick(Some(state_at(start())));
+    // Heating a degree per state (what the motor can do, give or take).
+    let mut t = out.sample().temperature[1];
     for _ in 0..100 {
-        out = h.tick(Some(hot(out.sample().q_d, p.temperature_warn + 1.0)));
+        t = (t + 1.0).min(p.temperature_warn + 1.0);
+        out = h.tick(Some(hot(out.sample().q_d, t)));
     }
     assert_eq!(out.sample().temperature[1], p.temperature_warn + 1.0);
     // Halfway between derating and the fault: half the torque limit.
     let mid = 0.5 * (p.temperature_derate + p.temperature_fault);
+    for _ in 0..50 {
+        t = (t + 1.0).min(mid.floor());
+        out = h.tick(Some(hot(out.sample().q_d, t)));
+    }
     let (mut worst, mut clipped): (f64, usize) = (0.0, 0);
     for _ in 0..100 {
         out = h.tick(Some(hot(out.sample().q_d, mid.floor())));
@@ -818,6 +875,10 @@ fn hot_motors_warn_then_derate_then_trip() {
     assert!(worst <= derated + 1e-9, "{worst} > {derated}");
     assert!(clipped > 0, "the derated limit never acted");
     assert_eq!(h.state(), SupervisorState::Run);
+    for _ in 0..10 {
+        t = (t + 1.0).min(p.temperature_fault - 1.0);
+        out = h.tick(Some(hot(out.sample().q_d, t)));
+    }
     let out = h.tick(Some(hot(out.sample().q_d, p.temperature_fault)));
     assert_eq!(out.sample().fault, FaultReason::Overheat);
     assert!(h.leg_cmd().iter().all(is_damping));

@@ -207,6 +207,23 @@ pub fn format_summary(
         "loop:         {} ticks, {} without fresh state, {} torque-limited, dropped {} samples / {} events",
         l.ticks, l.stale_ticks, l.limited_ticks, l.samples_dropped, l.events_dropped
     );
+    let implausible: Vec<String> = l
+        .implausible_states
+        .iter()
+        .map(|(reason, n)| format!("{n} {reason}"))
+        .collect();
+    let _ = writeln!(
+        o,
+        "states:       age {:.1} ms, {} late, {} tick jumps, implausible: {}",
+        l.state_age_ms,
+        l.late_states,
+        l.tick_jumps,
+        if implausible.is_empty() {
+            "none".to_string()
+        } else {
+            implausible.join(", ")
+        }
+    );
     let p = &s.protocol;
     let _ = writeln!(
         o,

@@ -148,6 +148,7 @@ impl RawLimits {
 pub(super) struct RawTimeouts {
     state_timeout_ms: f64,
     frozen_ms: f64,
+    max_state_age_ms: f64,
 }
 
 impl Default for RawTimeouts {
@@ -155,6 +156,7 @@ impl Default for RawTimeouts {
         Self {
             state_timeout_ms: 20.0,
             frozen_ms: 50.0,
+            max_state_age_ms: 20.0,
         }
     }
 }
@@ -163,6 +165,7 @@ impl Default for RawTimeouts {
 pub(super) struct Timeouts {
     state_timeout_ns: u64,
     frozen_ns: u64,
+    max_state_age_ns: u64,
 }
 
 fn ms_to_ns(ms: f64) -> u64 {
@@ -181,9 +184,118 @@ impl RawTimeouts {
             "ms",
         )?;
         cx.in_range("timeouts.frozen_ms", self.frozen_ms, min_ms, 1000.0, "ms")?;
+        cx.in_range(
+            "timeouts.max_state_age_ms",
+            self.max_state_age_ms,
+            min_ms,
+            1000.0,
+            "ms",
+        )?;
         Ok(Timeouts {
             state_timeout_ns: ms_to_ns(self.state_timeout_ms),
             frozen_ns: ms_to_ns(self.frozen_ms),
+            max_state_age_ns: ms_to_ns(self.max_state_age_ms),
+        })
+    }
+}
+
+#[derive(Debug, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub(super) struct RawPlausibility {
+    max_velocity: f64,
+    max_torque: f64,
+    velocity_mismatch: f64,
+    position_margin: f64,
+    temperature_step: f64,
+    fault_ms: f64,
+}
+
+impl Default for RawPlausibility {
+    fn default() -> Self {
+        let p = SupervisorParams::default();
+        Self {
+            max_velocity: p.plausible_velocity,
+            max_torque: p.plausible_torque,
+            velocity_mismatch: p.plausible_velocity_mismatch,
+            position_margin: p.plausible_position_margin,
+            temperature_step: p.plausible_temperature_step,
+            fault_ms: p.implausible_fault_ns as f64 * 1e-6,
+        }
+    }
+}
+
+/// `[plausibility]` checked: what no motor can have reported, and how long implausible
+/// states may last before they latch a fault.
+pub(super) struct Plausibility {
+    max_velocity: f64,
+    max_torque: f64,
+    velocity_mismatch: f64,
+    position_margin: f64,
+    temperature_step: f64,
+    fault_ns: u64,
+}
+
+impl RawPlausibility {
+    /// The speed bound must lie above the velocity trip (`limits.velocity`): a fast joint
+    /// trips as too fast, it is not hidden as implausible.
+    pub(super) fn build(
+        self,
+        velocity_trip: f64,
+        period: f64,
+        cx: &Cx,
+    ) -> Result<Plausibility, ConfigError> {
+        if !(self.max_velocity.is_finite()
+            && self.max_velocity > velocity_trip
+            && self.max_velocity <= 100.0)
+        {
+            return Err(cx.err(
+                "plausibility.max_velocity",
+                self.max_velocity,
+                format!("expected a speed in (limits.velocity = {velocity_trip}, 100] rad/s"),
+            ));
+        }
+        cx.in_range(
+            "plausibility.max_torque",
+            self.max_torque,
+            MAX_TORQUE,
+            200.0,
+            "N m",
+        )?;
+        cx.in_range(
+            "plausibility.velocity_mismatch",
+            self.velocity_mismatch,
+            0.5,
+            100.0,
+            "rad/s",
+        )?;
+        cx.in_range(
+            "plausibility.position_margin",
+            self.position_margin,
+            0.0,
+            0.5,
+            "rad",
+        )?;
+        cx.in_range(
+            "plausibility.temperature_step",
+            self.temperature_step,
+            1.0,
+            100.0,
+            "deg C",
+        )?;
+        cx.in_range(
+            "plausibility.fault_ms",
+            self.fault_ms,
+            2.0 * period * 1e3,
+            1000.0,
+            "ms",
+        )?;
+        Ok(Plausibility {
+            max_velocity: self.max_velocity,
+            max_torque: self.max_torque,
+            velocity_mismatch: self.velocity_mismatch,
+            position_margin: self.position_margin,
+            temperature_step: self.temperature_step,
+            fault_ns: ms_to_ns(self.fault_ms),
         })
     }
 }
@@ -386,6 +498,7 @@ pub(super) struct Common {
     pub(super) timeouts: Timeouts,
     pub(super) ramp: Ramp,
     pub(super) stopping: Stopping,
+    pub(super) plausibility: Plausibility,
     pub(super) estop_buttons: u16,
 }
 
@@ -397,6 +510,7 @@ pub(super) fn supervisor_params(common: &Common, limits: &Limits) -> SupervisorP
         timeouts,
         ramp,
         stopping,
+        plausibility,
         estop_buttons,
     } = common;
     SupervisorParams {
@@ -423,6 +537,13 @@ pub(super) fn supervisor_params(common: &Common, limits: &Limits) -> SupervisorP
         stop_damping_ticks: stopping.damping_ticks,
         stop_command_ticks: stopping.stop_commands,
         estop_buttons: *estop_buttons,
+        plausible_velocity: plausibility.max_velocity,
+        plausible_torque: plausibility.max_torque,
+        plausible_velocity_mismatch: plausibility.velocity_mismatch,
+        plausible_position_margin: plausibility.position_margin,
+        plausible_temperature_step: plausibility.temperature_step,
+        implausible_fault_ns: plausibility.fault_ns,
+        max_state_age_ns: timeouts.max_state_age_ns,
         period: *period,
     }
 }
