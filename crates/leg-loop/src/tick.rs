@@ -91,6 +91,9 @@ struct Freshness {
     age_ns: u64,
     /// Consecutive states with a jumped tick.
     jumped: u32,
+    /// The clock before a jumped one was believed (its last tick and when it came): states
+    /// that go on from it bring it back (the jump was a burst of glitches).
+    before_jump: Option<(u32, u64)>,
 }
 
 impl Freshness {
@@ -106,6 +109,7 @@ impl Freshness {
             best_at_ns: 0,
             age_ns: 0,
             jumped: 0,
+            before_jump: None,
         }
     }
 
@@ -125,6 +129,11 @@ impl Freshness {
                 match ahead.signum() {
                     1 => self.judge_advance(ahead as u32, now_ns, max_age_ns),
                     0 => Arrival::Duplicate,
+                    _ if self.continues_the_clock_before_a_jump(s.tick, now_ns) => {
+                        self.before_jump = None;
+                        self.best_offset_ns = None;
+                        Arrival::Fresh
+                    }
                     _ => Arrival::Reordered,
                 }
             }
@@ -143,6 +152,17 @@ impl Freshness {
         arrival
     }
 
+    /// Whether `tick` goes on from the clock that was left for a jumped one, as far as the
+    /// wall time since allows.
+    fn continues_the_clock_before_a_jump(&self, tick: u32, now_ns: u64) -> bool {
+        self.before_jump.is_some_and(|(t, at_ns)| {
+            let ahead = tick.wrapping_sub(t) as i32;
+            ahead > 0
+                && u64::from(ahead as u32) * 1_000_000
+                    <= now_ns.saturating_sub(at_ns) + TICK_JUMP_SLACK_NS
+        })
+    }
+
     /// A state whose tick is `ahead_ms` past the last one: fresh, late or jumped.
     fn judge_advance(&mut self, ahead_ms: u32, now_ns: u64, max_age_ns: u64) -> Arrival {
         let since_ns = now_ns.saturating_sub(self.last_at_ns);
@@ -153,6 +173,7 @@ impl Freshness {
             }
             // The robot's clock was reset: its new time is the baseline.
             self.best_offset_ns = None;
+            self.before_jump = self.last_tick.map(|t| (t, self.last_at_ns));
         }
         self.jumped = 0;
         self.robot_ms += u64::from(ahead_ms);

@@ -683,11 +683,10 @@ fn damping_a_fast_joint_stays_within_the_bound() {
     h.lp.shared().request(OperatorRequest::Estop);
     // The thigh spins up to 15 rad/s in 30 ms (as a motor can), its position with it.
     let mut q = start();
-    let mut s = state_at(q);
     for k in 1..=40 {
         let dq = (f64::from(k) * 0.5).min(15.0);
         q[1] += dq * 1e-3;
-        s = state_at(q);
+        let mut s = state_at(q);
         s.motor_state[MOTORS[1]].dq = dq as f32;
         let out = h.tick(Some(s));
         assert_eq!(out.sample().implausible, Implausible::None, "state {k}");

@@ -148,7 +148,8 @@ impl RawLimits {
 pub(super) struct RawTimeouts {
     state_timeout_ms: f64,
     frozen_ms: f64,
-    max_state_age_ms: f64,
+    /// Unset: 20 ms, or two periods if longer.
+    max_state_age_ms: Option<f64>,
 }
 
 impl Default for RawTimeouts {
@@ -156,7 +157,7 @@ impl Default for RawTimeouts {
         Self {
             state_timeout_ms: 20.0,
             frozen_ms: 50.0,
-            max_state_age_ms: 20.0,
+            max_state_age_ms: None,
         }
     }
 }
@@ -184,9 +185,10 @@ impl RawTimeouts {
             "ms",
         )?;
         cx.in_range("timeouts.frozen_ms", self.frozen_ms, min_ms, 1000.0, "ms")?;
+        let max_state_age_ms = self.max_state_age_ms.unwrap_or(min_ms.max(20.0));
         cx.in_range(
             "timeouts.max_state_age_ms",
-            self.max_state_age_ms,
+            max_state_age_ms,
             min_ms,
             1000.0,
             "ms",
@@ -194,7 +196,7 @@ impl RawTimeouts {
         Ok(Timeouts {
             state_timeout_ns: ms_to_ns(self.state_timeout_ms),
             frozen_ns: ms_to_ns(self.frozen_ms),
-            max_state_age_ns: ms_to_ns(self.max_state_age_ms),
+            max_state_age_ns: ms_to_ns(max_state_age_ms),
         })
     }
 }
@@ -207,7 +209,8 @@ pub(super) struct RawPlausibility {
     velocity_mismatch: f64,
     position_margin: f64,
     temperature_step: f64,
-    fault_ms: f64,
+    /// Unset: 20 ms, or two periods if longer.
+    fault_ms: Option<f64>,
 }
 
 impl Default for RawPlausibility {
@@ -219,7 +222,7 @@ impl Default for RawPlausibility {
             velocity_mismatch: p.plausible_velocity_mismatch,
             position_margin: p.plausible_position_margin,
             temperature_step: p.plausible_temperature_step,
-            fault_ms: p.implausible_fault_ns as f64 * 1e-6,
+            fault_ms: None,
         }
     }
 }
@@ -282,20 +285,17 @@ impl RawPlausibility {
             100.0,
             "deg C",
         )?;
-        cx.in_range(
-            "plausibility.fault_ms",
-            self.fault_ms,
-            2.0 * period * 1e3,
-            1000.0,
-            "ms",
-        )?;
+        let min_ms = 2.0 * period * 1e3;
+        let default_ms = SupervisorParams::default().implausible_fault_ns as f64 * 1e-6;
+        let fault_ms = self.fault_ms.unwrap_or(min_ms.max(default_ms));
+        cx.in_range("plausibility.fault_ms", fault_ms, min_ms, 1000.0, "ms")?;
         Ok(Plausibility {
             max_velocity: self.max_velocity,
             max_torque: self.max_torque,
             velocity_mismatch: self.velocity_mismatch,
             position_margin: self.position_margin,
             temperature_step: self.temperature_step,
-            fault_ns: ms_to_ns(self.fault_ms),
+            fault_ns: ms_to_ns(fault_ms),
         })
     }
 }
