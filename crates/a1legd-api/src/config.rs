@@ -875,6 +875,25 @@ mod tests {
     }
 
     #[test]
+    fn the_status_socket_leaves_room_and_its_name_to_the_estop_socket_beside_it() {
+        let dir = format!("/run/{}", "d".repeat(86));
+        // A short name: the status socket fits (98 bytes), the e-stop socket beside it not.
+        let (key, value, reason) =
+            invalid(&format!("{MINIMAL}[status]\nsocket = \"{dir}/s.sock\"\n"));
+        assert_eq!(key, "status.socket");
+        assert!(value.ends_with("/s.sock"), "{value}");
+        assert!(
+            reason.contains(&format!("{dir}/estop.sock")) && reason.contains("100 bytes"),
+            "{reason}"
+        );
+        let (key, _, reason) = invalid(&format!(
+            "{MINIMAL}[status]\nsocket = \"/run/a1legd/estop.sock\"\n"
+        ));
+        assert_eq!(key, "status.socket");
+        assert!(reason.contains("name of the e-stop socket"), "{reason}");
+    }
+
+    #[test]
     fn shipped_configs_are_valid() {
         let root = Path::new(env!("CARGO_MANIFEST_DIR")).join("../../config");
         let d = Config::load(&root.join("default.toml")).unwrap();

@@ -231,6 +231,31 @@ impl RawStatus {
                 "Unix socket paths must be shorter than 108 bytes",
             ));
         }
+        // The e-stop socket lives beside it, under a fixed name: it must fit too, and the
+        // status socket must not take its name.
+        let estop = crate::estop::socket_beside(&socket);
+        if estop.as_os_str().len() > 100 {
+            return Err(cx.err(
+                "status.socket",
+                socket.display(),
+                format!(
+                    "the e-stop socket beside it, {}, would be longer than 100 bytes \
+                     (Unix socket paths must be shorter than 108 bytes)",
+                    estop.display()
+                ),
+            ));
+        }
+        if estop == socket {
+            return Err(cx.err(
+                "status.socket",
+                socket.display(),
+                format!(
+                    "{} is the name of the e-stop socket beside the status socket; \
+                     name the status socket otherwise (e.g. status.sock)",
+                    crate::estop::SOCKET_NAME
+                ),
+            ));
+        }
         let rearm_group = if self.rearm_group.is_empty() {
             None
         } else {
