@@ -8,16 +8,19 @@
 //!
 //! - The payload is the reason, as UTF-8 text (the daemon keeps at most
 //!   [`MAX_REASON_BYTES`] of it; anything else still stops the robot, with a reason saying
-//!   what came).
+//!   what came). It may end with a line `id=TOKEN` ([`ID_LINE`]; up to [`MAX_ID_BYTES`]
+//!   letters and digits), which is not part of the reason.
 //! - The daemon answers each datagram whose sender has an address with one datagram holding
-//!   a status response line (`{"ok":true,"accepted":"estop"}`, or `{"ok":false,"error":..}`
-//!   once the loop has ended; see [`crate::status::Response`]). The answer is sent without
-//!   waiting: a sender that does not read simply gets none.
+//!   a status response line: `{"ok":true,"accepted":"estop","id":"TOKEN"}` (the sender's
+//!   id, if it gave one), or `{"ok":false,"error":...}` once the loop has ended (see
+//!   [`crate::status::Response`]). Each answer goes out on a socket of its own without
+//!   waiting: a sender that does not read gets none, and takes no room from the others.
 //! - Who may send: whoever may write the socket file (mode 0660, like the status socket:
 //!   the daemon's user and group).
 //!
-//! [`send`] is the client: it sends the reason, and sends it again every
-//! [`RESEND_INTERVAL`] until the daemon answers or [`ANSWER_TIMEOUT`] has passed.
+//! [`send`] is the client: it sends the reason with a random id, and sends it again every
+//! [`RESEND_INTERVAL`] until an answer with its id comes or [`ANSWER_TIMEOUT`] has passed.
+//! Anything else that arrives on its socket (another process can send to it too) is ignored.
 
 use crate::status::Response;
 use std::io::ErrorKind;
@@ -34,6 +37,10 @@ pub const MAX_REASON_BYTES: usize = 256;
 pub const RESEND_INTERVAL: Duration = Duration::from_millis(20);
 /// How long the client tries in all before it reports that nothing answered.
 pub const ANSWER_TIMEOUT: Duration = Duration::from_secs(1);
+/// How the payload's last line starts when it carries the sender's id.
+pub const ID_LINE: &str = "id=";
+/// Longest id the daemon echoes.
+pub const MAX_ID_BYTES: usize = 64;
 
 /// Where the daemon serving `status_socket` serves its e-stop socket: [`SOCKET_NAME`] in the
 /// same directory (so a client needs only the status socket's path).
@@ -50,7 +57,8 @@ pub enum EstopError {
     #[error("there is no e-stop socket {path} (is the daemon running, and is this its socket?)")]
     Missing { path: PathBuf },
     #[error(
-        "not allowed to send to the e-stop socket {path} ({source}); it is open to the daemon's user and group"
+        "not allowed to send to the e-stop socket {path} ({source}); it is open to the \
+         daemon's user and group"
     )]
     NotAllowed {
         path: PathBuf,
@@ -78,13 +86,6 @@ pub enum EstopError {
         #[source]
         source: std::io::Error,
     },
-    #[error("the daemon's answer on {path} is not a valid response ({source}): {text}")]
-    BadAnswer {
-        path: PathBuf,
-        text: String,
-        #[source]
-        source: serde_json::Error,
-    },
 }
 
 /// What the daemon answered, and how many datagrams it took.
@@ -107,6 +108,24 @@ pub fn truncate_reason(reason: &str, max: usize) -> &str {
     &reason[..end]
 }
 
+/// The payload's reason and its id, if its last line is a valid [`ID_LINE`].
+pub fn split_id(payload: &str) -> (&str, Option<&str>) {
+    let (reason, line) = match payload.rfind('\n') {
+        Some(at) => (&payload[..at], &payload[at + 1..]),
+        None => ("", payload),
+    };
+    match line.strip_prefix(ID_LINE) {
+        Some(id)
+            if !id.is_empty()
+                && id.len() <= MAX_ID_BYTES
+                && id.bytes().all(|b| b.is_ascii_alphanumeric()) =>
+        {
+            (reason, Some(id))
+        }
+        _ => (payload, None),
+    }
+}
+
 /// Sends an e-stop with `reason` to the e-stop socket `path` and waits for the daemon's
 /// answer, sending again every [`RESEND_INTERVAL`] for up to [`ANSWER_TIMEOUT`]. Every
 /// datagram that arrives stops the robot, so sending again is always safe.
@@ -115,11 +134,7 @@ pub fn send(path: &Path, reason: &str) -> Result<Answer, EstopError> {
         path: path.to_path_buf(),
         source,
     };
-    let socket = UnixDatagram::unbound().map_err(io)?;
-    autobind(&socket).map_err(io)?;
-    // Connected: the kernel refuses datagrams to this socket from anyone but the daemon's
-    // socket, so no other local process can answer in its name.
-    socket.connect(path).map_err(|source| match source.kind() {
+    let refused = |source: std::io::Error| match source.kind() {
         ErrorKind::NotFound => EstopError::Missing {
             path: path.to_path_buf(),
         },
@@ -132,27 +147,27 @@ pub fn send(path: &Path, reason: &str) -> Result<Answer, EstopError> {
             source,
         },
         _ => io(source),
-    })?;
+    };
+    let socket = UnixDatagram::unbound().map_err(io)?;
+    autobind(&socket).map_err(io)?;
     // A daemon whose queue is full (others flooding it) takes the datagram once it has read
-    // one: wait for that no longer than a resend interval, then try again.
+    // one: wait for that no longer than a resend interval, then send again.
     socket
         .set_write_timeout(Some(RESEND_INTERVAL))
         .map_err(io)?;
-    let payload = truncate_reason(reason, MAX_REASON_BYTES).as_bytes();
+    let id = random_id();
+    let payload = format!(
+        "{}\n{ID_LINE}{id}",
+        truncate_reason(reason, MAX_REASON_BYTES)
+    );
     let started = Instant::now();
     let mut sent = 0u32;
     let mut answer = [0u8; 4096];
     loop {
-        match socket.send(payload) {
+        match socket.send_to(payload.as_bytes(), path) {
             Ok(_) => sent += 1,
             Err(e) if is_timeout(&e) || e.kind() == ErrorKind::Interrupted => {}
-            Err(e) if e.kind() == ErrorKind::ConnectionRefused => {
-                return Err(EstopError::NotRunning {
-                    path: path.to_path_buf(),
-                    source: e,
-                });
-            }
-            Err(e) => return Err(io(e)),
+            Err(e) => return Err(refused(e)),
         }
         let resend_at = (Instant::now() + RESEND_INTERVAL).min(started + ANSWER_TIMEOUT);
         loop {
@@ -163,20 +178,15 @@ pub fn send(path: &Path, reason: &str) -> Result<Answer, EstopError> {
             socket.set_read_timeout(Some(left)).map_err(io)?;
             match socket.recv(&mut answer) {
                 Ok(n) => {
-                    let text = String::from_utf8_lossy(&answer[..n]);
-                    let response = serde_json::from_str::<Response>(&text).map_err(|source| {
-                        EstopError::BadAnswer {
-                            path: path.to_path_buf(),
-                            text: text.trim_end().to_string(),
-                            source,
-                        }
-                    })?;
-                    return Ok(Answer { response, sent });
+                    // Only the daemon knows the id: anything else is someone else's.
+                    if let Ok(response) = serde_json::from_slice::<Response>(&answer[..n])
+                        && response.id.as_deref() == Some(id.as_str())
+                    {
+                        return Ok(Answer { response, sent });
+                    }
                 }
                 Err(e) if is_timeout(&e) => break,
                 Err(e) if e.kind() == ErrorKind::Interrupted => {}
-                // The daemon's socket went away (a restart): the next send says so.
-                Err(e) if e.kind() == ErrorKind::ConnectionRefused => break,
                 Err(e) => return Err(io(e)),
             }
         }
@@ -189,6 +199,22 @@ pub fn send(path: &Path, reason: &str) -> Result<Answer, EstopError> {
             });
         }
     }
+}
+
+/// 128 random bits, in hex: an id nobody else can guess.
+fn random_id() -> String {
+    let mut bytes = [0u8; 16];
+    // SAFETY: getrandom writes at most `bytes.len()` bytes into `bytes`.
+    let n = unsafe { libc::getrandom(bytes.as_mut_ptr().cast(), bytes.len(), 0) };
+    if usize::try_from(n).ok() != Some(bytes.len()) {
+        // No kernel randomness (never on a supported kernel): unique, if guessable.
+        let now = std::time::SystemTime::now()
+            .duration_since(std::time::UNIX_EPOCH)
+            .unwrap_or_default();
+        bytes[..8].copy_from_slice(&now.as_nanos().to_le_bytes()[..8]);
+        bytes[8..12].copy_from_slice(&std::process::id().to_le_bytes());
+    }
+    bytes.iter().map(|b| format!("{b:02x}")).collect()
 }
 
 fn is_timeout(e: &std::io::Error) -> bool {
@@ -247,6 +273,32 @@ mod tests {
         // "é" is two bytes: a cut inside it keeps the character out.
         assert_eq!(truncate_reason("aé", 2), "a");
         assert_eq!(truncate_reason("aé", 3), "aé");
+    }
+
+    #[test]
+    fn the_id_line_is_split_off_the_reason() {
+        assert_eq!(split_id("hand\nid=abc123"), ("hand", Some("abc123")));
+        assert_eq!(split_id("id=abc123"), ("", Some("abc123")));
+        assert_eq!(split_id("two\nlines\nid=7"), ("two\nlines", Some("7")));
+        // Not an id: it stays in the reason.
+        assert_eq!(split_id("hand\nid="), ("hand\nid=", None));
+        assert_eq!(split_id("hand\nid=a b"), ("hand\nid=a b", None));
+        assert_eq!(split_id("hand id=abc"), ("hand id=abc", None));
+        let long = format!("x\nid={}", "a".repeat(MAX_ID_BYTES + 1));
+        assert_eq!(split_id(&long), (long.as_str(), None));
+        assert_eq!(split_id(""), ("", None));
+    }
+
+    #[test]
+    fn ids_are_random_hex() {
+        let (a, b) = (random_id(), random_id());
+        assert_eq!(a.len(), 32);
+        assert!(a.bytes().all(|c| c.is_ascii_hexdigit()), "{a}");
+        assert_ne!(a, b);
+        assert_eq!(
+            split_id(&format!("r\n{ID_LINE}{a}")),
+            ("r", Some(a.as_str()))
+        );
     }
 
     #[test]

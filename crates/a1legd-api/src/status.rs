@@ -104,6 +104,10 @@ pub struct Response {
     pub accepted: Option<String>,
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub error: Option<String>,
+    /// On the e-stop socket: the id the sender put in its datagram, so it can tell the
+    /// daemon's answer from anyone else's ([`crate::estop`]).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub id: Option<String>,
 }
 
 impl Response {
