@@ -1,7 +1,9 @@
 //! Wiring of the daemon: the embedded emulator (if configured), the UDP endpoint, the RT
-//! loop thread, the control plane, telemetry and status; and the orderly end of a run.
+//! loop thread, the control plane, telemetry, status and the e-stop socket; and the orderly
+//! end of a run.
 
 use crate::control_plane::{self, PlaneInfo, PlaneOptions, Reloader};
+use crate::estop::{EstopService, EstopServiceConfig};
 use crate::fanout::Feed;
 use crate::last_gasp::{EndFlag, Plan, PlanSlot, Watchdog};
 use crate::live::{LiveOptions, LiveRates, LiveView};
@@ -558,6 +560,21 @@ pub fn run(options: &RunOptions) -> anyhow::Result<()> {
         // Best effort for relative and temporary paths; /run/a1legd comes from systemd.
         let _ = std::fs::create_dir_all(dir);
     }
+    // First, and stopped last: the e-stop nothing on the status socket can delay.
+    let estop_service = match EstopService::start(EstopServiceConfig {
+        socket_path: a1legd_api::estop::socket_beside(&cfg.status_socket),
+        shared: shared.clone(),
+        commands: cmd_tx.clone(),
+    }) {
+        Ok(s) => Some(s),
+        Err(e) => {
+            tracing::error!("e-stop socket unavailable (e-stops only over the status socket): {e}");
+            None
+        }
+    };
+    if let Some(s) = &estop_service {
+        tracing::info!(path = %s.path().display(), "e-stop socket");
+    }
     let status_server = match StatusServer::start(StatusServerConfig {
         socket_path: cfg.status_socket.clone(),
         provider: provider.clone(),
@@ -619,6 +636,9 @@ pub fn run(options: &RunOptions) -> anyhow::Result<()> {
         Err(e) => tracing::error!("recording: {e}"),
     }
     if let Some(s) = status_server {
+        s.shutdown();
+    }
+    if let Some(s) = estop_service {
         s.shutdown();
     }
     if let Some(l) = live {
