@@ -308,8 +308,9 @@ fn beyond_the_limit_a_connection_is_refused_at_once_and_nothing_is_done() {
     assert_eq!(f.server().open_connections(), status::MAX_CLIENTS);
     let t = Instant::now();
     let extra = UnixStream::connect(&f.socket).unwrap();
-    // Written before the refusal arrives, or after: either way it is never read.
-    let _ = (&extra).write_all(b"{\"cmd\":\"estop\",\"reason\":\"crowded\"}\n");
+    // Written before the refusal arrives, or after: either way it is not served (only an
+    // e-stop already there is, see below).
+    let _ = (&extra).write_all(b"{\"cmd\":\"rearm\"}\n");
     extra
         .set_read_timeout(Some(Duration::from_secs(10)))
         .unwrap();
@@ -337,6 +338,36 @@ fn beyond_the_limit_a_connection_is_refused_at_once_and_nothing_is_done() {
     wait_until("the idle clients' threads end", || {
         f.server().open_connections() == 0
     });
+}
+
+/// Clients holding every slot cannot keep an e-stop out: the listener serves one whose line
+/// has already arrived (the library client sends again until one has).
+#[test]
+fn beyond_the_limit_an_estop_already_sent_is_served_by_the_listener() {
+    let f = start("limit-estop");
+    let _idle = f.idle_clients(status::MAX_CLIENTS);
+    let t = Instant::now();
+    let r = status::request(
+        &f.socket,
+        &Request::Estop {
+            reason: "crowded".into(),
+        },
+    )
+    .unwrap();
+    let took = t.elapsed();
+    assert!(r.ok, "{r:?}");
+    assert_eq!(r.accepted.as_deref(), Some("estop"));
+    assert_eq!(f.shared.take_request(), OperatorRequest::Estop);
+    assert_eq!(
+        f.next_command(),
+        Command::Estop {
+            reason: "crowded".into(),
+            by: Some(me()),
+        }
+    );
+    // Not by waiting for a slot: the idle clients hold theirs for IO_TIMEOUT.
+    assert!(took < status::IO_TIMEOUT / 2, "took {took:?}");
+    assert_eq!(f.server().open_connections(), status::MAX_CLIENTS);
 }
 
 #[test]

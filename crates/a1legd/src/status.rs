@@ -5,7 +5,9 @@
 //!
 //! Clients are served concurrently: a listener thread accepts and hands each connection to
 //! its own short-lived thread, at most [`MAX_CLIENTS`] at once; beyond that a new connection
-//! gets `{"ok":false,"error":"too many clients"}` at once and is closed. A connection must
+//! gets `{"ok":false,"error":"too many clients"}` at once and is closed, unless the e-stop
+//! request line it already sent can be read without waiting (then the listener applies and
+//! answers it: clients holding every slot cannot keep an e-stop out). A connection must
 //! deliver its request line within [`IO_TIMEOUT`] of being accepted (a total, so a client
 //! trickling bytes cannot hold its slot longer) and take the answer within [`IO_TIMEOUT`];
 //! an idle or stuck client holds only its own thread and slot, never another request.
@@ -15,6 +17,9 @@
 //! is doing. The control plane is only notified (it records the e-stop's reason). Who sent a
 //! command comes from the kernel (SO_PEERCRED, [`peer`]); every command is logged with it, and
 //! a re-arm is refused unless [`RearmPolicy`] allows that peer.
+//!
+//! The operator's e-stop does not depend on any of this: the e-stop socket ([`crate::estop`])
+//! has no connections to hold; `a1leg estop` and `a1leg status --estop` use it.
 //!
 //! The server runs on plain threads with blocking std sockets, independent of the control
 //! plane's runtime: a status query and an e-stop must work even when the control plane is
@@ -326,11 +331,13 @@ fn admit(stream: UnixStream, inner: &Arc<Inner>) {
         }
     };
     let Some(id) = id else {
-        tracing::warn!(
-            limit = MAX_CLIENTS,
-            "status connection refused: too many clients"
-        );
-        refuse(&stream, TOO_MANY_CLIENTS);
+        if !estop_beyond_the_limit(&stream, &inner.config) {
+            tracing::warn!(
+                limit = MAX_CLIENTS,
+                "status connection refused: too many clients"
+            );
+            refuse(&stream, TOO_MANY_CLIENTS);
+        }
         return;
     };
     let slot = Slot {
@@ -355,6 +362,31 @@ fn admit(stream: UnixStream, inner: &Arc<Inner>) {
             "the status server cannot take a connection now, try again",
         );
     }
+}
+
+/// Serves a connection beyond the limit whose first line, already received, is an e-stop:
+/// clients holding every slot must not keep the leg running. Only what has arrived is read,
+/// without waiting, so the listener is never held up; anything else is refused as usual
+/// (and a client that has not written its e-stop yet sends it again).
+fn estop_beyond_the_limit(stream: &UnixStream, config: &StatusServerConfig) -> bool {
+    if stream.set_nonblocking(true).is_err() {
+        return false;
+    }
+    let mut buf = [0u8; MAX_REQUEST_BYTES];
+    let Ok(n) = (&*stream).read(&mut buf) else {
+        return false;
+    };
+    let Some(end) = buf[..n].iter().position(|&b| b == b'\n') else {
+        return false;
+    };
+    let Ok(Request::Estop { reason }) = parse_request(&buf[..=end]) else {
+        return false;
+    };
+    let response = estop(reason, peer_credentials_or_log(stream), config);
+    // A fresh connection's buffer is empty: the short line fits without waiting.
+    let _ = (&*stream).write_all(&encode(&response));
+    let _ = stream.shutdown(Shutdown::Write);
+    true
 }
 
 /// Answers an error and closes, without ever blocking the listener.
