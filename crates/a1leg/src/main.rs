@@ -30,6 +30,8 @@ enum Command {
     Identify(cli::identify::Args),
     /// Print the daemon's status (JSON), or send it a command.
     Status(cli::status::Args),
+    /// E-stop now, over the daemon's e-stop socket (any number of other clients cannot delay it).
+    Estop(cli::estop::Args),
     /// Validate a daemon configuration file without running it.
     CheckConfig(cli::check_config::Args),
     /// Draw tracking and estimate plots from a recording.
@@ -44,6 +46,7 @@ fn main() -> ExitCode {
         Command::Experiment(a) => cli::experiment::run(a),
         Command::Identify(a) => cli::identify::run(a),
         Command::Status(a) => cli::status::run(a),
+        Command::Estop(a) => cli::estop::run(a),
         Command::CheckConfig(a) => cli::check_config::run(a),
         Command::Plot(a) => cli::plot::run(a),
     };

@@ -2,6 +2,7 @@
 //! Every error returned from `run` is reported by the binary with exit status 2.
 
 pub mod check_config;
+pub mod estop;
 pub mod experiment;
 pub mod identify;
 pub mod model;

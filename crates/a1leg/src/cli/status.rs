@@ -1,5 +1,5 @@
 //! `a1leg status`: asks the daemon for its status over the status socket, or sends it a
-//! re-arm or e-stop command.
+//! re-arm or e-stop command (the e-stop over the e-stop socket, as `a1leg estop` does).
 
 use a1legd_api::recording::RecorderCounters;
 use a1legd_api::status::{self, Request, Response};
@@ -30,12 +30,21 @@ pub struct Args {
 }
 
 pub fn run(args: &Args) -> anyhow::Result<()> {
-    let request = match (&args.estop, args.rearm) {
-        (Some(reason), _) => Request::Estop {
-            reason: reason.clone(),
-        },
-        (None, true) => Request::Rearm,
-        (None, false) => Request::Status,
+    if let Some(reason) = &args.estop {
+        // Over the e-stop socket, which no other client can delay (`a1leg estop`).
+        let sent = super::estop::send(&args.socket, reason)?;
+        if args.json {
+            println!("{}", serde_json::to_string(&sent.response)?);
+        } else {
+            println!("e-stop sent to the daemon on {}", sent.socket.display());
+            print_state_after_command(args);
+        }
+        return Ok(());
+    }
+    let request = if args.rearm {
+        Request::Rearm
+    } else {
+        Request::Status
     };
     if args.json {
         let line = status::request_raw(&args.socket, &request)?;
@@ -73,10 +82,8 @@ pub fn run(args: &Args) -> anyhow::Result<()> {
             println!("re-arm sent to the daemon on {}", args.socket.display());
             print_state_after_command(args);
         }
-        Request::Estop { .. } => {
-            println!("e-stop sent to the daemon on {}", args.socket.display());
-            print_state_after_command(args);
-        }
+        // Sent above, over the e-stop socket.
+        Request::Estop { .. } => {}
     }
     Ok(())
 }
