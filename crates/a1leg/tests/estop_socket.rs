@@ -769,7 +769,7 @@ fn hostile_clients_on_both_sockets_delay_no_operator_estop() {
     hostiles.estop_garbage_flood(&f.estop_socket, true);
     hostiles.estop_garbage_flood(&f.estop_socket, false);
     wait_until("the floods reach the e-stop socket", || {
-        hostiles.datagrams.load(Ordering::Relaxed) > 1000
+        hostiles.datagrams.load(Ordering::Relaxed) > 10_000
     });
     let mut to_answer = Vec::new();
     for i in 0..20 {
@@ -815,7 +815,7 @@ fn hostile_clients_on_both_sockets_delay_no_operator_estop() {
     assert!(max_answer < Duration::from_secs(1), "{to_answer:?}");
     assert!(cli_took < Duration::from_secs(5), "{cli_took:?}");
     // The floods were real: the daemon read them all and waited on none of the flooders.
-    assert!(c.received > 1000, "{c:?}");
+    assert!(c.received > 10_000, "{c:?}");
     assert!(c.answers_dropped > 0, "the flooders never read: {c:?}");
     assert!(c.unlogged > 0, "{c:?}");
 }
