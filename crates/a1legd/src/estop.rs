@@ -186,7 +186,10 @@ impl EstopService {
                 .name("a1legd-estop".into())
                 .stack_size(crate::rt::STATUS_THREAD_STACK)
                 .spawn(move || serve(&socket, &config, &stop, &stats))
-                .map_err(EstopServiceError::Thread)?
+                .map_err(|e| {
+                    let _ = std::fs::remove_file(&path);
+                    EstopServiceError::Thread(e)
+                })?
         };
         Ok(EstopService {
             path,
