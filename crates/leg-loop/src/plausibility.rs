@@ -235,7 +235,8 @@ mod tests {
 
     #[test]
     fn each_kind_of_glitch_is_rejected_alone_and_the_next_state_is_used() {
-        let glitches: [(Implausible, fn(&mut Measured)); 6] = [
+        type Glitch = (Implausible, fn(&mut Measured));
+        let glitches: [Glitch; 6] = [
             (Implausible::Position, |m| m.q[2] += 0.8),
             (Implausible::Velocity, |m| m.dq[1] = 40.0),
             (Implausible::VelocityMismatch, |m| m.dq[0] += 12.0),
