@@ -64,8 +64,9 @@ const TICK_JUMP_SLACK_NS: u64 = 100_000_000;
 const TICK_JUMP_ADOPT: u32 = 10;
 /// How fast the state age forgets its best (least late) state: a lag that lasts is taken as
 /// the new normal at this rate, ns per s. A path that keeps falling behind faster than this
-/// is noticed; a one-off step (a loaded machine, a lockstep emulator that missed a period)
-/// fades out.
+/// is noticed; a one-off step (a loaded machine) fades out. The periods the loop skipped are
+/// taken out first: an emulator in lockstep, or a robot that answers each command, is not
+/// behind for the commands it was never sent.
 const STATE_AGE_FORGET_PER_S: f64 = 2e6;
 
 /// Freshness from the robot's own clock: a state is used only if its `tick` advanced
@@ -113,7 +114,8 @@ impl Freshness {
         }
     }
 
-    fn classify(&mut self, s: &LowState, now_ns: u64, max_age_ns: u64) -> Arrival {
+    /// `skipped_ns`: the periods the loop skipped so far (it sent no command for them), ns.
+    fn classify(&mut self, s: &LowState, now_ns: u64, skipped_ns: u64, max_age_ns: u64) -> Arrival {
         let mut record = [0u32; 3 * NUM_LEG_MOTORS];
         for m in (0..NUM_LEG_MOTORS).filter(|&m| self.driven[m]) {
             let r = &s.motor_state[m];
@@ -127,7 +129,7 @@ impl Freshness {
             Some(last) if self.tick_filled => {
                 let ahead = s.tick.wrapping_sub(last) as i32;
                 match ahead.signum() {
-                    1 => self.judge_advance(ahead as u32, now_ns, max_age_ns),
+                    1 => self.judge_advance(ahead as u32, now_ns, skipped_ns, max_age_ns),
                     0 => Arrival::Duplicate,
                     _ if self.continues_the_clock_before_a_jump(s.tick, now_ns) => {
                         self.before_jump = None;
@@ -164,7 +166,13 @@ impl Freshness {
     }
 
     /// A state whose tick is `ahead_ms` past the last one: fresh, late or jumped.
-    fn judge_advance(&mut self, ahead_ms: u32, now_ns: u64, max_age_ns: u64) -> Arrival {
+    fn judge_advance(
+        &mut self,
+        ahead_ms: u32,
+        now_ns: u64,
+        skipped_ns: u64,
+        max_age_ns: u64,
+    ) -> Arrival {
         let since_ns = now_ns.saturating_sub(self.last_at_ns);
         if u64::from(ahead_ms) * 1_000_000 > since_ns + TICK_JUMP_SLACK_NS {
             self.jumped += 1;
@@ -176,8 +184,16 @@ impl Freshness {
             self.before_jump = self.last_tick.map(|t| (t, self.last_at_ns));
         }
         self.jumped = 0;
+        if since_ns > max_age_ns {
+            // After a silence the clocks cannot be compared across it (the path or the
+            // robot may have restarted; an emulator may have paused): a new baseline. A
+            // silence that long has tripped the state timeout already in Ramp and Run.
+            self.best_offset_ns = None;
+        }
         self.robot_ms += u64::from(ahead_ms);
-        let offset = now_ns as f64 - self.robot_ms as f64 * 1e6;
+        // A robot (or an emulator in lockstep) whose clock advances with the commands it
+        // takes is not late for the periods the loop itself skipped.
+        let offset = now_ns as f64 - skipped_ns as f64 - self.robot_ms as f64 * 1e6;
         let forget = now_ns.saturating_sub(self.best_at_ns) as f64 * 1e-9 * STATE_AGE_FORGET_PER_S;
         let best = self
             .best_offset_ns
@@ -560,9 +576,15 @@ impl<L: RobotLink> ControlLoop<L> {
             .map(|p| p.supervisor.max_state_age_ns)
             .min()
             .unwrap_or(u64::MAX);
+        let skipped_ns = self
+            .shared
+            .timing
+            .skipped_deadlines
+            .load(std::sync::atomic::Ordering::Relaxed)
+            .saturating_mul(self.params.period_ns);
         let arrival = state
             .as_ref()
-            .map(|s| self.freshness.classify(s, now_ns, max_age_ns));
+            .map(|s| self.freshness.classify(s, now_ns, skipped_ns, max_age_ns));
         match arrival {
             Some(Arrival::Duplicate) => self.counts.duplicate_states += 1,
             Some(Arrival::Reordered) => self.counts.reordered_states += 1,

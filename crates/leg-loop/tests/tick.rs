@@ -890,3 +890,87 @@ fn hot_motors_warn_then_derate_then_trip() {
     }
     assert_eq!(warnings, 1, "one warning per crossing");
 }
+
+/// A robot whose state comes with its own tick, one per period: stamped `tick`.
+fn at_tick(tick: u32) -> LowState {
+    let mut s = state_at(start());
+    s.tick = tick;
+    s
+}
+
+/// After a silence the state age starts again: a robot whose clock stood still (an emulator
+/// that paused, a peer that counts only the states it sends) is not late ever after.
+#[test]
+fn after_a_silence_the_state_age_starts_again() {
+    let mut h = Harness::new();
+    let mut tick = 0;
+    for _ in 0..1000 {
+        tick += 1;
+        h.tick_as_is(Some(at_tick(tick)));
+    }
+    for _ in 0..200 {
+        h.tick_as_is(None);
+    }
+    for _ in 0..100 {
+        tick += 1;
+        h.tick_as_is(Some(at_tick(tick)));
+    }
+    let c = h.lp.status_counts();
+    assert_eq!((c.late_states, c.state_age_ns), (0, 0));
+}
+
+/// A path that falls behind: the robot's clock advances 0.9 ms per period of the loop, so
+/// its states are ever older; past `timeouts.max_state_age_ms` they are late, not used, and
+/// lasting lateness trips `late_state` (not a frozen robot). A steady delay is not late.
+#[test]
+fn a_lagging_path_is_noticed_and_trips_late_state() {
+    let mut h = Harness::new();
+    h.drive_to_run();
+    let mut robot_us: u64 = u64::from(h.robot_tick) * 1000;
+    let max_age = leg_params().supervisor.max_state_age_ns;
+    let frozen = leg_params().supervisor.frozen_timeout_ns;
+    let mut first_late = None;
+    for k in 0..2000u64 {
+        robot_us += 900;
+        let out = h.tick_as_is(Some(at_tick((robot_us / 1000) as u32)));
+        if first_late.is_none() && h.lp.status_counts().late_states > 0 {
+            first_late = Some(k);
+            let age = h.lp.status_counts().state_age_ns;
+            assert!(
+                age > max_age && age < max_age + 2 * MS,
+                "age {age} ns at the first late"
+            );
+        }
+        if out.sample().state == SupervisorState::Fault {
+            assert_eq!(out.sample().fault, FaultReason::StateLate);
+            let late_at = first_late.expect("late states before the trip");
+            let lasted = (k - late_at) * PERIOD_NS;
+            // The frozen timeout runs from the last fresh state, a period before the first late.
+            assert!(
+                lasted + PERIOD_NS >= frozen && lasted <= frozen + 2 * MS,
+                "tripped {lasted} ns after"
+            );
+            assert!(h.leg_cmd().iter().all(is_damping));
+            return;
+        }
+    }
+    panic!("a lagging path never tripped: {:?}", h.lp.status_counts());
+}
+
+#[test]
+fn a_steady_delay_is_not_late() {
+    let mut h = Harness::new();
+    h.drive_to_run();
+    // From here every state is 5 ms older than before (a longer path), and stays so; the
+    // leg follows its path.
+    let mut tick = h.robot_tick - 5;
+    let mut q = start();
+    for _ in 0..3000 {
+        tick += 1;
+        let mut s = state_at(q);
+        s.tick = tick;
+        q = h.tick_as_is(Some(s)).sample().q_d;
+    }
+    assert_eq!(h.lp.status_counts().late_states, 0);
+    assert_eq!(h.state(), SupervisorState::Run);
+}
