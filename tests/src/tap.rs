@@ -26,7 +26,19 @@ pub enum StateFault {
     /// Pass each state on, then replay the one from [`REPLAY_AGE`] states before it (an old
     /// datagram read after the new one in the same tick).
     ReplayOld = 4,
+    /// One encoder glitch: the next state has the calf [`GLITCH_STEP_Q`] rad and
+    /// [`GLITCH_STEP_DQ`] rad/s off, then the tap passes states on unchanged again.
+    GlitchOnce = 5,
+    /// A path that falls behind: each state's robot tick advances [`LAG_RATE`] as fast as
+    /// the emulator's from the moment this began, so the states look ever older.
+    Lag = 6,
 }
+
+/// How far a single glitch moves the calf's position (rad) and speed (rad/s).
+pub const GLITCH_STEP_Q: f32 = 0.8;
+pub const GLITCH_STEP_DQ: f32 = 40.0;
+/// How fast a lagging path's robot clock runs, as a share of the emulator's.
+pub const LAG_RATE: f64 = 0.9;
 
 /// How many states back [`StateFault::ReplayOld`] replays.
 pub const REPLAY_AGE: usize = 5;
@@ -38,6 +50,8 @@ impl StateFault {
             2 => StateFault::Glitch,
             3 => StateFault::Withhold,
             4 => StateFault::ReplayOld,
+            5 => StateFault::GlitchOnce,
+            6 => StateFault::Lag,
             _ => StateFault::None,
         }
     }
@@ -173,6 +187,8 @@ impl WireTap {
                 let mut history: std::collections::VecDeque<Vec<u8>> =
                     std::collections::VecDeque::with_capacity(REPLAY_AGE + 1);
                 let mut frozen: Option<Vec<u8>> = None;
+                // The emulator's tick when the lag began.
+                let mut lag_from: Option<u32> = None;
                 while !stop.load(Ordering::Relaxed) {
                     let Ok((n, _)) = rx.recv_from(&mut buf) else {
                         continue;
@@ -191,6 +207,15 @@ impl WireTap {
                     if mode != StateFault::Freeze {
                         frozen = None;
                     }
+                    if mode != StateFault::Lag {
+                        lag_from = None;
+                    }
+                    let reencoded = |s: &LowState, out: &mut [u8]| {
+                        let len = Robot::A1.state_len();
+                        a1_proto::encode_state(s, Robot::A1, &mut out[..len])
+                            .expect("re-encode a decoded state");
+                        out[..len].to_vec()
+                    };
                     let bytes: Vec<u8> = match mode {
                         StateFault::None | StateFault::ReplayOld => buf[..n].to_vec(),
                         StateFault::Withhold => continue,
@@ -202,10 +227,27 @@ impl WireTap {
                         StateFault::Glitch => {
                             let mut s = state;
                             s.motor_state[motors[2]].q = GLITCH_CALF;
-                            let len = Robot::A1.state_len();
-                            a1_proto::encode_state(&s, Robot::A1, &mut out[..len])
-                                .expect("re-encode a decoded state");
-                            out[..len].to_vec()
+                            reencoded(&s, &mut out)
+                        }
+                        StateFault::GlitchOnce => {
+                            let mut s = state;
+                            s.motor_state[motors[2]].q += GLITCH_STEP_Q;
+                            s.motor_state[motors[2]].dq += GLITCH_STEP_DQ;
+                            // Once: the next state is as the emulator sent it.
+                            let _ = fault.compare_exchange(
+                                StateFault::GlitchOnce as u8,
+                                StateFault::None as u8,
+                                Ordering::Relaxed,
+                                Ordering::Relaxed,
+                            );
+                            reencoded(&s, &mut out)
+                        }
+                        StateFault::Lag => {
+                            let mut s = state;
+                            let from = *lag_from.get_or_insert(state.tick);
+                            let since = f64::from(state.tick.wrapping_sub(from));
+                            s.tick = from.wrapping_add((since * LAG_RATE) as u32);
+                            reencoded(&s, &mut out)
                         }
                     };
                     let shown = decode_state(Robot::A1, &bytes).ok();

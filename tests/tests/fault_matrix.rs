@@ -394,7 +394,7 @@ fn write_row(row: &Row) {
 fn group_of(test: &str) -> u32 {
     let groups: [(&[&str], u32); 5] = [
         (&["blackout", "exit", "estop", "frozen", "overheat"], 1),
-        (&["glitched"], 2),
+        (&["glitched", "implausible", "lagging", "hostile"], 2),
         (&["sigterm"], 3),
         (&["reload", "restart"], 4),
         (&["disk"], 5),
@@ -868,6 +868,197 @@ fn glitched_first_states_cannot_make_the_start_push_the_leg() {
             );
         },
     );
+}
+
+/// Largest implied torque of the commands of `kind` between `from` and `to`.
+fn peak_between(cmds: &[TappedCmd], kind: CmdKind, from: Instant, to: Instant) -> f64 {
+    cmds.iter()
+        .filter(|c| c.kind == kind && c.at >= from && c.at < to)
+        .fold(0.0_f64, |a, c| a.max(c.peak()))
+}
+
+/// Waits for `state`, then glitches one state (the calf 0.8 rad and 40 rad/s off) and
+/// checks, 150 ms later, that the daemon is still in `still` (not tripped); the glitch's time.
+fn glitch_once_in(r: &Rig, state: &'static str, still: &[&str]) -> Instant {
+    r.wait_for(state);
+    let at = r.tap.set_fault(StateFault::GlitchOnce);
+    std::thread::sleep(Duration::from_millis(150));
+    let s = status(&r.socket).expect("status");
+    if !still.iter().any(|st| state_is(&s, st)) {
+        r.unexpected_trip(&format!("a glitch in {state} left {still:?}"), &s);
+    }
+    at
+}
+
+/// One encoder glitch in Ramp, in Run and in Fault (after an e-stop): ridden through in each
+/// (no trip; the state counted as implausible), and no command beyond what the leg gets
+/// without it: the ramp's bound at the true state, the running peak, passive damping.
+#[test]
+fn a_single_glitched_sample_is_ridden_through_in_ramp_run_and_fault() {
+    retried(
+        "a_single_glitched_sample_is_ridden_through_in_ramp_run_and_fault",
+        || {
+            let name = "a_single_glitched_sample_is_ridden_through_in_ramp_run_and_fault";
+            let r = rig(name, "", StateFault::None, "");
+            let in_ramp = glitch_once_in(&r, "ramp", &["ramp", "run"]);
+            r.run_for(Duration::from_millis(300));
+            let running = Instant::now();
+            std::thread::sleep(Duration::from_millis(300));
+            let in_run = glitch_once_in(&r, "run", &["run"]);
+            let estop = Instant::now();
+            r.estop();
+            wait_status(&r.socket, LONG, "fault", |s| state_is(s, "fault"));
+            let in_fault = glitch_once_in(&r, "fault", &["fault"]);
+            let s = status(&r.socket).expect("status");
+            assert_eq!(text(&s, "fault_reason"), "operator_estop", "{name}: {s:#}");
+            let rejected: u64 = s["loop_counters"]["implausible_states"]
+                .as_object()
+                .map_or(0, |reasons| {
+                    reasons.values().filter_map(Value::as_u64).sum()
+                });
+            assert!(
+                rejected >= 3,
+                "{name}: {rejected} implausible states: {s:#}"
+            );
+            let (after, rec) = finish(
+                r,
+                "tap: one state with the calf 0.8 rad and 40 rad/s off, in Ramp, Run and Fault",
+                in_ramp,
+                &s,
+                false,
+            );
+            let cmds = &after.cmds;
+            let ramp_peak = peak_between(cmds, CmdKind::Pd, in_ramp, running);
+            assert!(
+                ramp_peak <= RAMP_TORQUE_LIMIT + IMPLIED_SLACK,
+                "{name}: the ramp implied {ramp_peak} N m"
+            );
+            let before = peak_between(cmds, CmdKind::Torque, running, in_run);
+            let glitched = peak_between(cmds, CmdKind::Torque, in_run, estop);
+            assert!(
+                glitched <= before * 1.1 + IMPLIED_SLACK,
+                "{name}: {glitched} N m in Run after the glitch, {before} before"
+            );
+            let damping: Vec<&TappedCmd> = cmds
+                .iter()
+                .filter(|c| c.at >= in_fault)
+                .take_while(|c| c.kind != CmdKind::Stop)
+                .collect();
+            assert!(
+                damping.len() > 100,
+                "{name}: {} damping commands",
+                damping.len()
+            );
+            for c in damping {
+                assert_eq!(c.kind, CmdKind::Damping, "{name}: {c:?}");
+                assert!(
+                    c.peak() <= RAMP_TORQUE_LIMIT + IMPLIED_SLACK,
+                    "{name}: {c:?}"
+                );
+            }
+            assert_eq!(
+                rec.path[..3],
+                ["connecting", "ramp", "run"],
+                "{:?}",
+                rec.path
+            );
+        },
+    );
+}
+
+/// Implausible states that last (the calf reads -0.3 rad from a moment in Run on): latched
+/// damping within `plausibility.fault_ms` (20 ms), never a command toward the reading.
+#[test]
+fn implausible_states_that_last_latch_damping_within_the_fault_time() {
+    retried(
+        "implausible_states_that_last_latch_damping_within_the_fault_time",
+        || {
+            let name = "implausible_states_that_last_latch_damping_within_the_fault_time";
+            let r = rig(name, "", StateFault::None, "");
+            r.run_for(Duration::from_millis(300));
+            let onset = r.tap.set_fault(StateFault::Glitch);
+            let (after, _) = trips(
+                r,
+                "tap: the calf reads -0.3 rad from a moment in Run on",
+                onset,
+                "implausible_state",
+                20.0,
+            );
+            assert!(after.peak_once_safe() <= RAMP_TORQUE_LIMIT + IMPLIED_SLACK);
+        },
+    );
+}
+
+/// A path that falls behind (the states' robot tick runs at 0.9 of the emulator's rate from a
+/// moment in Run on): once the states are older than `timeouts.max_state_age_ms` they are
+/// late, not used, and lasting lateness latches damping as `late_state`.
+#[test]
+fn a_lagging_path_latches_damping_as_late_state() {
+    retried("a_lagging_path_latches_damping_as_late_state", || {
+        let name = "a_lagging_path_latches_damping_as_late_state";
+        let r = rig(name, "", StateFault::None, "");
+        r.run_for(Duration::from_millis(300));
+        let onset = r.tap.set_fault(StateFault::Lag);
+        // 20 ms of lag at 0.1 ms per ms (less what the state age forgets), then the frozen
+        // timeout.
+        let (after, _) = trips(
+            r,
+            "tap: the robot's tick runs at 0.9 of its rate from a moment in Run on",
+            onset,
+            "late_state",
+            210.0 + FROZEN_MS,
+        );
+        assert!(after.peak_once_safe() <= RAMP_TORQUE_LIMIT + IMPLIED_SLACK);
+    });
+}
+
+/// An operator e-stop (`a1leg estop`) while hostile local clients hold every slot of the
+/// status socket and flood it with garbage: latched damping within 10 ms of the command.
+#[test]
+fn an_estop_gets_through_hostile_status_clients() {
+    retried("an_estop_gets_through_hostile_status_clients", || {
+        let name = "an_estop_gets_through_hostile_status_clients";
+        let r = rig(name, "", StateFault::None, "");
+        r.run_for(Duration::from_millis(300));
+        let held: Vec<std::os::unix::net::UnixStream> = (0..40)
+            .filter_map(|_| std::os::unix::net::UnixStream::connect(&r.socket).ok())
+            .collect();
+        let flooding = std::sync::Arc::new(std::sync::atomic::AtomicBool::new(true));
+        let flood = {
+            let (socket, flooding) = (r.socket.clone(), flooding.clone());
+            std::thread::spawn(move || {
+                while flooding.load(std::sync::atomic::Ordering::Relaxed) {
+                    if let Ok(mut c) = std::os::unix::net::UnixStream::connect(&socket) {
+                        use std::io::Write;
+                        let _ = c.write_all(b"\x00garbage{{{\n");
+                    }
+                }
+            })
+        };
+        std::thread::sleep(Duration::from_millis(100));
+        let onset = Instant::now();
+        let out = std::process::Command::new(bin_path("a1leg"))
+            .args(["estop", "matrix", "--socket"])
+            .arg(&r.socket)
+            .output()
+            .expect("run a1leg estop");
+        assert!(
+            out.status.success(),
+            "{name}: a1leg estop: {}",
+            String::from_utf8_lossy(&out.stderr)
+        );
+        flooding.store(false, std::sync::atomic::Ordering::Relaxed);
+        let _ = flood.join();
+        drop(held);
+        let (after, _) = trips(
+            r,
+            "operator e-stop (`a1leg estop`) with 40 clients holding the status socket and a garbage flood",
+            onset,
+            "operator_estop",
+            10.0,
+        );
+        assert!(after.peak_once_safe() <= RAMP_TORQUE_LIMIT + IMPLIED_SLACK);
+    });
 }
 
 /// SIGTERM with the daemon in `state`: damping (zero torque if it never had a valid state),

@@ -43,6 +43,9 @@ pub struct Sample {
     /// dq, tau_est and temperature are then the last plausible state's.
     #[serde(default)]
     pub implausible: Implausible,
+    /// The newest state's age by the robot's clock, relative to the least late seen, ns.
+    #[serde(default)]
+    pub state_age_ns: u64,
     /// Measured joint positions (rad) and velocities (rad/s).
     pub q: [f64; JOINTS],
     pub dq: [f64; JOINTS],
@@ -95,6 +98,7 @@ impl Default for Sample {
             mode: ControllerMode::Damping,
             fresh_state: false,
             implausible: Implausible::None,
+            state_age_ns: 0,
             q: [0.0; JOINTS],
             dq: [0.0; JOINTS],
             q_d: [0.0; JOINTS],

@@ -41,6 +41,8 @@ pub struct Reading {
     pub late: bool,
     /// The robot fills its tick: the fresh state's tick, for the plausibility checks.
     pub robot_tick: Option<u32>,
+    /// The state that arrived this tick, fresh or not (late, duplicate, reordered).
+    pub newest: Option<LowState>,
 }
 
 /// How a valid state relates to the last one used.
@@ -332,6 +334,9 @@ struct LegChannel {
     plausibility: PlausibilityFilter,
     /// Why this tick's state was not used, if it was not plausible.
     rejected: Implausible,
+    /// The joint speeds of the newest state that arrived, used or not: damping is bounded
+    /// against the faster of these and the last plausible ones (the conservative reading).
+    reported_dq: [f64; JOINTS],
 }
 
 /// The loop: its legs' stages, the robot-wide state and the seams. `tick` is one period's
@@ -375,6 +380,7 @@ impl LegChannel {
             tracking_error: 0.0,
             plausibility: PlausibilityFilter::default(),
             rejected: Implausible::None,
+            reported_dq: [0.0; JOINTS],
         }
     }
 }
@@ -547,6 +553,9 @@ impl<L: RobotLink> ControlLoop<L> {
         for (i, ch) in self.legs.iter_mut().enumerate() {
             if let (Some(ch), Some(p)) = (ch.as_mut(), self.params.legs[i].as_ref()) {
                 let fresh = reading.fresh.as_ref().map(|s| measured(s, ch.leg.motors()));
+                if let Some(s) = reading.newest.as_ref() {
+                    ch.reported_dq = measured(s, ch.leg.motors()).dq;
+                }
                 let plausible = ch.plausible(fresh, &reading, wake_ns, &mut self.counts);
                 let supervised = ch.supervise(plausible, &reading, operator, stop, wake_ns);
                 controlled[i] = Some(ch.control(supervised, p));
@@ -593,6 +602,7 @@ impl<L: RobotLink> ControlLoop<L> {
             _ => {}
         }
         self.counts.state_age_ns = self.freshness.age_ns;
+        let newest = state;
         let fresh = state.filter(|_| arrival == Some(Arrival::Fresh));
         if fresh.is_none() {
             self.counts.stale_ticks += 1;
@@ -602,6 +612,7 @@ impl<L: RobotLink> ControlLoop<L> {
             fresh,
             arrived: arrival.is_some(),
             late: arrival == Some(Arrival::Late),
+            newest,
         }
     }
 
@@ -769,6 +780,7 @@ impl<L: RobotLink> ControlLoop<L> {
             mode: p.mode,
             fresh_state: reading.fresh.is_some(),
             implausible: ch.rejected,
+            state_age_ns: self.counts.state_age_ns,
             tau_raw: c.tau_raw,
             tau_cmd: cmd.tau,
             kp_cmd: cmd.kp,
@@ -1121,9 +1133,17 @@ impl LegChannel {
             }
             Action::Damping { kd } => {
                 for (j, &slot) in motors.iter().enumerate() {
-                    // Passive: no set-point; the gain falls with the reported speed so the
-                    // braking torque stays within the bound.
-                    let kd = damping_gain(kd[j], m.map_or(0.0, |m| m.dq[j]), pd_limit);
+                    // Passive: no set-point; the gain falls with the reported speed (the
+                    // faster of the last plausible and the newest state's) so the braking
+                    // torque stays within the bound.
+                    let dq = m.map_or(0.0, |m| m.dq[j]);
+                    let reported = self.reported_dq[j];
+                    let fastest = if reported.is_finite() && reported.abs() > dq.abs() {
+                        reported
+                    } else {
+                        dq
+                    };
+                    let kd = damping_gain(kd[j], fastest, pd_limit);
                     cmd.motor_cmd[slot] = MotorCmd::damping(kd as f32);
                     out.kd[j] = kd;
                 }

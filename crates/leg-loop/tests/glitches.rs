@@ -203,8 +203,24 @@ fn pd_bound() -> f64 {
     p.pd_torque_limit + 0.5
 }
 
+/// Cases per property: 1000 in the test suite, `PROPTEST_CASES` for more by hand.
+fn cases() -> u32 {
+    std::env::var("PROPTEST_CASES")
+        .ok()
+        .and_then(|v| v.parse().ok())
+        .unwrap_or(1000)
+}
+
+/// The run without a glitch (the same for every case: the emulated leg is deterministic).
+fn clean_run() -> &'static Run {
+    static CLEAN: std::sync::OnceLock<Run> = std::sync::OnceLock::new();
+    CLEAN.get_or_init(|| run(None, None, TICKS))
+}
+
+const TICKS: u64 = 1600;
+
 proptest! {
-    #![proptest_config(ProptestConfig { cases: 48, ..ProptestConfig::default() })]
+    #![proptest_config(ProptestConfig { cases: cases(), ..ProptestConfig::default() })]
 
     /// One glitched sample, or a burst shorter than the fault time, at any time from the
     /// first states through the ramp into Run: no trip, no PD command beyond the bound at the
@@ -216,8 +232,7 @@ proptest! {
         joint in 0usize..3,
         g in glitch(),
     ) {
-        const TICKS: u64 = 1600;
-        let clean = run(None, None, TICKS);
+        let clean = clean_run();
         prop_assert!(clean.states.contains(&SupervisorState::Run), "{:?}", clean.states);
         let glitched = run(Some((at, burst, joint, g)), None, TICKS);
         prop_assert!(!glitched.tripped, "{g:?} x{burst} at {at} tripped: {:?}", glitched.states);

@@ -9,6 +9,7 @@
 
 use super::estimate_error::EstimateTruth;
 use a1_proto::Leg;
+use leg_loop::names::Implausible;
 use leg_loop::telemetry::{ControllerMode, Event, FaultReason, JOINTS, Sample, SupervisorState};
 use serde::{Deserialize, Serialize};
 use serde_json::{Value, json};
@@ -54,6 +55,14 @@ pub struct StateMessage {
     /// Motor winding temperatures, deg C (absent in recordings made before it was recorded).
     #[serde(default)]
     pub temperature: [f64; JOINTS],
+    /// Why this tick's state was not used (`none`: it was, or none came); q, dq, tau_est and
+    /// temperature are then the last plausible state's (absent in older recordings).
+    #[serde(default)]
+    pub implausible: Implausible,
+    /// The newest state's age by the robot's clock, relative to the least late seen, ms
+    /// (absent in older recordings).
+    #[serde(default)]
+    pub state_age_ms: f64,
 }
 
 /// References and commands at one tick.
@@ -135,6 +144,8 @@ impl StateMessage {
             dq: s.dq,
             tau_est: s.tau_est,
             temperature: s.temperature,
+            implausible: s.implausible,
+            state_age_ms: s.state_age_ns as f64 * 1e-6,
         }
     }
 }
@@ -378,6 +389,11 @@ pub fn state_schema() -> Value {
             "dq": per_joint("measured joint velocity, rad/s"),
             "tau_est": per_joint("torque estimated by the motors, N m"),
             "temperature": per_joint("motor winding temperature, deg C"),
+            "implausible": { "type": "string",
+                             "enum": Implausible::names().map(Value::from).collect::<Vec<_>>(),
+                             "description": "why this tick's state was not used (none: it was, or none came); the measured values are then the last plausible state's" },
+            "state_age_ms": { "type": "number",
+                              "description": "the newest state's age by the robot's clock, relative to the least late seen, ms" },
         })),
         &[
             "tick",
