@@ -4,7 +4,9 @@
 //! status server entirely blocked; socket mode, stale and foreign files; `a1leg estop` and
 //! `a1leg status --estop` with and without a daemon.
 
+mod support;
 use a1legd::estop::{EstopService, EstopServiceConfig, EstopServiceError};
+use a1legd::socket_file::SocketFileError;
 use a1legd::status::{Command, Peer, RearmPolicy, StatusServer, StatusServerConfig};
 use a1legd_api::estop::{self, EstopError, MAX_REASON_BYTES};
 use a1legd_api::status::{self, MAX_CLIENTS, StatusProvider, StatusSnapshot};
@@ -16,10 +18,11 @@ use std::os::unix::fs::{FileTypeExt, PermissionsExt};
 use std::os::unix::net::{SocketAddr, UnixDatagram, UnixListener, UnixStream};
 use std::path::{Path, PathBuf};
 use std::process::Command as Process;
+use std::sync::Arc;
 use std::sync::atomic::{AtomicBool, AtomicU64, Ordering};
-use std::sync::{Arc, Mutex, OnceLock, PoisonError};
 use std::thread::JoinHandle;
 use std::time::{Duration, Instant};
+use support::{captured_logs, log_lines_with};
 
 struct Fixture {
     status_socket: PathBuf,
@@ -358,7 +361,13 @@ fn a_stale_socket_is_replaced_a_live_one_and_other_files_are_refused() {
         assert!(estop::send(&path, "x").unwrap().response.ok, "{stale}");
         // A second daemon is refused and leaves the first one serving.
         let err = EstopService::start(config_for(&path)).err().unwrap();
-        assert!(matches!(err, EstopServiceError::InUse { .. }), "{err}");
+        assert!(
+            matches!(
+                err,
+                EstopServiceError::Socket(SocketFileError::InUse { .. })
+            ),
+            "{err}"
+        );
         assert!(err.to_string().contains("already running"), "{err}");
         assert!(estop::send(&path, "x").unwrap().response.ok);
         service.shutdown();
@@ -368,13 +377,25 @@ fn a_stale_socket_is_replaced_a_live_one_and_other_files_are_refused() {
     // A live socket of another kind is not ours to remove.
     let listener = UnixListener::bind(&path).unwrap();
     let err = EstopService::start(config_for(&path)).err().unwrap();
-    assert!(matches!(err, EstopServiceError::Probe { .. }), "{err}");
+    assert!(
+        matches!(
+            err,
+            EstopServiceError::Socket(SocketFileError::Probe { .. })
+        ),
+        "{err}"
+    );
     drop(listener);
     std::fs::remove_file(&path).unwrap();
 
     std::fs::write(&path, "keep me").unwrap();
     let err = EstopService::start(config_for(&path)).err().unwrap();
-    assert!(matches!(err, EstopServiceError::NotASocket { .. }), "{err}");
+    assert!(
+        matches!(
+            err,
+            EstopServiceError::Socket(SocketFileError::NotASocket { .. })
+        ),
+        "{err}"
+    );
     let message = err.to_string();
     assert!(
         message.contains(&*path.to_string_lossy()) && message.contains("not a socket"),
@@ -385,7 +406,10 @@ fn a_stale_socket_is_replaced_a_live_one_and_other_files_are_refused() {
     let missing = dir.path().join("no-such-dir").join("estop.sock");
     let err = EstopService::start(config_for(&missing)).err().unwrap();
     assert!(
-        matches!(err, EstopServiceError::MissingDirectory { .. }),
+        matches!(
+            err,
+            EstopServiceError::Socket(SocketFileError::MissingDirectory { .. })
+        ),
         "{err}"
     );
 }
@@ -822,35 +846,6 @@ fn hostile_clients_on_both_sockets_delay_no_operator_estop() {
 
 // ---- logs ----
 
-/// Everything logged in this test binary from the first call on.
-fn captured_logs() -> Arc<Mutex<Vec<u8>>> {
-    struct Sink(Arc<Mutex<Vec<u8>>>);
-    impl Write for Sink {
-        fn write(&mut self, bytes: &[u8]) -> std::io::Result<usize> {
-            let mut buf = self.0.lock().unwrap_or_else(PoisonError::into_inner);
-            buf.extend_from_slice(bytes);
-            Ok(bytes.len())
-        }
-        fn flush(&mut self) -> std::io::Result<()> {
-            Ok(())
-        }
-    }
-    static LOGS: OnceLock<Arc<Mutex<Vec<u8>>>> = OnceLock::new();
-    LOGS.get_or_init(|| {
-        let logs = Arc::new(Mutex::new(Vec::new()));
-        let sink = logs.clone();
-        let subscriber = tracing_subscriber::fmt()
-            .with_ansi(false)
-            .with_max_level(tracing_subscriber::filter::LevelFilter::INFO)
-            .with_writer(move || Sink(sink.clone()))
-            .finish();
-        // The service logs from its own thread: only a global subscriber sees it.
-        tracing_subscriber::util::SubscriberInitExt::init(subscriber);
-        logs
-    })
-    .clone()
-}
-
 #[test]
 fn an_estop_is_logged_with_who_sent_it() {
     let logs = captured_logs();
@@ -860,13 +855,8 @@ fn an_estop_is_logged_with_who_sent_it() {
     let who = format!("uid={} gid={} pid={}", me().uid, me().gid, me().pid);
     // Logged after the answer: wait for the line.
     wait_until("the e-stop is logged", || {
-        let text = String::from_utf8_lossy(&logs.lock().unwrap_or_else(PoisonError::into_inner))
-            .into_owned();
-        text.lines().any(|l| {
-            l.contains("WARN")
-                && l.contains("operator e-stop")
-                && l.contains(&reason)
-                && l.contains(&who)
-        })
+        log_lines_with(&logs, &reason)
+            .iter()
+            .any(|l| l.contains("WARN") && l.contains("operator e-stop") && l.contains(&who))
     });
 }

@@ -3,6 +3,8 @@
 //! nobody, a bounded number at once), e-stop latency, who may re-arm (peer credentials),
 //! socket mode, stale socket removal, refusals, and the `a1leg status` client.
 
+mod support;
+use a1legd::socket_file::SocketFileError;
 use a1legd::status::{
     Command, Peer, RearmGrant, RearmPolicy, StatusServer, StatusServerConfig, StatusServerError,
 };
@@ -15,9 +17,10 @@ use std::os::unix::fs::{FileTypeExt, PermissionsExt};
 use std::os::unix::net::{UnixListener, UnixStream};
 use std::path::{Path, PathBuf};
 use std::process::Command as Process;
+use std::sync::Arc;
 use std::sync::atomic::{AtomicU64, Ordering};
-use std::sync::{Arc, Mutex, OnceLock, PoisonError};
 use std::time::{Duration, Instant};
+use support::{captured_logs, log_lines_with};
 
 /// A provider whose snapshot changes with every call (so the test sees it is called per
 /// request, not cached).
@@ -495,7 +498,13 @@ fn stale_socket_is_replaced_but_a_live_one_is_refused() {
 
     // A second daemon on the same socket is refused and leaves the first one serving.
     let err = StatusServer::start(config_for(&socket)).err().unwrap();
-    assert!(matches!(err, StatusServerError::InUse { .. }), "{err}");
+    assert!(
+        matches!(
+            err,
+            StatusServerError::Socket(SocketFileError::InUse { .. })
+        ),
+        "{err}"
+    );
     assert!(err.to_string().contains("already running"), "{err}");
     assert!(status::request(&socket, &Request::Status).unwrap().ok);
     drop(server);
@@ -506,7 +515,10 @@ fn missing_directory_and_non_socket_files_are_clear_errors() {
     let dir = tempfile::tempdir().unwrap();
     let missing = dir.path().join("no-such-dir").join("status.sock");
     let err = StatusServer::start(config_for(&missing)).err().unwrap();
-    assert!(matches!(err, StatusServerError::MissingDirectory { .. }));
+    assert!(matches!(
+        err,
+        StatusServerError::Socket(SocketFileError::MissingDirectory { .. })
+    ));
     let text = err.to_string();
     assert!(
         text.contains("no-such-dir") && text.contains("does not exist"),
@@ -516,7 +528,13 @@ fn missing_directory_and_non_socket_files_are_clear_errors() {
     let regular = dir.path().join("status.sock");
     std::fs::write(&regular, "keep me").unwrap();
     let err = StatusServer::start(config_for(&regular)).err().unwrap();
-    assert!(matches!(err, StatusServerError::NotASocket { .. }), "{err}");
+    assert!(
+        matches!(
+            err,
+            StatusServerError::Socket(SocketFileError::NotASocket { .. })
+        ),
+        "{err}"
+    );
     assert_eq!(std::fs::read_to_string(&regular).unwrap(), "keep me");
 }
 
@@ -984,45 +1002,6 @@ fn a1leg_status_tells_not_running_from_not_allowed_from_not_a_socket() {
         );
         assert!(stderr.contains("mode 0700"), "{stderr}");
     }
-}
-
-/// Everything logged in this test binary from the first call on (all tests: callers look for
-/// their own lines).
-fn captured_logs() -> Arc<Mutex<Vec<u8>>> {
-    struct Sink(Arc<Mutex<Vec<u8>>>);
-    impl Write for Sink {
-        fn write(&mut self, bytes: &[u8]) -> std::io::Result<usize> {
-            let mut buf = self.0.lock().unwrap_or_else(PoisonError::into_inner);
-            buf.extend_from_slice(bytes);
-            Ok(bytes.len())
-        }
-        fn flush(&mut self) -> std::io::Result<()> {
-            Ok(())
-        }
-    }
-    static LOGS: OnceLock<Arc<Mutex<Vec<u8>>>> = OnceLock::new();
-    LOGS.get_or_init(|| {
-        let logs = Arc::new(Mutex::new(Vec::new()));
-        let sink = logs.clone();
-        let subscriber = tracing_subscriber::fmt()
-            .with_ansi(false)
-            .with_max_level(tracing_subscriber::filter::LevelFilter::INFO)
-            .with_writer(move || Sink(sink.clone()))
-            .finish();
-        // The server logs from its own threads: only a global subscriber sees them.
-        tracing_subscriber::util::SubscriberInitExt::init(subscriber);
-        logs
-    })
-    .clone()
-}
-
-fn log_lines_with(logs: &Mutex<Vec<u8>>, needle: &str) -> Vec<String> {
-    let text =
-        String::from_utf8_lossy(&logs.lock().unwrap_or_else(PoisonError::into_inner)).into_owned();
-    text.lines()
-        .filter(|l| l.contains(needle))
-        .map(str::to_string)
-        .collect()
 }
 
 #[test]

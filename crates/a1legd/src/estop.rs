@@ -24,11 +24,10 @@
 
 use crate::status::{Command, Peer};
 use a1legd_api::estop::{MAX_REASON_BYTES, split_id, truncate_reason};
-use a1legd_api::status::{Response, SOCKET_MODE};
+use a1legd_api::status::Response;
 use leg_loop::LoopShared;
 use leg_loop::supervisor::OperatorRequest;
 use std::os::fd::AsRawFd;
-use std::os::unix::fs::{FileTypeExt, PermissionsExt};
 use std::os::unix::net::UnixDatagram;
 use std::path::{Path, PathBuf};
 use std::sync::Arc;
@@ -47,40 +46,8 @@ const RECEIVE_BYTES: usize = 2048;
 /// Why the e-stop service could not start.
 #[derive(Debug, thiserror::Error)]
 pub enum EstopServiceError {
-    #[error(
-        "the e-stop socket directory {dir} does not exist (create it, or under systemd \
-         set RuntimeDirectory=a1legd)"
-    )]
-    MissingDirectory { dir: PathBuf },
-    #[error("{path} exists and is not a socket; refusing to replace it with the e-stop socket")]
-    NotASocket { path: PathBuf },
-    #[error("another process is serving the e-stop socket {path} (is a1legd already running?)")]
-    InUse { path: PathBuf },
-    #[error("cannot tell whether the e-stop socket {path} is in use: {source}")]
-    Probe {
-        path: PathBuf,
-        #[source]
-        source: std::io::Error,
-    },
-    #[error("cannot remove the stale e-stop socket {path}: {source}")]
-    RemoveStale {
-        path: PathBuf,
-        #[source]
-        source: std::io::Error,
-    },
-    #[error("cannot bind the e-stop socket {path}: {source}")]
-    Bind {
-        path: PathBuf,
-        #[source]
-        source: std::io::Error,
-    },
-    #[error("cannot set mode {mode:o} on the e-stop socket {path}: {source}")]
-    Permissions {
-        path: PathBuf,
-        mode: u32,
-        #[source]
-        source: std::io::Error,
-    },
+    #[error(transparent)]
+    Socket(#[from] crate::socket_file::SocketFileError),
     #[error("cannot ask for the senders' credentials on the e-stop socket {path}: {source}")]
     Credentials {
         path: PathBuf,
@@ -172,12 +139,14 @@ impl EstopService {
     pub fn start(config: EstopServiceConfig) -> Result<EstopService, EstopServiceError> {
         let path = config.socket_path.clone();
         let socket = bind_socket(&path)?;
-        let waker = socket
-            .try_clone()
-            .map_err(|source| EstopServiceError::Bind {
-                path: path.clone(),
-                source,
-            })?;
+        let waker =
+            socket
+                .try_clone()
+                .map_err(|source| crate::socket_file::SocketFileError::Bind {
+                    what: "e-stop socket",
+                    path: path.clone(),
+                    source,
+                })?;
         let stop = Arc::new(AtomicBool::new(false));
         let stats = Arc::new(Stats::default());
         let thread = {
@@ -246,68 +215,8 @@ impl Drop for EstopService {
 }
 
 fn bind_socket(path: &Path) -> Result<UnixDatagram, EstopServiceError> {
-    let dir = match path.parent() {
-        Some(d) if !d.as_os_str().is_empty() => d.to_path_buf(),
-        _ => PathBuf::from("."),
-    };
-    if !dir.is_dir() {
-        return Err(EstopServiceError::MissingDirectory { dir });
-    }
-    match std::fs::symlink_metadata(path) {
-        Ok(meta) if meta.file_type().is_socket() => {
-            let probe = UnixDatagram::unbound().map_err(|source| EstopServiceError::Probe {
-                path: path.to_path_buf(),
-                source,
-            })?;
-            match probe.connect(path) {
-                Ok(()) => {
-                    return Err(EstopServiceError::InUse {
-                        path: path.to_path_buf(),
-                    });
-                }
-                // Nothing bound to it: a crashed run's file.
-                Err(e)
-                    if matches!(
-                        e.kind(),
-                        std::io::ErrorKind::ConnectionRefused | std::io::ErrorKind::NotFound
-                    ) => {}
-                // E.g. a live socket of another type: not ours to remove.
-                Err(source) => {
-                    return Err(EstopServiceError::Probe {
-                        path: path.to_path_buf(),
-                        source,
-                    });
-                }
-            }
-            match std::fs::remove_file(path) {
-                Ok(()) => {}
-                Err(e) if e.kind() == std::io::ErrorKind::NotFound => {}
-                Err(source) => {
-                    return Err(EstopServiceError::RemoveStale {
-                        path: path.to_path_buf(),
-                        source,
-                    });
-                }
-            }
-        }
-        Ok(_) => {
-            return Err(EstopServiceError::NotASocket {
-                path: path.to_path_buf(),
-            });
-        }
-        Err(_) => {}
-    }
-    let socket = UnixDatagram::bind(path).map_err(|source| EstopServiceError::Bind {
-        path: path.to_path_buf(),
-        source,
-    })?;
-    std::fs::set_permissions(path, std::fs::Permissions::from_mode(SOCKET_MODE)).map_err(
-        |source| EstopServiceError::Permissions {
-            path: path.to_path_buf(),
-            mode: SOCKET_MODE,
-            source,
-        },
-    )?;
+    let socket =
+        crate::socket_file::bind(path, "e-stop socket", serving, |p| UnixDatagram::bind(p))?;
     let on: libc::c_int = 1;
     // SAFETY: SO_PASSCRED takes an int; `on` lives for the call, and the descriptor is
     // owned by `socket`.
@@ -327,6 +236,25 @@ fn bind_socket(path: &Path) -> Result<UnixDatagram, EstopServiceError> {
         });
     }
     Ok(socket)
+}
+
+/// Whether a live process serves the datagram socket at `path`: one bound to it takes a
+/// connection; a crashed run's file refuses it. Anything else (a live socket of another
+/// type) cannot be told, and is not ours to remove.
+fn serving(path: &Path) -> std::io::Result<bool> {
+    let probe = UnixDatagram::unbound()?;
+    match probe.connect(path) {
+        Ok(()) => Ok(true),
+        Err(e)
+            if matches!(
+                e.kind(),
+                std::io::ErrorKind::ConnectionRefused | std::io::ErrorKind::NotFound
+            ) =>
+        {
+            Ok(false)
+        }
+        Err(e) => Err(e),
+    }
 }
 
 fn serve(socket: &UnixDatagram, config: &EstopServiceConfig, stop: &AtomicBool, stats: &Stats) {

@@ -13,6 +13,7 @@ pub mod recorder;
 pub mod ros2;
 pub mod rt;
 pub mod sdnotify;
+pub mod socket_file;
 #[cfg(feature = "stall-injection")]
 pub mod stall;
 pub mod status;

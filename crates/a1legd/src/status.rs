@@ -36,7 +36,7 @@ use crate::live::LiveStats;
 use crate::recorder::RecorderStats;
 use crate::ros2::Ros2Stats;
 use a1legd_api::status::{
-    IO_TIMEOUT, MAX_CLIENTS, MAX_REQUEST_BYTES, Request, Response, SOCKET_MODE, StatusProvider,
+    IO_TIMEOUT, MAX_CLIENTS, MAX_REQUEST_BYTES, Request, Response, StatusProvider,
     TOO_MANY_CLIENTS, parse_request,
 };
 use leg_loop::LoopShared;
@@ -46,7 +46,6 @@ use std::collections::HashMap;
 use std::io::{Read, Write};
 use std::net::Shutdown;
 use std::os::fd::AsRawFd;
-use std::os::unix::fs::{FileTypeExt, PermissionsExt};
 use std::os::unix::net::{UnixListener, UnixStream};
 use std::path::{Path, PathBuf};
 use std::sync::atomic::{AtomicBool, Ordering};
@@ -74,34 +73,8 @@ pub enum Command {
 /// Why the status server could not start.
 #[derive(Debug, thiserror::Error)]
 pub enum StatusServerError {
-    #[error(
-        "the status socket directory {dir} does not exist (create it, or under systemd \
-         set RuntimeDirectory=a1legd)"
-    )]
-    MissingDirectory { dir: PathBuf },
-    #[error("{path} exists and is not a socket; refusing to replace it")]
-    NotASocket { path: PathBuf },
-    #[error("another process is serving the status socket {path} (is a1legd already running?)")]
-    InUse { path: PathBuf },
-    #[error("cannot remove the stale status socket {path}: {source}")]
-    RemoveStale {
-        path: PathBuf,
-        #[source]
-        source: std::io::Error,
-    },
-    #[error("cannot bind the status socket {path}: {source}")]
-    Bind {
-        path: PathBuf,
-        #[source]
-        source: std::io::Error,
-    },
-    #[error("cannot set mode {mode:o} on the status socket {path}: {source}")]
-    Permissions {
-        path: PathBuf,
-        mode: u32,
-        #[source]
-        source: std::io::Error,
-    },
+    #[error(transparent)]
+    Socket(#[from] crate::socket_file::SocketFileError),
     #[error("cannot start the status server thread: {0}")]
     Thread(#[source] std::io::Error),
 }
@@ -177,12 +150,14 @@ impl StatusServer {
     pub fn start(config: StatusServerConfig) -> Result<StatusServer, StatusServerError> {
         let path = config.socket_path.clone();
         let listener = bind_socket(&path)?;
-        let waker = listener
-            .try_clone()
-            .map_err(|source| StatusServerError::Bind {
-                path: path.clone(),
-                source,
-            })?;
+        let waker =
+            listener
+                .try_clone()
+                .map_err(|source| crate::socket_file::SocketFileError::Bind {
+                    what: "status socket",
+                    path: path.clone(),
+                    source,
+                })?;
         let inner = Arc::new(Inner {
             config,
             shutdown: AtomicBool::new(false),
@@ -260,44 +235,14 @@ impl Drop for StatusServer {
 }
 
 fn bind_socket(path: &Path) -> Result<UnixListener, StatusServerError> {
-    let dir = match path.parent() {
-        Some(d) if !d.as_os_str().is_empty() => d.to_path_buf(),
-        _ => PathBuf::from("."),
-    };
-    if !dir.is_dir() {
-        return Err(StatusServerError::MissingDirectory { dir });
-    }
-    match std::fs::symlink_metadata(path) {
-        Ok(meta) if meta.file_type().is_socket() => {
-            if UnixStream::connect(path).is_ok() {
-                return Err(StatusServerError::InUse {
-                    path: path.to_path_buf(),
-                });
-            }
-            std::fs::remove_file(path).map_err(|source| StatusServerError::RemoveStale {
-                path: path.to_path_buf(),
-                source,
-            })?;
-        }
-        Ok(_) => {
-            return Err(StatusServerError::NotASocket {
-                path: path.to_path_buf(),
-            });
-        }
-        Err(_) => {}
-    }
-    let listener = UnixListener::bind(path).map_err(|source| StatusServerError::Bind {
-        path: path.to_path_buf(),
-        source,
-    })?;
-    std::fs::set_permissions(path, std::fs::Permissions::from_mode(SOCKET_MODE)).map_err(
-        |source| StatusServerError::Permissions {
-            path: path.to_path_buf(),
-            mode: SOCKET_MODE,
-            source,
-        },
-    )?;
-    Ok(listener)
+    // Anything that accepts a connection serves it.
+    let serving = |p: &Path| Ok(UnixStream::connect(p).is_ok());
+    Ok(crate::socket_file::bind(
+        path,
+        "status socket",
+        serving,
+        |p| UnixListener::bind(p),
+    )?)
 }
 
 fn serve(listener: UnixListener, inner: Arc<Inner>) {
