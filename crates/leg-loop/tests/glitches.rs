@@ -41,12 +41,13 @@ struct GlitchLink {
     burst: u32,
     joint: usize,
     glitch: Glitch,
+    leg: Leg,
     implied: [f64; 3],
 }
 
 impl GlitchLink {
     fn corrupt(&self, s: &mut LowState) {
-        let m = &mut s.motor_state[Leg::FR.motors()[self.joint]];
+        let m = &mut s.motor_state[self.leg.motors()[self.joint]];
         match self.glitch {
             Glitch::Position(d) => m.q += d as f32,
             Glitch::Velocity(d) => m.dq += d as f32,
@@ -71,7 +72,7 @@ impl RobotLink for GlitchLink {
 
     fn send(&mut self, cmd: &LowCmd) -> bool {
         let (q, dq) = self.inner.robot().plant().true_state();
-        for (j, &m) in Leg::FR.motors().iter().enumerate() {
+        for (j, &m) in self.leg.motors().iter().enumerate() {
             let c = cmd.motor_cmd[m];
             let kp_term = if c.kp == 0.0 {
                 0.0
@@ -89,9 +90,9 @@ impl RobotLink for GlitchLink {
     }
 }
 
-fn leg_params() -> LegParams {
+fn leg_params(leg: Leg) -> LegParams {
     LegParams {
-        leg: Leg::FR,
+        leg,
         mode: Mode::Proposed,
         torque_limit: [33.5; 3],
         supervisor: SupervisorParams {
@@ -117,13 +118,18 @@ struct Run {
     tripped: bool,
 }
 
-/// Runs `ticks` ticks from power-on with the glitch, an e-stop at `estop_at` (a tick) if
-/// given.
-fn run(glitch: Option<(u32, u32, usize, Glitch)>, estop_at: Option<u64>, ticks: u64) -> Run {
+/// Runs `ticks` ticks from power-on of `leg` (the only one driven) with the glitch, an e-stop
+/// at `estop_at` (a tick) if given.
+fn run(
+    leg: Leg,
+    glitch: Option<(u32, u32, usize, Glitch)>,
+    estop_at: Option<u64>,
+    ticks: u64,
+) -> Run {
     let q0 = Vec3::new(0.0, 0.8, -1.5);
     let robot = leg_plant::EmulatedRobot::new(
         &leg_plant::Truth::a1_2022(),
-        &[Leg::FR],
+        &[leg],
         Robot::A1,
         q0,
         1,
@@ -138,6 +144,7 @@ fn run(glitch: Option<(u32, u32, usize, Glitch)>, estop_at: Option<u64>, ticks: 
         burst,
         joint,
         glitch,
+        leg,
         implied: [0.0; 3],
     };
     let params = LoopParams {
@@ -146,15 +153,16 @@ fn run(glitch: Option<(u32, u32, usize, Glitch)>, estop_at: Option<u64>, ticks: 
         robot: Robot::A1,
         other_motors: a1_proto::MotorCmd::init(),
         fault_scope: FaultScope::Robot,
-        legs: [Some(leg_params()), None, None, None],
+        legs: std::array::from_fn(|i| (i == leg.index()).then(|| leg_params(leg))),
     };
     let mut config = ControllerConfig::tuned();
     config.mode = Mode::Proposed;
     config.reference = HarmonicReference::paper();
     let controller =
-        Box::new(Controller::new(&config, &LegModel::a1_nominal(Leg::FR)).expect("controller"));
-    let mut lp =
-        ControlLoop::new(link, params, [Some(controller), None, None, None]).expect("loop");
+        Box::new(Controller::new(&config, &LegModel::a1_nominal(leg)).expect("controller"));
+    let mut controllers = [None, None, None, None];
+    controllers[leg.index()] = Some(controller);
+    let mut lp = ControlLoop::new(link, params, controllers).expect("loop");
     let mut clock = ManualClock::new(0);
     let mut out = Run::default();
     for k in 0..ticks {
@@ -199,7 +207,7 @@ fn glitch() -> impl Strategy<Value = Glitch> {
 /// The PD bound at the true state: the configured limit, plus what one period of motion
 /// (the measurement is a tick old) and the sensor noise add through the gains.
 fn pd_bound() -> f64 {
-    let p = leg_params().supervisor;
+    let p = leg_params(Leg::FR).supervisor;
     p.pd_torque_limit + 0.5
 }
 
@@ -211,10 +219,15 @@ fn cases() -> u32 {
         .unwrap_or(1000)
 }
 
-/// The run without a glitch (the same for every case: the emulated leg is deterministic).
-fn clean_run() -> &'static Run {
-    static CLEAN: std::sync::OnceLock<Run> = std::sync::OnceLock::new();
-    CLEAN.get_or_init(|| run(None, None, TICKS))
+/// The run of `leg` without a glitch (the same for every case: the emulated leg is
+/// deterministic).
+fn clean_run(leg: Leg) -> &'static Run {
+    static CLEAN: [std::sync::OnceLock<Run>; 4] = [const { std::sync::OnceLock::new() }; 4];
+    CLEAN[leg.index()].get_or_init(|| run(leg, None, None, TICKS))
+}
+
+fn any_leg() -> impl Strategy<Value = Leg> {
+    (0usize..4).prop_map(|i| Leg::ALL[i])
 }
 
 const TICKS: u64 = 1600;
@@ -227,15 +240,16 @@ proptest! {
     /// true state, no Run command beyond the running peak without the glitch.
     #[test]
     fn a_glitch_in_any_state_drives_nothing_and_trips_nothing(
+        leg in any_leg(),
         at in 0u32..1500,
         burst in prop_oneof![Just(1u32), 2u32..15],
         joint in 0usize..3,
         g in glitch(),
     ) {
-        let clean = clean_run();
+        let clean = clean_run(leg);
         prop_assert!(clean.states.contains(&SupervisorState::Run), "{:?}", clean.states);
-        let glitched = run(Some((at, burst, joint, g)), None, TICKS);
-        prop_assert!(!glitched.tripped, "{g:?} x{burst} at {at} tripped: {:?}", glitched.states);
+        let glitched = run(leg, Some((at, burst, joint, g)), None, TICKS);
+        prop_assert!(!glitched.tripped, "{leg:?} {g:?} x{burst} at {at} tripped: {:?}", glitched.states);
         prop_assert!(glitched.pd_peak <= pd_bound(), "{g:?} at {at}: PD {} N m", glitched.pd_peak);
         prop_assert!(
             glitched.run_peak <= clean.run_peak * 1.05 + 0.5,
@@ -249,13 +263,14 @@ proptest! {
     /// leg: every command implies no more than the bound at the true state.
     #[test]
     fn a_glitch_while_damping_drives_nothing(
+        leg in any_leg(),
         after in 1u32..200,
         burst in prop_oneof![Just(1u32), 2u32..15],
         joint in 0usize..3,
         g in glitch(),
     ) {
         let estop = 1300u64;
-        let glitched = run(Some((estop as u32 + after, burst, joint, g)), Some(estop), estop + 300);
+        let glitched = run(leg, Some((estop as u32 + after, burst, joint, g)), Some(estop), estop + 300);
         prop_assert!(glitched.pd_peak <= pd_bound(), "{g:?}: PD {} N m", glitched.pd_peak);
     }
 }
@@ -264,8 +279,9 @@ proptest! {
 /// time and damps; the leg is never driven toward the wrong reading.
 #[test]
 fn a_lasting_glitch_in_run_trips_within_the_fault_time() {
-    let fault_ticks = leg_params().supervisor.implausible_fault_ns / MS;
+    let fault_ticks = leg_params(Leg::FR).supervisor.implausible_fault_ns / MS;
     let r = run(
+        Leg::FR,
         Some((1400, 10_000, 2, Glitch::Position(0.8))),
         None,
         1400 + fault_ticks + 5,
