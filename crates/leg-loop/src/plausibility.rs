@@ -9,9 +9,10 @@
 //! for `implausible_fault_ns` ([`crate::supervisor`]).
 //!
 //! A lasting change that is real (an encoder that was re-zeroed, a leg knocked while the loop
-//! is not driving it) is adopted once `start_states` consecutive states agree with each
-//! other, and only while the leg is not being driven (not in Ramp or Run), so no new pose ever
-//! reaches the controller without a trip first.
+//! is not driving it) is adopted once it has lasted `implausible_fault_ns` and the last
+//! `start_states` states agree with each other, and only while the leg is not being driven
+//! (not in Ramp or Run), so no new pose ever reaches the controller without a trip first, and
+//! a burst shorter than the fault time is never adopted (it is as good as lost states).
 
 // Joint loops index several parallel fixed-size arrays at once.
 #![allow(clippy::needless_range_loop)]
@@ -101,7 +102,12 @@ impl PlausibilityFilter {
         });
         self.agreeing = if agrees { self.agreeing + 1 } else { 1 };
         self.candidate = Some(seen);
-        if may_adopt && self.agreeing >= p.start_states.max(1) && absolute_check(&m, p).is_none() {
+        let lasting = self.implausible_for_ns(now_ns) >= p.implausible_fault_ns;
+        if may_adopt
+            && lasting
+            && self.agreeing >= p.start_states.max(1)
+            && absolute_check(&m, p).is_none()
+        {
             self.accept(seen);
             return Verdict {
                 plausible: Some(m),

@@ -1,7 +1,8 @@
-//! The 1 kHz tick, in five stages:
+//! The 1 kHz tick, in six stages:
 //!
 //! ```text
-//! read       newest state from the link        -> Reading { fresh }
+//! read       newest state from the link        -> Reading { fresh, late }  (robot tick, age)
+//! plausible  per leg: what the motor can do    -> the state, or the last plausible one
 //! supervise  the safety state machine          -> Supervised { action, transition }
 //! control    the controller, when told to run  -> Controlled { action, tau_raw, desired }
 //! command    limits and the switch blend, wire -> Commanded { tau, kp, kd, exit }  -> link.send

@@ -29,6 +29,8 @@ enum Glitch {
     NotFinite,
     /// The robot's tick leaps ahead by this many ms.
     Tick(u32),
+    /// Not a glitch: the state is lost (the twin every glitch is compared with).
+    Lost,
 }
 
 /// The plant link with a glitch on the states it answers with, and the torque each command
@@ -55,6 +57,7 @@ impl GlitchLink {
             Glitch::Temperature(d) => m.temperature = m.temperature.saturating_add(d),
             Glitch::NotFinite => m.dq = f32::NAN,
             Glitch::Tick(d) => s.tick = s.tick.wrapping_add(d),
+            Glitch::Lost => {}
         }
     }
 }
@@ -65,6 +68,9 @@ impl RobotLink for GlitchLink {
         let k = self.answers;
         self.answers += 1;
         if k >= self.glitch_at && k < self.glitch_at + self.burst {
+            if matches!(self.glitch, Glitch::Lost) {
+                return None;
+            }
             self.corrupt(&mut s);
         }
         Some(s)
@@ -114,6 +120,8 @@ struct Run {
     /// Run command, N m.
     pd_peak: f64,
     run_peak: f64,
+    /// The torque commanded on each Run tick (tick, torque).
+    run_torques: Vec<(u64, [f64; 3])>,
     states: Vec<SupervisorState>,
     tripped: bool,
 }
@@ -174,6 +182,7 @@ fn run(
         let worst = lp.link().implied.iter().fold(0.0f64, |a, t| a.max(t.abs()));
         if sample.state == SupervisorState::Run {
             out.run_peak = out.run_peak.max(worst);
+            out.run_torques.push((k, sample.tau_cmd));
         } else {
             out.pd_peak = out.pd_peak.max(worst);
         }
@@ -237,7 +246,10 @@ proptest! {
 
     /// One glitched sample, or a burst shorter than the fault time, at any time from the
     /// first states through the ramp into Run: no trip, no PD command beyond the bound at the
-    /// true state, no Run command beyond the running peak without the glitch.
+    /// true state, and in Run the very torques of the same run with those states lost (an
+    /// implausible state is used as no state at all; a single lost state is what the loop
+    /// rides through all the time); a single glitch, or a leaping tick, within the running
+    /// peak without it.
     #[test]
     fn a_glitch_in_any_state_drives_nothing_and_trips_nothing(
         leg in any_leg(),
@@ -246,17 +258,35 @@ proptest! {
         joint in 0usize..3,
         g in glitch(),
     ) {
+        // From the very first state on for a whole start window, a glitch is all the loop
+        // has ever seen of the leg: it starts from it, and trips when the true states come
+        // (safe, tested by `a_glitch_that_fills_the_start_window_trips_in_the_ramp`).
+        let start_states = leg_params(leg).supervisor.start_states;
+        prop_assume!(!(at == 0 && burst >= start_states));
         let clean = clean_run(leg);
         prop_assert!(clean.states.contains(&SupervisorState::Run), "{:?}", clean.states);
         let glitched = run(leg, Some((at, burst, joint, g)), None, TICKS);
         prop_assert!(!glitched.tripped, "{leg:?} {g:?} x{burst} at {at} tripped: {:?}", glitched.states);
         prop_assert!(glitched.pd_peak <= pd_bound(), "{g:?} at {at}: PD {} N m", glitched.pd_peak);
-        prop_assert!(
-            glitched.run_peak <= clean.run_peak * 1.05 + 0.5,
-            "{g:?} at {at}: Run {} N m, {} without the glitch",
-            glitched.run_peak,
-            clean.run_peak
-        );
+        // A leaping tick leaves the motor data true: ten that agree are believed (a reset
+        // clock), so the loop may use more of them than the lost twin has. A glitched very
+        // first state has nothing to be judged against: it is the reference until the true
+        // states that follow agree for long enough (safe, but later than the twin).
+        if !matches!(g, Glitch::Tick(_)) && at > 0 {
+            let lost = run(leg, Some((at, burst, joint, Glitch::Lost)), None, TICKS);
+            prop_assert!(
+                glitched.run_torques == lost.run_torques,
+                "{leg:?} {g:?} x{burst} at {at}: Run torques differ from the same states lost"
+            );
+        }
+        if burst == 1 || matches!(g, Glitch::Tick(_)) {
+            prop_assert!(
+                glitched.run_peak <= clean.run_peak * 1.05 + 0.5,
+                "{g:?} at {at}: Run {} N m, {} without the glitch",
+                glitched.run_peak,
+                clean.run_peak
+            );
+        }
     }
 
     /// In Fault (damping after an e-stop), a glitch cannot make a damping command drive the
@@ -288,5 +318,29 @@ fn a_lasting_glitch_in_run_trips_within_the_fault_time() {
     );
     assert!(r.tripped, "{:?}", r.states);
     assert_eq!(r.states.last(), Some(&SupervisorState::Fault));
+    assert!(r.pd_peak <= pd_bound(), "{}", r.pd_peak);
+}
+
+/// A glitch from the very first state on for a whole start window (the hip reads 10 deg C
+/// hotter) is all the loop has seen of the leg: it starts from it; when the true states come,
+/// they are implausible against it and the leg, now driven, trips: never driven from them.
+#[test]
+fn a_glitch_that_fills_the_start_window_trips_in_the_ramp() {
+    let start_states = leg_params(Leg::FR).supervisor.start_states;
+    let r = run(
+        Leg::FR,
+        Some((0, start_states, 0, Glitch::Temperature(10))),
+        None,
+        400,
+    );
+    assert!(r.tripped, "{:?}", r.states);
+    assert_eq!(
+        r.states,
+        [
+            SupervisorState::Connecting,
+            SupervisorState::Ramp,
+            SupervisorState::Fault
+        ]
+    );
     assert!(r.pd_peak <= pd_bound(), "{}", r.pd_peak);
 }
