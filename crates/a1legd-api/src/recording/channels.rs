@@ -408,6 +408,8 @@ pub fn state_schema() -> Value {
             "dq",
             "tau_est",
             "temperature",
+            "implausible",
+            "state_age_ms",
         ],
     )
 }
