@@ -82,7 +82,7 @@ impl Ros2Stats {
             published: self.writes.published.load(Ordering::Relaxed),
             write_refused: self.writes.refused.load(Ordering::Relaxed),
             setpoints_accepted: self.setpoints.accepted.load(Ordering::Relaxed),
-            setpoints_refused: self.setpoints.refused.load(Ordering::Relaxed)
+            setpoints_refused: self.setpoints.refused.load(Ordering::Acquire)
                 + self.writes.undecodable.load(Ordering::Relaxed),
             last_refusal: self
                 .setpoints
@@ -293,7 +293,6 @@ fn gather(tick: &mut Vec<Sample>, legs: usize, sample: Sample) -> bool {
 
 /// Counts a refused setpoint and logs its reason the first time it is seen.
 fn refuse(counts: &SetpointCounts, logged: &mut HashSet<&'static str>, refusal: &Refusal) {
-    counts.refused.fetch_add(1, Ordering::Relaxed);
     let text = refusal.to_string();
     if logged.insert(refusal.kind()) {
         tracing::warn!(
@@ -301,10 +300,12 @@ fn refuse(counts: &SetpointCounts, logged: &mut HashSet<&'static str>, refusal: 
             "ROS 2 setpoint refused: {text} (logged once per reason; counted in the status)"
         );
     }
+    // The reason first, then the count: a status that shows this refusal counted names it.
     *counts
         .last_refusal
         .lock()
         .unwrap_or_else(PoisonError::into_inner) = Some(text);
+    counts.refused.fetch_add(1, Ordering::Release);
 }
 
 #[cfg(test)]
