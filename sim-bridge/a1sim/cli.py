@@ -69,11 +69,12 @@ def parser() -> argparse.ArgumentParser:
                         "(--leg FR: that one leg); the others hold the standing pose")
     p.add_argument("--truth", type=Path, default=None, help=f"truth file (default {DEFAULT_TRUTH})")
     p.add_argument("--urdf", type=Path, default=None, help="use this URDF instead of the truth file's")
-    p.add_argument("--seed", type=int, default=0, help="seed of the velocity noise")
+    p.add_argument("--seed", type=int, default=0, help="seed of the sensor noise")
     p.add_argument("--stats-json", type=Path, default=None, help="write the counters here on exit")
     p.add_argument("--no-friction", action="store_true", help="viscous and dry friction off")
     p.add_argument("--no-limits", action="store_true", help="hard stops at the joint limits off")
-    p.add_argument("--no-noise", action="store_true", help="velocity noise off")
+    p.add_argument("--no-noise", action="store_true",
+                   help="velocity and torque noise off (the velocity lag stays: it is no noise)")
     p.add_argument("--duration", type=_positive, default=None, help="exit after S wall-clock seconds")
     p.add_argument("--period-ms", type=_positive, default=1.0, help="control period, ms (lockstep: per command)")
     p.add_argument("--watchdog-ms", type=_positive, default=None,
@@ -103,7 +104,7 @@ def main(argv: list[str] | None = None) -> int:
         if args.no_limits:
             truth = truth.without_limits()
         if args.no_noise:
-            truth = dataclasses.replace(truth, velocity_noise_std=0.0)
+            truth = truth.without_noise()
         if args.rt_priority is not None:
             set_realtime_priority(args.rt_priority)
         sim = RobotSim(truth, args.legs, args.q0, args.seed, args.friction_model, args.implicit_damping)

@@ -4,7 +4,9 @@ Mirrors crates/leg-plant (Plant::step, one plant per simulated leg in EmulatedRo
 period is split into ceil(period / dt) equal substeps; at the start of every substep the
 motor law, the actuator limits and the hard stops are evaluated from the current state and
 held over the substep (the driver's fast inner loop); then MuJoCo takes one step. Sensors
-are taken at the end of the period.
+are taken at the end of the period: q rounded to the encoder resolution; dq the motor's own
+estimate, the joint velocity through a first-order lag plus Gaussian noise; tauEst the
+applied torque plus Gaussian noise, truncated to the wire's 1/256 N m.
 
 Any set of legs runs in one MuJoCo model (model.py): the legs hang from the welded trunk as
 separate kinematic trees, so MuJoCo computes each leg's dynamics with exactly the operations
@@ -46,7 +48,9 @@ AMBIENT_TEMPERATURE = 30.0
 TEMPERATURE_RISE_PER_TAU_SQ = 0.02
 THERMAL_TIME_CONSTANT = 120.0
 
-# Periods of velocity noise drawn at once.
+# Normal draws per leg and measurement: 3 for the velocity, then 3 for the torque.
+NOISE_PER_MEASUREMENT = 6
+# Measurements' worth of sensor noise drawn at once.
 NOISE_BLOCK = 1000
 # mock-motor's leg_seed: FR keeps the robot's seed, every other leg its own stream.
 _SEED_STRIDE = 0x9E37_79B9_7F4A_7C15
@@ -92,7 +96,7 @@ def round_half_away(x: float) -> float:
 
 
 def leg_seed(seed: int, leg: str) -> int:
-    """The seed of `leg`'s velocity noise (leg-plant's leg_seed): the robot's seed for FR, so
+    """The seed of `leg`'s sensor noise (leg-plant's leg_seed): the robot's seed for FR, so
     a one-leg FR robot keeps the noise it always had, and a different stream for each other
     leg, so legs at rest do not report the same noise."""
     return seed ^ ((leg_model.LEGS.index(leg) * _SEED_STRIDE) & _U64)
@@ -111,7 +115,7 @@ class Sensors:
 class RobotSim:
     """The legs `legs` (one leg's name or several; simulated in leg order FR, FL, RR, RL),
     each at rest at `q0` (hip, thigh, calf, as mock-motor starts every leg); `seed` drives
-    the velocity noise (leg_seed per leg).
+    the sensor noise (leg_seed per leg).
 
     Joint k is leg legs[k // 3]'s joint k % 3: commands, sensors, `applied` and the true
     state are all laid out that way (for one leg, simply hip, thigh, calf)."""
@@ -151,13 +155,16 @@ class RobotSim:
         self.rngs = [np.random.default_rng(leg_seed(seed, leg)) for leg in self.legs]
         self._noise_blocks: list[list[float]] = [[] for _ in self.legs]
         self._noise_next = [0] * len(self.legs)
+        # The motors' lagged velocity estimates, before noise: at rest, as the legs start.
+        self.lagged_dq = [0.0] * self.n_joints
+        self._lag_blend_for = math.nan
         self._dt = self.model.opt.timestep
         self._a_max = self._acceleration_bounds()
         self._margins_for = math.nan
         # Periods run as one MuJoCo call (every leg fast) and substep by substep (any leg slow).
         self.fast_periods = 0
         self.slow_periods = 0
-        self.measured = self._measure()
+        self.measured = self._measure(0.0)
 
     def _acceleration_bounds(self) -> list[float]:
         """Per leg, an upper bound of |ddq| anywhere: (peak torque + gravity, Coriolis and
@@ -220,7 +227,7 @@ class RobotSim:
             self.slow_periods += 1
         self.time += period
         self._heat(period)
-        self.measured = self._measure()
+        self.measured = self._measure(period)
 
     def _clear_of_stops_and_speed_fade(self, period: float) -> list[bool]:
         """Per leg: within one period from here none of its joints can reach a hard stop or
@@ -331,26 +338,42 @@ class RobotSim:
             self.temperature[i] += blend * (target - self.temperature[i])
 
     def _noise(self, k: int) -> list[float]:
-        """Three standard normal draws from leg k's stream; drawn in blocks (the same
-        sequence, fewer calls)."""
-        if self._noise_next[k] + 3 > len(self._noise_blocks[k]):
-            self._noise_blocks[k] = self.rngs[k].standard_normal(3 * NOISE_BLOCK).tolist()
+        """One measurement's standard normal draws from leg k's stream: 3 for the velocity,
+        then 3 for the torque; drawn in blocks (the same sequence, fewer calls)."""
+        n = NOISE_PER_MEASUREMENT
+        if self._noise_next[k] + n > len(self._noise_blocks[k]):
+            self._noise_blocks[k] = self.rngs[k].standard_normal(n * NOISE_BLOCK).tolist()
             self._noise_next[k] = 0
         i = self._noise_next[k]
-        self._noise_next[k] = i + 3
-        return self._noise_blocks[k][i : i + 3]
+        self._noise_next[k] = i + n
+        return self._noise_blocks[k][i : i + n]
 
-    def _measure(self) -> Sensors:
+    def _measure(self, period: float) -> Sensors:
+        """Samples the sensors at the end of a step of `period` seconds (0: at construction)."""
         t = self.truth
         res = t.encoder_resolution
         q = self.data.qpos.tolist()
         if res > 0.0:
             q = [round_half_away(v / res) * res for v in q]
-        # Always draw, so the noise sequence does not depend on the configured level.
-        noise = [x for k in range(len(self.legs)) for x in self._noise(k)]
-        std = t.velocity_noise_std
-        dq = [v + std * n for v, n in zip(self.data.qvel.tolist(), noise)]
-        tau_est = [math.trunc(v * 256.0) / 256.0 for v in self.applied]
+        if self._lag_blend_for != period:
+            lag = t.velocity_lag
+            self._lag_blend = 1.0 - math.exp(-period / lag) if lag > 0.0 else 1.0
+            self._lag_blend_for = period
+        blend = self._lag_blend
+        lagged = self.lagged_dq
+        for i, v in enumerate(self.data.qvel.tolist()):
+            # No lag: the velocity itself (a + 1 * (v - a) need not round to v).
+            lagged[i] = v if blend == 1.0 else lagged[i] + blend * (v - lagged[i])
+        # Always draw, velocity noise then torque noise, so the noise sequence does not
+        # depend on the configured levels.
+        v_std, t_std = t.velocity_noise_std, t.torque_noise_std
+        dq, tau_est = [], []
+        for k in range(len(self.legs)):
+            noise = self._noise(k)
+            for j in range(3):
+                i = 3 * k + j
+                dq.append(lagged[i] + v_std * noise[j])
+                tau_est.append(math.trunc((self.applied[i] + t_std * noise[3 + j]) * 256.0) / 256.0)
         temp = [int(min(max(round_half_away(v), -128), 127)) for v in self.temperature]
         return Sensors(tuple(q), tuple(dq), tuple(tau_est), tuple(temp))
 

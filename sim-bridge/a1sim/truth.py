@@ -17,7 +17,7 @@ _TOP = {"urdf", "armature", "viscous", "coulomb", "coulomb_smoothing", "payload_
         "motor", "sensors", "limits", "integrator"}
 _SECTIONS = {
     "motor": {"torque_limit", "velocity_limit", "brake_damping"},
-    "sensors": {"encoder_resolution", "velocity_noise_std"},
+    "sensors": {"encoder_resolution", "velocity_lag", "velocity_noise_std", "torque_noise_std"},
     "limits": {"enabled", "stiffness", "damping"},
     "integrator": {"kind", "dt"},
 }
@@ -40,8 +40,15 @@ class Truth:
     torque_limit: float
     velocity_limit: float
     brake_damping: float
+    # Encoder resolution, rad (q is reported rounded to a multiple of it).
     encoder_resolution: float
+    # Time constant of the motor's own velocity estimate (a first-order lag of the joint
+    # velocity), s; 0: no lag.
+    velocity_lag: float
+    # Standard deviation of the Gaussian noise on the reported velocity, rad/s.
     velocity_noise_std: float
+    # Standard deviation of the Gaussian noise on the reported torque estimate, N m.
+    torque_noise_std: float
     limits_enabled: bool
     limits_stiffness: float
     limits_damping: float
@@ -53,6 +60,10 @@ class Truth:
 
     def without_limits(self) -> Truth:
         return replace(self, limits_enabled=False)
+
+    def without_noise(self) -> Truth:
+        """The velocity and torque noise off; the velocity lag (deterministic) stays."""
+        return replace(self, velocity_noise_std=0.0, torque_noise_std=0.0)
 
 
 def load(path: str | Path) -> Truth:
@@ -125,7 +136,9 @@ def parse(text: str, base_dir: Path, origin: str = "<text>") -> Truth:
         velocity_limit=number("motor.velocity_limit", True),
         brake_damping=number("motor.brake_damping"),
         encoder_resolution=number("sensors.encoder_resolution"),
+        velocity_lag=number("sensors.velocity_lag"),
         velocity_noise_std=number("sensors.velocity_noise_std"),
+        torque_noise_std=number("sensors.torque_noise_std"),
         limits_enabled=enabled,
         limits_stiffness=number("limits.stiffness"),
         limits_damping=number("limits.damping"),

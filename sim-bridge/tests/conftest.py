@@ -35,9 +35,10 @@ def leg_urdf_path() -> Path:
     )
 
 
-def truth_text(*, friction: bool = True, limits: bool = True, noise: bool = True,
+def truth_text(*, friction: bool = True, limits: bool = True, noise: bool = True, lag: bool = True,
                encoder_resolution: float | None = None, urdf: Path | None = None) -> str:
-    """The repository's truth file with the URDF made absolute and effects switched off."""
+    """The repository's truth file with the URDF made absolute and effects switched off
+    (`noise`: the velocity and torque noise; `lag`: the velocity estimate's lag)."""
     import tomllib
 
     text = TRUTH.read_text()
@@ -49,8 +50,10 @@ def truth_text(*, friction: bool = True, limits: bool = True, noise: bool = True
             line = f'urdf = "{urdf or leg_urdf_path()}"'
         elif not friction and key in ("viscous", "coulomb"):
             line = f"{key} = [0.0, 0.0, 0.0]"
-        elif not noise and key == "velocity_noise_std":
-            line = "velocity_noise_std = 0.0"
+        elif not noise and key in ("velocity_noise_std", "torque_noise_std"):
+            line = f"{key} = 0.0"
+        elif not lag and key == "velocity_lag":
+            line = "velocity_lag = 0.0"
         elif encoder_resolution is not None and key == "encoder_resolution":
             line = f"encoder_resolution = {encoder_resolution!r}"
         elif not limits and key == "enabled":

@@ -1,9 +1,10 @@
 """sim-bridge against mock-motor: the same commands over UDP, in lockstep, to both emulators.
 
-Both read the same truth file (friction 0, hard stops off, no velocity noise, encoder
-resolution 0 so q leaves the robot unquantized) and integrate with the same semi-implicit
-Euler substeps, evaluating the same motor law at every substep. Only the rigid-body
-algorithms differ (MuJoCo's CRB/RNE against leg-dynamics'), and those agree to round-off.
+Both read the same truth file (friction 0, hard stops off, ideal sensors: no velocity or
+torque noise, no velocity lag, encoder resolution 0 so q leaves the robot unquantized) and
+integrate with the same semi-implicit Euler substeps, evaluating the same motor law at every
+substep. Only the rigid-body algorithms differ (MuJoCo's CRB/RNE against leg-dynamics'), and
+those agree to round-off.
 
 Bound. The physics: a per-substep relative discrepancy of a few 1e-16 in the acceleration
 (|ddq| < 200 rad/s^2) changes dq by < 1e-16 rad/s per 0.25 ms substep; over 8000 substeps
@@ -104,7 +105,8 @@ def run_both(tmp_path: Path, sequence, sim_armature: float | None = None, effect
     armature (to show the comparison can fail); `effects` keeps friction and hard stops on.
     `legs` ("FR" or "all") is both emulators' --legs; `sequence(k)` gives the records of
     motor slots 0, 1, ... (3 per simulated leg), and the traces hold those slots."""
-    truth = write_truth(tmp_path, friction=effects, limits=effects, noise=False, encoder_resolution=0.0)
+    truth = write_truth(tmp_path, friction=effects, limits=effects, noise=False, lag=False,
+                        encoder_resolution=0.0)
     sim_truth = truth
     if sim_armature is not None:
         sim_truth = tmp_path / "sim-truth.toml"

@@ -11,11 +11,16 @@ from conftest import TRUTH
 
 from a1sim import truth as truth_file
 from a1sim.codec import MODE_BRAKE, POS_STOP_F, VEL_STOP_F, MotorCmd
-from a1sim.leg import BRAKE, LegSim, _compile_law, limit_torque, motor_law
+from a1sim.leg import BRAKE, LegSim, _compile_law, leg_seed, limit_torque, motor_law
 
 
 def truth(urdf, **changes):
     return dataclasses.replace(truth_file.load(TRUTH), urdf=urdf, **changes)
+
+
+def quiet(urdf, **changes):
+    """The truth without sensor noise (velocity and torque; the velocity lag stays)."""
+    return truth(urdf, **changes).without_noise()
 
 
 def test_stop_markers_switch_their_terms_off():
@@ -56,7 +61,7 @@ def test_torque_is_clamped_and_cannot_drive_past_the_speed_limit():
 
 
 def test_torque_step_accelerates_the_joint_in_its_direction(urdf):
-    t = truth(urdf, velocity_noise_std=0.0)
+    t = quiet(urdf)
     sim = LegSim(t, "FR", (0.0, 0.8, -1.5))
     free = LegSim(t, "FR", (0.0, 0.8, -1.5))
     for _ in range(20):
@@ -67,7 +72,7 @@ def test_torque_step_accelerates_the_joint_in_its_direction(urdf):
 
 
 def test_pd_command_holds_the_leg_at_the_set_point(urdf):
-    sim = LegSim(truth(urdf, velocity_noise_std=0.0), "FR", (0.0, 0.8, -1.5))
+    sim = LegSim(quiet(urdf), "FR", (0.0, 0.8, -1.5))
     target = (0.1, 0.6, -1.2)
     cmd = [MotorCmd(q=q, dq=0.0, kp=60.0, kd=2.0) for q in target]
     for _ in range(2000):
@@ -79,14 +84,14 @@ def test_pd_command_holds_the_leg_at_the_set_point(urdf):
 
 
 def test_an_out_of_range_torque_is_limited_to_the_peak(urdf):
-    sim = LegSim(truth(urdf), "FR", (0.0, 0.8, -1.5))
+    sim = LegSim(quiet(urdf), "FR", (0.0, 0.8, -1.5))
     sim.step([MotorCmd(tau=-100.0), MotorCmd(), MotorCmd()], 0.001)
     assert sim.applied[0] == -33.5
     assert sim.sensors().tau_est[0] == -33.5
 
 
 def test_nan_set_point_brakes(urdf):
-    t = truth(urdf, velocity_noise_std=0.0)
+    t = quiet(urdf)
     nan = LegSim(t, "FR", (0.0, 0.8, -1.5))
     brake = LegSim(t, "FR", (0.0, 0.8, -1.5))
     for _ in range(50):
@@ -98,7 +103,7 @@ def test_nan_set_point_brakes(urdf):
 
 
 def test_brake_mode_damps_the_fall(urdf):
-    t = truth(urdf, velocity_noise_std=0.0)
+    t = quiet(urdf)
     braked = LegSim(t, "FR", (0.0, 0.8, -1.5))
     free = LegSim(t, "FR", (0.0, 0.8, -1.5))
     for _ in range(100):
@@ -108,7 +113,7 @@ def test_brake_mode_damps_the_fall(urdf):
 
 
 def test_hard_stop_holds_the_joint_near_its_limit(urdf):
-    t = truth(urdf, velocity_noise_std=0.0)
+    t = quiet(urdf)
     sim = LegSim(t, "FR", (0.0, 0.8, -1.5))
     # Push the calf into its upper stop (-0.916 rad) with 5 N m.
     for _ in range(1000):
@@ -123,22 +128,92 @@ def test_hard_stop_holds_the_joint_near_its_limit(urdf):
     assert off.true_state()[0][2] > upper + 0.5
 
 
-def test_sensors_quantize_q_and_add_seeded_noise(urdf):
-    t = truth(urdf)
-    a = LegSim(t, "FR", (0.0, 0.8, -1.5), seed=5)
-    b = LegSim(t, "FR", (0.0, 0.8, -1.5), seed=5)
-    c = LegSim(t, "FR", (0.0, 0.8, -1.5), seed=6)
-    for sim in (a, b, c):
-        sim.step([MotorCmd()] * 3, 0.001)
-    assert a.sensors() == b.sensors()
-    assert a.sensors().dq != c.sensors().dq
+def open_loop(k):
+    """Pure torque (Kp = Kd = 0): the leg falls from the standing pose and swings."""
+    s = k * 0.001
+    return [MotorCmd(tau=0.3 * math.sin(2.7 * s)), MotorCmd(tau=0.2 * math.sin(2.3 * s + 0.3)),
+            MotorCmd(tau=0.04 * math.sin(1.9 * s))]
+
+
+def sensed_run(t, seed, n=500):
+    """n periods of 1 ms of the open-loop torques: (sensors, true q, true dq, applied torque)
+    after each."""
+    sim = LegSim(t, "FR", (0.0, 0.8, -1.5), seed=seed)
+    out = []
+    for k in range(n):
+        sim.step(open_loop(k), 0.001)
+        q, dq = sim.true_state()
+        out.append((sim.sensors(), q, dq, np.array(sim.applied)))
+    return out
+
+
+def test_sensors_quantize_q_add_seeded_noise_and_truncate_tau_to_the_wire(urdf):
+    t = truth(urdf, velocity_lag=0.0)
+    assert t.velocity_noise_std > 0 and t.torque_noise_std > 0
+    a, b, c = sensed_run(t, 5), sensed_run(t, 5), sensed_run(t, 6)
+    assert [x[0] for x in a] == [x[0] for x in b], "same seed, same run"
+    np.testing.assert_array_equal(a[-1][2], c[-1][2], "the noise does not touch the physics")
+    assert a[-1][0].dq != c[-1][0].dq and a[-1][0].tau_est != c[-1][0].tau_est, "the noise depends on the seed"
     res = t.encoder_resolution
-    for v in a.sensors().q:
-        assert abs(v / res - round(v / res)) < 1e-6
-    true_q, true_dq = a.true_state()
-    assert np.abs(np.array(a.sensors().q) - true_q).max() <= res / 2 + 1e-12
-    noise = np.array(a.sensors().dq) - true_dq
-    assert 0 < np.abs(noise).max() < 6 * t.velocity_noise_std
+    velocity_noise, torque_noise = [], []
+    for s, q, dq, applied in a:
+        steps = np.array(s.q) / res
+        np.testing.assert_allclose(steps, np.round(steps), rtol=0, atol=1e-6)
+        assert np.abs(np.array(s.q) - q).max() <= res / 2 + 1e-12
+        wire = np.array(s.tau_est) * 256.0
+        np.testing.assert_array_equal(wire, np.trunc(wire))
+        velocity_noise.extend(np.array(s.dq) - dq)
+        torque_noise.extend(np.array(s.tau_est) - applied)
+    # 1500 samples each: the sample std is within 4 % of the true one at 2 sigma; the
+    # truncation to 1/256 N m adds a negligible (1/256)^2 / 3 to the torque's variance.
+    for what, noise, expected in (("velocity", velocity_noise, t.velocity_noise_std),
+                                  ("torque", torque_noise, t.torque_noise_std)):
+        std = np.std(noise)
+        assert abs(std - expected) < 0.1 * expected, f"{what} noise std {std}"
+        assert abs(np.mean(noise)) < 0.1 * expected, f"{what} noise mean {np.mean(noise)}"
+
+
+def test_without_noise_the_sensors_report_the_lagged_velocity_and_the_truncated_torque(urdf):
+    t = quiet(urdf)
+    lag = t.velocity_lag
+    assert lag > 0
+    run = sensed_run(t, 1)
+    blend = 1.0 - math.exp(-0.001 / lag)
+    expected = np.zeros(3)  # at rest, as the leg starts
+    largest_gap = 0.0
+    for s, _, dq, applied in run:
+        expected += blend * (dq - expected)
+        assert np.abs(np.array(s.dq) - expected).max() < 1e-12, (s.dq, expected)
+        largest_gap = max(largest_gap, np.abs(np.array(s.dq) - dq).max())
+        assert s.tau_est == tuple(math.trunc(x * 256.0) / 256.0 for x in applied)
+    assert largest_gap > 1e-3, f"the lag shows: {largest_gap}"
+    # Without the lag the sensor reports the joint velocity itself (the same update with a
+    # blend of 1: to round-off).
+    for s, _, dq, _ in sensed_run(dataclasses.replace(t, velocity_lag=0.0), 1, 50):
+        np.testing.assert_allclose(s.dq, dq, rtol=0, atol=1e-12)
+
+
+def test_the_noise_sequence_does_not_depend_on_the_levels(urdf):
+    """Per leg and measurement (one at construction, one per step) 6 draws from the leg's
+    stream: 3 scale the velocity noise, then 3 the torque noise, whatever the levels."""
+    base = truth(urdf, velocity_lag=0.0)
+    seed, n = 7, 20
+    draws = np.random.default_rng(leg_seed(seed, "FR")).standard_normal(6 * (n + 1)).reshape(n + 1, 6)
+    runs = {}
+    for v_std, t_std in ((0.0, 0.0), (0.1, 0.0), (0.0, 0.1), (0.3, 0.2)):
+        t = dataclasses.replace(base, velocity_noise_std=v_std, torque_noise_std=t_std)
+        runs[v_std, t_std] = run = sensed_run(t, seed, n)
+        for k, (s, _, dq, applied) in enumerate(run):
+            np.testing.assert_allclose(s.dq, dq + v_std * draws[k + 1, :3], rtol=0, atol=1e-12)
+            tau = applied + t_std * draws[k + 1, 3:]
+            np.testing.assert_array_equal(s.tau_est, np.trunc(tau * 256.0) / 256.0)
+    # The levels do not touch the physics.
+    ideal = runs[0.0, 0.0]
+    for run in runs.values():
+        for (_, q, dq, applied), (_, q0, dq0, applied0) in zip(run, ideal):
+            np.testing.assert_array_equal(q, q0)
+            np.testing.assert_array_equal(dq, dq0)
+            np.testing.assert_array_equal(applied, applied0)
 
 
 def test_substeps_follow_the_truth_dt(urdf):
@@ -165,7 +240,7 @@ def tracking_commands(k):
 
 
 def test_fast_periods_equal_the_substep_law_to_round_off(urdf):
-    t = truth(urdf, velocity_noise_std=0.0)
+    t = quiet(urdf)
     fast = LegSim(t, "FR", (0.0, 0.8, -1.5))
     slow = LegSim(t, "FR", (0.0, 0.8, -1.5), fast=False)
     a, b = run(fast, tracking_commands, 1000), run(slow, tracking_commands, 1000)
@@ -175,7 +250,7 @@ def test_fast_periods_equal_the_substep_law_to_round_off(urdf):
 
 
 def test_near_a_stop_the_period_is_run_substep_by_substep(urdf):
-    t = truth(urdf, velocity_noise_std=0.0)
+    t = quiet(urdf)
     fast = LegSim(t, "FR", (0.0, 0.8, -1.5))
     slow = LegSim(t, "FR", (0.0, 0.8, -1.5), fast=False)
 
@@ -249,14 +324,17 @@ def test_each_of_four_legs_is_the_leg_simulated_alone(urdf, changes, friction_mo
 
 
 def test_legs_have_their_own_noise_streams_and_fr_keeps_the_robot_seed(urdf):
-    t = truth(urdf)
+    t = truth(urdf, velocity_lag=0.0)
     robot = LegSim(t, ("FR", "FL", "RR", "RL"), (0.0, 0.8, -1.5), seed=9)
     fr = LegSim(t, "FR", (0.0, 0.8, -1.5), seed=9)
     for sim in (robot, fr):
         sim.step([BRAKE] * sim.n_joints, 0.001)
     noise = np.array(robot.sensors().dq) - robot.true_state()[1]
     assert robot.sensors().dq[:3] == fr.sensors().dq
+    assert robot.sensors().tau_est[:3] == fr.sensors().tau_est
     assert len({tuple(noise[3 * i : 3 * i + 3]) for i in range(4)}) == 4
+    tau_noise = np.array(robot.sensors().tau_est) - np.array(robot.applied)
+    assert len({tuple(tau_noise[3 * i : 3 * i + 3]) for i in range(4)}) == 4
 
 
 def test_legs_are_simulated_in_leg_order_each_once(urdf):

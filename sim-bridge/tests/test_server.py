@@ -26,8 +26,10 @@ from a1sim.server import STANDING_POSE, LegServer, RobotServer
 REPLY_TIMEOUT = 10.0
 
 
-def make_server(urdf, robot="a1", leg="FR", clock="lockstep", **kw):
+def make_server(urdf, robot="a1", leg="FR", clock="lockstep", noise=True, **kw):
     t = dataclasses.replace(truth_file.load(TRUTH), urdf=urdf)
+    if not noise:
+        t = t.without_noise()
     return LegServer(LegSim(t, leg, STANDING_POSE), robot, leg, clock, **kw)
 
 
@@ -36,6 +38,12 @@ def robot_server(urdf, legs=LEGS, seed=2):
     noise), dry friction mock-motor's tanh law."""
     t = dataclasses.replace(truth_file.load(TRUTH), urdf=urdf)
     return RobotServer(RobotSim(t, legs, STANDING_POSE, seed, friction_model="smooth"))
+
+
+def tau_est_bound() -> float:
+    """How far a reported tauEst may be from the applied torque: 4 sigma of the truth's
+    torque noise plus the wire's 1/256 N m."""
+    return 4 * truth_file.load(TRUTH).torque_noise_std + 1 / 256
 
 
 def torque_cmd(first_motor=0, tau=(0.0, 0.0, 0.0)):
@@ -75,7 +83,7 @@ def test_malformed_datagrams_get_no_answer_and_are_counted_by_kind(urdf):
 
 
 def test_state_reports_the_leg_and_the_fixed_pose_of_the_others(urdf):
-    server = make_server(urdf, leg="RL")
+    server = make_server(urdf, leg="RL", noise=False)
     cmd = torque_cmd(first_motor=9, tau=(0.0, 0.0, 1.0))
     cmd.motors[4].mode = 0x0A
     st = codec.decode_low_state(server.handle(codec.encode_low_cmd(cmd)))
@@ -122,7 +130,8 @@ def test_four_legs_each_move_under_their_own_commands(urdf):
             assert st.motors[3 * i + j].q == pytest.approx(q_true[3 * i + j], abs=1e-5), (leg, j)
         # The thigh went the way of its own torque, the hip towards its own set point.
         assert (thigh.q - STANDING_POSE[1]) * sign > 0.05, (leg, thigh.q)
-        assert thigh.tau_est == sign * (2.0 + i)
+        # Its own torque, to the sensor's noise (the legs' torques differ by 1 N m).
+        assert abs(thigh.tau_est - sign * (2.0 + i)) <= tau_est_bound() < 0.5, (leg, thigh.tau_est)
         assert 0.05 < hip.q * sign < 0.2, (leg, hip.q)
         assert calf.mode == MODE_BRAKE and hip.mode == thigh.mode == 0x0A
     # The thighs moved by different amounts: no two legs report the same motion.
@@ -259,7 +268,7 @@ def test_lockstep_is_deterministic_for_a_seed(tmp_path):
     b = run_lockstep_session(tmp_path, seed=11)
     c = run_lockstep_session(tmp_path, seed=12)
     assert a == b
-    assert a != c  # the velocity noise differs
+    assert a != c  # the sensor noise differs
 
 
 def test_realtime_process_advances_with_the_wall_clock(tmp_path, client):
@@ -296,7 +305,7 @@ def test_realtime_process_advances_with_the_wall_clock(tmp_path, client):
 @pytest.mark.parametrize("args, legs", [([], LEGS), (["--legs", "rl,FR"], ("FR", "RL")), (["--leg", "RR"], ("RR",))],
                          ids=["default-all", "legs-list", "leg-alias"])
 def test_process_simulates_the_legs_of_the_command_line(tmp_path, client, args, legs):
-    proc = Process(["--clock", "lockstep", "--truth", str(write_truth(tmp_path)), *args])
+    proc = Process(["--clock", "lockstep", "--truth", str(write_truth(tmp_path, noise=False)), *args])
     try:
         assert f"legs {','.join(legs)})" in proc.announce
         cmd = LowCmd()

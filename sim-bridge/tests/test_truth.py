@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import dataclasses
 from pathlib import Path
 
 import pytest
@@ -11,6 +12,8 @@ from a1sim import truth as truth_file
 from a1sim.truth import TruthError
 
 TEXT = TRUTH.read_text()
+IDEAL = TRUTH.parent / "a1-2022-ideal.toml"
+SENSOR_KEYS = ("encoder_resolution", "velocity_lag", "velocity_noise_std", "torque_noise_std")
 
 
 def test_repository_truth_file_reads():
@@ -19,6 +22,17 @@ def test_repository_truth_file_reads():
     assert t.armature == (0.01, 0.01, 0.01)
     assert t.torque_limit == 33.5 and t.velocity_limit == 21.0
     assert t.integrator_kind == "semi-implicit-euler" and t.integrator_dt > 0
+    assert t.encoder_resolution == 1.0e-5
+    assert t.velocity_lag == 0.002
+    assert t.velocity_noise_std == 0.1 and t.torque_noise_std == 0.1
+
+
+def test_the_ideal_twin_differs_only_in_its_sensors():
+    realistic, ideal = truth_file.load(TRUTH), truth_file.load(IDEAL)
+    assert ideal.velocity_lag == 0.0 and ideal.torque_noise_std == 0.0
+    assert ideal.velocity_noise_std < realistic.velocity_noise_std
+    sensors = {key: getattr(realistic, key) for key in SENSOR_KEYS}
+    assert dataclasses.replace(ideal, **sensors) == realistic
 
 
 def test_switching_effects_off():
@@ -27,6 +41,12 @@ def test_switching_effects_off():
     assert t.without_friction().coulomb == (0.0, 0.0, 0.0)
     assert t.without_limits().limits_enabled is False
     assert t.limits_enabled is True
+    quiet = t.without_noise()
+    assert quiet.velocity_noise_std == 0.0 and quiet.torque_noise_std == 0.0
+    # The lag is no noise: it stays.
+    assert quiet.velocity_lag == t.velocity_lag > 0
+    assert dataclasses.replace(quiet, velocity_noise_std=t.velocity_noise_std,
+                               torque_noise_std=t.torque_noise_std) == t
 
 
 def parse(text: str):
@@ -43,6 +63,30 @@ def test_unknown_key_is_named():
 def test_missing_key_is_named():
     with pytest.raises(TruthError, match="missing key `motor.brake_damping`"):
         parse("\n".join(line for line in TEXT.splitlines() if not line.startswith("brake_damping")))
+
+
+@pytest.mark.parametrize("key", SENSOR_KEYS)
+def test_every_sensor_key_is_required(key):
+    with pytest.raises(TruthError, match=f"truth file t.toml: missing key `sensors.{key}`"):
+        parse("\n".join(line for line in TEXT.splitlines() if not line.startswith(f"{key} =")))
+
+
+@pytest.mark.parametrize("key", SENSOR_KEYS)
+@pytest.mark.parametrize("value, shown", [("-0.5", "-0.5"), ("nan", "nan"), ("inf", "inf"), ('"0.1"', "'0.1'"),
+                                          ("true", "True")])
+def test_every_sensor_key_is_a_finite_number_at_least_zero(key, value, shown):
+    lines = [f"{key} = {value}" if line.startswith(f"{key} =") else line for line in TEXT.splitlines()]
+    text = "\n".join(lines)
+    assert text != TEXT
+    with pytest.raises(TruthError, match=rf"truth file t.toml: `sensors.{key}` is {shown}, "
+                                         r"expected a finite number >= 0"):
+        parse(text)
+
+
+@pytest.mark.parametrize("key", SENSOR_KEYS)
+def test_every_sensor_key_may_be_zero(key):
+    lines = [f"{key} = 0" if line.startswith(f"{key} =") else line for line in TEXT.splitlines()]
+    assert getattr(parse("\n".join(lines)), key) == 0.0
 
 
 def test_negative_value_is_named_with_what_was_found():

@@ -9,6 +9,7 @@
 mod controller;
 mod derived;
 mod emulator;
+mod estimation;
 mod legs;
 mod live;
 mod process;
@@ -29,6 +30,7 @@ pub use trajectory::TrajectoryConfig;
 
 use controller::controller_config;
 use emulator::RawEmulator;
+use estimation::RawEstimation;
 use live::RawLive;
 use process::{RawRealtime, RawRecording, RawStatus, RawTelemetry};
 use robot::{RawModel, RawRobot};
@@ -40,6 +42,7 @@ use supervision::{
 use trajectory::RawTrajectory;
 
 use adaptive::ControllerConfig;
+use leg_loop::estimation::EstimationParams;
 use leg_loop::supervisor::SupervisorParams;
 use leg_loop::telemetry::{ControllerMode, JOINTS};
 use serde::Deserialize;
@@ -95,6 +98,8 @@ struct RawConfig {
     #[serde(default)]
     plausibility: RawPlausibility,
     #[serde(default)]
+    estimation: RawEstimation,
+    #[serde(default)]
     stopping: RawStopping,
     #[serde(default)]
     safety: RawSafety,
@@ -130,6 +135,8 @@ pub struct Config {
     pub trajectory: TrajectoryConfig,
     pub limits: LimitsConfig,
     pub supervisor: SupervisorParams,
+    /// Where the controllers' joint velocity comes from (every leg).
+    pub estimation: EstimationParams,
     /// What the motors the loop does not drive are sent.
     pub other_motors: OtherMotors,
     pub realtime: RealtimeConfig,
@@ -424,6 +431,7 @@ fn build(raw: RawConfig, document: &toml::Table, cx: &Cx) -> Result<Config, Conf
         estop_buttons: safety.estop_buttons,
     };
     let supervisor = supervisor_params(&supervision, &limits);
+    let estimation = raw.estimation.build(period, cx)?;
     let controller = controller_config(&raw.controller, &trajectory.reference, period, cx)?;
     let section = |name: &str| match document.get(name) {
         Some(toml::Value::Table(t)) => Some(t),
@@ -455,6 +463,7 @@ fn build(raw: RawConfig, document: &toml::Table, cx: &Cx) -> Result<Config, Conf
         trajectory,
         limits: limits.config,
         supervisor,
+        estimation,
         other_motors: safety.other_motors,
         realtime,
         recording,

@@ -6,6 +6,7 @@
 //! goes back through a second ring so that it is dropped (deallocated) on the control
 //! plane's thread, never in the loop.
 
+use crate::estimation::EstimationParams;
 use crate::names::{ControllerMode, FaultScope};
 use crate::supervisor::SupervisorParams;
 use crate::telemetry::JOINTS;
@@ -49,6 +50,8 @@ pub struct LegParams {
     /// Blend after a switch: ticks and largest torque change per tick, N m.
     pub switch_ticks: u32,
     pub switch_max_step: f64,
+    /// Where the controller's joint velocity comes from.
+    pub estimation: EstimationParams,
 }
 
 impl LegParams {

@@ -5,6 +5,7 @@
 //! the very same tick against the in-process plant ([`links::PlantLink`]) or a script
 //! ([`links::ScriptedLink`]) on a [`ManualClock`].
 
+pub mod estimation;
 pub mod handover;
 pub mod histogram;
 pub mod limits;

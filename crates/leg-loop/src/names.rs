@@ -160,6 +160,20 @@ named_enum! {
     }
 }
 
+named_enum! {
+    /// Where the controllers' joint velocity comes from.
+    #[derive(Default)]
+    pub enum VelocityEstimator {
+        /// A Kalman filter on the encoder positions (constant-acceleration model).
+        #[default]
+        Kalman = "kalman",
+        /// A first-order low-pass of the reported velocity (the baseline).
+        LowPass = "lowpass",
+        /// The reported velocity as it is.
+        Raw = "raw",
+    }
+}
+
 /// The controller the configuration selects: the control law itself (one definition, in
 /// `adaptive`).
 pub use adaptive::Mode as ControllerMode;

@@ -49,6 +49,9 @@ pub struct Sample {
     /// Measured joint positions (rad) and velocities (rad/s).
     pub q: [f64; JOINTS],
     pub dq: [f64; JOINTS],
+    /// The estimated joint velocities the controller used, rad/s (`[estimation]`).
+    #[serde(default)]
+    pub dq_est: [f64; JOINTS],
     /// Desired (reference-model output) positions and velocities.
     pub q_d: [f64; JOINTS],
     pub dq_d: [f64; JOINTS],
@@ -101,6 +104,7 @@ impl Default for Sample {
             state_age_ns: 0,
             q: [0.0; JOINTS],
             dq: [0.0; JOINTS],
+            dq_est: [0.0; JOINTS],
             q_d: [0.0; JOINTS],
             dq_d: [0.0; JOINTS],
             q_r: [0.0; JOINTS],

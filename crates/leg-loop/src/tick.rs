@@ -3,6 +3,7 @@
 //! ```text
 //! read       newest state from the link        -> Reading { fresh, late }  (robot tick, age)
 //! plausible  per leg: what the motor can do    -> the state, or the last plausible one
+//! estimate   per leg: velocity from the encoder -> the controller's dq (raw kept for safety)
 //! supervise  the safety state machine          -> Supervised { action, transition }
 //! control    the controller, when told to run  -> Controlled { action, tau_raw, desired }
 //! command    limits and the switch blend, wire -> Commanded { tau, kp, kd, exit }  -> link.send
@@ -16,6 +17,7 @@
 // Joint loops index several parallel fixed-size arrays at once.
 #![allow(clippy::needless_range_loop)]
 
+use crate::estimation::LegEstimator;
 use crate::handover::{HandoverReceiver, LEGS, LegParams, LoopParams, PerLeg};
 use crate::limits::{TorqueLimiter, damping_gain, pd_gain_scale};
 use crate::names::{ControllerMode, FaultReason, FaultScope, Implausible, SupervisorState};
@@ -338,6 +340,8 @@ struct LegChannel {
     /// The joint speeds of the newest state that arrived, used or not: damping is bounded
     /// against the faster of these and the last plausible ones (the conservative reading).
     reported_dq: [f64; JOINTS],
+    /// The controller's joint velocity, from every plausible state.
+    estimator: LegEstimator,
 }
 
 /// The loop: its legs' stages, the robot-wide state and the seams. `tick` is one period's
@@ -382,6 +386,7 @@ impl LegChannel {
             plausibility: PlausibilityFilter::default(),
             rejected: Implausible::None,
             reported_dq: [0.0; JOINTS],
+            estimator: LegEstimator::default(),
         }
     }
 }
@@ -558,6 +563,7 @@ impl<L: RobotLink> ControlLoop<L> {
                     ch.reported_dq = measured(s, ch.leg.motors()).dq;
                 }
                 let plausible = ch.plausible(fresh, &reading, wake_ns, &mut self.counts);
+                ch.estimate(plausible.as_ref(), &reading, wake_ns, p);
                 let supervised = ch.supervise(plausible, &reading, operator, stop, wake_ns);
                 controlled[i] = Some(ch.control(supervised, p));
             }
@@ -795,6 +801,7 @@ impl<L: RobotLink> ControlLoop<L> {
         if let Some(m) = ch.supervisor.last_measured() {
             sample.q = m.q;
             sample.dq = m.dq;
+            sample.dq_est = ch.estimator.estimate().dq;
             sample.tau_est = m.tau_est;
             sample.temperature = m.temperature;
         }
@@ -1011,6 +1018,17 @@ impl LegChannel {
         verdict.plausible
     }
 
+    /// Feeds a plausible state to the velocity estimator, at the robot's time of it (its
+    /// tick, or the loop's clock for a robot that does not fill it).
+    fn estimate(&mut self, m: Option<&Measured>, reading: &Reading, now_ns: u64, p: &LegParams) {
+        let Some(m) = m else { return };
+        let time_s = match reading.robot_tick {
+            Some(tick) => f64::from(tick) * 1e-3,
+            None => now_ns as f64 * 1e-9,
+        };
+        self.estimator.update(&m.q, &m.dq, time_s, &p.estimation);
+    }
+
     fn supervise(
         &mut self,
         fresh: Option<Measured>,
@@ -1060,7 +1078,7 @@ impl LegChannel {
             return out;
         };
         let c = &mut self.control;
-        let (q, dq) = (v3(&m.q), v3(&m.dq));
+        let (q, dq) = (v3(&m.q), v3(&self.estimator.estimate().dq));
         let r = p.trajectory.faded_in(t, p.fade_in_s);
         if start || !c.live {
             c.controller.reset(&q, &dq);

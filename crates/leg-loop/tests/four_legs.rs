@@ -43,6 +43,7 @@ fn leg_params(leg: Leg, mode: Mode) -> LegParams {
         omega: 8.0,
         switch_ticks: 200,
         switch_max_step: 0.05,
+        estimation: Default::default(),
     }
 }
 

@@ -63,6 +63,7 @@ fn leg_params() -> LegParams {
         omega: 8.0,
         switch_ticks: 200,
         switch_max_step: 0.05,
+        estimation: Default::default(),
     }
 }
 

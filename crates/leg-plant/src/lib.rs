@@ -19,9 +19,10 @@
 //!   only while moving further in;
 //! - rigid body + armature + viscous and tanh-smoothed dry friction: leg-dynamics'
 //!   `forward_dynamics` with the truth's `JointExtras`, integrated by semi-implicit Euler or RK4;
-//! - sensors, sampled at the end of the step: q rounded to `encoder_resolution`, dq plus
-//!   seeded Gaussian noise, tauEst = the last substep's motor torque truncated to the wire's
-//!   1/256 N m, winding temperature from a first-order thermal model (30 deg C ambient,
+//! - sensors, sampled at the end of the step: q rounded to `encoder_resolution`; dq the
+//!   motor's own estimate, the joint velocity through a first-order lag (`velocity_lag`) plus
+//!   seeded Gaussian noise (`velocity_noise_std`); tauEst = the last substep's motor torque
+//!   plus seeded Gaussian noise (`torque_noise_std`) truncated to the wire's 1/256 N m; winding temperature from a first-order thermal model (30 deg C ambient,
 //!   +0.02 deg C per (N m)^2, 120 s time constant).
 //!
 //! [`EmulatedRobot`] puts the plant behind the robot's low-level records (commands in, states

@@ -34,10 +34,11 @@ pub enum PlantError {
 pub struct Sensors {
     /// Encoder position, rounded to the encoder resolution, rad.
     pub q: Vec3,
-    /// Velocity with Gaussian noise, rad/s.
+    /// The motor's velocity estimate: the joint velocity through the sensor's lag, with
+    /// Gaussian noise, rad/s.
     pub dq: Vec3,
-    /// The applied motor torque (at the last substep), rounded toward zero to the wire's
-    /// 1/256 N m, as tauEst arrives at the PC.
+    /// The applied motor torque (at the last substep) with Gaussian noise, rounded toward
+    /// zero to the wire's 1/256 N m, as tauEst arrives at the PC.
     pub tau_est: Vec3,
     /// Winding temperature per motor, deg C.
     pub temperature: [i8; 3],
@@ -57,6 +58,8 @@ pub struct Plant {
     temperature: Vec3,
     time: f64,
     rng: ChaCha8Rng,
+    /// The motor's lagged velocity estimate, before noise.
+    lagged_dq: Vec3,
     measured: Sensors,
 }
 
@@ -91,6 +94,7 @@ impl Plant {
             temperature: Vec3::repeat(AMBIENT_TEMPERATURE),
             time: 0.0,
             rng: ChaCha8Rng::seed_from_u64(seed),
+            lagged_dq: Vec3::zeros(),
             measured: Sensors {
                 q: q0,
                 dq: Vec3::zeros(),
@@ -98,7 +102,7 @@ impl Plant {
                 temperature: [AMBIENT_TEMPERATURE as i8; 3],
             },
         };
-        plant.measure();
+        plant.measure(0.0);
         Ok(plant)
     }
 
@@ -128,7 +132,7 @@ impl Plant {
         }
         self.time += period_s;
         self.heat(period_s);
-        self.measure();
+        self.measure(period_s);
     }
 
     fn motor_torque(&self, commands: &[MotorCommand; 3]) -> Vec3 {
@@ -186,23 +190,31 @@ impl Plant {
         }
     }
 
-    fn measure(&mut self) {
-        let resolution = self.truth.sensors.encoder_resolution;
-        let noise_std = self.truth.sensors.velocity_noise_std;
+    /// Samples the sensors at the end of a step of `period_s` (0: at construction).
+    fn measure(&mut self, period_s: f64) {
+        let sensors = &self.truth.sensors;
+        let resolution = sensors.encoder_resolution;
         let q = if resolution > 0.0 {
             self.q.map(|v| (v / resolution).round() * resolution)
         } else {
             self.q
         };
-        let mut dq = self.dq;
-        for v in dq.iter_mut() {
-            // Always draw, so the noise sequence does not depend on the configured level.
-            *v += noise_std * standard_normal(&mut self.rng);
+        if sensors.velocity_lag > 0.0 {
+            let blend = 1.0 - (-period_s / sensors.velocity_lag).exp();
+            self.lagged_dq += blend * (self.dq - self.lagged_dq);
+        } else {
+            self.lagged_dq = self.dq;
         }
+        // Always draw, velocity noise then torque noise, so the noise sequence does not
+        // depend on the configured levels.
+        let velocity_noise = Vec3::from_fn(|_, _| standard_normal(&mut self.rng));
+        let torque_noise = Vec3::from_fn(|_, _| standard_normal(&mut self.rng));
+        let dq = self.lagged_dq + sensors.velocity_noise_std * velocity_noise;
+        let tau = self.applied + sensors.torque_noise_std * torque_noise;
         self.measured = Sensors {
             q,
             dq,
-            tau_est: self.applied.map(|t| (t * 256.0).trunc() / 256.0),
+            tau_est: tau.map(|t| (t * 256.0).trunc() / 256.0),
             temperature: [0, 1, 2].map(|i| self.temperature[i].round().clamp(-128.0, 127.0) as i8),
         };
     }

@@ -57,8 +57,13 @@ pub struct MotorTruth {
 pub struct SensorTruth {
     /// Encoder resolution, rad (q is reported rounded to a multiple of it).
     pub encoder_resolution: f64,
+    /// Time constant of the motor's own velocity estimate (a first-order lag of the joint
+    /// velocity), s; 0: no lag.
+    pub velocity_lag: f64,
     /// Standard deviation of the Gaussian noise on the reported velocity, rad/s.
     pub velocity_noise_std: f64,
+    /// Standard deviation of the Gaussian noise on the reported torque estimate, N m.
+    pub torque_noise_std: f64,
 }
 
 /// Hard stops at the joint limits: a penalty spring-damper.
@@ -221,7 +226,7 @@ impl Truth {
                 }
             }
         }
-        let checks: [(&'static str, f64, bool); 10] = [
+        let checks: [(&'static str, f64, bool); 12] = [
             ("coulomb_smoothing", self.coulomb_smoothing, true),
             ("payload_mass", self.payload_mass, false),
             ("motor.torque_limit", self.motor.torque_limit, true),
@@ -232,9 +237,15 @@ impl Truth {
                 self.sensors.encoder_resolution,
                 false,
             ),
+            ("sensors.velocity_lag", self.sensors.velocity_lag, false),
             (
                 "sensors.velocity_noise_std",
                 self.sensors.velocity_noise_std,
+                false,
+            ),
+            (
+                "sensors.torque_noise_std",
+                self.sensors.torque_noise_std,
                 false,
             ),
             ("limits.stiffness", self.limits.stiffness, false),
@@ -273,6 +284,25 @@ mod tests {
         assert_eq!(t.motor.torque_limit, 33.5);
         assert_eq!(t.motor.velocity_limit, 21.0);
         assert_eq!(t.integrator.kind, IntegratorKind::SemiImplicitEuler);
+        assert_eq!(t.sensors.velocity_noise_std, 0.1);
+        assert_eq!(t.sensors.velocity_lag, 0.002);
+    }
+
+    #[test]
+    fn the_ideal_twin_differs_only_in_its_sensors() {
+        let dir = Path::new(env!("CARGO_MANIFEST_DIR")).join("../../assets/truth");
+        let realistic = Truth::from_path(dir.join("a1-2022.toml")).unwrap();
+        let ideal = Truth::from_path(dir.join("a1-2022-ideal.toml")).unwrap();
+        assert_eq!(ideal.sensors.velocity_lag, 0.0);
+        assert_eq!(ideal.sensors.torque_noise_std, 0.0);
+        assert!(ideal.sensors.velocity_noise_std < realistic.sensors.velocity_noise_std);
+        assert_eq!(
+            Truth {
+                sensors: realistic.sensors.clone(),
+                ..ideal
+            },
+            realistic
+        );
     }
 
     #[test]

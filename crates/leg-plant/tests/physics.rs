@@ -18,6 +18,8 @@ fn ideal_truth(kind: IntegratorKind, dt: f64) -> Truth {
     t.limits.enabled = false;
     t.sensors.encoder_resolution = 0.0;
     t.sensors.velocity_noise_std = 0.0;
+    t.sensors.velocity_lag = 0.0;
+    t.sensors.torque_noise_std = 0.0;
     t.integrator.kind = kind;
     t.integrator.dt = dt;
     t
@@ -276,41 +278,81 @@ fn brake_mode_damps_the_motion() {
     assert!(plant.true_state().1[0].abs() < 0.5 * spinning);
 }
 
+/// Runs 200 periods of the open-loop torque profile: (sensors, true state, applied torque).
+fn sensed_run(truth: &Truth, seed: u64) -> Vec<(leg_plant::Sensors, (Vec3, Vec3), Vec3)> {
+    let mut plant = Plant::new(truth, Leg::FR, q0(), seed).unwrap();
+    (0..200)
+        .map(|k| {
+            plant.step(&torque_commands(tau_at(k)), PERIOD);
+            (plant.sensors(), plant.true_state(), plant.applied_torque())
+        })
+        .collect()
+}
+
+fn std_of(values: &[f64]) -> f64 {
+    let n = values.len() as f64;
+    let mean = values.iter().sum::<f64>() / n;
+    (values.iter().map(|x| (x - mean).powi(2)).sum::<f64>() / n).sqrt()
+}
+
 #[test]
 fn sensors_quantize_q_add_seeded_noise_and_round_tau_to_the_wire() {
-    let truth = Truth::a1_2022();
-    let run = |seed| {
-        let mut plant = Plant::new(&truth, Leg::FR, q0(), seed).unwrap();
-        let mut out = Vec::new();
-        for k in 0..200 {
-            plant.step(&torque_commands(tau_at(k)), PERIOD);
-            out.push((plant.sensors(), plant.true_state()));
-        }
-        out
-    };
-    let a = run(5);
-    assert_eq!(a, run(5), "same seed, same run");
-    let b = run(6);
+    let mut truth = Truth::a1_2022();
+    truth.sensors.velocity_lag = 0.0;
+    let a = sensed_run(&truth, 5);
+    assert_eq!(a, sensed_run(&truth, 5), "same seed, same run");
+    let b = sensed_run(&truth, 6);
     assert_eq!(a[199].1, b[199].1, "the noise does not touch the physics");
     assert_ne!(a[199].0.dq, b[199].0.dq, "the noise depends on the seed");
     let res = truth.sensors.encoder_resolution;
-    let mut noise = Vec::new();
-    for (s, (q, dq)) in &a {
+    let (mut velocity_noise, mut torque_noise) = (Vec::new(), Vec::new());
+    for (s, (q, dq), applied) in &a {
         for i in 0..3 {
             assert!((s.q[i] - q[i]).abs() <= 0.5 * res + 1e-15);
             let steps = s.q[i] / res;
             assert!((steps - steps.round()).abs() < 1e-6);
-            noise.push(s.dq[i] - dq[i]);
+            velocity_noise.push(s.dq[i] - dq[i]);
             let wire = s.tau_est[i] * 256.0;
             assert_eq!(wire, wire.trunc());
+            torque_noise.push(s.tau_est[i] - applied[i]);
         }
         assert!(s.temperature.iter().all(|&t| (30..=40).contains(&t)));
     }
-    let n = noise.len() as f64;
-    let mean = noise.iter().sum::<f64>() / n;
-    let std = (noise.iter().map(|x| (x - mean).powi(2)).sum::<f64>() / n).sqrt();
-    let expected = truth.sensors.velocity_noise_std;
-    assert!((std - expected).abs() < 0.15 * expected, "noise std {std}");
+    for (what, noise, expected) in [
+        (
+            "velocity",
+            &velocity_noise,
+            truth.sensors.velocity_noise_std,
+        ),
+        ("torque", &torque_noise, truth.sensors.torque_noise_std),
+    ] {
+        let std = std_of(noise);
+        assert!(
+            (std - expected).abs() < 0.15 * expected,
+            "{what} noise std {std}"
+        );
+    }
+}
+
+#[test]
+fn the_reported_velocity_lags_the_joint_by_the_sensor_time_constant() {
+    let mut truth = Truth::a1_2022();
+    truth.sensors.velocity_noise_std = 0.0;
+    let lag = truth.sensors.velocity_lag;
+    assert!(lag > 0.0);
+    let run = sensed_run(&truth, 1);
+    let blend = 1.0 - (-PERIOD / lag).exp();
+    let mut expected = Vec3::zeros();
+    let mut largest_gap: f64 = 0.0;
+    for (s, (_, dq), _) in &run {
+        expected += blend * (dq - expected);
+        assert!((s.dq - expected).norm() < 1e-12, "{} vs {expected}", s.dq);
+        largest_gap = largest_gap.max((s.dq - dq).norm());
+    }
+    assert!(largest_gap > 1e-3, "the lag shows: {largest_gap}");
+    // The same noise sequence whatever the levels: the ideal run's physics is the same.
+    truth.sensors.velocity_noise_std = 0.3;
+    assert_eq!(sensed_run(&truth, 1)[199].1, run[199].1);
 }
 
 #[test]

@@ -8,6 +8,7 @@
 
 pub mod figures;
 pub mod metrics;
+pub mod noise_sweep;
 pub mod runner;
 pub mod seeds;
 
@@ -21,6 +22,7 @@ use std::time::Instant;
 use adaptive::{ControllerConfig, Mode};
 use anyhow::{Context, anyhow, bail};
 use leg_dynamics::{Leg, LegModel};
+use leg_loop::names::VelocityEstimator;
 use leg_plant::Truth;
 use serde_json::json;
 
@@ -46,6 +48,9 @@ pub enum Which {
 pub enum Sweep {
     /// Conventional with gamma_c x10, proposed with lambda, gamma_c, gamma_p x5.
     Gains,
+    /// Every law at joint-velocity noise 0, 0.02, 0.05, 0.1, 0.2 and 0.5 rad/s, with the
+    /// Kalman estimate and with the raw report: noise.md, noise.json, fig_noise.png only.
+    Noise,
 }
 
 /// Arguments of `a1leg experiment`.
@@ -117,6 +122,11 @@ fn preset_config(args: &Args) -> anyhow::Result<ControllerConfig> {
         .validate()
         .with_context(|| "invalid controller config".to_string())?;
     Ok(config)
+}
+
+/// `daemon` with the controllers' joint velocity from `estimator`.
+fn with_estimator(daemon: &mut a1legd_api::config::Config, estimator: VelocityEstimator) {
+    daemon.estimation.velocity = estimator;
 }
 
 fn with_mode(base: &ControllerConfig, mode: Mode) -> ControllerConfig {
@@ -251,6 +261,27 @@ pub fn run(args: &Args) -> anyhow::Result<()> {
                 leg_out.clone()
             });
         }
+    }
+    if args.sweep == Some(Sweep::Noise) {
+        if several_legs {
+            bail!("--sweep noise runs on one leg; give --legs one leg");
+        }
+        let jobs = args.jobs.map_or_else(
+            || std::thread::available_parallelism().map_or(1, NonZeroUsize::get),
+            usize::from,
+        );
+        std::fs::create_dir_all(&args.out)
+            .with_context(|| format!("creating output directory {}", args.out.display()))?;
+        let started = Instant::now();
+        let laws = plan(&base, args.controller, None);
+        noise_sweep::run(&laws, &scenarios[0], &seeds, jobs, &args.out)?;
+        eprintln!(
+            "noise sweep: {} runs in {:.1} wall s; wrote {}",
+            noise_sweep::LEVELS.len() * noise_sweep::ESTIMATORS.len() * laws.len() * seeds.len(),
+            started.elapsed().as_secs_f64(),
+            args.out.display()
+        );
+        return Ok(());
     }
     for dir in &dirs {
         std::fs::create_dir_all(dir)
@@ -547,7 +578,7 @@ fn write_outputs(
             main,
         ),
     ];
-    if o.sweep.is_some() {
+    if o.sweep == Some(Sweep::Gains) {
         let sweep: Vec<&Run> = [
             "conventional",
             "conventional_gamma_c_x10",

@@ -66,6 +66,7 @@ impl Config {
             omega: l.trajectory.omega,
             switch_ticks: l.controller.switching.ramp_ticks,
             switch_max_step: l.controller.switching.max_torque_step,
+            estimation: self.estimation,
         }
     }
 

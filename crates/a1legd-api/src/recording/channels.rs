@@ -50,6 +50,10 @@ pub struct StateMessage {
     pub q: [f64; JOINTS],
     #[serde(with = "nullable_array")]
     pub dq: [f64; JOINTS],
+    /// The estimated joint velocity the controller used, rad/s (`[estimation]`; absent in
+    /// older recordings).
+    #[serde(default, with = "nullable_array")]
+    pub dq_est: [f64; JOINTS],
     #[serde(with = "nullable_array")]
     pub tau_est: [f64; JOINTS],
     /// Motor winding temperatures, deg C (absent in recordings made before it was recorded).
@@ -142,6 +146,7 @@ impl StateMessage {
             fault: s.fault,
             q: s.q,
             dq: s.dq,
+            dq_est: s.dq_est,
             tau_est: s.tau_est,
             temperature: s.temperature,
             implausible: s.implausible,
@@ -386,7 +391,8 @@ pub fn state_schema() -> Value {
             "fault": { "type": "string", "enum": fault_reason_enum(),
                        "description": "latched fault reason (none outside fault)" },
             "q": per_joint("measured joint position, rad"),
-            "dq": per_joint("measured joint velocity, rad/s"),
+            "dq": per_joint("joint velocity as the motors report it, rad/s"),
+            "dq_est": per_joint("estimated joint velocity the controller used, rad/s"),
             "tau_est": per_joint("torque estimated by the motors, N m"),
             "temperature": per_joint("motor winding temperature, deg C"),
             "implausible": { "type": "string",
@@ -406,6 +412,7 @@ pub fn state_schema() -> Value {
             "fault",
             "q",
             "dq",
+            "dq_est",
             "tau_est",
             "temperature",
             "implausible",
