@@ -55,10 +55,22 @@ pub fn bin_path(name: &str) -> PathBuf {
     path
 }
 
-/// A free loopback UDP port (bound and released; the short race is acceptable on loopback).
+/// A free loopback UDP port (bound and released), never one this process handed out before:
+/// two ports asked for in a row (an emulator's and the daemon's, neither bound yet) must
+/// differ, and the kernel may give the same free port twice.
 pub fn free_udp_port() -> u16 {
-    let s = UdpSocket::bind("127.0.0.1:0").expect("bind a loopback UDP socket");
-    s.local_addr().expect("local address").port()
+    static GIVEN: std::sync::Mutex<Vec<u16>> = std::sync::Mutex::new(Vec::new());
+    let mut given = GIVEN
+        .lock()
+        .unwrap_or_else(std::sync::PoisonError::into_inner);
+    loop {
+        let s = UdpSocket::bind("127.0.0.1:0").expect("bind a loopback UDP socket");
+        let port = s.local_addr().expect("local address").port();
+        if !given.contains(&port) {
+            given.push(port);
+            return port;
+        }
+    }
 }
 
 /// A free loopback TCP port (bound and released; the short race is acceptable on loopback).

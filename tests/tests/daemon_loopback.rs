@@ -37,6 +37,18 @@ fn rig_with_mock(
     timeout_ms: u32,
     extra: &str,
 ) -> Rig {
+    rig_edited(tag, robot, mock_args, timeout_ms, extra, |c| c)
+}
+
+/// [`rig_with_mock`] with the daemon's configuration text passed through `edit` first.
+fn rig_edited(
+    tag: &str,
+    robot: Option<SocketAddr>,
+    mock_args: &[&str],
+    timeout_ms: u32,
+    extra: &str,
+    edit: impl Fn(String) -> String,
+) -> Rig {
     let serial = SERIAL
         .lock()
         .unwrap_or_else(std::sync::PoisonError::into_inner);
@@ -53,7 +65,13 @@ fn rig_with_mock(
     let config = dir.path().join("a1legd.toml");
     std::fs::write(
         &config,
-        daemon_config(dir.path(), local_port, robot, timeout_ms, extra),
+        edit(daemon_config(
+            dir.path(),
+            local_port,
+            robot,
+            timeout_ms,
+            extra,
+        )),
     )
     .unwrap();
     let daemon = spawn_daemon(&config, &[]);
@@ -492,5 +510,84 @@ fn sigterm_damps_then_stops_and_exits_zero() {
     assert!(
         seen.iter().all(|c| c.from.port() == r.local_port),
         "a command from another socket than the loop's"
+    );
+}
+
+/// The realistic default on the wire: all four legs against mock-motor with the default
+/// truth's sensors (0.1 rad/s velocity noise, 2 ms lag, torque noise), every state 2 ms
+/// late, 1 % lost, and a 0.5 kg foot payload the controllers do not know. After the
+/// transient every leg tracks within 0.01 rad and nothing trips.
+#[test]
+fn four_legs_track_within_10_mrad_on_realistic_sensors_late_lost_states_and_a_payload() {
+    let assets = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("../assets");
+    let truth_dir = tempfile::tempdir().unwrap();
+    let truth = std::fs::read_to_string(assets.join("truth/a1-2022.toml"))
+        .unwrap()
+        .replace(
+            "urdf = \"../urdf/",
+            &format!("urdf = \"{}/urdf/", assets.display()),
+        )
+        .replace("payload_mass = 0.0", "payload_mass = 0.5");
+    assert!(truth.contains("payload_mass = 0.5") && truth.contains("velocity_noise_std = 0.1"));
+    let truth_path = truth_dir.path().join("payload.toml");
+    std::fs::write(&truth_path, truth).unwrap();
+    let truth_arg = truth_path.display().to_string();
+    // The left legs' hip path mirrored, as config/default.toml has it.
+    let mirrored = "[legs.FL.trajectory]\noffset = [0.1, 0.64, -1.7]\namplitude = [-0.3, 1.0, -0.57]\n\
+                    [legs.RL.trajectory]\noffset = [0.1, 0.64, -1.7]\namplitude = [-0.3, 1.0, -0.57]\n";
+    // Four legs instead of the rig's one.
+    let r = rig_edited(
+        "wire4",
+        None,
+        &[
+            "--rt-priority",
+            "60",
+            "--truth",
+            &truth_arg,
+            "--faults",
+            "drop=0.01,delay=2ms",
+            "--seed",
+            "3",
+        ],
+        100,
+        mirrored,
+        |c| c.replace("leg = \"FR\"", "legs = \"all\""),
+    );
+    wait_status(&r.socket, LONG, "Run on every leg", |s| {
+        s["legs"]
+            .as_array()
+            .is_some_and(|l| l.len() == 4 && l.iter().all(|leg| leg["state"] == "run"))
+    });
+    // The payload's transient: offline (`a1leg experiment --payload 0.5 --legs all`) the
+    // largest joint error falls below 0.03 rad within 4 s and below 0.01 rad from 8 s on.
+    std::thread::sleep(Duration::from_secs(10));
+    let mut worst = [0.0f64; 4];
+    let end = Instant::now() + Duration::from_secs(4);
+    let mut samples = 0;
+    let mut last = serde_json::Value::Null;
+    while Instant::now() < end {
+        let s = status(&r.socket).expect("status");
+        let legs = s["legs"].as_array().expect("legs").clone();
+        for (i, leg) in legs.iter().enumerate() {
+            assert_eq!(leg["state"], "run", "leg left Run: {s:#}");
+            worst[i] = worst[i].max(num(leg, "tracking_error"));
+        }
+        samples += 1;
+        last = s;
+        std::thread::sleep(Duration::from_millis(20));
+    }
+    assert!(samples > 20, "{samples} status reads");
+    eprintln!("worst tracking error per leg, 10-14 s after Run: {worst:?} rad");
+    assert!(
+        worst.iter().all(|&w| w < 0.01),
+        "worst tracking error per leg {worst:?} rad"
+    );
+    // The faults acted: states were lost (ticks without a fresh state beyond the ones the
+    // 2 ms delay shifts) and none was refused as implausible.
+    assert!(num(&last, "loop_counters.stale_ticks") > 0.0, "{last:#}");
+    assert_eq!(
+        last["loop_counters"]["implausible_states"],
+        serde_json::json!({}),
+        "{last:#}"
     );
 }

@@ -166,6 +166,7 @@ fn identify_from_recording_matches_csv(dir: &Path, csv: &str) {
         for (j, name) in joints.iter().enumerate() {
             s.q[j] = row[col(&format!("q_meas_{name}"))];
             s.dq[j] = row[col(&format!("dq_meas_{name}"))];
+            s.dq_est[j] = row[col(&format!("dq_est_{name}"))];
             s.tau_cmd[j] = row[col(&format!("tau_{name}"))];
         }
         rec.write_sample(&s, 0, 0).unwrap();
@@ -512,4 +513,61 @@ fn legs_run_the_experiment_on_each_leg_with_its_own_model() {
         .unwrap();
     assert!(!o.status.success());
     assert!(String::from_utf8_lossy(&o.stderr).contains("XX"));
+}
+
+/// The proposed law's figures of one run's metrics.json: (RMS of the last 2 s, parameter
+/// error end / start, whether the error stopped growing within the first half).
+fn proposed_figures(dir: &Path) -> (f64, f64, bool) {
+    let m: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(dir.join("metrics.json")).unwrap()).unwrap();
+    let p = &m["controllers"]["proposed"];
+    assert_eq!(p["completed"], true, "{p:#}");
+    let ratio =
+        p["param_error_final"].as_f64().unwrap() / p["param_error_initial"].as_f64().unwrap();
+    let settled = p["param_error_monotone_after_s"]
+        .as_f64()
+        .is_some_and(|t| t < 0.5 * m["scenario"]["duration_s"].as_f64().unwrap());
+    (
+        p["rms_tracking_error_last_2s_rad"].as_f64().unwrap(),
+        ratio,
+        settled,
+    )
+}
+
+/// At a real A1's joint-velocity noise (the default truth: 0.1 rad/s, 2 ms lag) and a fixed
+/// seed, the estimates stay bounded and keep improving with the loop's Kalman estimate, and
+/// the same law fed the raw report drifts: the estimator is what keeps them.
+#[test]
+fn estimates_stay_bounded_under_realistic_velocity_noise_with_the_kalman_estimate() {
+    let tmp = tempfile::tempdir().unwrap();
+    let run = |name: &str, extra: &[&str]| {
+        let dir = tmp.path().join(name);
+        let mut args = vec![
+            "--preset",
+            "tuned",
+            "--controller",
+            "proposed",
+            "--duration",
+            "12",
+        ];
+        args.extend_from_slice(extra);
+        assert!(run_experiment(&args, &dir).success());
+        proposed_figures(&dir)
+    };
+    let (rms, ratio, settled) = run("kalman", &[]);
+    assert!(ratio < 0.5, "parameter error end/start {ratio}");
+    assert!(settled, "the parameter error still grows");
+    assert!(rms < 0.004, "RMS {rms} rad");
+    let raw_config = tmp.path().join("raw.toml");
+    std::fs::write(&raw_config, "[robot]\n[estimation]\nvelocity = \"raw\"\n").unwrap();
+    let raw = raw_config.to_str().unwrap();
+    let (raw_rms, raw_ratio, _) = run("raw", &["--daemon-config", raw]);
+    assert!(
+        raw_ratio > ratio + 0.2,
+        "raw {raw_ratio} against kalman {ratio}"
+    );
+    assert!(
+        raw_rms > 3.0 * rms,
+        "raw RMS {raw_rms} against kalman {rms}"
+    );
 }

@@ -157,6 +157,7 @@ fn torque_step_accelerates_as_the_mass_matrix_says_and_is_clamped() {
 fn pd_hold_converges_with_the_gravity_sag_g_over_kp() {
     let mut truth = Truth::a1_2022();
     truth.coulomb = [0.0; 3]; // dry friction would leave a dead band around the equilibrium
+    truth.sensors.torque_noise_std = 0.0; // tauEst compared with gravity below
     let (kp, kd) = (60.0, 2.0);
     let target = Vec3::new(0.0, 0.9, -1.8);
     let commands = [0, 1, 2].map(|i| MotorCommand::servo(target[i], 0.0, kp, kd, 0.0));

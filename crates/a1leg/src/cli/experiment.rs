@@ -49,7 +49,7 @@ pub enum Sweep {
     /// Conventional with gamma_c x10, proposed with lambda, gamma_c, gamma_p x5.
     Gains,
     /// Every law at joint-velocity noise 0, 0.02, 0.05, 0.1, 0.2 and 0.5 rad/s, with the
-    /// Kalman estimate and with the raw report: noise.md, noise.json, fig_noise.png only.
+    /// Kalman estimate, the low-pass and the raw report: noise.md, noise.json, fig_noise.png.
     Noise,
 }
 

@@ -21,7 +21,8 @@ const N: usize = 39;
 #[derive(Debug, clap::Args)]
 pub struct Args {
     /// Recorded run: a daemon recording (MCAP), or a CSV with columns t,
-    /// q_meas_{hip,thigh,calf}, dq_meas_*, tau_* (as `a1leg experiment` writes).
+    /// q_meas_{hip,thigh,calf}, dq_est_* (or dq_meas_*), tau_* (as `a1leg experiment`
+    /// writes). The loop's velocity estimate is used where the data has it.
     pub data: PathBuf,
     /// Output file (TOML); its [friction] table has the shape of the controller's
     /// `friction` feed-forward configuration.
@@ -73,7 +74,13 @@ pub fn read_csv(text: &str, origin: &str) -> anyhow::Result<Vec<Record>> {
     let joints = ["hip", "thigh", "calf"];
     let t = col("t")?;
     let mut idx = Vec::new();
-    for prefix in ["q_meas", "dq_meas", "tau"] {
+    // The loop's velocity estimate if the file has it, else the motors' report.
+    let velocity = if header.contains(&"dq_est_hip") {
+        "dq_est"
+    } else {
+        "dq_meas"
+    };
+    for prefix in ["q_meas", velocity, "tau"] {
         for j in joints {
             idx.push(col(&format!("{prefix}_{j}"))?);
         }
@@ -137,8 +144,15 @@ pub fn read_recording_records(
         .map_err(|e| anyhow::anyhow!("{origin}: {e}"))?;
     let mut commands = rec.commands.iter().peekable();
     // (tick, time_ns, record) of every usable tick, in tick order.
+    // The loop's velocity estimate where the recording has it (older ones hold zeros there):
+    // the motors' own report lags and is noisy, which biases the friction.
+    let estimated = rec
+        .states
+        .iter()
+        .any(|s| s.dq_est.iter().any(|v| *v != 0.0));
     let mut usable: Vec<(u64, u64, Record)> = Vec::new();
     for s in &rec.states {
+        let dq = if estimated { s.dq_est } else { s.dq };
         while commands.next_if(|c| c.tick < s.tick).is_some() {}
         let Some(c) = commands.next_if(|c| c.tick == s.tick) else {
             continue;
@@ -149,7 +163,7 @@ pub fn read_recording_records(
             && s.fresh_state
             && torque_mode
             && finite(&s.q)
-            && finite(&s.dq)
+            && finite(&dq)
             && finite(&c.tau_cmd);
         if !usable_tick {
             continue;
@@ -163,7 +177,7 @@ pub fn read_recording_records(
             Record {
                 t: 0.0,
                 q: Vec3::from(s.q),
-                dq: Vec3::from(s.dq),
+                dq: Vec3::from(dq),
                 tau: Vec3::from(tau),
             },
         ));

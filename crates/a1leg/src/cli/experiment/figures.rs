@@ -95,13 +95,15 @@ pub fn convergence(path: &Path, title: &str, runs: &[&Run]) -> anyhow::Result<()
 }
 
 /// The time series of a run (every tick), including what `a1leg identify` needs:
-/// measured q, dq and the applied torque.
+/// measured q, dq (the motors' report and the loop's estimate) and the applied torque.
 pub fn csv(path: &Path, run: &Run) -> anyhow::Result<()> {
     let file =
         std::fs::File::create(path).with_context(|| format!("creating {}", path.display()))?;
     let mut w = std::io::BufWriter::new(file);
     let mut header = vec!["t".to_string()];
-    for prefix in ["q", "q_meas", "dq_meas", "q_d", "q_r", "tau", "mass"] {
+    for prefix in [
+        "q", "q_meas", "dq_meas", "dq_est", "q_d", "q_r", "tau", "mass",
+    ] {
         for j in JOINTS {
             header.push(format!("{prefix}_{j}"));
         }
@@ -118,7 +120,7 @@ pub fn csv(path: &Path, run: &Run) -> anyhow::Result<()> {
     writeln!(w, "{}", header.join(","))?;
     for s in &run.samples {
         let mut row = vec![format!("{:.4}", s.t)];
-        for v in [s.q, s.q_meas, s.dq_meas, s.q_d, s.q_r, s.tau] {
+        for v in [s.q, s.q_meas, s.dq_meas, s.dq_est, s.q_d, s.q_r, s.tau] {
             row.extend(v.iter().map(|x| format!("{x:.7}")));
         }
         row.extend(s.masses.iter().map(|x| format!("{x:.6}")));

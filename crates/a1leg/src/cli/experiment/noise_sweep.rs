@@ -1,7 +1,7 @@
 //! `a1leg experiment --sweep noise`: every law of the plan at several joint-velocity noise
-//! levels of the emulated motors, each once with the loop's Kalman estimate (the default) and
-//! once with the reported velocity as it is (`raw`: what the laws see without an estimator),
-//! over the seeds. Writes noise.json (every run's figures and their spread), noise.md (the
+//! levels of the emulated motors, each with the loop's Kalman estimate (the default), with the
+//! low-pass baseline and with the reported velocity as it is (`raw`: what the laws see without
+//! an estimator), over the seeds. Writes noise.json (every run's figures and their spread), noise.md (the
 //! tables) and fig_noise.png (median RMS and parameter error against the noise).
 
 use std::path::Path;
@@ -22,7 +22,11 @@ use crate::plotting::{Panel, Series, panels};
 /// Standard deviations of the reported joint velocity, rad/s.
 pub const LEVELS: [f64; 6] = [0.0, 0.02, 0.05, 0.1, 0.2, 0.5];
 /// What the laws take as joint velocity.
-pub const ESTIMATORS: [VelocityEstimator; 2] = [VelocityEstimator::Kalman, VelocityEstimator::Raw];
+pub const ESTIMATORS: [VelocityEstimator; 3] = [
+    VelocityEstimator::Kalman,
+    VelocityEstimator::LowPass,
+    VelocityEstimator::Raw,
+];
 
 /// One run's figures.
 #[derive(Debug, Clone)]
@@ -210,12 +214,13 @@ impl Table<'_> {
             self.seeds.first().copied().unwrap_or(0),
             self.seeds.last().copied().unwrap_or(0)
         );
+        md += &self.summary_table();
         let figures: [(&str, fn(&Cell) -> Option<f64>); 2] = [
             ("RMS tracking error, last 2 s, rad", |c| c.rms),
             ("parameter error, end / start", |c| c.param_ratio),
         ];
         for (title, f) in figures {
-            md += &format!("\n{title}\n\n| dq noise, rad/s | estimator |");
+            md += &format!("\nEvery law: {title}\n\n| dq noise, rad/s | estimator |");
             for n in self.names {
                 md += &format!(" {n} |");
             }
@@ -233,27 +238,20 @@ impl Table<'_> {
                 }
             }
         }
-        md += &self.ratio_table();
         md
     }
 
-    /// Conventional over proposed RMS, per seed, where both laws ran.
-    fn ratio_table(&self) -> String {
+    /// The headline: the proposed and the conventional law side by side, with the ratio of
+    /// their RMS errors per seed (where both laws ran). Empty without both laws.
+    fn summary_table(&self) -> String {
         let find = |name: &str| self.names.iter().position(|n| *n == name);
         let (Some(p), Some(c)) = (find("proposed"), find("conventional")) else {
             return String::new();
         };
         let mut md = String::from(
-            "\nconventional / proposed RMS (higher: the proposed law ahead)\n\n| dq noise, rad/s |",
+            "\n| dq noise, rad/s | estimator | proposed RMS, last 2 s (rad) | conventional RMS | conventional / proposed | proposed parameter error end / start | conventional |\n|---|---|---|---|---|---|---|\n",
         );
-        for e in ESTIMATORS {
-            md += &format!(" {e} |");
-        }
-        md += "\n|---|";
-        md += &"---|".repeat(ESTIMATORS.len());
-        md += "\n";
         for level in 0..LEVELS.len() {
-            md += &format!("| {} |", LEVELS[level]);
             for estimator in 0..ESTIMATORS.len() {
                 let ratios: Vec<Option<f64>> = self
                     .of(level, estimator, p)
@@ -263,9 +261,20 @@ impl Table<'_> {
                         _ => None,
                     })
                     .collect();
-                md += &format!(" {} |", value_cell(&spread(&ratios)));
+                let cell = |law, f: fn(&Cell) -> Option<f64>| {
+                    value_cell(&self.spread_of(level, estimator, law, f))
+                };
+                md += &format!(
+                    "| {} | {} | {} | {} | {} | {} | {} |\n",
+                    LEVELS[level],
+                    ESTIMATORS[estimator],
+                    cell(p, |c| c.rms),
+                    cell(c, |c| c.rms),
+                    value_cell(&spread(&ratios)),
+                    cell(p, |c| c.param_ratio),
+                    cell(c, |c| c.param_ratio),
+                );
             }
-            md += "\n";
         }
         md
     }
@@ -291,6 +300,7 @@ impl Table<'_> {
                         .filter_map(|l| self.median(l, estimator, law, f).map(|v| (LEVELS[l], v)))
                         .collect();
                     let s = Series::new(label.clone(), points).color(palette[law % palette.len()]);
+                    // The default estimator solid, the others dashed.
                     if estimator == 0 { s } else { s.dashed() }
                 };
                 rms = rms.with(line(|c| c.rms));

@@ -32,6 +32,8 @@ pub struct Sample {
     /// Measured joint state (what the controller saw).
     pub q_meas: Vec3,
     pub dq_meas: Vec3,
+    /// The loop's velocity estimate (what the controller used).
+    pub dq_est: Vec3,
     pub q_d: Vec3,
     pub q_r: Vec3,
     /// Torque that acted (after limits and wire rounding), N m.
@@ -211,6 +213,7 @@ pub fn run(
             q: q_true,
             q_meas: Vec3::from(s.q),
             dq_meas: Vec3::from(s.dq),
+            dq_est: Vec3::from(s.dq_est),
             q_d: Vec3::from(s.q_d),
             q_r: Vec3::from(s.q_r),
             tau: Vec3::from(s.tau_cmd).map(|v| f64::from(a1_proto::quantize_tau(v as f32))),
