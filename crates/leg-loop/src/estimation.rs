@@ -159,10 +159,10 @@ impl LegEstimator {
             VelocityEstimator::Raw => *out = *dq,
             VelocityEstimator::LowPass => {
                 let blend = 1.0 - (-std::f64::consts::TAU * params.lowpass_cutoff_hz * dt).exp();
-                for j in 0..3 {
-                    self.lowpass[j] += blend * (dq[j] - self.lowpass[j]);
-                    out[j] = self.lowpass[j];
+                for (smooth, reported) in self.lowpass.iter_mut().zip(dq) {
+                    *smooth += blend * (reported - *smooth);
                 }
+                *out = self.lowpass;
             }
             VelocityEstimator::Kalman => {
                 let jerk = params.jerk_intensity();
