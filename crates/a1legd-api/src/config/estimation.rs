@@ -83,6 +83,17 @@ mod tests {
     }
 
     #[test]
+    fn a_changed_estimator_is_reloaded_live_not_refused_as_restart_only() {
+        let running = parse("").unwrap();
+        let edited = parse("[estimation]\nvelocity = \"raw\"\nkalman_bandwidth_hz = 60\n").unwrap();
+        assert!(running.restart_only_differences(&edited).is_empty());
+        assert_ne!(
+            running.loop_params(1).first().unwrap().estimation,
+            edited.loop_params(2).first().unwrap().estimation
+        );
+    }
+
+    #[test]
     fn a_slow_loop_gets_defaults_below_its_nyquist_frequency() {
         let slow = "[timeouts]\nstate_timeout_ms = 100.0\nfrozen_ms = 100.0\n[realtime]\nperiod_us = 20000\nwatchdog_ms = 100\n";
         let c = parse(slow).unwrap();
