@@ -144,6 +144,8 @@ def test_daemon_tracks_sim_bridge_within_the_mock_motor_bound(tmp_path):
     sim = run_daemon_against(tmp_path / "sim", start_sim)
     mock = run_daemon_against(tmp_path / "mock", start_mock)
     for name, r in (("mock-motor", mock), ("sim-bridge", sim)):
+        # Shown with `pytest -s`: the figures the bounds are set against.
+        print(f"{name}: RMS {r['rms']:.4f} rad, largest {r['max']:.4f} rad")
         # Most of the 10 s are tracking: the ramp to the start takes about a second.
         assert r["run_s"] > RUN_SECONDS - 3.0, (name, r["run_s"])
         assert r["faults"] == ["none"], (name, r["faults"])

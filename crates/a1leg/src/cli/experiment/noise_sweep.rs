@@ -4,6 +4,9 @@
 //! an estimator), over the seeds. Writes noise.json (every run's figures and their spread), noise.md (the
 //! tables) and fig_noise.png (median RMS and parameter error against the noise).
 
+// The tables index the levels, the estimators and the laws together by position.
+#![allow(clippy::needless_range_loop)]
+
 use std::path::Path;
 use std::sync::Mutex;
 use std::sync::atomic::{AtomicUsize, Ordering};
@@ -36,6 +39,9 @@ struct Cell {
     transient: Option<f64>,
     failure: Option<String>,
 }
+
+/// One figure of a run, if it has it.
+type Figure = fn(&Cell) -> Option<f64>;
 
 /// One (level, estimator, law, seed) of the sweep.
 #[derive(Debug, Clone, Copy)]
@@ -215,7 +221,7 @@ impl Table<'_> {
             self.seeds.last().copied().unwrap_or(0)
         );
         md += &self.summary_table();
-        let figures: [(&str, fn(&Cell) -> Option<f64>); 2] = [
+        let figures: [(&str, Figure); 2] = [
             ("RMS tracking error, last 2 s, rad", |c| c.rms),
             ("parameter error, end / start", |c| c.param_ratio),
         ];
@@ -261,9 +267,7 @@ impl Table<'_> {
                         _ => None,
                     })
                     .collect();
-                let cell = |law, f: fn(&Cell) -> Option<f64>| {
-                    value_cell(&self.spread_of(level, estimator, law, f))
-                };
+                let cell = |law, f: Figure| value_cell(&self.spread_of(level, estimator, law, f));
                 md += &format!(
                     "| {} | {} | {} | {} | {} | {} | {} |\n",
                     LEVELS[level],
@@ -295,7 +299,7 @@ impl Table<'_> {
         for law in 0..self.names.len() {
             for estimator in 0..ESTIMATORS.len() {
                 let label = format!("{} ({})", self.names[law], ESTIMATORS[estimator]);
-                let line = |f: fn(&Cell) -> Option<f64>| {
+                let line = |f: Figure| {
                     let points = (0..LEVELS.len())
                         .filter_map(|l| self.median(l, estimator, law, f).map(|v| (LEVELS[l], v)))
                         .collect();
