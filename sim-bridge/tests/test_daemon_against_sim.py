@@ -25,9 +25,11 @@ RUN_SECONDS = 10.0
 # Adaptation and the reference model's transient: tracking is judged after this much RUN.
 SETTLE_SECONDS = 3.0
 # The bounds both robots must meet after settling, rad, over all joints: RMS and largest
-# |q - q_d|. Measured (tuned preset, lambda 14, eight runs each, this machine): RMS 0.0035 to
-# 0.0083, largest 0.016 to 0.087 against either robot (most runs below 0.045); the bounds
-# leave at least 1.7x the worst run for timing on a loaded machine.
+# |q - q_d|. Measured (tuned preset, lambda 14): with the realistic sensors and the Kalman
+# velocity estimate, three runs each, RMS 0.0034 to 0.0036, largest 0.016 to 0.018 against
+# either robot; earlier, ideal sensors and the raw velocity, eight runs, RMS 0.0035 to 0.0083,
+# largest 0.016 to 0.087. The bounds leave at least 1.7x the worst run for timing on a
+# loaded machine.
 TRACKING_RMS_BOUND = 0.02
 TRACKING_MAX_BOUND = 0.15
 
