@@ -1,8 +1,8 @@
-//! The control loop of the daemon, as a library: one tick, read -> plausibility -> supervise ->
-//! control -> command -> publish, with the safety supervisor and the torque limits, generic over the
+//! The control loop of the daemon, as a library: one tick, read -> plausibility -> estimate ->
+//! supervise -> control -> command -> publish, with the safety supervisor and the torque limits, generic over the
 //! robot ([`RobotLink`]) and time ([`Clock`]). No sockets, threads, files or clocks of its own:
 //! the daemon runs it over UDP on CLOCK_MONOTONIC, the offline experiment and the tests run
-//! the very same tick against the in-process plant ([`links::PlantLink`]) or a script
+//! the very same tick against the in-process plant (leg-plant's `PlantLink`) or a script
 //! ([`links::ScriptedLink`]) on a [`ManualClock`].
 
 pub mod estimation;

@@ -7,12 +7,13 @@ use a1_proto::{LowCmd, LowState, MODE_SERVO, MotorCmd, Robot};
 use adaptive::reference::{HarmonicReference, PathReference};
 use adaptive::{Controller, ControllerConfig, Mode};
 use leg_dynamics::{Leg, LegModel};
-use leg_loop::links::{PlantLink, ScriptedLink};
+use leg_loop::links::ScriptedLink;
 use leg_loop::supervisor::{OperatorRequest, SupervisorParams};
 use leg_loop::{
     Clock, ControlLoop, FaultReason, FaultScope, Handover, HandoverSender, LegParams, LoopParams,
     ManualClock, PerLeg, RobotLink, SupervisorState, TickOutcome, handover_channel,
 };
+use leg_plant::PlantLink;
 
 const MS: u64 = 1_000_000;
 

@@ -9,12 +9,12 @@ use a1_proto::{LowCmd, LowState, Robot};
 use adaptive::reference::{HarmonicReference, PathReference};
 use adaptive::{Controller, ControllerConfig, Mode};
 use leg_dynamics::{Leg, LegModel, Vec3};
-use leg_loop::links::PlantLink;
 use leg_loop::supervisor::{OperatorRequest, SupervisorParams};
 use leg_loop::{
     Clock, ControlLoop, FaultScope, LegParams, LinkCounters, LoopParams, ManualClock, RobotLink,
     SupervisorState,
 };
+use leg_plant::PlantLink;
 use proptest::prelude::*;
 
 const MS: u64 = 1_000_000;

@@ -737,7 +737,7 @@ fn a_live_reload_of_offset_and_omega_keeps_the_torque_near_its_running_peak() {
     h.offset[2] = -1.7;
     fr(&mut p).trajectory = PathReference::Harmonic(h);
     let mut lp = ControlLoop::new(
-        leg_loop::links::PlantLink::new(robot, Robot::A1),
+        leg_plant::PlantLink::new(robot, Robot::A1),
         p.clone(),
         on_fr(controller(Mode::Proposed)),
     )

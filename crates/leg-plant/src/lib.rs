@@ -22,20 +22,26 @@
 //! - sensors, sampled at the end of the step: q rounded to `encoder_resolution`; dq the
 //!   motor's own estimate, the joint velocity through a first-order lag (`velocity_lag`) plus
 //!   seeded Gaussian noise (`velocity_noise_std`); tauEst = the last substep's motor torque
-//!   plus seeded Gaussian noise (`torque_noise_std`) truncated to the wire's 1/256 N m; winding temperature from a first-order thermal model (30 deg C ambient,
-//!   +0.02 deg C per (N m)^2, 120 s time constant).
+//!   plus seeded Gaussian noise (`torque_noise_std`) truncated to the wire's 1/256 N m;
+//!   winding temperature from a first-order thermal model (30 deg C ambient, +0.02 deg C per
+//!   (N m)^2, 120 s time constant).
 //!
 //! [`EmulatedRobot`] puts the plant behind the robot's low-level records (commands in, states
-//! out), as the UDP emulator and the in-process link of the control loop both run it.
+//! out), as the UDP emulator and the in-process link of the control loop both run it;
+//! [`PlantLink`] (feature `loop-link`) is that link, the control loop's `RobotLink`.
 //!
 //! [`MotorCommand::wire_rounded`] applies the command's wire quantization for in-process users.
 
+#[cfg(feature = "loop-link")]
+mod link;
 mod motor;
 mod plant;
 mod robot;
 mod truth;
 
 pub use leg_dynamics::Leg;
+#[cfg(feature = "loop-link")]
+pub use link::PlantLink;
 pub use motor::{MODE_BRAKE, MODE_SERVO, MotorCommand, POS_STOP_F, VEL_STOP_F};
 pub use plant::{Plant, PlantError, Sensors, Vec3};
 pub use robot::{EmulatedRobot, STANDING_POSE};

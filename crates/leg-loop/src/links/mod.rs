@@ -1,7 +1,6 @@
-//! Robot links that need no network: the in-process plant (lockstep) and a script (tests).
+//! Robot links that need no network and no emulator: a script (tests). The in-process plant
+//! link lives with the emulator (`leg_plant::PlantLink`, feature `loop-link`).
 
-mod plant;
 mod scripted;
 
-pub use plant::PlantLink;
 pub use scripted::{ScriptedLink, leg_state};

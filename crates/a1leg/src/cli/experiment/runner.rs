@@ -1,6 +1,6 @@
 //! The offline closed loop: the daemon's own tick (supervisor, ramp, limits, switch blend,
 //! the wire's rounding both ways) against the emulated true leg in process (leg-loop's
-//! PlantLink on leg-plant), lockstep, as fast as the CPU allows.
+//! leg-plant's PlantLink), lockstep, as fast as the CPU allows.
 //!
 //! The leg starts at rest at [`START_POSE`]; the loop connects, ramps to the trajectory start
 //! and runs the controller. Samples and metrics cover the Run phase, with time counted from
@@ -12,9 +12,8 @@ use a1legd_api::recording::estimate_error::EstimateTruth;
 use adaptive::{Controller, ControllerConfig};
 use anyhow::Context;
 use leg_dynamics::{Leg, LegModel, Vec3};
-use leg_loop::links::PlantLink;
 use leg_loop::{Clock, ControlLoop, ManualClock, RobotLink, SupervisorState};
-use leg_plant::{EmulatedRobot, Truth};
+use leg_plant::{EmulatedRobot, PlantLink, Truth};
 use std::time::Duration;
 
 /// The leg starts at rest here, away from the reference's start (-0.1, 0.64, -1.7).

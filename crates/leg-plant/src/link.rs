@@ -1,10 +1,12 @@
-//! The in-process robot: the emulated leg (leg-plant) advanced one period per command, with
-//! both directions passed through the wire codec, exactly as the UDP emulator does in
-//! lockstep. No sockets and no threads: what the offline experiment and fast tests run.
+//! The in-process robot behind the control loop's seam: the emulated legs advanced one period
+//! per command, with both directions passed through the wire codec, exactly as the UDP
+//! emulator does in lockstep. No sockets and no threads: what the offline experiment and fast
+//! tests run. Here, with the emulator, so that the loop crate carries no simulator (feature
+//! `loop-link`).
 
-use crate::seam::{LinkCounters, RobotLink};
+use crate::EmulatedRobot;
 use a1_proto::{LowCmd, LowState, MAX_DATAGRAM_LEN, Robot};
-use leg_plant::EmulatedRobot;
+use leg_loop::{LinkCounters, RobotLink};
 
 /// Lockstep link to an [`EmulatedRobot`]: each command sent advances the plant one period,
 /// and the state it answers with is received at the next tick.
