@@ -49,10 +49,10 @@ binaries=(a1legd a1leg mock-motor)
 for b in "${binaries[@]}"; do
   [ -x "$bin_dir/$b" ] || die "binary '$bin_dir/$b' not found or not executable (run 'cargo build --release -p a1legd -p a1leg -p mock-motor' first, or pass --bin-dir)"
 done
-# A workspace-wide build (cargo build --workspace, cargo test) unifies features and gives
-# a1legd the test-only stall injection of the loopback tests: never install that.
+# The last-gasp tests' stall injection lives in a test binary (a1legd-stalling) that no build
+# of a1legd includes; a binary that reads its variables is not the daemon: never install it.
 if grep -qa A1LEGD_STALL_AFTER_TICKS "$bin_dir/a1legd"; then
-  die "'$bin_dir/a1legd' is a test build with the stall-injection feature; build it with 'cargo build --release -p a1legd -p a1leg -p mock-motor'"
+  die "'$bin_dir/a1legd' reads the stall-injection variables of the tests: it is not the daemon; build it with 'cargo build --release -p a1legd -p a1leg -p mock-motor'"
 fi
 [ -f "$repo/config/robot.toml" ] || die "'$repo/config/robot.toml' not found"
 [ -f "$repo/deploy/a1legd.service" ] || die "'$repo/deploy/a1legd.service' not found"

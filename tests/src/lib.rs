@@ -14,6 +14,7 @@ use std::thread::JoinHandle;
 use std::time::{Duration, Instant};
 
 pub mod pause_probe;
+pub mod stall;
 pub mod tap;
 
 /// Makes the calling thread SCHED_FIFO at `priority` when allowed (CI runs as root); without

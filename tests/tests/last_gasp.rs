@@ -1,13 +1,14 @@
-//! The last-gasp path with a real `a1legd` process: its RT loop is stalled (or panics) in
-//! Run by the test build's stall injection, and the spying robot must then see damping from
+//! The last-gasp path with a real daemon process: its RT loop is stalled (or panics) in
+//! Run by the stall injection of the test binary `a1legd-stalling` (the daemon with a
+//! wrapped RT clock), and the spying robot must then see damping from
 //! the watchdog's own socket, then stop commands, and nothing with torque or stiffness; the
 //! daemon must end non-zero. Timing bounds are generous (a loaded two-core machine). The run
 //! is recorded: after the last gasp the MCAP file must be finished (summary and footer) and
 //! hold the loop's samples up to the stall and the `last_gasp` event.
 
 use a1legd::last_gasp::{EXIT_LOOP_DEAD, FINAL_STOP_COMMANDS};
-use a1legd::stall::{PANIC_VAR, STALL_VAR};
 use a1legd_api::recording::read_recording;
+use hil_tests::stall::{PANIC_VAR, STALL_VAR};
 use hil_tests::*;
 use leg_loop::telemetry::EventKind;
 use std::path::{Path, PathBuf};
@@ -156,13 +157,10 @@ fn last_gasp_after(death: Death) -> Duration {
     let ticks = STALL_AFTER_TICKS.to_string();
     let mut env = vec![(var, ticks.as_str())];
     env.extend_from_slice(death.env);
-    let mut daemon = spawn_daemon_with_env(&config, &[], &env);
+    let args = ["--config".to_string(), config.display().to_string()];
+    let mut daemon = Proc::spawn_with_env("a1legd-stalling", &args, &env);
     let Some((status, exited_at)) = wait_exit(&mut daemon, Duration::from_secs(60)) else {
-        panic!(
-            "{var}={ticks}: a1legd still runs after 60 s, so its loop never stalled: the \
-             binary under test lacks the `stall-injection` feature (cargo test --workspace \
-             builds it with the feature through hil-tests; a1legd built alone does not)"
-        );
+        panic!("{var}={ticks}: a1legd-stalling still runs after 60 s, so its loop never stalled");
     };
     assert_eq!(
         status.code(),
@@ -272,5 +270,21 @@ fn a_panicked_loop_is_damped_and_stopped_from_the_watchdog_and_the_daemon_exits(
     assert!(
         to_damping < Duration::from_millis(700),
         "damping {to_damping:?} after the panic: the thread's end was not seen"
+    );
+}
+
+/// No build of the workspace gives the shipped daemon test-only code: the stall injection is
+/// in the test binary `a1legd-stalling` only (both built by this very test run).
+#[test]
+fn the_shipped_daemon_carries_no_stall_injection() {
+    let contains = |name: &str| {
+        let bytes = std::fs::read(bin_path(name)).expect("the binary");
+        let needle = STALL_VAR.as_bytes();
+        bytes.windows(needle.len()).any(|w| w == needle)
+    };
+    assert!(!contains("a1legd"), "a1legd reads the stall variable");
+    assert!(
+        contains("a1legd-stalling"),
+        "the test binary lost its stall injection"
     );
 }

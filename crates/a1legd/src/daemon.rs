@@ -22,7 +22,7 @@ use a1legd_ros2::Ros2Options;
 use a1legd_ros2::setpoints::SetpointLimits;
 use anyhow::{Context, bail};
 use leg_loop::telemetry::DropCounters;
-use leg_loop::{ControlLoop, LegStatus, LoopShared, StatusReader};
+use leg_loop::{Clock, ControlLoop, LegStatus, LoopShared, StatusReader};
 use std::net::SocketAddr;
 use std::path::PathBuf;
 use std::sync::atomic::AtomicBool;
@@ -102,13 +102,18 @@ pub fn start_emulator(cfg: &Config) -> anyhow::Result<(mock_motor::MockMotorHand
     Ok((h, addr))
 }
 
+/// Wraps the clock the RT loop runs on (test binaries only: the shipped daemon runs on
+/// CLOCK_MONOTONIC itself). Called on the RT thread before its loop starts.
+pub type ClockWrapper = Box<dyn FnOnce(rt::MonotonicClock) -> Box<dyn Clock + Send> + Send>;
+
 /// Options of one run.
-#[derive(Debug, Clone, Default)]
+#[derive(Default)]
 pub struct RunOptions {
     pub config: PathBuf,
     pub duration: Option<Duration>,
     /// Write the final status snapshot as JSON here when the run ends.
     pub summary_json: Option<PathBuf>,
+    pub wrap_clock: Option<ClockWrapper>,
 }
 
 /// Builds the status snapshot from the loop's published status and the control plane's info.
@@ -352,7 +357,7 @@ fn start_ros2(
 }
 
 /// Runs the daemon until SIGTERM / SIGINT or the end of `duration`.
-pub fn run(options: &RunOptions) -> anyhow::Result<()> {
+pub fn run(mut options: RunOptions) -> anyhow::Result<()> {
     let started = Instant::now();
     let cfg = Config::load(&options.config)?;
     tracing::info!(
@@ -390,12 +395,7 @@ pub fn run(options: &RunOptions) -> anyhow::Result<()> {
     let gasp_local = SocketAddr::new(cfg.robot.local.ip(), 0);
     let gasp_endpoint = a1_proto::udp::PcEndpoint::bind(gasp_local, robot_addr, cfg.robot.variant)
         .with_context(|| format!("cannot bind the last-gasp socket on {gasp_local}"))?;
-    #[cfg(feature = "stall-injection")]
-    let stall = crate::stall::Stall::from_env()?;
-    #[cfg(feature = "stall-injection")]
-    if let Some(s) = stall {
-        tracing::warn!("stall injection armed (test build): {s:?}");
-    }
+    let wrap_clock = options.wrap_clock.take();
 
     let controllers = cfg.build_controllers()?;
     // Samples, not ticks: with four legs the ring holds a quarter of the time (2 s at the
@@ -448,12 +448,17 @@ pub fn run(options: &RunOptions) -> anyhow::Result<()> {
             let setup = rt::setup_current_thread(rtc.cpu, rtc.priority, memory, rtc.cpu_latency_us);
             let _ = setup_tx.send(setup.clone());
             if go_rx.recv().unwrap_or(false) {
-                #[cfg(feature = "stall-injection")]
-                let mut clock = crate::stall::StallClock::new(rt::MonotonicClock, stall);
-                #[cfg(not(feature = "stall-injection"))]
-                let mut clock = rt::MonotonicClock;
-                setup.start_counting();
-                rt_loop.run(&mut clock);
+                match wrap_clock {
+                    None => {
+                        setup.start_counting();
+                        rt_loop.run(&mut rt::MonotonicClock);
+                    }
+                    Some(wrap) => {
+                        let mut clock = wrap(rt::MonotonicClock);
+                        setup.start_counting();
+                        rt_loop.run(&mut clock);
+                    }
+                }
             }
             setup.record_end();
             rt_loop.shared().set_finished();

@@ -3,6 +3,7 @@
 //! plane (signals, config reloads, operator commands), the status socket, the e-stop socket,
 //! systemd notifications and the recorder. Its files and sockets are described in [`a1legd_api`].
 
+pub mod cli;
 pub mod control_plane;
 pub mod daemon;
 pub mod estop;
@@ -14,8 +15,6 @@ pub mod ros2;
 pub mod rt;
 pub mod sdnotify;
 pub mod socket_file;
-#[cfg(feature = "stall-injection")]
-pub mod stall;
 pub mod status;
 pub mod terminal;
 pub mod udp_link;

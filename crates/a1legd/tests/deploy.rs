@@ -379,7 +379,7 @@ fn bad_arguments_and_missing_binaries_are_refused_clearly() {
     );
     assert!(snapshot(stage.path()).is_empty());
 
-    // A test build of the daemon (stall injection compiled in) is never installed.
+    // A binary that reads the tests' stall-injection variables is never installed as a1legd.
     let test_build = fake_bin_dir();
     write_executable(
         &test_build.path().join("a1legd"),

@@ -48,6 +48,17 @@ pub trait Clock {
     fn sleep_until_ns(&mut self, deadline_ns: u64);
 }
 
+/// A boxed clock is a clock (a test binary's wrapper around the daemon's).
+impl<C: Clock + ?Sized> Clock for Box<C> {
+    fn now_ns(&self) -> u64 {
+        (**self).now_ns()
+    }
+
+    fn sleep_until_ns(&mut self, deadline_ns: u64) {
+        (**self).sleep_until_ns(deadline_ns)
+    }
+}
+
 /// Time that moves only when told: sleeping jumps to the deadline. For lockstep runs and
 /// tick-level tests, where a tick takes no time.
 #[derive(Clone, Copy, Debug, Default, PartialEq, Eq)]

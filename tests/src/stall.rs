@@ -1,7 +1,8 @@
-//! Stall injection, for tests of the last-gasp path only (cargo feature `stall-injection`,
-//! never in a shipped binary): `A1LEGD_STALL_AFTER_TICKS=N` makes the RT thread sleep for
-//! ever after N ticks, `A1LEGD_PANIC_AFTER_TICKS=N` makes it panic there. The loop crate
-//! knows nothing of it: the daemon wraps the clock the loop runs on.
+//! Stall injection, for tests of the last-gasp path only: the test binary `a1legd-stalling`
+//! (the daemon with its RT clock wrapped; the shipped `a1legd` has none of this) reads
+//! `A1LEGD_STALL_AFTER_TICKS=N`, which makes the RT thread sleep for ever after N ticks, or
+//! `A1LEGD_PANIC_AFTER_TICKS=N`, which makes it panic there. Neither the loop crate nor the
+//! daemon knows of it: the daemon runs its loop on whatever clock the wrapper makes.
 
 use leg_loop::Clock;
 
