@@ -14,7 +14,7 @@ use std::time::Duration;
 fn the_loop_body_does_not_allocate_after_warm_up() {
     let emulator = mock_motor::spawn(mock_motor::MockMotorConfig {
         listen: "127.0.0.1:0".parse().unwrap(),
-        clock: mock_motor::Clock::Lockstep,
+        clock: mock_motor::EmulatorClock::Lockstep,
         ..mock_motor::MockMotorConfig::default()
     })
     .expect("start the emulator");

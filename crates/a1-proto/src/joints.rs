@@ -78,6 +78,9 @@ impl Leg {
 
 impl Joint {
     pub const ALL: [Joint; 3] = [Joint::Hip, Joint::Thigh, Joint::Calf];
+    /// Every joint's name, in joint order.
+    pub const NAMES: [&'static str; 3] =
+        [Joint::Hip.name(), Joint::Thigh.name(), Joint::Calf.name()];
 
     pub const fn index(self) -> usize {
         self as usize

@@ -18,7 +18,7 @@ use a1_proto::udp::PcEndpoint;
 use a1_proto::{LowCmd, MotorCmd, NUM_LEG_MOTORS, Robot};
 use leg_loop::limits::damping_gain;
 use leg_loop::supervisor::SupervisorParams;
-use leg_loop::telemetry::{Event, EventKind, EventSender};
+use leg_loop::telemetry::{Event, EventKind, EventSender, JOINTS};
 use leg_loop::{Clock, LoopParams, LoopShared, StatusReader};
 use std::sync::atomic::{AtomicBool, Ordering};
 use std::sync::{Arc, Mutex, OnceLock, PoisonError};
@@ -32,8 +32,6 @@ pub const EXIT_LOOP_DEAD: i32 = 70;
 /// commands went out. Past it the daemon exits with the file unfinished (the samples in
 /// closed chunks stay readable by a reader that tolerates a missing summary).
 pub const RECORDING_FINISH_TIMEOUT: Duration = Duration::from_secs(1);
-
-const JOINTS: usize = 3;
 
 /// What the last gasp sends: the loop's robot, leg and period, and its stopping settings.
 #[derive(Debug, Clone, Copy, PartialEq)]

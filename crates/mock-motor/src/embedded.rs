@@ -5,7 +5,7 @@
 use std::net::SocketAddr;
 use std::path::{Path, PathBuf};
 
-use crate::{Clock, FaultSpec, FaultSpecError};
+use crate::{EmulatorClock, FaultSpec, FaultSpecError};
 
 /// The settings as a configuration file writes them.
 #[derive(Debug, Clone, Copy)]
@@ -28,7 +28,7 @@ pub struct EmbeddedSettings<'a> {
 /// Settings that passed [`EmbeddedConfig::new`].
 #[derive(Debug, Clone, PartialEq)]
 pub struct EmbeddedConfig {
-    pub clock: Clock,
+    pub clock: EmulatorClock,
     pub listen: SocketAddr,
     pub faults: FaultSpec,
     /// An existing file, or `None` for the built-in truth.
@@ -66,12 +66,13 @@ impl EmbeddedConfig {
         settings: &EmbeddedSettings<'_>,
         joint_limits: &[(f64, f64); 3],
     ) -> Result<EmbeddedConfig, EmbeddedConfigError> {
-        let clock: Clock = settings
-            .clock
-            .parse()
-            .map_err(|_| EmbeddedConfigError::Clock {
-                found: settings.clock.to_owned(),
-            })?;
+        let clock: EmulatorClock =
+            settings
+                .clock
+                .parse()
+                .map_err(|_| EmbeddedConfigError::Clock {
+                    found: settings.clock.to_owned(),
+                })?;
         let listen: SocketAddr =
             settings
                 .listen
@@ -133,7 +134,7 @@ mod tests {
     #[test]
     fn valid_settings_are_typed() {
         let c = EmbeddedConfig::new(&settings(), &LIMITS).unwrap();
-        assert_eq!(c.clock, Clock::Lockstep);
+        assert_eq!(c.clock, EmulatorClock::Lockstep);
         assert_eq!(c.listen, SocketAddr::from(([127, 0, 0, 1], 0)));
         assert_eq!(c.faults.drop, 0.1);
         assert_eq!(c.initial_q, Some([0.0, 0.8, -1.5]));

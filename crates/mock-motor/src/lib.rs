@@ -28,7 +28,7 @@ pub use leg_plant::STANDING_POSE;
 
 /// How the emulator's physics relates to time.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
-pub enum Clock {
+pub enum EmulatorClock {
     /// Physics advances with the wall clock in fixed periods (absolute deadlines); each
     /// command is answered with the latest state.
     Realtime,
@@ -37,22 +37,22 @@ pub enum Clock {
     Lockstep,
 }
 
-impl std::fmt::Display for Clock {
+impl std::fmt::Display for EmulatorClock {
     /// The name the command line and the config take.
     fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
         f.write_str(match self {
-            Clock::Realtime => "realtime",
-            Clock::Lockstep => "lockstep",
+            EmulatorClock::Realtime => "realtime",
+            EmulatorClock::Lockstep => "lockstep",
         })
     }
 }
 
-impl std::str::FromStr for Clock {
+impl std::str::FromStr for EmulatorClock {
     type Err = MockError;
-    fn from_str(s: &str) -> Result<Clock, MockError> {
+    fn from_str(s: &str) -> Result<EmulatorClock, MockError> {
         match s.to_ascii_lowercase().as_str() {
-            "realtime" => Ok(Clock::Realtime),
-            "lockstep" => Ok(Clock::Lockstep),
+            "realtime" => Ok(EmulatorClock::Realtime),
+            "lockstep" => Ok(EmulatorClock::Lockstep),
             _ => Err(MockError::Config(format!(
                 "unknown clock {s:?}, expected \"realtime\" or \"lockstep\""
             ))),
@@ -66,7 +66,7 @@ pub struct MockMotorConfig {
     /// UDP address to serve on (the A1's is port 8007).
     pub listen: SocketAddr,
     pub robot: Robot,
-    pub clock: Clock,
+    pub clock: EmulatorClock,
     /// The simulated legs, each its own plant on its three motor slots (the others hold the
     /// standing pose).
     pub legs: LegSet,
@@ -91,7 +91,7 @@ impl Default for MockMotorConfig {
         MockMotorConfig {
             listen: SocketAddr::from(([127, 0, 0, 1], 8007)),
             robot: Robot::A1,
-            clock: Clock::Realtime,
+            clock: EmulatorClock::Realtime,
             legs: LegSet::ALL,
             truth: Truth::a1_2022(),
             faults: FaultSpec::default(),

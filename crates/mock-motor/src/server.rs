@@ -11,7 +11,7 @@ use leg_plant::EmulatedRobot;
 
 use crate::faults::{Fate, FaultInjector};
 use crate::stats::Stats;
-use crate::{Clock, MockError, MockMotorConfig, STANDING_POSE, Shared, Vec3};
+use crate::{EmulatorClock, MockError, MockMotorConfig, STANDING_POSE, Shared, Vec3};
 
 /// How often a blocked receive wakes up to look at the stop flag.
 const POLL: Duration = Duration::from_millis(20);
@@ -99,8 +99,8 @@ impl Server {
     pub(crate) fn run(&mut self, shared: &Shared) -> Result<(), MockError> {
         shared.publish(&self.stats);
         let result = match self.config.clock {
-            Clock::Lockstep => self.run_lockstep(shared),
-            Clock::Realtime => self.run_realtime(shared),
+            EmulatorClock::Lockstep => self.run_lockstep(shared),
+            EmulatorClock::Realtime => self.run_realtime(shared),
         };
         shared.publish(&self.stats);
         result

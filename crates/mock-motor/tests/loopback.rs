@@ -8,10 +8,11 @@ use std::time::Duration;
 use a1_proto::{Buttons, LowCmd, MotorCmd, Remote, Robot};
 use common::{ANSWER, Client, SILENCE, leg_command};
 use mock_motor::{
-    Clock, FaultSpec, Leg, LegSet, MockMotorConfig, MockMotorHandle, STANDING_POSE, Stats, Truth,
+    EmulatorClock, FaultSpec, Leg, LegSet, MockMotorConfig, MockMotorHandle, STANDING_POSE, Stats,
+    Truth,
 };
 
-fn config(robot: Robot, clock: Clock, faults: &str) -> MockMotorConfig {
+fn config(robot: Robot, clock: EmulatorClock, faults: &str) -> MockMotorConfig {
     MockMotorConfig {
         listen: "127.0.0.1:0".parse().unwrap(),
         robot,
@@ -26,7 +27,7 @@ fn config(robot: Robot, clock: Clock, faults: &str) -> MockMotorConfig {
     }
 }
 
-fn start(robot: Robot, clock: Clock, faults: &str) -> (MockMotorHandle, Client) {
+fn start(robot: Robot, clock: EmulatorClock, faults: &str) -> (MockMotorHandle, Client) {
     let handle = mock_motor::spawn(config(robot, clock, faults)).unwrap();
     let client = Client::new(handle.local_addr(), robot);
     (handle, client)
@@ -48,7 +49,7 @@ fn pd(robot: Robot) -> LowCmd {
 #[test]
 fn lockstep_answers_every_command_with_one_state_of_the_moving_leg() {
     for robot in Robot::ALL {
-        let (handle, mut client) = start(robot, Clock::Lockstep, "");
+        let (handle, mut client) = start(robot, EmulatorClock::Lockstep, "");
         let cmd = pd(robot);
         let mut last = None;
         for k in 1..=500u32 {
@@ -86,7 +87,7 @@ fn lockstep_answers_every_command_with_one_state_of_the_moving_leg() {
 #[test]
 fn lockstep_is_deterministic_for_a_seed() {
     let run = |seed: u64| {
-        let mut c = config(Robot::A1, Clock::Lockstep, "drop=0.2,duplicate=0.2");
+        let mut c = config(Robot::A1, EmulatorClock::Lockstep, "drop=0.2,duplicate=0.2");
         c.seed = seed;
         let handle = mock_motor::spawn(c).unwrap();
         let mut client = Client::new(handle.local_addr(), Robot::A1);
@@ -119,7 +120,7 @@ fn lockstep_is_deterministic_for_a_seed() {
 
 #[test]
 fn drop_all_sends_nothing() {
-    let (handle, mut client) = start(Robot::A1, Clock::Lockstep, "drop=1.0");
+    let (handle, mut client) = start(Robot::A1, EmulatorClock::Lockstep, "drop=1.0");
     for _ in 0..20 {
         client.send(&pd(Robot::A1));
     }
@@ -131,7 +132,7 @@ fn drop_all_sends_nothing() {
 
 #[test]
 fn corrupted_states_fail_the_clients_crc_check() {
-    let (handle, mut client) = start(Robot::A1, Clock::Lockstep, "corrupt=1.0");
+    let (handle, mut client) = start(Robot::A1, EmulatorClock::Lockstep, "corrupt=1.0");
     for _ in 0..10 {
         client.send(&pd(Robot::A1));
         assert!(client.recv(SILENCE).is_none());
@@ -143,7 +144,7 @@ fn corrupted_states_fail_the_clients_crc_check() {
 #[test]
 fn truncated_states_have_the_wrong_length() {
     for robot in Robot::ALL {
-        let (handle, mut client) = start(robot, Clock::Lockstep, "truncate=1.0");
+        let (handle, mut client) = start(robot, EmulatorClock::Lockstep, "truncate=1.0");
         for _ in 0..10 {
             client.send(&pd(robot));
             assert!(client.recv(SILENCE).is_none());
@@ -155,7 +156,7 @@ fn truncated_states_have_the_wrong_length() {
 
 #[test]
 fn duplicates_give_two_states_for_one_command() {
-    let (handle, mut client) = start(Robot::A1, Clock::Lockstep, "duplicate=1.0");
+    let (handle, mut client) = start(Robot::A1, EmulatorClock::Lockstep, "duplicate=1.0");
     for k in 1..=5u32 {
         client.send(&pd(Robot::A1));
         let a = client.recv(ANSWER).unwrap();
@@ -169,7 +170,7 @@ fn duplicates_give_two_states_for_one_command() {
 
 #[test]
 fn reordering_swaps_a_state_with_the_next() {
-    let (handle, mut client) = start(Robot::A1, Clock::Lockstep, "reorder=1.0");
+    let (handle, mut client) = start(Robot::A1, EmulatorClock::Lockstep, "reorder=1.0");
     let mut ticks = Vec::new();
     for _ in 0..6 {
         client.send(&pd(Robot::A1));
@@ -186,7 +187,7 @@ fn reordering_swaps_a_state_with_the_next() {
 
 #[test]
 fn lockstep_delay_is_counted_in_periods() {
-    let (handle, mut client) = start(Robot::A1, Clock::Lockstep, "delay=3ms");
+    let (handle, mut client) = start(Robot::A1, EmulatorClock::Lockstep, "delay=3ms");
     let mut received = Vec::new();
     for k in 1..=10u32 {
         client.send(&pd(Robot::A1));
@@ -204,7 +205,7 @@ fn lockstep_delay_is_counted_in_periods() {
 
 #[test]
 fn blackout_silences_a_window_of_simulated_time() {
-    let (handle, mut client) = start(Robot::A1, Clock::Lockstep, "blackout=10ms+10ms");
+    let (handle, mut client) = start(Robot::A1, EmulatorClock::Lockstep, "blackout=10ms+10ms");
     let mut ticks = Vec::new();
     for _ in 0..30 {
         client.send(&pd(Robot::A1));
@@ -221,7 +222,7 @@ fn blackout_silences_a_window_of_simulated_time() {
 
 #[test]
 fn exit_ends_the_server_as_if_the_robot_died() {
-    let (handle, mut client) = start(Robot::A1, Clock::Lockstep, "exit=5ms");
+    let (handle, mut client) = start(Robot::A1, EmulatorClock::Lockstep, "exit=5ms");
     for k in 1..=4u32 {
         assert_eq!(client.exchange(&pd(Robot::A1)).tick, k);
     }
@@ -241,7 +242,7 @@ fn exit_ends_the_server_as_if_the_robot_died() {
 
 #[test]
 fn estop_sets_the_remote_button_from_its_time_on() {
-    let (handle, mut client) = start(Robot::A1, Clock::Lockstep, "estop_at=3ms");
+    let (handle, mut client) = start(Robot::A1, EmulatorClock::Lockstep, "estop_at=3ms");
     for k in 1..=6u32 {
         let s = client.exchange(&pd(Robot::A1));
         let buttons = Remote::decode(&s.wireless_remote).buttons;
@@ -257,7 +258,7 @@ fn estop_sets_the_remote_button_from_its_time_on() {
 #[test]
 fn malformed_datagrams_are_counted_and_unanswered() {
     for robot in Robot::ALL {
-        let (handle, mut client) = start(robot, Clock::Lockstep, "");
+        let (handle, mut client) = start(robot, EmulatorClock::Lockstep, "");
         let mut good = [0u8; a1_proto::MAX_DATAGRAM_LEN];
         a1_proto::encode_cmd(&pd(robot), robot, &mut good).unwrap();
         let good = &good[..robot.cmd_len()];
@@ -279,7 +280,7 @@ fn malformed_datagrams_are_counted_and_unanswered() {
 
 #[test]
 fn realtime_physics_follows_the_wall_clock() {
-    let (handle, mut client) = start(Robot::A1, Clock::Realtime, "");
+    let (handle, mut client) = start(Robot::A1, EmulatorClock::Realtime, "");
     let first = client.exchange(&pd(Robot::A1)).tick;
     std::thread::sleep(Duration::from_millis(300));
     let second = client.exchange(&pd(Robot::A1)).tick;
@@ -295,7 +296,7 @@ fn realtime_physics_follows_the_wall_clock() {
 
 #[test]
 fn watchdog_brakes_until_commands_resume() {
-    let mut c = config(Robot::A1, Clock::Realtime, "");
+    let mut c = config(Robot::A1, EmulatorClock::Realtime, "");
     c.watchdog = Some(Duration::from_millis(250));
     let handle = mock_motor::spawn(c).unwrap();
     let mut client = Client::new(handle.local_addr(), Robot::A1);
@@ -315,7 +316,7 @@ fn watchdog_brakes_until_commands_resume() {
     let resumed = client.exchange(&cmd);
     assert!(resumed.motor_state[0..3].iter().all(|m| m.mode == 0x0A));
     // Without the watchdog the same silence changes nothing.
-    let (handle2, mut client2) = start(Robot::A1, Clock::Realtime, "");
+    let (handle2, mut client2) = start(Robot::A1, EmulatorClock::Realtime, "");
     client2.exchange(&cmd);
     std::thread::sleep(Duration::from_millis(300));
     let kept = client2.exchange(&cmd);
@@ -326,7 +327,7 @@ fn watchdog_brakes_until_commands_resume() {
 
 #[test]
 fn the_simulated_leg_is_a_setting() {
-    let mut c = config(Robot::A1, Clock::Lockstep, "");
+    let mut c = config(Robot::A1, EmulatorClock::Lockstep, "");
     c.legs = LegSet::of(&[Leg::RL]);
     let handle = mock_motor::spawn(c).unwrap();
     let mut client = Client::new(handle.local_addr(), Robot::A1);
@@ -343,7 +344,7 @@ fn the_simulated_leg_is_a_setting() {
 
 #[test]
 fn four_legs_answer_in_one_state_each_from_its_own_commands() {
-    let mut c = config(Robot::A1, Clock::Lockstep, "");
+    let mut c = config(Robot::A1, EmulatorClock::Lockstep, "");
     c.legs = LegSet::ALL;
     let handle = mock_motor::spawn(c).unwrap();
     let mut client = Client::new(handle.local_addr(), Robot::A1);

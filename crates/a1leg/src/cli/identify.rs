@@ -71,7 +71,7 @@ pub fn read_csv(text: &str, origin: &str) -> anyhow::Result<Vec<Record>> {
             )
         })
     };
-    let joints = ["hip", "thigh", "calf"];
+    let joints = a1_proto::Joint::NAMES;
     let t = col("t")?;
     let mut idx = Vec::new();
     // The loop's velocity estimate if the file has it, else the motors' report.

@@ -25,7 +25,7 @@ pub struct Args {
     pub leg: Option<a1_proto::Leg>,
 }
 
-const JOINT_NAMES: [&str; JOINTS] = ["hip", "thigh", "calf"];
+const JOINT_NAMES: [&str; JOINTS] = a1_proto::Joint::NAMES;
 const SIZE_3: (u32, u32) = (1400, 1200);
 
 pub fn run(args: &Args) -> anyhow::Result<()> {

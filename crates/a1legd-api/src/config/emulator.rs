@@ -36,7 +36,7 @@ impl Default for RawEmulator {
 #[derive(Debug, Clone, PartialEq)]
 pub struct EmulatorConfig {
     pub enabled: bool,
-    pub clock: mock_motor::Clock,
+    pub clock: mock_motor::EmulatorClock,
     pub listen: SocketAddr,
     pub faults: mock_motor::FaultSpec,
     /// Truth file (None: the built-in 2022 set).

@@ -8,7 +8,7 @@ use std::time::{Duration, Instant};
 
 use anyhow::{Context, Result};
 use clap::Parser;
-use mock_motor::{Clock, FaultSpec, LegSet, MockMotorConfig, Robot, Truth};
+use mock_motor::{EmulatorClock, FaultSpec, LegSet, MockMotorConfig, Robot, Truth};
 
 #[derive(Debug, Parser)]
 #[command(
@@ -24,7 +24,7 @@ struct Args {
     robot: Robot,
     /// realtime (physics follows the wall clock) or lockstep (one period per command).
     #[arg(long, default_value = "realtime")]
-    clock: Clock,
+    clock: EmulatorClock,
     /// The simulated legs: "all" or names separated by commas (FR, FL, RR, RL).
     #[arg(long, alias = "leg", default_value = "all")]
     legs: LegSet,

@@ -9,7 +9,7 @@ use anyhow::Context;
 use super::runner::Run;
 use crate::plotting::{PALETTE, Panel, Series, decimate, panels};
 
-const JOINTS: [&str; 3] = ["hip", "thigh", "calf"];
+const JOINTS: [&str; 3] = a1_proto::Joint::NAMES;
 const MAX_POINTS: usize = 2500;
 
 fn pts(run: &Run, f: impl Fn(&super::runner::Sample) -> f64) -> Vec<(f64, f64)> {
