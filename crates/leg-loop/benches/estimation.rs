@@ -25,7 +25,7 @@ fn bench_estimator(c: &mut Criterion, name: &str, velocity: VelocityEstimator) {
             // A steadily advancing robot clock (1 ms per state), never a restart.
             est.update(black_box(q), black_box(dq), k as f64 * 1e-3, &params);
             k += 1;
-            black_box(est.estimate());
+            black_box(est.velocity());
         })
     });
 }

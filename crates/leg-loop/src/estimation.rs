@@ -106,21 +106,15 @@ impl JointKalman {
     }
 }
 
-/// What the estimator last made of the leg's state.
-#[derive(Debug, Clone, Copy, PartialEq, Default)]
-pub struct Estimate {
-    pub dq: [f64; 3],
-}
-
 /// A leg's velocity estimator, fed every plausible fresh state.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct LegEstimator {
     kind: VelocityEstimator,
     kalman: [JointKalman; 3],
-    lowpass: [f64; 3],
     /// Robot time of the last state, s (the robot's tick, or the loop's clock without one).
     last_time_s: Option<f64>,
-    estimate: Estimate,
+    /// The joint velocities last estimated, rad/s (the low-pass's own state too).
+    dq: [f64; 3],
 }
 
 impl Default for LegEstimator {
@@ -128,9 +122,8 @@ impl Default for LegEstimator {
         LegEstimator {
             kind: VelocityEstimator::Kalman,
             kalman: [JointKalman::start(0.0, 0.0); 3],
-            lowpass: [0.0; 3],
             last_time_s: None,
-            estimate: Estimate::default(),
+            dq: [0.0; 3],
         }
     }
 }
@@ -138,37 +131,32 @@ impl Default for LegEstimator {
 impl LegEstimator {
     /// Takes a plausible state (`q`, reported `dq`) sampled at robot time `time_s`.
     pub fn update(&mut self, q: &[f64; 3], dq: &[f64; 3], time_s: f64, params: &EstimationParams) {
-        let dt = self.last_time_s.map(|last| time_s - last);
-        self.last_time_s = Some(time_s);
-        let restart = match dt {
-            None => true,
-            Some(dt) => !(dt > 0.0 && dt <= RESTART_GAP_S),
-        };
-        if restart {
+        let last = self.last_time_s.replace(time_s);
+        let Some(dt) = last
+            .map(|last| time_s - last)
+            .filter(|dt| *dt > 0.0 && *dt <= RESTART_GAP_S)
+        else {
             self.restart(q, dq, params.velocity);
             return;
-        }
-        let dt = dt.unwrap_or(0.0);
+        };
         if params.velocity != self.kind {
             // A switch carries the last estimate over: no step in what the controller sees.
-            let carried = self.estimate.dq;
+            let carried = self.dq;
             self.restart(q, &carried, params.velocity);
         }
-        let out = &mut self.estimate.dq;
         match self.kind {
-            VelocityEstimator::Raw => *out = *dq,
+            VelocityEstimator::Raw => self.dq = *dq,
             VelocityEstimator::LowPass => {
                 let blend = 1.0 - (-std::f64::consts::TAU * params.lowpass_cutoff_hz * dt).exp();
-                for (smooth, reported) in self.lowpass.iter_mut().zip(dq) {
+                for (smooth, reported) in self.dq.iter_mut().zip(dq) {
                     *smooth += blend * (reported - *smooth);
                 }
-                *out = self.lowpass;
             }
             VelocityEstimator::Kalman => {
                 let jerk = params.jerk_intensity();
-                for j in 0..3 {
-                    self.kalman[j].step(q[j], dt, jerk);
-                    out[j] = self.kalman[j].x[1];
+                for ((filter, out), q) in self.kalman.iter_mut().zip(&mut self.dq).zip(q) {
+                    filter.step(*q, dt, jerk);
+                    *out = filter.x[1];
                 }
             }
         }
@@ -179,17 +167,12 @@ impl LegEstimator {
         for j in 0..3 {
             self.kalman[j] = JointKalman::start(q[j], dq[j]);
         }
-        self.lowpass = *dq;
-        self.estimate.dq = *dq;
+        self.dq = *dq;
     }
 
-    /// Forgets the past: the next state starts the estimate afresh.
-    pub fn reset(&mut self) {
-        self.last_time_s = None;
-    }
-
-    pub fn estimate(&self) -> &Estimate {
-        &self.estimate
+    /// The joint velocities last estimated, rad/s.
+    pub fn velocity(&self) -> [f64; 3] {
+        self.dq
     }
 }
 
@@ -232,7 +215,7 @@ mod tests {
             }
             est.update(&[q; 3], &[reported; 3], t, params);
             if k >= 1000 {
-                sum += (est.estimate().dq[0] - dq).powi(2);
+                sum += (est.velocity()[0] - dq).powi(2);
                 n += 1;
             }
         }
@@ -283,11 +266,11 @@ mod tests {
             let (q, dq) = sine(t);
             est.update(&[q; 3], &[dq + 0.05; 3], t, &params);
         }
-        let before = est.estimate().dq[0];
+        let before = est.velocity()[0];
         params.velocity = VelocityEstimator::LowPass;
         let (q, dq) = sine(0.5);
         est.update(&[q; 3], &[dq + 0.05; 3], 0.5, &params);
-        let after = est.estimate().dq[0];
+        let after = est.velocity()[0];
         assert!(
             (after - before).abs() < 0.1,
             "before {before} after {after}"
@@ -303,8 +286,8 @@ mod tests {
             est.update(&[0.1 * t; 3], &[0.1; 3], t, &params);
         }
         est.update(&[0.5; 3], &[2.0; 3], 1.0, &params);
-        assert_eq!(est.estimate().dq, [2.0; 3]);
+        assert_eq!(est.velocity(), [2.0; 3]);
         est.update(&[0.5; 3], &[-1.0; 3], 0.9, &params);
-        assert_eq!(est.estimate().dq, [-1.0; 3]);
+        assert_eq!(est.velocity(), [-1.0; 3]);
     }
 }

@@ -801,7 +801,7 @@ impl<L: RobotLink> ControlLoop<L> {
         if let Some(m) = ch.supervisor.last_measured() {
             sample.q = m.q;
             sample.dq = m.dq;
-            sample.dq_est = ch.estimator.estimate().dq;
+            sample.dq_est = ch.estimator.velocity();
             sample.tau_est = m.tau_est;
             sample.temperature = m.temperature;
         }
@@ -1078,7 +1078,7 @@ impl LegChannel {
             return out;
         };
         let c = &mut self.control;
-        let (q, dq) = (v3(&m.q), v3(&self.estimator.estimate().dq));
+        let (q, dq) = (v3(&m.q), v3(&self.estimator.velocity()));
         let r = p.trajectory.faded_in(t, p.fade_in_s);
         if start || !c.live {
             c.controller.reset(&q, &dq);

@@ -266,22 +266,7 @@ pub fn run(args: &Args) -> anyhow::Result<()> {
         if several_legs {
             bail!("--sweep noise runs on one leg; give --legs one leg");
         }
-        let jobs = args.jobs.map_or_else(
-            || std::thread::available_parallelism().map_or(1, NonZeroUsize::get),
-            usize::from,
-        );
-        std::fs::create_dir_all(&args.out)
-            .with_context(|| format!("creating output directory {}", args.out.display()))?;
-        let started = Instant::now();
-        let laws = plan(&base, args.controller, None);
-        noise_sweep::run(&laws, &scenarios[0], &seeds, jobs, &args.out)?;
-        eprintln!(
-            "noise sweep: {} runs in {:.1} wall s; wrote {}",
-            noise_sweep::LEVELS.len() * noise_sweep::ESTIMATORS.len() * laws.len() * seeds.len(),
-            started.elapsed().as_secs_f64(),
-            args.out.display()
-        );
-        return Ok(());
+        return run_noise_sweep(args, &base, &scenarios[0], &seeds);
     }
     for dir in &dirs {
         std::fs::create_dir_all(dir)
@@ -290,13 +275,7 @@ pub fn run(args: &Args) -> anyhow::Result<()> {
     let preset = preset_name(args.preset);
     let plan = plan(&base, args.controller, args.sweep);
     let tasks = scenarios.len() * plan.len();
-    let jobs = args
-        .jobs
-        .map_or_else(
-            || std::thread::available_parallelism().map_or(1, NonZeroUsize::get),
-            usize::from,
-        )
-        .clamp(1, tasks.max(1));
+    let jobs = jobs_for(args, tasks);
     let ticks_per_run = (args.duration / base.period).round() as u64;
     let bar = if std::io::stderr().is_terminal() {
         let bar = indicatif::ProgressBar::new(ticks_per_run * tasks as u64);
@@ -375,6 +354,37 @@ pub fn run(args: &Args) -> anyhow::Result<()> {
     }
     report_timing(&args.out, jobs, wall_s, &plan, &timings)?;
     eprintln!("wrote {}", args.out.display());
+    Ok(())
+}
+
+/// Threads for `tasks` runs: `--jobs`, else the number of cores, never more than the runs.
+fn jobs_for(args: &Args, tasks: usize) -> usize {
+    args.jobs
+        .map_or_else(
+            || std::thread::available_parallelism().map_or(1, NonZeroUsize::get),
+            usize::from,
+        )
+        .clamp(1, tasks.max(1))
+}
+
+/// `--sweep noise`: the plan's laws (without a gain sweep) on `scenario` at every level.
+fn run_noise_sweep(
+    args: &Args,
+    base: &ControllerConfig,
+    scenario: &Scenario,
+    seeds: &[u64],
+) -> anyhow::Result<()> {
+    std::fs::create_dir_all(&args.out)
+        .with_context(|| format!("creating output directory {}", args.out.display()))?;
+    let laws = plan(base, args.controller, None);
+    let runs = noise_sweep::LEVELS.len() * noise_sweep::ESTIMATORS.len() * laws.len() * seeds.len();
+    let started = Instant::now();
+    noise_sweep::run(&laws, scenario, seeds, jobs_for(args, runs), &args.out)?;
+    eprintln!(
+        "noise sweep: {runs} runs in {:.1} wall s; wrote {}",
+        started.elapsed().as_secs_f64(),
+        args.out.display()
+    );
     Ok(())
 }
 
