@@ -14,6 +14,7 @@ pub mod names;
 pub mod plausibility;
 pub mod seam;
 pub mod shared;
+pub mod stream;
 pub mod supervisor;
 pub mod telemetry;
 pub mod tick;

@@ -124,6 +124,9 @@ named_enum! {
         /// States kept arriving later than `timeouts.max_state_age_ms` by the robot's own
         /// clock for longer than the frozen timeout.
         StateLate = "late_state",
+        /// A streamed path stopped for longer than `setpoints.timeout_ms` and
+        /// `setpoints.on_timeout` is `damp`.
+        SetpointTimeout = "setpoint_timeout",
     }
 }
 
@@ -174,6 +177,73 @@ named_enum! {
     }
 }
 
+named_enum! {
+    /// What drives a leg's desired path: one source at a time, switched explicitly.
+    #[derive(Default)]
+    pub enum PathSource {
+        /// The configuration's `[trajectory]` (the harmonic or the points of its file).
+        #[default]
+        File = "file",
+        /// Setpoints streamed over ROS 2 (`joint_trajectory`, `commands`).
+        Ros2 = "ros2",
+        /// Setpoints streamed to the local datagram socket (`setpoints.sock`).
+        Local = "local",
+    }
+}
+
+impl PathSource {
+    /// Whether the path comes from a setpoint stream.
+    pub fn is_stream(self) -> bool {
+        self != PathSource::File
+    }
+}
+
+named_enum! {
+    /// What a leg whose stream stopped does once `setpoints.timeout_ms` has passed.
+    #[derive(Default)]
+    pub enum StreamTimeout {
+        /// Keep holding the last point under control.
+        #[default]
+        Hold = "hold",
+        /// Latch the `setpoint_timeout` fault: damping until re-armed.
+        Damp = "damp",
+    }
+}
+
+named_enum! {
+    /// Why a streamed setpoint was not used.
+    pub enum SetpointRefusal {
+        /// The message could not be read (length, magic, version, flags, encoding).
+        BadMessage = "bad_message",
+        /// Joint names unknown, repeated, or naming part of a leg.
+        JointNames = "joint_names",
+        /// A number of values that fits no documented layout.
+        ValueCount = "value_count",
+        /// A trajectory without points.
+        NoPoints = "no_points",
+        /// Point times that do not increase.
+        TimeNotIncreasing = "time_not_increasing",
+        /// More points in one message than the generator holds.
+        TooManyPoints = "too_many_points",
+        /// A point due further ahead than the generator looks.
+        TooFarAhead = "too_far_ahead",
+        /// A leg the daemon does not drive.
+        NotDriven = "not_driven",
+        /// A value that is not finite.
+        NonFinite = "non_finite",
+        /// A position outside the joint limits less the protection band.
+        PositionLimit = "position_limit",
+        /// A velocity (given, or between two points) over `trajectory.max_velocity`.
+        VelocityLimit = "velocity_limit",
+        /// An acceleration over `trajectory.max_acceleration`.
+        AccelerationLimit = "acceleration_limit",
+        /// The leg's path comes from another source.
+        NotTheSource = "not_the_source",
+        /// The generator's points are full (points due too far apart in the future).
+        Overflow = "overflow",
+    }
+}
+
 /// The controller the configuration selects: the control law itself (one definition, in
 /// `adaptive`).
 pub use adaptive::Mode as ControllerMode;
@@ -193,7 +263,7 @@ mod tests {
         for f in FaultReason::ALL {
             assert_eq!(FaultReason::from_name(f.as_str()), Some(*f));
         }
-        assert_eq!(FaultReason::ALL.len(), 15);
+        assert_eq!(FaultReason::ALL.len(), 16);
         assert_eq!(FaultReason::StateTimeout.to_string(), "state_timeout");
     }
 

@@ -381,6 +381,16 @@ impl Supervisor {
         self.start = trajectory_start;
     }
 
+    /// Where the next ramp goes (a streamed path's newest point).
+    pub fn set_start(&mut self, trajectory_start: [f64; JOINTS]) {
+        self.start = trajectory_start;
+    }
+
+    /// Where the next ramp goes.
+    pub fn start(&self) -> [f64; JOINTS] {
+        self.start
+    }
+
     /// The latest valid state.
     pub fn last_measured(&self) -> Option<&Measured> {
         self.last.as_ref()
