@@ -7,7 +7,8 @@
 //! plane's thread, never in the loop.
 
 use crate::estimation::EstimationParams;
-use crate::names::{ControllerMode, FaultScope};
+use crate::names::{ControllerMode, FaultScope, PathSource};
+use crate::stream::StreamParams;
 use crate::supervisor::SupervisorParams;
 use crate::telemetry::JOINTS;
 use a1_proto::{Leg, MotorCmd, NUM_LEG_MOTORS, Robot};
@@ -52,6 +53,10 @@ pub struct LegParams {
     pub switch_max_step: f64,
     /// Where the controller's joint velocity comes from.
     pub estimation: EstimationParams,
+    /// What drives the desired path: `trajectory`, or a setpoint stream.
+    pub source: PathSource,
+    /// How a stream is followed.
+    pub stream: StreamParams,
 }
 
 impl LegParams {

@@ -26,6 +26,9 @@ pub struct LoopTiming {
     /// A fresh state in hand (the link's read returned it) to the command sent; only ticks
     /// with a fresh state.
     pub state_to_command: Histogram,
+    /// A streamed setpoint's arrival (its producer's clock reading) to the command of the
+    /// tick that took it.
+    pub setpoint_to_command: Histogram,
     /// Deadlines passed without a tick (never caught up in a burst).
     pub skipped_deadlines: AtomicU64,
     /// Ticks whose work ended after the next deadline.
@@ -38,6 +41,7 @@ impl LoopTiming {
             wake_latency: self.wake_latency.percentiles(),
             compute: self.compute.percentiles(),
             state_to_command: self.state_to_command.percentiles(),
+            setpoint_to_command: self.setpoint_to_command.percentiles(),
             skipped_deadlines: self.skipped_deadlines.load(Ordering::Relaxed),
             deadline_misses: self.deadline_misses.load(Ordering::Relaxed),
         }
@@ -145,6 +149,14 @@ pub struct LoopCounts {
     /// Command: largest torque change between consecutive ticks in the blend after the last
     /// switch, N m.
     pub switch_max_torque_step: f64,
+    /// Setpoints: points taken (per leg), and those refused in the loop by
+    /// [`crate::names::SetpointRefusal`] reason (index: its position in `ALL`).
+    pub setpoints_taken: u64,
+    pub setpoint_refusals: [u64; crate::stream::SETPOINT_REFUSALS],
+    /// Setpoints: points that left the path (the leg ramped to them).
+    pub setpoint_jumps: u64,
+    /// Setpoints: times a leg's stream went silent for longer than its timeout.
+    pub setpoint_timeouts: u64,
 }
 
 /// The loop's state after a tick: one `Copy` sample, published every tick.

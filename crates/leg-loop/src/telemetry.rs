@@ -5,8 +5,9 @@
 //! Non-RT threads (control plane) send their events through a crossbeam channel. The recorder
 //! owns a [`TelemetryConsumer`] and drains both.
 
-use crate::names::Implausible;
 pub use crate::names::{ControllerMode, FaultReason, SupervisorState};
+use crate::names::{Implausible, PathSource};
+pub use crate::stream::SetpointRecord;
 use a1_proto::Leg;
 use serde::{Deserialize, Serialize};
 use std::sync::Arc;
@@ -37,6 +38,9 @@ pub struct Sample {
     pub config_generation: u64,
     pub state: SupervisorState,
     pub mode: ControllerMode,
+    /// What drove the desired path.
+    #[serde(default)]
+    pub source: PathSource,
     /// Whether a new valid state datagram arrived during this tick.
     pub fresh_state: bool,
     /// Why this tick's state was not used (`none`: it was, or none came): the sample's q,
@@ -99,6 +103,7 @@ impl Default for Sample {
             config_generation: 0,
             state: SupervisorState::Connecting,
             mode: ControllerMode::Damping,
+            source: PathSource::File,
             fresh_state: false,
             implausible: Implausible::None,
             state_age_ns: 0,
@@ -300,12 +305,14 @@ impl Event {
 pub struct DropCounters {
     pub samples: AtomicU64,
     pub events: AtomicU64,
+    pub setpoints: AtomicU64,
 }
 
 /// The RT loop's side: wait-free pushes, drops counted.
 pub struct RtTelemetry {
     samples: rtrb::Producer<Sample>,
     events: rtrb::Producer<Event>,
+    setpoints: rtrb::Producer<SetpointRecord>,
     dropped: Arc<DropCounters>,
 }
 
@@ -316,6 +323,17 @@ impl RtTelemetry {
             Ok(()) => true,
             Err(_) => {
                 self.dropped.samples.fetch_add(1, Ordering::Relaxed);
+                false
+            }
+        }
+    }
+
+    /// Pushes one point a leg took; returns false (and counts it) when the ring is full.
+    pub fn push_setpoint(&mut self, record: SetpointRecord) -> bool {
+        match self.setpoints.push(record) {
+            Ok(()) => true,
+            Err(_) => {
+                self.dropped.setpoints.fetch_add(1, Ordering::Relaxed);
                 false
             }
         }
@@ -342,6 +360,8 @@ pub struct TelemetryConsumer {
     pub samples: rtrb::Consumer<Sample>,
     /// Events raised by the RT loop (state changes, faults, applied configs).
     pub rt_events: rtrb::Consumer<Event>,
+    /// The streamed points the legs took.
+    pub setpoints: rtrb::Consumer<SetpointRecord>,
     /// Events raised by other threads (config reloads and refusals, commands, stopping).
     pub events: crossbeam_channel::Receiver<Event>,
     /// Items the RT loop dropped because the rings were full.
@@ -356,17 +376,21 @@ pub fn channel(
 ) -> (RtTelemetry, TelemetryConsumer, EventSender) {
     let (sp, sc) = rtrb::RingBuffer::new(sample_capacity.max(1));
     let (ep, ec) = rtrb::RingBuffer::new(event_capacity.max(1));
+    // Every point of a tick's samples, for as long as the sample ring lasts at 500 Hz.
+    let (pp, pc) = rtrb::RingBuffer::new(sample_capacity.max(1));
     let (tx, rx) = crossbeam_channel::bounded(event_capacity.max(1));
     let dropped = Arc::new(DropCounters::default());
     (
         RtTelemetry {
             samples: sp,
             events: ep,
+            setpoints: pp,
             dropped: dropped.clone(),
         },
         TelemetryConsumer {
             samples: sc,
             rt_events: ec,
+            setpoints: pc,
             events: rx,
             dropped,
         },
@@ -395,6 +419,9 @@ pub struct TimingSummary {
     /// with a fresh state.
     #[serde(default)]
     pub state_to_command: Percentiles,
+    /// A streamed setpoint's arrival to the command of the tick that took it.
+    #[serde(default)]
+    pub setpoint_to_command: Percentiles,
     /// Deadlines passed without a tick (never caught up in a burst).
     pub skipped_deadlines: u64,
     /// Ticks whose work ended after the next deadline.

@@ -4,6 +4,7 @@
 //! read       newest state from the link        -> Reading { fresh, late }  (robot tick, age)
 //! plausible  per leg: what the motor can do    -> the state, or the last plausible one
 //! estimate   per leg: velocity from the encoder -> the controller's dq (raw kept for safety)
+//! setpoints  per leg: its source's stream points  -> taken by its generator, or a jump (ramp)
 //! supervise  the safety state machine          -> Supervised { action, transition }
 //! control    the controller, when told to run  -> Controlled { action, tau_raw, desired }
 //! command    limits and the switch blend, wire -> Commanded { tau, kp, kd, exit }  -> link.send
@@ -20,10 +21,14 @@
 use crate::estimation::LegEstimator;
 use crate::handover::{HandoverReceiver, LEGS, LegParams, LoopParams, PerLeg};
 use crate::limits::{TorqueLimiter, damping_gain, pd_gain_scale};
-use crate::names::{ControllerMode, FaultReason, FaultScope, Implausible, SupervisorState};
+use crate::names::{
+    ControllerMode, FaultReason, FaultScope, Implausible, PathSource, SetpointRefusal,
+    StreamTimeout, SupervisorState,
+};
 use crate::plausibility::PlausibilityFilter;
 use crate::seam::{Clock, RobotLink};
 use crate::shared::{LegStatus, LoopCounts, LoopShared, LoopStatus, StatusPublisher, robot_state};
+use crate::stream::{JointState3, Offer, SetpointReceiver, SetpointRecord, StreamGenerator};
 use crate::supervisor::{Action, Measured, OperatorRequest, Supervisor, TickInput, Transition};
 use crate::telemetry::{
     ESTIMATES_IN_SAMPLE, Event, EventKind, EventMessage, JOINTS, RtTelemetry, Sample,
@@ -316,10 +321,19 @@ pub enum LoopBuildError {
     ExtraController(&'static str),
 }
 
+/// Stream samples taken per source and tick, at most (the rest wait for the next tick).
+const SETPOINTS_PER_TICK: usize = 64;
+/// Sources that can stream to the loop at once.
+const STREAM_INPUTS: usize = 2;
+/// Points taken in one tick, at most (every leg of every sample of every source).
+const PENDING_RECORDS: usize = SETPOINTS_PER_TICK * STREAM_INPUTS * LEGS;
+
 /// The controller with its reference model.
 struct ControlStage {
     controller: Box<Controller>,
     reference: ReferenceModel,
+    /// The desired path of the last controlled tick (what a switch to a stream continues).
+    last_desired: JointState3,
     /// Reset since it was installed or last faulted.
     live: bool,
     /// Torque that really acts (the wire's rounding), fed to the momentum filters next tick.
@@ -342,6 +356,10 @@ struct LegChannel {
     reported_dq: [f64; JOINTS],
     /// The controller's joint velocity, from every plausible state.
     estimator: LegEstimator,
+    /// The desired path from a setpoint stream.
+    stream: StreamGenerator,
+    /// The stream has been silent for longer than its timeout.
+    stream_silent: bool,
 }
 
 /// The loop: its legs' stages, the robot-wide state and the seams. `tick` is one period's
@@ -358,6 +376,10 @@ pub struct ControlLoop<L: RobotLink> {
     counts: LoopCounts,
     freshness: Freshness,
     tick: u64,
+    setpoints: [Option<SetpointReceiver>; STREAM_INPUTS],
+    /// The points this tick took, recorded once its command is out.
+    pending: Box<[SetpointRecord; PENDING_RECORDS]>,
+    pending_len: usize,
 }
 
 fn v3(a: &[f64; 3]) -> Vec3 {
@@ -377,6 +399,7 @@ impl LegChannel {
             control: ControlStage {
                 controller,
                 reference: ReferenceModel::new(p.omega, period_ns as f64 * 1e-9),
+                last_desired: JointState3::default(),
                 live: false,
                 applied_tau: [0.0; JOINTS],
             },
@@ -387,6 +410,8 @@ impl LegChannel {
             rejected: Implausible::None,
             reported_dq: [0.0; JOINTS],
             estimator: LegEstimator::default(),
+            stream: StreamGenerator::default(),
+            stream_silent: false,
         }
     }
 }
@@ -424,12 +449,36 @@ impl<L: RobotLink> ControlLoop<L> {
             shared: Arc::new(LoopShared::new()),
             counts: LoopCounts::default(),
             tick: 0,
+            setpoints: Default::default(),
+            pending: Box::new(
+                [SetpointRecord {
+                    tick: 0,
+                    leg: Leg::FR,
+                    source: PathSource::File,
+                    arrival_ns: 0,
+                    due_ns: 0,
+                    q: [0.0; JOINTS],
+                    dq: None,
+                    ddq: None,
+                    jump: false,
+                    latency_ns: 0,
+                }; PENDING_RECORDS],
+            ),
+            pending_len: 0,
         })
     }
 
     /// Takes new configurations from the control plane.
     pub fn with_handover(mut self, handover: HandoverReceiver) -> Self {
         self.handover = Some(handover);
+        self
+    }
+
+    /// Takes setpoint streams from this source's ring (up to two sources).
+    pub fn with_setpoints(mut self, rx: SetpointReceiver) -> Self {
+        if let Some(slot) = self.setpoints.iter_mut().find(|s| s.is_none()) {
+            *slot = Some(rx);
+        }
         self
     }
 
@@ -556,16 +605,25 @@ impl<L: RobotLink> ControlLoop<L> {
         let operator = self.operator_request(wake_ns);
         let stop = self.shared.stop_requested();
         let mut controlled: PerLeg<Controlled> = [None; LEGS];
+        let mut plausible: PerLeg<Measured> = [None; LEGS];
         for (i, ch) in self.legs.iter_mut().enumerate() {
             if let (Some(ch), Some(p)) = (ch.as_mut(), self.params.legs[i].as_ref()) {
                 let fresh = reading.fresh.as_ref().map(|s| measured(s, ch.leg.motors()));
                 if let Some(s) = reading.newest.as_ref() {
                     ch.reported_dq = measured(s, ch.leg.motors()).dq;
                 }
-                let plausible = ch.plausible(fresh, &reading, wake_ns, &mut self.counts);
-                ch.estimate(plausible.as_ref(), &reading, wake_ns, p);
-                let supervised = ch.supervise(plausible, &reading, operator, stop, wake_ns);
-                controlled[i] = Some(ch.control(supervised, p));
+                plausible[i] = ch.plausible(fresh, &reading, wake_ns, &mut self.counts);
+                ch.estimate(plausible[i].as_ref(), &reading, wake_ns, p);
+            }
+        }
+        let jumps = self.take_setpoints(wake_ns);
+        for (i, ch) in self.legs.iter_mut().enumerate() {
+            if let (Some(ch), Some(p)) = (ch.as_mut(), self.params.legs[i].as_ref()) {
+                let mut supervised = ch.supervise(plausible[i], &reading, operator, stop, wake_ns);
+                if supervised.transition.is_none() {
+                    supervised.transition = jumps[i];
+                }
+                controlled[i] = Some(ch.control(supervised, p, &mut self.counts));
             }
         }
         self.contain_faults(&mut controlled);
@@ -621,6 +679,62 @@ impl<L: RobotLink> ControlLoop<L> {
             late: arrival == Some(Arrival::Late),
             newest,
         }
+    }
+
+    // ---- setpoints ----
+
+    /// Offers every leg the points its source streamed since the last tick; returns the
+    /// re-ramps of legs whose stream jumped.
+    fn take_setpoints(&mut self, now_ns: u64) -> PerLeg<Transition> {
+        let mut jumps: PerLeg<Transition> = [None; LEGS];
+        self.pending_len = 0;
+        for input in self.setpoints.iter_mut().flatten() {
+            for _ in 0..SETPOINTS_PER_TICK {
+                let Ok(sample) = input.rx.pop() else { break };
+                for (i, ch) in self.legs.iter_mut().enumerate() {
+                    let (Some(ch), Some(p)) = (ch.as_mut(), self.params.legs[i].as_ref()) else {
+                        continue;
+                    };
+                    if !sample.legs[i] {
+                        continue;
+                    }
+                    if p.source != sample.source {
+                        self.counts.setpoint_refusals[SetpointRefusal::NotTheSource as usize] += 1;
+                        continue;
+                    }
+                    let point = sample.point(i);
+                    let (offer, jump) = ch.take_point(point, sample.arrival_ns, now_ns, p);
+                    match offer {
+                        Offer::Refused(reason) => {
+                            self.counts.setpoint_refusals[reason as usize] += 1;
+                            continue;
+                        }
+                        Offer::Jump => {
+                            self.counts.setpoint_jumps += 1;
+                            jumps[i] = jumps[i].or(jump);
+                        }
+                        Offer::Taken => {}
+                    }
+                    self.counts.setpoints_taken += 1;
+                    if self.pending_len < PENDING_RECORDS {
+                        self.pending[self.pending_len] = SetpointRecord {
+                            tick: self.tick,
+                            leg: ch.leg,
+                            source: sample.source,
+                            arrival_ns: sample.arrival_ns,
+                            due_ns: point.due_ns,
+                            q: point.q,
+                            dq: point.dq,
+                            ddq: point.ddq,
+                            jump: offer == Offer::Jump,
+                            latency_ns: 0,
+                        };
+                        self.pending_len += 1;
+                    }
+                }
+            }
+        }
+        jumps
     }
 
     // ---- supervise ----
@@ -746,6 +860,7 @@ impl<L: RobotLink> ControlLoop<L> {
                 diagnostics: c.diagnostics,
             });
         }
+        self.record_setpoints(times.done_ns);
         let timing = &self.shared.timing;
         let wake_latency = times.wake_ns.saturating_sub(times.deadline_ns);
         timing.wake_latency.record(wake_latency);
@@ -768,6 +883,23 @@ impl<L: RobotLink> ControlLoop<L> {
         TickOutcome { legs, exit }
     }
 
+    /// The points this tick took, with the time from their arrival to its command.
+    fn record_setpoints(&mut self, done_ns: u64) {
+        let mut last_arrival = None;
+        for r in self.pending[..self.pending_len].iter_mut() {
+            r.latency_ns = done_ns.saturating_sub(r.arrival_ns);
+            // One figure per sample, not per leg it carries.
+            if last_arrival != Some(r.arrival_ns) {
+                self.shared.timing.setpoint_to_command.record(r.latency_ns);
+                last_arrival = Some(r.arrival_ns);
+            }
+            if let Some(t) = self.telemetry.as_mut() {
+                t.push_setpoint(*r);
+            }
+        }
+        self.pending_len = 0;
+    }
+
     fn sample_of(
         &self,
         i: usize,
@@ -785,6 +917,7 @@ impl<L: RobotLink> ControlLoop<L> {
             config_generation: self.params.generation,
             state: ch.supervisor.state(),
             mode: p.mode,
+            source: p.source,
             fresh_state: reading.fresh.is_some(),
             implausible: ch.rejected,
             state_age_ns: self.counts.state_age_ns,
@@ -964,7 +1097,7 @@ impl<L: RobotLink> ControlLoop<L> {
             ) else {
                 continue;
             };
-            let reramped = ch.take_over(new, old, h.controllers[i].as_mut(), period_ns);
+            let reramped = ch.take_over(new, old, h.controllers[i].as_mut(), period_ns, now);
             if let Some(t) = reramped {
                 let kind = EventKind::StateChange {
                     from: t.from,
@@ -1029,6 +1162,37 @@ impl LegChannel {
         self.estimator.update(&m.q, &m.dq, time_s, &p.estimation);
     }
 
+    /// Offers a point of the leg's stream to its generator. A jump moves the next ramp's
+    /// target to it and, from Ramp or Run, ramps there now (the controller restarts when Run
+    /// begins); any point taken becomes where a later ramp (a re-arm) goes.
+    fn take_point(
+        &mut self,
+        point: crate::stream::StreamPoint,
+        arrival_ns: u64,
+        now_ns: u64,
+        p: &LegParams,
+    ) -> (Offer, Option<Transition>) {
+        let hold = if self.control.live {
+            self.control.last_desired.q
+        } else {
+            self.supervisor.start()
+        };
+        let offer = self
+            .stream
+            .offer(point, arrival_ns, now_ns, &p.stream, hold);
+        if offer == Offer::Taken || offer == Offer::Jump {
+            self.supervisor.set_start(point.q);
+        }
+        let mut transition = None;
+        if offer == Offer::Jump {
+            transition = self.supervisor.reramp();
+            if transition.is_some() {
+                self.control.live = false;
+            }
+        }
+        (offer, transition)
+    }
+
     fn supervise(
         &mut self,
         fresh: Option<Measured>,
@@ -1059,7 +1223,7 @@ impl LegChannel {
 
     // ---- control ----
 
-    fn control(&mut self, s: Supervised, p: &LegParams) -> Controlled {
+    fn control(&mut self, s: Supervised, p: &LegParams, counts: &mut LoopCounts) -> Controlled {
         let mut out = Controlled {
             action: s.action,
             transition: s.transition,
@@ -1077,29 +1241,60 @@ impl LegChannel {
             out.action = Action::ZeroTorque;
             return out;
         };
+        if p.source.is_stream() && self.stream_timed_out(s.now_ns, p, counts) {
+            out.transition = self
+                .supervisor
+                .controller_failed(FaultReason::SetpointTimeout);
+            out.action = self.supervisor.damping_or_zero();
+            self.control.live = false;
+            return out;
+        }
         let c = &mut self.control;
         let (q, dq) = (v3(&m.q), v3(&self.estimator.velocity()));
-        let r = p.trajectory.faded_in(t, p.fade_in_s);
-        if start || !c.live {
+        let restart = start || !c.live;
+        if restart {
             c.controller.reset(&q, &dq);
-            c.reference.reset(&q, &dq, &r);
             c.live = true;
             c.applied_tau = [0.0; JOINTS];
         }
-        let d = c.reference.desired(&r);
+        let (d, q_r) = if p.source.is_stream() {
+            if restart {
+                let measured = JointState3 {
+                    q: m.q,
+                    dq: self.estimator.velocity(),
+                    ddq: [0.0; JOINTS],
+                };
+                self.stream.restart(measured, s.now_ns, &p.stream);
+            }
+            let d = self.stream.step(s.now_ns, &p.stream);
+            (d, self.stream.target())
+        } else {
+            let r = p.trajectory.faded_in(t, p.fade_in_s);
+            if restart {
+                c.reference.reset(&q, &dq, &r);
+            }
+            let d = c.reference.desired(&r);
+            c.reference.advance();
+            let d = JointState3 {
+                q: arr(&d.q),
+                dq: arr(&d.dq),
+                ddq: arr(&d.ddq),
+            };
+            (d, arr(&r.q))
+        };
+        c.last_desired = d;
         let input = ControlInput {
             q,
             dq,
-            q_d: d.q,
-            dq_d: d.dq,
-            ddq_d: d.ddq,
+            q_d: v3(&d.q),
+            dq_d: v3(&d.dq),
+            ddq_d: v3(&d.ddq),
             applied_tau: v3(&c.applied_tau),
         };
-        c.reference.advance();
         out.desired = Some(Desired {
-            q: arr(&d.q),
-            dq: arr(&d.dq),
-            q_r: arr(&r.q),
+            q: d.q,
+            dq: d.dq,
+            q_r,
         });
         match c.controller.step(&input) {
             Ok(o) if o.tau.iter().all(|v| v.is_finite()) => {
@@ -1125,6 +1320,20 @@ impl LegChannel {
             }
         }
         out
+    }
+
+    /// Whether the leg's stream has been silent for longer than its timeout and is to damp;
+    /// each silence is counted once.
+    fn stream_timed_out(&mut self, now_ns: u64, p: &LegParams, counts: &mut LoopCounts) -> bool {
+        let silent = self
+            .stream
+            .last_taken_ns()
+            .is_some_and(|t| now_ns.saturating_sub(t) > p.stream.timeout_ns);
+        if silent && !self.stream_silent {
+            counts.setpoint_timeouts += 1;
+        }
+        self.stream_silent = silent;
+        silent && p.stream.on_timeout == StreamTimeout::Damp
     }
 
     // ---- command ----
@@ -1223,6 +1432,7 @@ impl LegChannel {
         old: &LegParams,
         controller: Option<&mut Box<Controller>>,
         period_ns: u64,
+        now_ns: u64,
     ) -> Option<Transition> {
         let c = &mut self.control;
         let swapped = controller.is_some();
@@ -1231,14 +1441,29 @@ impl LegChannel {
             let _ = fresh.set_estimates(c.controller.estimates());
             std::mem::swap(&mut c.controller, fresh);
         }
-        let start = arr(&new.trajectory.at(0.0).q);
+        let start = if new.source.is_stream() {
+            self.supervisor.start()
+        } else {
+            arr(&new.trajectory.at(0.0).q)
+        };
         self.supervisor.set_params(new.supervisor, start);
         if new.omega != old.omega {
             c.reference = ReferenceModel::new(new.omega, period_ns as f64 * 1e-9);
         }
-        let path_moved = new.trajectory != old.trajectory
-            || new.omega != old.omega
-            || new.fade_in_s != old.fade_in_s;
+        if new.source != old.source && new.source.is_stream() {
+            // A new stream continues from the path being left: it holds there, brought to
+            // rest, until its first point.
+            self.stream.clear();
+            self.stream_silent = false;
+            if c.live {
+                self.stream.restart(c.last_desired, now_ns, &new.stream);
+            }
+        }
+        let path_moved = !new.source.is_stream()
+            && (old.source.is_stream()
+                || new.trajectory != old.trajectory
+                || new.omega != old.omega
+                || new.fade_in_s != old.fade_in_s);
         let mut reramped = None;
         if path_moved {
             // Never a re-seeded reference: the ramp takes the leg from where it is to the new

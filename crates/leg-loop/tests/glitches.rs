@@ -111,6 +111,8 @@ fn leg_params(leg: Leg) -> LegParams {
         switch_ticks: 200,
         switch_max_step: 0.05,
         estimation: Default::default(),
+        source: Default::default(),
+        stream: Default::default(),
     }
 }
 

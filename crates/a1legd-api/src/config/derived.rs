@@ -67,6 +67,8 @@ impl Config {
             switch_ticks: l.controller.switching.ramp_ticks,
             switch_max_step: l.controller.switching.max_torque_step,
             estimation: self.estimation,
+            source: self.setpoints.source,
+            stream: self.setpoints.stream,
         }
     }
 
