@@ -15,6 +15,7 @@ mod live;
 mod process;
 mod robot;
 mod ros2;
+mod setpoints;
 mod supervision;
 mod trajectory;
 
@@ -35,6 +36,8 @@ use live::RawLive;
 use process::{RawRealtime, RawRecording, RawStatus, RawTelemetry};
 use robot::{RawModel, RawRobot};
 use ros2::RawRos2;
+pub use setpoints::SetpointsConfig;
+use setpoints::{RawSetpoints, SetpointContext};
 use supervision::{
     Common, RawLimits, RawPlausibility, RawRamp, RawSafety, RawStopping, RawTimeouts,
     supervisor_params,
@@ -114,6 +117,8 @@ struct RawConfig {
     #[serde(default)]
     ros2: RawRos2,
     #[serde(default)]
+    setpoints: RawSetpoints,
+    #[serde(default)]
     status: RawStatus,
     #[serde(default)]
     emulator: RawEmulator,
@@ -144,6 +149,8 @@ pub struct Config {
     pub telemetry: TelemetryConfig,
     pub live: LiveConfig,
     pub ros2: Ros2Config,
+    /// What drives the legs' path, and how a setpoint stream is followed.
+    pub setpoints: SetpointsConfig,
     pub status_socket: PathBuf,
     /// Members of this group may re-arm over the status socket (besides the daemon's own
     /// user and root); `None`: nobody else.
@@ -247,6 +254,9 @@ impl Config {
         }
         if self.ros2 != other.ros2 {
             out.push("ros2");
+        }
+        if self.setpoints.local != other.setpoints.local {
+            out.push("setpoints.local");
         }
         if self.status_socket != other.status_socket {
             out.push("status.socket");
@@ -453,6 +463,14 @@ fn build(raw: RawConfig, document: &toml::Table, cx: &Cx) -> Result<Config, Conf
     let telemetry = raw.telemetry.build(cx)?;
     let live = raw.live.build(cx)?;
     let ros2 = raw.ros2.build(cx)?;
+    let setpoints = raw.setpoints.build(
+        &SetpointContext {
+            ros2_setpoints: ros2.enabled && ros2.accept_setpoints,
+            max_velocity: trajectory.max_velocity,
+            max_acceleration: trajectory.max_acceleration,
+        },
+        cx,
+    )?;
     let status = raw.status.build(cx)?;
     let emulator = raw.emulator.build(&joint_limits, cx)?;
     Ok(Config {
@@ -470,6 +488,7 @@ fn build(raw: RawConfig, document: &toml::Table, cx: &Cx) -> Result<Config, Conf
         telemetry,
         live,
         ros2,
+        setpoints,
         status_socket: status.socket,
         status_rearm_group: status.rearm_group,
         emulator,

@@ -157,6 +157,9 @@ pub struct LoopCounts {
     pub setpoint_jumps: u64,
     /// Setpoints: times a leg's stream went silent for longer than its timeout.
     pub setpoint_timeouts: u64,
+    /// Control: times a leg's controller and its filters started afresh at the start of Run
+    /// (after a ramp, a fault or a path that moved).
+    pub controller_restarts: u64,
 }
 
 /// The loop's state after a tick: one `Copy` sample, published every tick.

@@ -31,6 +31,8 @@ pub const SETPOINT_RING: usize = 512;
 pub const STREAM_POINTS: usize = 128;
 /// Furthest ahead a point may be due, ns.
 pub const MAX_AHEAD_NS: u64 = 60_000_000_000;
+/// A point due this much later than the path's time (beyond the delay) ends a pause.
+const MIN_PAUSE_NS: u64 = 5_000_000;
 /// Refusal reasons, for per-reason counters.
 pub const SETPOINT_REFUSALS: usize = SetpointRefusal::ALL.len();
 
@@ -315,8 +317,13 @@ impl StreamGenerator {
             return Offer::Refused(SetpointRefusal::Overflow);
         };
         let mut from = last;
-        if last.due_ns < t_now {
-            // The path is holding that point: it is left from now on, at rest.
+        if last
+            .due_ns
+            .saturating_add(params.delay_ns.max(MIN_PAUSE_NS))
+            < t_now
+        {
+            // The stream paused (a late point is not a pause): the path has been holding
+            // that point, and leaves it from now on, at rest.
             from = held(t_now, last.q);
             *self.at_mut(self.len - 1) = from;
         }
@@ -500,14 +507,25 @@ fn track(s: &mut JointState3, j: usize, target: &JointState3, dt: f64, params: &
     // The state the step would end in without jerk is what meets the target at its end.
     let q_ahead = s.q[j] + s.dq[j] * dt + s.ddq[j] * dt * dt / 2.0;
     let v_ahead = s.dq[j] + s.ddq[j] * dt;
-    let v_want = (target.dq[j] + w * (target.q[j] - q_ahead)).clamp(-vmax, vmax);
-    let a_want = (target.ddq[j] + 4.0 * w * (v_want - v_ahead)).clamp(-amax, amax);
+    // Far from the target, each loop asks no more than it can take back in time: the speed
+    // towards it is what half the acceleration bound can brake over the distance left (and the
+    // acceleration what half the jerk bound can take back), so large steps do not overshoot.
+    let v_want = (target.dq[j] + braked(target.q[j] - q_ahead, w, amax)).clamp(-vmax, vmax);
+    let a_want = (target.ddq[j] + braked(v_want - v_ahead, 4.0 * w, jmax)).clamp(-amax, amax);
     // The acceleration loop is not asked to move faster than one step allows.
     let rate = (16.0 * w).min(1.0 / dt);
     let jerk = (rate * (a_want - s.ddq[j])).clamp(-jmax, jmax);
     s.q[j] += s.dq[j] * dt + s.ddq[j] * dt * dt / 2.0 + jerk * dt * dt * dt / 6.0;
     s.dq[j] = (s.dq[j] + s.ddq[j] * dt + jerk * dt * dt / 2.0).clamp(-vmax, vmax);
     s.ddq[j] = (s.ddq[j] + jerk * dt).clamp(-amax, amax);
+}
+
+/// The correction of a loop of gain `gain` for an error `e`, capped at the rate that half of
+/// `bound` (the next derivative's) brings to zero over `e`: sign(e) min(gain |e|,
+/// sqrt(bound |e|)).
+fn braked(e: f64, gain: f64, bound: f64) -> f64 {
+    let m = e.abs();
+    (gain * m).min((bound * m).sqrt()).copysign(e)
 }
 
 /// A source's counters, shared between its producer and the status.

@@ -1253,6 +1253,7 @@ impl LegChannel {
         let (q, dq) = (v3(&m.q), v3(&self.estimator.velocity()));
         let restart = start || !c.live;
         if restart {
+            counts.controller_restarts += 1;
             c.controller.reset(&q, &dq);
             c.live = true;
             c.applied_tau = [0.0; JOINTS];
