@@ -8,6 +8,10 @@
 //! - `{"cmd":"rearm"}` -> `{"ok":true,"accepted":"rearm"}`, or
 //!   `{"ok":false,"error":"re-arm refused: uid N is not ..."}` for a client that may not
 //! - `{"cmd":"estop","reason":"..."}` -> `{"ok":true,"accepted":"estop"}`
+//! - `{"cmd":"source","source":"ros2","leg":"FR"}` (`leg` optional: every driven leg) ->
+//!   `{"ok":true,"accepted":"source"}`; who may re-arm may switch the source. The control
+//!   plane applies it if the configuration serves that source (the status then shows it), or
+//!   records the refusal as `config_error`
 //! - anything else -> `{"ok":false,"error":"..."}`
 //!
 //! At most [`MAX_CLIENTS`] connections are served at once; one more gets
@@ -18,6 +22,7 @@
 //! status shows the effect.
 
 use crate::recording::RecorderCounters;
+use leg_loop::names::PathSource;
 use leg_loop::telemetry::{JOINTS, TimingSummary};
 use leg_loop::{ControllerMode, FaultReason, SupervisorState};
 use serde::{Deserialize, Serialize};
@@ -52,6 +57,12 @@ pub enum Request {
         #[serde(default)]
         reason: String,
     },
+    /// What drives the path of `leg`, or of every driven leg.
+    Source {
+        source: PathSource,
+        #[serde(default, skip_serializing_if = "Option::is_none")]
+        leg: Option<a1_proto::Leg>,
+    },
 }
 
 /// The live view's counters as the status socket reports them.
@@ -76,13 +87,16 @@ pub struct Ros2Counters {
     /// refused one was.
     pub setpoints_accepted: u64,
     pub setpoints_refused: u64,
+    /// The refused ones by reason (reasons never seen left out).
+    #[serde(default)]
+    pub setpoint_refusals: std::collections::BTreeMap<String, u64>,
+    /// Points of accepted messages the loop's ring had no room for (the message was dropped
+    /// whole).
+    #[serde(default)]
+    pub setpoints_ring_full: u64,
     pub last_refusal: Option<String>,
     /// Items the interface missed because it fell behind the fan-out.
     pub dropped: u64,
-}
-
-fn config_source() -> String {
-    "config".to_string()
 }
 
 /// A response line.
@@ -205,6 +219,24 @@ pub struct LoopCounters {
     /// Largest joint tracking error |q - q_d| of the last controlled tick, rad.
     #[serde(default)]
     pub tracking_error: f64,
+    /// Streamed setpoints: points the legs took, jumps, silences, and the refused by reason.
+    #[serde(default)]
+    pub setpoints: SetpointCounters,
+}
+
+/// What the loop made of streamed setpoints (the sources count their own refusals).
+#[derive(Clone, Debug, Default, PartialEq, Serialize, Deserialize)]
+pub struct SetpointCounters {
+    /// Points taken, per leg they drive.
+    pub taken: u64,
+    /// Points that left the path: the leg ramped to them.
+    pub jumps: u64,
+    /// Times a leg's stream fell silent for longer than `setpoints.timeout_ms`.
+    pub timeouts: u64,
+    /// Points not used in the loop, by reason (e.g. `not_the_source`).
+    pub refused: std::collections::BTreeMap<String, u64>,
+    /// Controller restarts (each start of Run): a followed stream adds none.
+    pub controller_restarts: u64,
 }
 
 /// Parameter estimates, summarized.
@@ -232,9 +264,6 @@ pub struct StatusSnapshot {
     pub config_path: String,
     /// Error of the last refused reload, if the last reload attempt failed.
     pub config_error: Option<String>,
-    /// What drives the path: "config", or the source of setpoints ("ros2").
-    #[serde(default = "config_source")]
-    pub path_source: String,
     pub protocol: ProtocolCounters,
     pub loop_counters: LoopCounters,
     pub timing: TimingSummary,
@@ -271,6 +300,9 @@ pub struct LegSnapshot {
     pub fault_reason: FaultReason,
     pub fault_detail: String,
     pub controller_mode: ControllerMode,
+    /// What drives the leg's desired path.
+    #[serde(default)]
+    pub source: PathSource,
     pub q: [f64; JOINTS],
     pub q_d: [f64; JOINTS],
     pub tau_cmd: [f64; JOINTS],
@@ -290,8 +322,7 @@ pub type StatusProvider = Arc<dyn Fn() -> StatusSnapshot + Send + Sync>;
 
 /// Parses a request line, with an error that names what was found and what is expected.
 pub fn parse_request(line: &[u8]) -> Result<Request, String> {
-    const EXPECTED: &str =
-        r#"expected one of {"cmd":"status"}, {"cmd":"rearm"}, {"cmd":"estop","reason":"..."}"#;
+    const EXPECTED: &str = r#"expected one of {"cmd":"status"}, {"cmd":"rearm"}, {"cmd":"estop","reason":"..."}, {"cmd":"source","source":"file|ros2|local","leg":"FR"}"#;
     let text = match std::str::from_utf8(line) {
         Ok(t) => t.trim(),
         Err(_) => return Err(format!("request is not UTF-8; {EXPECTED}")),
@@ -304,6 +335,7 @@ pub fn parse_request(line: &[u8]) -> Result<Request, String> {
     let allowed: &[&str] = match value.get("cmd").and_then(|c| c.as_str()) {
         Some("status" | "rearm") => &["cmd"],
         Some("estop") => &["cmd", "reason"],
+        Some("source") => &["cmd", "source", "leg"],
         Some(other) => return Err(format!("unknown command {other:?}; {EXPECTED}")),
         None => return Err(format!("request {text} has no string \"cmd\"; {EXPECTED}")),
     };

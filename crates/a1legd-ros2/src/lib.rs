@@ -6,8 +6,9 @@
 //! keep-last 10.
 //!
 //! In, when `accept_setpoints`: `trajectory_msgs/JointTrajectory` on `joint_trajectory` and
-//! `std_msgs/Float64MultiArray` (positions of the driven joints) on `commands`, taken without
-//! waiting and validated by [`setpoints`] before anything uses them.
+//! `std_msgs/Float64MultiArray` (the twelve joints' positions, or positions and velocities) on
+//! `commands`, taken without waiting and validated by [`setpoints`] into points of the
+//! setpoint stream before anything uses them.
 //!
 //! Never on the RT thread: the daemon runs a [`Ros2Node`] on a thread of its own, fed from
 //! the telemetry fan-out. A reliable writer whose window is full would wait; these writers
@@ -268,17 +269,17 @@ impl Ros2Node {
         self.count(self.desired.publish(desired));
     }
 
-    /// Each leg's supervisor state, controller mode and fault on `diagnostics`, one status
-    /// per leg; `source` says what drives the path (the config, or ROS 2 setpoints).
-    pub fn publish_diagnostics(&self, legs: &[Sample], unix_ns: u64, source: &str) {
+    /// Each leg's supervisor state, controller mode, fault and path source on
+    /// `diagnostics`, one status per leg.
+    pub fn publish_diagnostics(&self, legs: &[Sample], unix_ns: u64) {
         let array = DiagnosticArray {
             header: self.header(unix_ns),
-            status: legs.iter().map(|s| self.leg_status(s, source)).collect(),
+            status: legs.iter().map(|s| self.leg_status(s)).collect(),
         };
         self.count(self.diagnostics.publish(array));
     }
 
-    fn leg_status(&self, s: &Sample, source: &str) -> DiagnosticStatus {
+    fn leg_status(&self, s: &Sample) -> DiagnosticStatus {
         let level = match s.state {
             SupervisorState::Run => 0,
             SupervisorState::Fault => 2,
@@ -299,7 +300,7 @@ impl Ros2Node {
                 kv("fault", s.fault.to_string()),
                 kv("config_generation", s.config_generation.to_string()),
                 kv("tick", s.tick.to_string()),
-                kv("setpoint_source", source.to_string()),
+                kv("setpoint_source", s.source.to_string()),
             ],
         }
     }

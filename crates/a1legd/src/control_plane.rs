@@ -7,8 +7,9 @@
 use crate::last_gasp::{Plan, PlanSlot};
 use crate::sdnotify::{HeartbeatWatchdog, Notifier};
 use crate::status::Command;
+use a1_proto::Leg;
 use a1legd_api::config::Config;
-use adaptive::reference::PathReference;
+use leg_loop::names::PathSource;
 use leg_loop::telemetry::{Event, EventKind, EventSender, FaultReason, SupervisorState};
 use leg_loop::{Handover, HandoverSender, LoopShared, LoopStatus, StatusReader};
 use std::io::IsTerminal;
@@ -25,8 +26,6 @@ pub struct PlaneInfo {
     pub config_error: Option<String>,
     pub reloads: u64,
     pub refusals: u64,
-    /// What drives the path: "config", or the source of setpoints ("ros2").
-    pub path_source: String,
 }
 
 /// The reload machinery, usable without the runtime (tests).
@@ -41,8 +40,9 @@ pub struct Reloader {
     events: EventSender,
     info: Arc<Mutex<PlaneInfo>>,
     last_gasp: Option<Arc<PlanSlot>>,
-    /// A path from setpoints (and their source) that replaces the configured trajectory.
-    setpoints: Option<(PathReference, String)>,
+    /// Each leg's source as the operator switched it (`a1leg source`), over the file's
+    /// `setpoints.source` until the file changes that.
+    sources: [Option<PathSource>; 4],
 }
 
 impl Reloader {
@@ -67,7 +67,7 @@ impl Reloader {
             events,
             info,
             last_gasp: None,
-            setpoints: None,
+            sources: [None; 4],
         }
     }
 
@@ -108,32 +108,57 @@ impl Reloader {
                 fixed.join(", ")
             ));
         }
-        // A file that moves the path takes over from setpoints; any other change keeps them.
-        if new.trajectory != self.current.trajectory {
-            self.setpoints = None;
+        // A file that names another source takes over from the operator's switches.
+        if new.setpoints.source != self.current.setpoints.source {
+            self.sources = [None; 4];
         }
         self.hand_over(new).map(Some)
     }
 
-    /// Makes `path` the loop's path (setpoints from `source`, e.g. ROS 2), on the running
-    /// configuration: the loop ramps from where the leg is to the path's start first, as for
-    /// a reload that moves the path. The path was validated by the caller.
-    pub fn apply_setpoints(&mut self, path: PathReference, source: &str) -> Result<u64, String> {
+    /// Makes `source` what drives `leg` (every driven leg if `None`), on the running
+    /// configuration: a stream continues from the path being left, the file's path is ramped
+    /// to. Refused (nothing changes) for a source the configuration does not serve.
+    pub fn switch_source(&mut self, source: PathSource, leg: Option<Leg>) -> Result<u64, String> {
         self.handover.collect_retired();
-        self.setpoints = Some((path, source.to_string()));
+        let ros2 = self.current.ros2.enabled && self.current.ros2.accept_setpoints;
+        if let Err(why) = self.current.setpoints.allows(source, ros2) {
+            return self
+                .refuse(format!("source {source} refused: {why}"))
+                .map(|_| self.generation);
+        }
+        if let Some(l) = leg
+            && !self.current.robot.legs.contains(l)
+        {
+            return self
+                .refuse(format!("source {source} refused: {l} is not driven"))
+                .map(|_| self.generation);
+        }
+        for l in self.current.driven_legs() {
+            if leg.is_none_or(|only| only == l) {
+                self.sources[l.index()] = Some(source);
+            }
+        }
         let current = self.current.clone();
         self.hand_over(current)
     }
 
-    /// What drives the path now: "config", or the source of the setpoints.
-    pub fn path_source(&self) -> &str {
-        self.setpoints
-            .as_ref()
-            .map_or("config", |(_, s)| s.as_str())
+    /// What drives each driven leg, in leg order.
+    pub fn sources(&self) -> impl Iterator<Item = (Leg, PathSource)> + '_ {
+        self.current.driven_legs().map(|l| {
+            let source = self.sources[l.index()].unwrap_or(self.current.setpoints.source);
+            (l, source)
+        })
     }
 
-    /// Builds `new`'s controller and loop parameters (with the setpoint path, if any) and
-    /// pushes them to the loop.
+    fn sources_text(&self) -> String {
+        self.sources()
+            .map(|(l, s)| format!("{l}={s}"))
+            .collect::<Vec<_>>()
+            .join(" ")
+    }
+
+    /// Builds `new`'s controller and loop parameters (with the operator's sources) and pushes
+    /// them to the loop.
     fn hand_over(&mut self, new: Config) -> Result<u64, String> {
         // Only the legs whose settings changed get a new controller: a switch on one leg
         // leaves the others' controllers running undisturbed.
@@ -157,11 +182,10 @@ impl Reloader {
         }
         let generation = self.generation + 1;
         let mut params = new.loop_params(generation);
-        if let Some((path, _)) = &self.setpoints
-            && let Some(first) = params.legs[new.first_leg().index()].as_mut()
-        {
-            // Setpoints drive the first driven leg (the one the ROS 2 interface carries).
-            first.trajectory = path.clone();
+        for (leg, source) in self.sources.iter().enumerate() {
+            if let (Some(p), Some(s)) = (params.legs[leg].as_mut(), source) {
+                p.source = *s;
+            }
         }
         let plan = Plan::of(&params);
         let handover = Box::new(Handover {
@@ -185,15 +209,14 @@ impl Reloader {
             info.handed_over = generation;
             info.config_error = None;
             info.reloads += 1;
-            info.path_source = self.path_source().to_string();
         }
-        tracing::info!(generation, mode = %mode.name(), path = %self.path_source(), "configuration reloaded");
+        let sources = self.sources_text();
+        tracing::info!(generation, mode = %mode.name(), %sources, "configuration reloaded");
         self.event(
             EventKind::ConfigReloaded { generation },
             &format!(
-                "generation {generation}, mode {}, path from {}",
-                mode.name(),
-                self.path_source()
+                "generation {generation}, mode {}, paths from {sources}",
+                mode.name()
             ),
         );
         Ok(generation)
@@ -310,10 +333,11 @@ pub fn run(
                     // logged who sent them; the e-stop's reason goes into the recording here
                     // (the loop records its own re-arm event when it leaves the fault).
                     while let Ok(c) = commands.try_recv() {
-                        if let Command::Setpoints { path, source } = c {
+                        if let Command::Source { source, leg, by } = c {
                             // A stop in progress takes no new path.
                             if !stopping {
-                                let _ = reloader.apply_setpoints(path, source);
+                                tracing::info!(uid = by.uid, pid = by.pid, %source, "source switch");
+                                let _ = reloader.switch_source(source, leg);
                             }
                         } else if let Command::Estop { reason, by } = c {
                             let who = by.map_or_else(

@@ -16,11 +16,12 @@ use a1legd_api::config::Config;
 use a1legd_api::recording::estimate_error::{EstimateTruth, LegTruths};
 use a1legd_api::recording::robot_view::RobotView;
 use a1legd_api::status::{
-    EstimatesSummary, LegSnapshot, LoopCounters, ProtocolCounters, StatusProvider, StatusSnapshot,
+    EstimatesSummary, LegSnapshot, LoopCounters, ProtocolCounters, SetpointCounters,
+    StatusProvider, StatusSnapshot,
 };
 use a1legd_ros2::Ros2Options;
-use a1legd_ros2::setpoints::SetpointLimits;
 use anyhow::{Context, bail};
+use leg_loop::stream::{SetpointSender, setpoint_channel};
 use leg_loop::telemetry::DropCounters;
 use leg_loop::{Clock, ControlLoop, LegStatus, LoopShared, StatusReader};
 use std::net::SocketAddr;
@@ -145,11 +146,6 @@ pub fn status_provider(
             config_generation: s.generation,
             config_path: config_path.clone(),
             config_error: info.config_error.clone(),
-            path_source: if info.path_source.is_empty() {
-                "config".to_string()
-            } else {
-                info.path_source.clone()
-            },
             protocol: ProtocolCounters {
                 sent: s.link.sent,
                 send_errors: s.link.send_errors,
@@ -179,6 +175,18 @@ pub fn status_provider(
                 config_switch_latency_ticks: s.counts.switch_latency_ticks,
                 config_switch_max_torque_step: s.counts.switch_max_torque_step,
                 tracking_error: legs.iter().map(|l| l.tracking_error).fold(0.0, f64::max),
+                setpoints: SetpointCounters {
+                    taken: s.counts.setpoints_taken,
+                    jumps: s.counts.setpoint_jumps,
+                    timeouts: s.counts.setpoint_timeouts,
+                    refused: leg_loop::names::SetpointRefusal::ALL
+                        .iter()
+                        .zip(s.counts.setpoint_refusals)
+                        .filter(|(_, n)| *n > 0)
+                        .map(|(r, n)| (r.as_str().to_string(), n))
+                        .collect(),
+                    controller_restarts: s.counts.controller_restarts,
+                },
             },
             timing: shared.timing.summary(),
             rt,
@@ -208,6 +216,7 @@ fn leg_snapshot(l: &LegStatus) -> LegSnapshot {
         fault_reason: l.fault,
         fault_detail,
         controller_mode: l.mode,
+        source: l.source,
         q: l.q,
         q_d: l.q_d,
         tau_cmd: l.tau_cmd,
@@ -293,14 +302,13 @@ fn start_live_view(
 fn start_ros2(
     cfg: &Config,
     time_base: a1legd_api::recording::TimeBase,
-    commands: crossbeam_channel::Sender<Command>,
-    info: Arc<Mutex<PlaneInfo>>,
+    setpoints: Option<SetpointSender>,
 ) -> Option<(Ros2Bridge, Feed)> {
     let r = &cfg.ros2;
     if !r.enabled {
         return None;
     }
-    // Every driven leg's joints, in leg order; setpoints drive the first leg.
+    // Every driven leg's joints, in leg order.
     let mut joint_names = Vec::new();
     for leg in cfg.driven_legs() {
         match cfg.nominal_model(leg) {
@@ -311,8 +319,6 @@ fn start_ros2(
             }
         }
     }
-    let first_names: [String; 3] = std::array::from_fn(|j| joint_names[j].clone());
-    let first = cfg.leg(cfg.first_leg());
     let period_s = cfg.realtime.period_ns as f64 * 1e-9;
     let options = Ros2BridgeOptions {
         node: Ros2Options {
@@ -327,15 +333,7 @@ fn start_ros2(
         every: (1.0 / (r.rate_hz * period_s)).round().max(1.0) as u64,
         legs: cfg.driven_legs().count(),
         time_base,
-        setpoints: r.accept_setpoints.then_some(SetpointLimits {
-            joint_names: first_names,
-            joint_limits: first.supervisor.joint_limits,
-            band: first.supervisor.position_band,
-            velocity: first.trajectory.max_velocity,
-            acceleration: first.trajectory.max_acceleration,
-        }),
-        commands,
-        info,
+        setpoints: setpoints.map(|s| (cfg.setpoint_limits(), s)),
     };
     match Ros2Bridge::start(options) {
         Ok((bridge, feed)) => {
@@ -413,6 +411,19 @@ pub fn run(mut options: RunOptions) -> anyhow::Result<()> {
         .with_handover(handover_rx)
         .with_telemetry(rt_tel)
         .with_status(status_tx);
+    // A ring per setpoint source the configuration allows.
+    let mut ros2_setpoints = None;
+    if cfg.ros2.enabled && cfg.ros2.accept_setpoints {
+        let (tx, rx) = setpoint_channel();
+        rt_loop = rt_loop.with_setpoints(rx);
+        ros2_setpoints = Some(tx);
+    }
+    let mut _local_setpoints = None;
+    if cfg.setpoints.local {
+        let (tx, rx) = setpoint_channel();
+        rt_loop = rt_loop.with_setpoints(rx);
+        _local_setpoints = Some(tx);
+    }
     let shared = rt_loop.shared().clone();
     let rt_ended = Arc::new(AtomicBool::new(false));
 
@@ -538,7 +549,7 @@ pub fn run(mut options: RunOptions) -> anyhow::Result<()> {
         l
     });
     let (cmd_tx, cmd_rx) = crossbeam_channel::unbounded::<Command>();
-    let ros2 = start_ros2(&cfg, time_base, cmd_tx.clone(), info.clone()).map(|(r, f)| {
+    let ros2 = start_ros2(&cfg, time_base, ros2_setpoints).map(|(r, f)| {
         feeds.push(f);
         r
     });

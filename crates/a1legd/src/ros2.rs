@@ -4,38 +4,33 @@
 //! supervisor state, the mode or the fault changes. The RT loop never waits on DDS: the
 //! recorder offers to the ring without waiting, and the writers fail at once when full.
 //!
-//! Setpoints (when accepted) are taken without waiting, validated, and the newest valid one
-//! is handed to the control plane at most every [`SETPOINT_INTERVAL`], which applies it like a
-//! reload that moves the path: the loop ramps to its start, then follows it. A refused one is
-//! counted and logged once per reason; it never reaches the loop.
+//! Setpoints (when accepted) are taken as they arrive, stamped with their arrival on the
+//! loop's clock, validated into points of the setpoint stream and offered to the loop's ring
+//! without waiting: the loop follows them when ROS 2 is a leg's source. A refused message is
+//! counted by reason and logged once per reason; it never reaches the loop.
 
-use crate::control_plane::PlaneInfo;
 use crate::fanout::{ConsumerThread, FEED_CAPACITY, Feed, FeedItem};
-use crate::status::Command;
 use a1legd_api::recording::TimeBase;
 use a1legd_api::status::Ros2Counters as Ros2Status;
-use a1legd_ros2::setpoints::{Refusal, SetpointLimits, path_from_positions, path_from_trajectory};
+use a1legd_ros2::setpoints::{Refusal, sample_from_commands, samples_from_trajectory};
 use a1legd_ros2::{Ros2Counters, Ros2Error, Ros2Node, Ros2Options, Setpoint};
-use adaptive::reference::PathReference;
-use adaptive::spline::SplinePath;
+use leg_loop::names::SetpointRefusal;
+use leg_loop::stream::{SETPOINT_REFUSALS, SetpointLimits, SetpointSender};
 use leg_loop::telemetry::Sample;
 use std::collections::HashSet;
 use std::sync::atomic::{AtomicBool, AtomicU64, Ordering};
 use std::sync::{Arc, Mutex, PoisonError};
-use std::time::{Duration, Instant};
+use std::time::Duration;
 
-/// The path source the status and the diagnostics name while ROS 2 setpoints drive the leg.
-pub const SOURCE: &str = "ros2";
-
-/// Sleep between two drains of the ring.
+/// Wait between two drains of the ring and the setpoint readers when nothing arrives.
 const POLL_INTERVAL: Duration = Duration::from_millis(2);
+/// Setpoint readers are polled this often: a message is stamped as arrived when it is read,
+/// at most this long after DDS delivered it (the latency figures leave this out).
+const SETPOINT_POLL: Duration = Duration::from_micros(500);
 /// Ticks between two diagnostics when nothing changes (10 Hz at 1 kHz).
 const DIAGNOSTICS_EVERY: u64 = 100;
-/// Least time between two setpoints handed on (a stream is thinned to its newest).
-pub const SETPOINT_INTERVAL: Duration = Duration::from_millis(100);
 
 /// How the ROS 2 side runs.
-#[derive(Clone, Debug)]
 pub struct Ros2BridgeOptions {
     pub node: Ros2Options,
     /// Ticks between two joint states.
@@ -44,19 +39,19 @@ pub struct Ros2BridgeOptions {
     pub legs: usize,
     /// The recorder's: stamps match the recording's log times.
     pub time_base: TimeBase,
-    /// What setpoints may ask for; `None`: none are accepted.
-    pub setpoints: Option<SetpointLimits>,
-    /// Where accepted setpoints go.
-    pub commands: crossbeam_channel::Sender<Command>,
-    /// What drives the path (the control plane keeps it), for the diagnostics.
-    pub info: Arc<Mutex<PlaneInfo>>,
+    /// What setpoints may ask for and the loop's ring for them; `None`: none are accepted.
+    pub setpoints: Option<(SetpointLimits, SetpointSender)>,
 }
 
 /// Setpoints seen by the ROS 2 side.
 #[derive(Debug, Default)]
 struct SetpointCounts {
+    /// Messages whose points were all offered to the loop.
     accepted: AtomicU64,
     refused: AtomicU64,
+    by_reason: [AtomicU64; SETPOINT_REFUSALS],
+    /// Points the loop's ring had no room for.
+    ring_full: AtomicU64,
     last_refusal: Mutex<Option<String>>,
 }
 
@@ -84,6 +79,13 @@ impl Ros2Stats {
             setpoints_accepted: self.setpoints.accepted.load(Ordering::Relaxed),
             setpoints_refused: self.setpoints.refused.load(Ordering::Acquire)
                 + self.writes.undecodable.load(Ordering::Relaxed),
+            setpoint_refusals: SetpointRefusal::ALL
+                .iter()
+                .zip(&self.setpoints.by_reason)
+                .map(|(r, n)| (r.as_str().to_string(), n.load(Ordering::Relaxed)))
+                .filter(|(_, n)| *n > 0)
+                .collect(),
+            setpoints_ring_full: self.setpoints.ring_full.load(Ordering::Relaxed),
             last_refusal: self
                 .setpoints
                 .last_refusal
@@ -111,12 +113,8 @@ impl Ros2Bridge {
             tick: Vec::with_capacity(4),
             time_base: options.time_base,
             last: Vec::with_capacity(4),
-            limits: options.setpoints,
-            commands: options.commands,
-            info: options.info,
+            setpoints: options.setpoints,
             counts: setpoints.clone(),
-            pending: None,
-            last_handed: None,
             logged: HashSet::new(),
         };
         let thread = ConsumerThread::spawn("a1legd-ros2", move |stop| {
@@ -168,7 +166,12 @@ fn run(
     runtime.block_on(async move {
         let spin = spinner.spin();
         tokio::pin!(spin);
-        let mut interval = tokio::time::interval(POLL_INTERVAL);
+        let poll = if publisher.setpoints.is_some() {
+            SETPOINT_POLL
+        } else {
+            POLL_INTERVAL
+        };
+        let mut interval = tokio::time::interval(poll);
         interval.set_missed_tick_behavior(tokio::time::MissedTickBehavior::Delay);
         while !stop.load(Ordering::Acquire) {
             tokio::select! {
@@ -193,15 +196,10 @@ struct Publisher {
     time_base: TimeBase,
     /// The last tick whose diagnostics went out (its legs' samples).
     last: Vec<Sample>,
-    limits: Option<SetpointLimits>,
-    commands: crossbeam_channel::Sender<Command>,
-    info: Arc<Mutex<PlaneInfo>>,
+    setpoints: Option<(SetpointLimits, SetpointSender)>,
     counts: Arc<SetpointCounts>,
-    /// The newest valid setpoint not yet handed on.
-    pending: Option<SplinePath>,
-    last_handed: Option<Instant>,
     /// Refusal reasons already logged.
-    logged: HashSet<&'static str>,
+    logged: HashSet<SetpointRefusal>,
 }
 
 impl Publisher {
@@ -214,41 +212,38 @@ impl Publisher {
         self.take_setpoints();
     }
 
+    /// Every setpoint message that arrived, checked and offered to the loop as it comes.
     fn take_setpoints(&mut self) {
-        let Some(limits) = &self.limits else {
+        let Some((limits, sender)) = self.setpoints.as_mut() else {
             return;
         };
         while let Some(setpoint) = self.node.take_setpoint() {
-            let path = match &setpoint {
-                Setpoint::Trajectory(m) => path_from_trajectory(m, limits),
-                Setpoint::Positions(m) => path_from_positions(m, limits),
+            // The arrival, first: the generator runs the points from it.
+            let arrival_ns = crate::rt::monotonic_ns();
+            let samples = match &setpoint {
+                Setpoint::Trajectory(m) => samples_from_trajectory(m, limits, arrival_ns),
+                Setpoint::Positions(m) => {
+                    sample_from_commands(m, limits, arrival_ns).map(|s| vec![s])
+                }
             };
-            match path {
-                Ok(p) => self.pending = Some(p),
-                Err(refusal) => refuse(&self.counts, &mut self.logged, &refusal),
-            }
-        }
-        let due = self
-            .last_handed
-            .is_none_or(|t| t.elapsed() >= SETPOINT_INTERVAL);
-        if due && let Some(path) = self.pending.take() {
-            let command = Command::Setpoints {
-                path: PathReference::Points(Arc::new(path)),
-                source: SOURCE,
+            let samples = match samples {
+                Ok(s) => s,
+                Err(refusal) => {
+                    refuse(&self.counts, &mut self.logged, &refusal);
+                    continue;
+                }
             };
-            if self.commands.send(command).is_ok() {
-                self.counts.accepted.fetch_add(1, Ordering::Relaxed);
-                self.last_handed = Some(Instant::now());
+            if sender.room() < samples.len() {
+                // All of a trajectory or none of it: half a path is not the one sent.
+                self.counts
+                    .ring_full
+                    .fetch_add(samples.len() as u64, Ordering::Relaxed);
+                continue;
             }
-        }
-    }
-
-    fn path_source(&self) -> String {
-        let info = self.info.lock().unwrap_or_else(PoisonError::into_inner);
-        if info.path_source.is_empty() {
-            "config".to_string()
-        } else {
-            info.path_source.clone()
+            for s in samples {
+                sender.offer(s);
+            }
+            self.counts.accepted.fetch_add(1, Ordering::Relaxed);
         }
     }
 
@@ -269,11 +264,10 @@ impl Publisher {
         if first.tick.is_multiple_of(self.every) {
             self.node.publish_sample(legs, unix_ns);
         }
-        let key = |s: &Sample| (s.leg, s.state, s.mode, s.fault);
+        let key = |s: &Sample| (s.leg, s.state, s.mode, s.fault, s.source);
         let changed = !self.last.iter().map(key).eq(legs.iter().map(key));
         if changed || first.tick.is_multiple_of(DIAGNOSTICS_EVERY) {
-            let source = self.path_source();
-            self.node.publish_diagnostics(legs, unix_ns, &source);
+            self.node.publish_diagnostics(legs, unix_ns);
             self.last.clear();
             self.last.extend_from_slice(legs);
         }
@@ -292,11 +286,12 @@ fn gather(tick: &mut Vec<Sample>, legs: usize, sample: Sample) -> bool {
 }
 
 /// Counts a refused setpoint and logs its reason the first time it is seen.
-fn refuse(counts: &SetpointCounts, logged: &mut HashSet<&'static str>, refusal: &Refusal) {
+fn refuse(counts: &SetpointCounts, logged: &mut HashSet<SetpointRefusal>, refusal: &Refusal) {
     let text = refusal.to_string();
-    if logged.insert(refusal.kind()) {
+    counts.by_reason[refusal.kind as usize].fetch_add(1, Ordering::Relaxed);
+    if logged.insert(refusal.kind) {
         tracing::warn!(
-            reason = refusal.kind(),
+            reason = refusal.kind.as_str(),
             "ROS 2 setpoint refused: {text} (logged once per reason; counted in the status)"
         );
     }

@@ -54,7 +54,7 @@ use std::thread::JoinHandle;
 use std::time::{Duration, Instant};
 
 /// What the control plane is told: commands the status server applied (to record), and
-/// setpoints to apply.
+/// source switches to apply.
 #[derive(Clone, Debug, PartialEq)]
 pub enum Command {
     /// Leave a latched fault (the supervisor ramps back to the trajectory).
@@ -62,11 +62,12 @@ pub enum Command {
     /// Latch a fault now (damping), with the operator's reason; `by` is `None` when the
     /// peer's credentials could not be read (an e-stop is applied anyway).
     Estop { reason: String, by: Option<Peer> },
-    /// Make this validated path the loop's (setpoints from `source`, e.g. ROS 2): applied
-    /// like a reload that moves the path.
-    Setpoints {
-        path: adaptive::reference::PathReference,
-        source: &'static str,
+    /// Make `source` what drives `leg` (every driven leg: `None`); the control plane checks
+    /// the configuration serves it.
+    Source {
+        source: leg_loop::names::PathSource,
+        leg: Option<a1_proto::Leg>,
+        by: Peer,
     },
 }
 
@@ -448,7 +449,42 @@ pub fn answer(line: &[u8], peer: Option<Peer>, config: &StatusServerConfig) -> R
         },
         Request::Estop { reason } => estop(reason, peer, config),
         Request::Rearm => rearm(peer, config),
+        Request::Source { source, leg } => switch_source(source, leg, peer, config),
     }
+}
+
+/// A source switch moves the leg like a re-arm does: the same clients may ask for it.
+fn switch_source(
+    source: leg_loop::names::PathSource,
+    leg: Option<a1_proto::Leg>,
+    peer: Option<Peer>,
+    config: &StatusServerConfig,
+) -> Response {
+    let Some(p) = peer else {
+        return Response::error("source refused: the client's credentials could not be read");
+    };
+    if let Err(refused) = config.rearm.authorize(&p, peer::user_groups) {
+        tracing::warn!(
+            uid = p.uid,
+            gid = p.gid,
+            pid = p.pid,
+            "source switch: {refused}"
+        );
+        return Response::error(refused.to_string().replacen("re-arm", "source", 1));
+    }
+    if config.shared.finished() {
+        return Response::error(
+            "source refused: the control loop has ended (the daemon is shutting down)",
+        );
+    }
+    if config
+        .commands
+        .try_send(Command::Source { source, leg, by: p })
+        .is_err()
+    {
+        return Response::error("source refused: the control plane is not taking commands");
+    }
+    Response::accepted("source")
 }
 
 fn estop(reason: String, peer: Option<Peer>, config: &StatusServerConfig) -> Response {

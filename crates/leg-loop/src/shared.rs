@@ -190,6 +190,8 @@ pub struct LegStatus {
     /// Joint that tripped the fault, if one did.
     pub fault_joint: Option<usize>,
     pub mode: ControllerMode,
+    /// What drives the leg's desired path.
+    pub source: crate::names::PathSource,
     pub q: [f64; JOINTS],
     /// Measured joint speeds: what damping commands are bounded against.
     pub dq: [f64; JOINTS],
@@ -232,6 +234,7 @@ impl LegStatus {
             fault: FaultReason::None,
             fault_joint: None,
             mode,
+            source: crate::names::PathSource::File,
             q: [0.0; JOINTS],
             dq: [0.0; JOINTS],
             q_d: [0.0; JOINTS],

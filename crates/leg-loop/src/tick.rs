@@ -970,6 +970,7 @@ impl<L: RobotLink> ControlLoop<L> {
                 fault: s.fault,
                 fault_joint: ch.supervisor.fault_joint(),
                 mode: p.mode,
+                source: p.source,
                 q: s.q,
                 dq: s.dq,
                 q_d: s.q_d,

@@ -1,5 +1,6 @@
 //! `a1leg status`: asks the daemon for its status over the status socket, or sends it a
-//! re-arm or e-stop command (the e-stop over the e-stop socket, as `a1leg estop` does).
+//! re-arm, a source switch or an e-stop (the e-stop over the e-stop socket, as `a1leg estop`
+//! does).
 
 use a1legd_api::recording::RecorderCounters;
 use a1legd_api::status::{self, Request, Response};
@@ -19,8 +20,15 @@ pub struct Args {
     #[arg(long, value_name = "PATH", default_value = DEFAULT_SOCKET)]
     pub socket: PathBuf,
     /// Re-arm after a fault (the leg ramps back to the trajectory).
-    #[arg(long, conflicts_with = "estop")]
+    #[arg(long, conflicts_with_all = ["estop", "source"])]
     pub rearm: bool,
+    /// Switch what drives the path: file (the configuration's trajectory), ros2 or local
+    /// (setpoint streams). A stream continues from where the path is; the file ramps.
+    #[arg(long, value_name = "SOURCE", conflicts_with = "estop", value_parser = parse_source)]
+    pub source: Option<leg_loop::names::PathSource>,
+    /// With --source: only this leg (FR, FL, RR, RL); default every driven leg.
+    #[arg(long, value_name = "LEG", requires = "source")]
+    pub leg: Option<a1_proto::Leg>,
     /// E-stop now: latch a fault (joint damping) with this reason.
     #[arg(long, value_name = "REASON")]
     pub estop: Option<String>,
@@ -43,6 +51,11 @@ pub fn run(args: &Args) -> anyhow::Result<()> {
     }
     let request = if args.rearm {
         Request::Rearm
+    } else if let Some(source) = args.source {
+        Request::Source {
+            source,
+            leg: args.leg,
+        }
     } else {
         Request::Status
     };
@@ -82,6 +95,14 @@ pub fn run(args: &Args) -> anyhow::Result<()> {
             println!("re-arm sent to the daemon on {}", args.socket.display());
             print_state_after_command(args);
         }
+        Request::Source { source, leg } => {
+            let which = leg.map_or("every driven leg".to_string(), |l| format!("leg {l}"));
+            println!(
+                "source {source} for {which} sent to the daemon on {}",
+                args.socket.display()
+            );
+            print_state_after_command(args);
+        }
         // Sent above, over the e-stop socket.
         Request::Estop { .. } => {}
     }
@@ -96,7 +117,23 @@ fn print_state_after_command(args: &Args) {
     }) = status::request(&args.socket, &Request::Status)
     {
         println!("state: {}", state_text(&s));
+        let sources: Vec<String> = s
+            .legs
+            .iter()
+            .map(|l| format!("{} {}", l.leg, l.source))
+            .collect();
+        println!("paths: {}", sources.join(", "));
+        if let Some(e) = &s.config_error {
+            println!("last refusal: {e}");
+        }
     }
+}
+
+fn parse_source(text: &str) -> Result<leg_loop::names::PathSource, String> {
+    leg_loop::names::PathSource::from_name(text).ok_or_else(|| {
+        let names: Vec<&str> = leg_loop::names::PathSource::names().collect();
+        format!("expected one of {}", names.join(", "))
+    })
 }
 
 fn state_text(s: &StatusSnapshot) -> String {
@@ -341,11 +378,36 @@ pub fn format_summary(
     o
 }
 
-/// What drives the path, and the ROS 2 interface's counters when it runs.
+/// What drives each leg's path and what the streams did, and the ROS 2 interface's counters
+/// when it runs.
 pub fn format_ros2(s: &StatusSnapshot, ros2: Option<&Ros2Counters>) -> String {
     let mut o = String::new();
-    if !s.path_source.is_empty() && s.path_source != "config" {
-        let _ = writeln!(o, "path:         from {} setpoints", s.path_source);
+    if s.legs.iter().any(|l| l.source.is_stream()) {
+        let sources: Vec<String> = s
+            .legs
+            .iter()
+            .map(|l| format!("{} {}", l.leg, l.source))
+            .collect();
+        let c = &s.loop_counters.setpoints;
+        let refused: Vec<String> = c.refused.iter().map(|(r, n)| format!("{n} {r}")).collect();
+        let _ = writeln!(
+            o,
+            "paths:        {}; {} points taken, {} jumps, {} silences{}",
+            sources.join(", "),
+            c.taken,
+            c.jumps,
+            c.timeouts,
+            if refused.is_empty() {
+                String::new()
+            } else {
+                format!(", refused: {}", refused.join(", "))
+            }
+        );
+        let _ = writeln!(
+            o,
+            "setpoint to cmd: {}",
+            percentiles(&s.timing.setpoint_to_command)
+        );
     }
     if let Some(r) = ros2 {
         let _ = writeln!(
@@ -372,6 +434,8 @@ pub fn format_ros2(s: &StatusSnapshot, ros2: Option<&Ros2Counters>) -> String {
 #[cfg(test)]
 mod tests {
     use super::*;
+    use a1legd_api::status::LegSnapshot;
+    use leg_loop::names::PathSource;
     use leg_loop::telemetry::ControllerMode;
 
     #[test]
@@ -401,13 +465,14 @@ mod tests {
 
     #[test]
     fn summary_shows_each_leg_when_several_are_driven() {
-        use a1legd_api::status::{EstimatesSummary, LegSnapshot};
+        use a1legd_api::status::EstimatesSummary;
         let leg = |leg: a1_proto::Leg, state, fault_detail: &str| LegSnapshot {
             leg,
             state,
             fault_reason: FaultReason::None,
             fault_detail: fault_detail.into(),
             controller_mode: ControllerMode::Proposed,
+            source: PathSource::File,
             q: [0.0; 3],
             q_d: [0.0; 3],
             tau_cmd: [1.5, -2.0, 0.25],
@@ -442,10 +507,29 @@ mod tests {
 
     #[test]
     fn summary_says_when_ros2_setpoints_drive_the_path() {
-        let s = StatusSnapshot {
-            path_source: "ros2".into(),
+        let mut s = StatusSnapshot {
+            legs: vec![LegSnapshot {
+                leg: a1_proto::Leg::FR,
+                state: SupervisorState::Run,
+                fault_reason: FaultReason::None,
+                fault_detail: String::new(),
+                controller_mode: ControllerMode::Proposed,
+                source: PathSource::Ros2,
+                q: [0.0; 3],
+                q_d: [0.0; 3],
+                tau_cmd: [0.0; 3],
+                temperature: [0.0; 3],
+                torque_derating: 1.0,
+                tracking_error: 0.0,
+                estimates: Default::default(),
+            }],
             ..StatusSnapshot::default()
         };
+        s.loop_counters.setpoints.taken = 250;
+        s.loop_counters
+            .setpoints
+            .refused
+            .insert("not_the_source".into(), 3);
         let r = Ros2Counters {
             domain_id: 3,
             published: 900,
@@ -455,18 +539,19 @@ mod tests {
             ..Ros2Counters::default()
         };
         let text = format_ros2(&s, Some(&r));
-        assert!(text.contains("path:         from ros2 setpoints"), "{text}");
+        assert!(
+            text.contains("paths:        FR ros2; 250 points taken, 0 jumps, 0 silences, refused: 3 not_the_source"),
+            "{text}"
+        );
+        assert!(text.contains("setpoint to cmd:"), "{text}");
         assert!(
             text.contains(
                 "domain 3 — 900 published, setpoints 2 accepted, 1 refused (last: joint_names"
             ),
             "{text}"
         );
-        let from_config = StatusSnapshot {
-            path_source: "config".into(),
-            ..StatusSnapshot::default()
-        };
-        assert_eq!(format_ros2(&from_config, None), "");
+        s.legs[0].source = PathSource::File;
+        assert_eq!(format_ros2(&s, None), "");
     }
 
     #[test]

@@ -5,6 +5,7 @@ use super::Config;
 use a1_proto::Leg;
 use adaptive::Controller;
 use leg_dynamics::{LegModel, ModelError};
+use leg_loop::stream::SetpointLimits;
 use leg_loop::{LegParams, LoopParams, PerLeg};
 use std::path::PathBuf;
 
@@ -70,6 +71,26 @@ impl Config {
             source: self.setpoints.source,
             stream: self.setpoints.stream,
         }
+    }
+
+    /// What a streamed setpoint may ask of the driven legs: each leg's joint limits, and the
+    /// strictest band and bounds of the driven legs.
+    pub fn setpoint_limits(&self) -> SetpointLimits {
+        let mut limits = SetpointLimits {
+            driven: [false; 4],
+            joint_limits: Leg::ALL.map(|l| self.leg(l).supervisor.joint_limits),
+            band: 0.0,
+            max_velocity: f64::INFINITY,
+            max_acceleration: f64::INFINITY,
+        };
+        for leg in self.driven_legs() {
+            let l = self.leg(leg);
+            limits.driven[leg.index()] = true;
+            limits.band = limits.band.max(l.supervisor.position_band);
+            limits.max_velocity = limits.max_velocity.min(l.trajectory.max_velocity);
+            limits.max_acceleration = limits.max_acceleration.min(l.trajectory.max_acceleration);
+        }
+        limits
     }
 
     /// The loop's parameters of this configuration, as generation `generation`.
