@@ -8,9 +8,11 @@ daemon shares the namespace) and drives one scenario; DDS discovery never leaves
 
   out: for SECONDS, read joint_states, joint_states_desired and diagnostics; the daemon's
        deadline misses over 10 s without, then 20 s with, a subscriber that never reads.
-  in:  publish a JointTrajectory within the limits and wait for the leg to follow it, then
-       one that leaves the band, one with unknown joints and a too-short command, and read
-       what the status says of them.
+  in:  stream the twelve joints (streamed_path.py) at 50 Hz as single-point
+       JointTrajectory messages with velocities, naming the joints in a shuffled order, then
+       at 500 Hz as 12-value commands, continuing the same path; then a command outside the
+       band, a trajectory with unknown joints and a too-short command; then stop and let the
+       legs hold the last point. Reports the status before, between and after.
 
 Prints one JSON object. Usage:
   python ros2_peer.py out|in A1LEGD CONFIG STATUS_SOCKET DOMAIN SECONDS
@@ -144,9 +146,9 @@ QOS = Qos(
     Policy.DataRepresentation(use_cdrv0_representation=True),
 )
 
-NAMES = ["FR_hip_joint", "FR_thigh_joint", "FR_calf_joint"]
-# A path well inside the band, slow enough for the limits: thigh and calf move and come back.
-TRAJECTORY = [(0.0, [0.0, 0.9, -1.6]), (1.0, [0.05, 1.1, -1.8]), (2.0, [0.0, 0.8, -1.5])]
+ROBOT_NAMES = [f"{leg}_{joint}_joint" for leg in ("FR", "FL", "RR", "RL") for joint in ("hip", "thigh", "calf")]
+# Any order will do: the daemon places each value by its joint's name.
+SHUFFLED = list(reversed(ROBOT_NAMES))
 
 
 def status(sock_path):
@@ -237,46 +239,63 @@ def scenario_out(dp, sock_path, seconds):
 
 
 def trajectory(names, points):
+    """points: (time_from_start, positions, velocities or [])."""
     now = time.time_ns()
     return JointTrajectory(
         header=Header(stamp=Time(sec=now // 10**9, nanosec=now % 10**9), frame_id=""),
         joint_names=names,
         points=[
             JointTrajectoryPoint(
-                positions=q, velocities=[], accelerations=[], effort=[],
+                positions=q, velocities=dq, accelerations=[], effort=[],
                 time_from_start=Duration(sec=int(t), nanosec=int(round((t % 1) * 1e9))),
             )
-            for t, q in points
+            for t, q, dq in points
         ],
     )
 
 
+def commands(values):
+    return Float64MultiArray(layout=MultiArrayLayout(dim=[], data_offset=0), data=values)
+
+
 def scenario_in(dp, sock_path, seconds):
+    import streamed_path
+
     jt = DataWriter(dp, Topic(dp, "rt/joint_trajectory", JointTrajectory), qos=QOS)
     cmd = DataWriter(dp, Topic(dp, "rt/commands", Float64MultiArray), qos=QOS)
     time.sleep(1.5)  # discovery
-    jt.write(trajectory(NAMES, TRAJECTORY))
-    accepted = wait_for(sock_path, lambda r: r.get("ros2", {}).get("setpoints_accepted", 0) >= 1, 10, "the trajectory accepted")
-    following = wait_for(sock_path, lambda r: r["status"]["path_source"] == "ros2" and r["status"]["state"] == "run", 15, "the leg following the trajectory")
-    time.sleep(seconds)  # the path runs (2 s) and holds its end
-    held = status(sock_path)
-    # Refused, each for its own reason; none of them moves the leg.
-    jt.write(trajectory(NAMES, [(0.0, [0.0, 0.9, -1.6]), (1.0, [0.0, 0.9, -0.95])]))
-    time.sleep(0.3)
-    jt.write(trajectory(["hip", "thigh", "calf"], TRAJECTORY))
-    time.sleep(0.3)
-    cmd.write(Float64MultiArray(layout=MultiArrayLayout(dim=[], data_offset=0), data=[0.1, 0.8]))
+    before = status(sock_path)
+
+    def by_name(t, q, dq):
+        order = [ROBOT_NAMES.index(n) for n in SHUFFLED]
+        jt.write(trajectory(SHUFFLED, [(0.0, [q[i] for i in order], [dq[i] for i in order])]))
+
+    t, sent_50 = streamed_path.paced(50, seconds, by_name)
+    between = status(sock_path)
+    t, sent_500 = streamed_path.paced(500, seconds, lambda t, q, dq: cmd.write(commands(q)), t0=t)
+    last_q, _ = streamed_path.robot_at(t - 1.0 / 500)
+    streamed = status(sock_path)
+    # Refused, each for its own reason; none of them reaches the loop.
+    outside = list(last_q)
+    outside[2] = -0.95
+    cmd.write(commands(outside))
+    time.sleep(0.2)
+    jt.write(trajectory(["hip", "thigh", "calf"], [(0.0, [0.0, 0.9, -1.6], [])]))
+    time.sleep(0.2)
+    cmd.write(commands([0.1, 0.8]))
     refused = wait_for(sock_path, lambda r: r["ros2"]["setpoints_refused"] >= 3, 10, "three refusals")
     time.sleep(1.0)
     after = status(sock_path)
     return {
-        "trajectory": TRAJECTORY,
-        "accepted": accepted["ros2"],
-        "following_state": following["status"]["state"],
-        "held": {"q": held["status"]["q"], "q_d": held["status"]["q_d"], "path_source": held["status"]["path_source"]},
+        "sent": [sent_50, sent_500],
+        "last_q": last_q,
+        "before": before["status"]["loop_counters"]["setpoints"],
+        "between": {"ros2": between["ros2"], "legs": [l["source"] for l in between["status"]["legs"]]},
+        "streamed": {"ros2": streamed["ros2"], "setpoints": streamed["status"]["loop_counters"]["setpoints"]},
         "refused": refused["ros2"],
-        "after": {"state": after["status"]["state"], "q_d": after["status"]["q_d"],
-                  "generation": after["status"]["config_generation"], "ros2": after["ros2"]},
+        "after": {"state": after["status"]["state"], "legs": after["status"]["legs"],
+                  "ros2": after["ros2"], "setpoints": after["status"]["loop_counters"]["setpoints"],
+                  "latency": after["status"]["timing"]["setpoint_to_command"]},
     }
 
 

@@ -15,6 +15,7 @@ use std::time::{Duration, Instant};
 
 pub mod pause_probe;
 pub mod stall;
+pub mod streaming;
 pub mod tap;
 
 /// Makes the calling thread SCHED_FIFO at `priority` when allowed (CI runs as root); without

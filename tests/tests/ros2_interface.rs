@@ -6,23 +6,26 @@
 //! out: four legs driven; joint states with the twelve URDF names at the configured rate, one
 //!      message per tick, values equal to the recording's of every leg; desired states equal to its `/command`; diagnostics; deadline misses
 //!      with a subscriber that never reads against a baseline.
-//! in:  (one leg) a trajectory within the limits is followed (the recording's raw path after the
-//!      transition is the spline through its points); one outside the band, one with unknown
-//!      joints and a short command are refused, counted, and change nothing.
+//! in:  four legs streamed by the peer at 50 Hz (single-point trajectories naming the twelve
+//!      joints in another order, with velocities) then 500 Hz (12-value commands): no ramp,
+//!      jump or controller restart; every point recorded; the recorded desired path is the
+//!      generator run again on them; tracking within 1.5x of the same path from the file; a
+//!      command outside the band, unknown joints and a short command are refused by reason.
 
 use a1legd_api::recording::{Recording, read_recording};
-use adaptive::spline::{PathEnd, SplinePath};
+use hil_tests::streaming::{four_legs_from, latency_percentile, replay, rms_between, run_tick};
 use hil_tests::{
-    bin_path, embedded_daemon_config, misses_unraised, only_recording_in, venv_python,
+    bin_path, embedded_daemon_config, misses_unraised, only_recording_in, spawn_daemon,
+    venv_python,
 };
-use leg_loop::telemetry::{EventKind, SupervisorState};
+use leg_loop::telemetry::SupervisorState;
 use serde_json::Value;
 use std::path::Path;
 use std::process::Command;
 
 const LEGS: [a1_proto::Leg; 4] = a1_proto::Leg::ALL;
 
-/// Joints out: the whole robot. Setpoints in: one leg (they drive the first driven leg).
+/// The whole robot, its joints out; setpoints in (the legs' source) when `accept_setpoints`.
 fn config(dir: &Path, domain: u16, accept_setpoints: bool) -> String {
     let c = embedded_daemon_config(
         dir,
@@ -31,11 +34,8 @@ fn config(dir: &Path, domain: u16, accept_setpoints: bool) -> String {
              accept_setpoints = {accept_setpoints}\n"
         ),
     );
-    if accept_setpoints {
-        c
-    } else {
-        c.replace("leg = \"FR\"", "legs = \"all\"")
-    }
+    let source = if accept_setpoints { "ros2" } else { "file" };
+    four_legs_from(c, source, "")
 }
 
 /// The twelve joint names, leg by leg as the URDF names them.
@@ -179,7 +179,7 @@ fn a_dds_peer_receives_joint_states_that_match_the_recording() {
         assert_eq!(status["level"], 0, "{status}");
         assert_eq!(status["values"]["state"], "run");
         assert_eq!(status["values"]["mode"], "proposed");
-        assert_eq!(status["values"]["setpoint_source"], "config");
+        assert_eq!(status["values"]["setpoint_source"], "file");
     }
     // A subscriber that never reads does not raise the deadline misses.
     let rate = |k: &str| v[k][1].as_f64().unwrap() / v[k][0].as_f64().unwrap();
@@ -191,105 +191,100 @@ fn a_dds_peer_receives_joint_states_that_match_the_recording() {
     );
 }
 
-#[test]
-fn a_trajectory_from_the_peer_is_followed_and_bad_ones_are_refused() {
-    let (v, rec) = run_peer("in", 42, 4);
-    assert_eq!(v["accepted"]["setpoints_accepted"], 1, "{v}");
-    assert_eq!(v["held"]["path_source"], "ros2");
-    // Refused: the band, the joint names, the command's length; counted, last one named.
-    assert_eq!(v["refused"]["setpoints_refused"], 3, "{v}");
-    let last = v["refused"]["last_refusal"].as_str().unwrap();
-    assert!(last.contains("commands: 2 values"), "{last}");
-    assert_eq!(v["after"]["ros2"]["setpoints_accepted"], 1);
-    assert_eq!(v["after"]["state"], "run");
-
-    // The recording: after the hand-over the loop ramps to the path's start, then its raw
-    // path is the spline through the peer's points, faded in as every path is, then held.
-    let points: Vec<(f64, [f64; 3])> = v["trajectory"]
-        .as_array()
-        .unwrap()
+/// The same path the peer streams, from the configuration: the RMS error the stream is held
+/// to, over the same windows after Run.
+fn file_baseline(windows: &[(u64, u64)]) -> Vec<f64> {
+    let dir = tempfile::tempdir().unwrap();
+    let config = dir.path().join("a1legd.toml");
+    let text = four_legs_from(embedded_daemon_config(dir.path(), ""), "file", "");
+    std::fs::write(&config, text).unwrap();
+    let last = windows.iter().map(|w| w.1).max().unwrap();
+    let seconds = last / 1000 + 4;
+    let mut daemon = spawn_daemon(&config, &["--duration", &seconds.to_string()]);
+    assert!(daemon.wait(std::time::Duration::from_secs(seconds + 60)).success());
+    let rec = read_recording(&only_recording_in(&dir.path().join("rec"))).unwrap();
+    let run = run_tick(&rec);
+    windows
         .iter()
-        .map(|p| {
-            let q = f64s(&p[1]);
-            (p[0].as_f64().unwrap(), [q[0], q[1], q[2]])
-        })
-        .collect();
-    let times: Vec<f64> = points.iter().map(|p| p.0).collect();
-    let positions: Vec<[f64; 3]> = points.iter().map(|p| p.1).collect();
-    let spline = SplinePath::from_points(&times, &positions, PathEnd::Hold).unwrap();
-    let generation = rec
-        .events
-        .iter()
-        .find_map(|e| match e.kind {
-            EventKind::ConfigApplied { generation, .. } if generation > 1 => Some(generation),
-            _ => None,
-        })
-        .expect("the setpoint's configuration was applied");
-    let run_tick = rec
-        .events
-        .iter()
-        .filter(|e| {
-            matches!(
-                e.kind,
-                EventKind::StateChange {
-                    to: SupervisorState::Run,
-                    ..
-                }
-            )
-        })
-        .map(|e| e.tick)
-        .find(|&t| {
-            rec.states
-                .iter()
-                .any(|s| s.tick == t && s.config_generation == generation)
-        })
-        .expect("run again on the new path");
-    let fade_in = 0.2;
-    let mut compared = 0;
-    let mut worst: f64 = 0.0;
-    for c in rec.commands.iter().filter(|c| c.tick >= run_tick) {
-        let t = (c.tick - run_tick) as f64 * 1e-3;
-        if t > 3.0 {
-            break;
-        }
-        let expected = spline_faded(&spline, t, fade_in);
-        for (got, want) in c.q_r.iter().zip(expected) {
-            worst = worst.max((got - want).abs());
-        }
-        compared += 1;
-    }
-    assert!(compared > 2500, "{compared} ticks on the path");
-    assert!(
-        worst < 1e-9,
-        "the raw path leaves the spline by {worst:e} rad"
-    );
-    // Held at the last point until the daemon stops, the refused setpoints changing nothing.
-    let last_run = rec
-        .states
-        .iter()
-        .rev()
-        .find(|s| s.state == SupervisorState::Run)
-        .unwrap();
-    assert_eq!(
-        last_run.config_generation, generation,
-        "no hand-over after the refusals"
-    );
-    let end = rec
-        .commands
-        .iter()
-        .find(|c| c.tick == last_run.tick)
-        .unwrap();
-    for (got, want) in end.q_r.iter().zip(positions[2]) {
-        assert!(
-            (got - want).abs() < 1e-12,
-            "held {:?}, last point {:?}",
-            end.q_r,
-            positions[2]
-        );
-    }
+        .map(|&(a, b)| rms_between(&rec, run + a, run + b))
+        .collect()
 }
 
-fn spline_faded(spline: &SplinePath, t: f64, fade_in: f64) -> [f64; 3] {
-    let p = adaptive::reference::faded_in(t, fade_in, |tau| spline.at(tau));
-    [p.q[0], p.q[1], p.q[2]]
+#[test]
+fn a_stream_from_the_peer_drives_every_leg_at_50_and_500_hz_like_the_file_and_bad_ones_are_refused()
+{
+    let seconds = 6;
+    let (v, rec) = run_peer("in", 42, seconds);
+    assert_eq!(v["between"]["legs"], serde_json::json!(["ros2"; 4]), "{v}");
+    let sent = [v["sent"][0].as_u64().unwrap(), v["sent"][1].as_u64().unwrap()];
+    assert_eq!(sent, [50 * seconds as u64, 500 * seconds as u64]);
+    // Every message accepted, then three refused for their reasons; none reached the loop.
+    let accepted = v["streamed"]["ros2"]["setpoints_accepted"].as_u64().unwrap();
+    assert_eq!(accepted, sent[0] + sent[1], "{v}");
+    let refused = &v["refused"];
+    assert_eq!(refused["setpoints_refused"], 3, "{v}");
+    for reason in ["position_limit", "joint_names", "value_count"] {
+        assert_eq!(refused["setpoint_refusals"][reason], 1, "{reason}: {v}");
+    }
+    assert!(
+        refused["last_refusal"].as_str().unwrap().contains("expected 12 positions"),
+        "{v}"
+    );
+    let after = &v["after"];
+    assert_eq!(after["state"], "run");
+    assert_eq!(after["ros2"]["setpoints_accepted"].as_u64().unwrap(), accepted);
+    // No ramp, no jump and no controller restart once the stream began.
+    let (before, end) = (&v["before"], &after["setpoints"]);
+    assert_eq!(end["controller_restarts"], before["controller_restarts"], "{v}");
+    assert_eq!(end["jumps"], 0, "{v}");
+    let first = rec.setpoints.first().expect("points recorded").tick;
+    assert!(
+        rec.states.iter().filter(|s| s.tick >= first).all(|s| s.state == SupervisorState::Run),
+        "Run throughout after the first point"
+    );
+    assert_eq!(
+        rec.setpoints.len() as u64,
+        4 * (sent[0] + sent[1]),
+        "every point of every leg taken and recorded"
+    );
+    // Held at the last point after the stream stopped.
+    let last_q = f64s(&v["last_q"]);
+    for leg in after["legs"].as_array().unwrap() {
+        let q_d = f64s(&leg["q_d"]);
+        for j in 0..3 {
+            assert!((q_d[j] - last_q[j]).abs() < 1e-3, "{q_d:?} {last_q:?}");
+        }
+    }
+    // The recorded desired path is the generator's on the recorded points.
+    let params = leg_loop::stream::StreamParams::default();
+    let switch = rec
+        .setpoints
+        .iter()
+        .find(|r| r.due_ns > rec.setpoints[0].due_ns + (seconds as u64) * 1_000_000_000 - 10_000_000)
+        .map_or(u64::MAX, |r| r.tick);
+    for leg in LEGS {
+        let (compared, worst) = replay(&rec, leg, &params, u64::MAX);
+        assert!(compared as u64 > 2 * 1000 * seconds as u64, "{leg}: {compared} ticks");
+        assert_eq!(worst, 0.0, "{leg}: the replay differs by {worst:e} rad");
+    }
+    // Tracking: within 1.5x of the same path from the file, over the same windows.
+    let windows = [(2000, 6000), (8000, 12000)];
+    let file = file_baseline(&windows);
+    let stream = [
+        rms_between(&rec, first + windows[0].0, first + windows[0].1),
+        rms_between(&rec, first + windows[1].0, first + windows[1].1),
+    ];
+    eprintln!(
+        "RMS |q - q_d|: file {:.2e} / {:.2e} rad, stream at 50 Hz {:.2e}, at 500 Hz {:.2e} rad",
+        file[0], file[1], stream[0], stream[1]
+    );
+    for k in 0..2 {
+        assert!(stream[k] <= 1.5 * file[k], "window {k}: {} against {}", stream[k], file[k]);
+    }
+    // Arrival to command at 500 Hz (a loaded machine's outliers allowed for; the latency
+    // script reports the figure).
+    let p99 = latency_percentile(&rec, switch, u64::MAX, 0.99);
+    let p50 = latency_percentile(&rec, switch, u64::MAX, 0.5);
+    eprintln!("arrival to command at 500 Hz: p50 {} us, p99 {} us", p50 / 1000, p99 / 1000);
+    assert!(p50 < 1_500_000, "p50 {p50} ns");
 }

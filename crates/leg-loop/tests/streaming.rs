@@ -5,7 +5,6 @@
 //! that stops holds, then holds or damps after its timeout; a jump ramps; points from a
 //! source that does not drive are refused; switching between the file and a stream.
 
-
 // Joint loops compare several parallel fixed-size arrays at once.
 #![allow(clippy::needless_range_loop)]
 
