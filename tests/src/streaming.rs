@@ -3,7 +3,8 @@
 //! the recorded desired path.
 
 use a1_proto::Leg;
-use a1legd_api::recording::Recording;
+use crate::{embedded_daemon_config, only_recording_in, spawn_daemon};
+use a1legd_api::recording::{Recording, read_recording};
 use leg_loop::SupervisorState;
 use leg_loop::stream::{JointState3, StreamGenerator, StreamParams, StreamPoint};
 use std::collections::HashMap;
@@ -12,6 +13,30 @@ use std::collections::HashMap;
 pub fn four_legs_from(config: String, source: &str, extra: &str) -> String {
     let legs = config.replace("leg = \"FR\"", "legs = \"all\"");
     format!("{legs}\n[setpoints]\nsource = \"{source}\"\n{extra}\n")
+}
+
+/// The RMS errors of the same path as the streams send (`tests/py/streamed_path.py`) from the
+/// configuration's `[trajectory]`, four legs on the embedded emulator, over `windows` of
+/// ticks after Run: what a stream is held to.
+pub fn file_baseline(windows: &[(u64, u64)]) -> Vec<f64> {
+    let dir = std::env::temp_dir().join(format!("a1legd-file-baseline-{}", std::process::id()));
+    let _ = std::fs::remove_dir_all(&dir);
+    std::fs::create_dir_all(&dir).expect("a scratch folder");
+    let config = dir.join("a1legd.toml");
+    let text = four_legs_from(embedded_daemon_config(&dir, ""), "file", "");
+    std::fs::write(&config, text).expect("the configuration");
+    let last = windows.iter().map(|w| w.1).max().unwrap_or(0);
+    let seconds = last / 1000 + 4;
+    let mut daemon = spawn_daemon(&config, &["--duration", &seconds.to_string()]);
+    let exit = daemon.wait(std::time::Duration::from_secs(seconds + 60));
+    assert!(exit.success(), "the file run ended with {exit:?}");
+    let rec = read_recording(&only_recording_in(&dir.join("rec"))).expect("the recording");
+    let _ = std::fs::remove_dir_all(&dir);
+    let run = run_tick(&rec);
+    windows
+        .iter()
+        .map(|&(a, b)| rms_between(&rec, run + a, run + b))
+        .collect()
 }
 
 /// The first tick at which every leg is in Run.

@@ -13,10 +13,9 @@
 //!      command outside the band, unknown joints and a short command are refused by reason.
 
 use a1legd_api::recording::{Recording, read_recording};
-use hil_tests::streaming::{four_legs_from, latency_percentile, replay, rms_between, run_tick};
+use hil_tests::streaming::{file_baseline, four_legs_from, latency_percentile, replay, rms_between};
 use hil_tests::{
-    bin_path, embedded_daemon_config, misses_unraised, only_recording_in, spawn_daemon,
-    venv_python,
+    bin_path, embedded_daemon_config, misses_unraised, only_recording_in, venv_python,
 };
 use leg_loop::telemetry::SupervisorState;
 use serde_json::Value;
@@ -191,25 +190,6 @@ fn a_dds_peer_receives_joint_states_that_match_the_recording() {
     );
 }
 
-/// The same path the peer streams, from the configuration: the RMS error the stream is held
-/// to, over the same windows after Run.
-fn file_baseline(windows: &[(u64, u64)]) -> Vec<f64> {
-    let dir = tempfile::tempdir().unwrap();
-    let config = dir.path().join("a1legd.toml");
-    let text = four_legs_from(embedded_daemon_config(dir.path(), ""), "file", "");
-    std::fs::write(&config, text).unwrap();
-    let last = windows.iter().map(|w| w.1).max().unwrap();
-    let seconds = last / 1000 + 4;
-    let mut daemon = spawn_daemon(&config, &["--duration", &seconds.to_string()]);
-    assert!(daemon.wait(std::time::Duration::from_secs(seconds + 60)).success());
-    let rec = read_recording(&only_recording_in(&dir.path().join("rec"))).unwrap();
-    let run = run_tick(&rec);
-    windows
-        .iter()
-        .map(|&(a, b)| rms_between(&rec, run + a, run + b))
-        .collect()
-}
-
 #[test]
 fn a_stream_from_the_peer_drives_every_leg_at_50_and_500_hz_like_the_file_and_bad_ones_are_refused()
 {
@@ -270,6 +250,7 @@ fn a_stream_from_the_peer_drives_every_leg_at_50_and_500_hz_like_the_file_and_ba
     // Tracking: within 1.5x of the same path from the file, over the same windows.
     let windows = [(2000, 6000), (8000, 12000)];
     let file = file_baseline(&windows);
+
     let stream = [
         rms_between(&rec, first + windows[0].0, first + windows[0].1),
         rms_between(&rec, first + windows[1].0, first + windows[1].1),
