@@ -215,8 +215,7 @@ impl Drop for EstopService {
 }
 
 fn bind_socket(path: &Path) -> Result<UnixDatagram, EstopServiceError> {
-    let socket =
-        crate::socket_file::bind(path, "e-stop socket", serving, |p| UnixDatagram::bind(p))?;
+    let socket = crate::socket_file::bind_datagram(path, "e-stop socket")?;
     let on: libc::c_int = 1;
     // SAFETY: SO_PASSCRED takes an int; `on` lives for the call, and the descriptor is
     // owned by `socket`.
@@ -236,25 +235,6 @@ fn bind_socket(path: &Path) -> Result<UnixDatagram, EstopServiceError> {
         });
     }
     Ok(socket)
-}
-
-/// Whether a live process serves the datagram socket at `path`: one bound to it takes a
-/// connection; a crashed run's file refuses it. Anything else (a live socket of another
-/// type) cannot be told, and is not ours to remove.
-fn serving(path: &Path) -> std::io::Result<bool> {
-    let probe = UnixDatagram::unbound()?;
-    match probe.connect(path) {
-        Ok(()) => Ok(true),
-        Err(e)
-            if matches!(
-                e.kind(),
-                std::io::ErrorKind::ConnectionRefused | std::io::ErrorKind::NotFound
-            ) =>
-        {
-            Ok(false)
-        }
-        Err(e) => Err(e),
-    }
 }
 
 fn serve(socket: &UnixDatagram, config: &EstopServiceConfig, stop: &AtomicBool, stats: &Stats) {

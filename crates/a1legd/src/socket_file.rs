@@ -1,9 +1,10 @@
-//! The socket files the daemon serves (the status socket and the e-stop socket): bound in a
-//! directory that exists, with the operators' mode ([`SOCKET_MODE`]); a crashed run's file is
-//! replaced, a live socket or a file of another kind never.
+//! The socket files the daemon serves (the status socket, the e-stop socket and the setpoint
+//! socket): bound in a directory that exists, with the operators' mode ([`SOCKET_MODE`]); a
+//! crashed run's file is replaced, a live socket or a file of another kind never.
 
 use a1legd_api::status::SOCKET_MODE;
 use std::os::unix::fs::{FileTypeExt, PermissionsExt};
+use std::os::unix::net::UnixDatagram;
 use std::path::{Path, PathBuf};
 
 /// Why a socket file could not be made; `what` names the socket ("status socket").
@@ -107,4 +108,29 @@ pub fn bind<S>(
         },
     )?;
     Ok(socket)
+}
+
+/// Binds a datagram socket `what` at `path` (see [`bind`]; a live one is told by
+/// [`datagram_serving`]).
+pub fn bind_datagram(path: &Path, what: &'static str) -> Result<UnixDatagram, SocketFileError> {
+    bind(path, what, datagram_serving, |p| UnixDatagram::bind(p))
+}
+
+/// Whether a live process serves the datagram socket at `path`: one bound to it takes a
+/// connection; a crashed run's file refuses it. Anything else (a live socket of another
+/// type) cannot be told, and is not ours to remove.
+pub fn datagram_serving(path: &Path) -> std::io::Result<bool> {
+    let probe = UnixDatagram::unbound()?;
+    match probe.connect(path) {
+        Ok(()) => Ok(true),
+        Err(e)
+            if matches!(
+                e.kind(),
+                std::io::ErrorKind::ConnectionRefused | std::io::ErrorKind::NotFound
+            ) =>
+        {
+            Ok(false)
+        }
+        Err(e) => Err(e),
+    }
 }
