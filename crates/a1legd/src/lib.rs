@@ -14,6 +14,7 @@ pub mod recorder;
 pub mod ros2;
 pub mod rt;
 pub mod sdnotify;
+pub mod setpoint_socket;
 pub mod socket_file;
 pub mod status;
 pub mod terminal;

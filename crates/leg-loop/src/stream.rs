@@ -548,6 +548,14 @@ pub struct SetpointReceiver {
     pub(crate) rx: rtrb::Consumer<SetpointSample>,
 }
 
+impl SetpointReceiver {
+    /// The oldest sample not yet taken (the loop's tick drains the ring itself; this is for
+    /// a producer's tests).
+    pub fn pop(&mut self) -> Option<SetpointSample> {
+        self.rx.pop().ok()
+    }
+}
+
 /// A ring from one source's producer to the loop.
 pub fn setpoint_channel() -> (SetpointSender, SetpointReceiver) {
     let (tx, rx) = rtrb::RingBuffer::new(SETPOINT_RING);
