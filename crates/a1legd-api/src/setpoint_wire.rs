@@ -60,7 +60,9 @@ pub struct SetpointDatagram {
     pub after_us: u32,
     /// Positions, rad; legs not carried are 0 when decoded.
     pub q: [f64; ROBOT_JOINTS],
+    /// Velocities, rad/s.
     pub dq: Option<[f64; ROBOT_JOINTS]>,
+    /// Accelerations, rad/s^2; carried only with velocities.
     pub ddq: Option<[f64; ROBOT_JOINTS]>,
 }
 
@@ -156,14 +158,16 @@ pub fn decode(bytes: &[u8]) -> Result<SetpointDatagram, WireError> {
     })
 }
 
-/// Writes `d` as a datagram. Accelerations without velocities go out with zero velocities
-/// (the format has no accelerations alone); legs not carried are written as zeros.
+/// Writes `d` as a datagram; legs not carried are written as zeros. Accelerations without
+/// velocities are left out: the format carries them only with velocities, and inventing
+/// velocities would ask the legs for a different path.
 pub fn encode(d: &SetpointDatagram) -> Vec<u8> {
+    let ddq = d.dq.and(d.ddq);
     let mut flags = 0;
-    if d.dq.is_some() || d.ddq.is_some() {
+    if d.dq.is_some() {
         flags |= FLAG_VELOCITIES;
     }
-    if d.ddq.is_some() {
+    if ddq.is_some() {
         flags |= FLAG_ACCELERATIONS;
     }
     let legs_byte = (0..LEGS)
@@ -180,12 +184,11 @@ pub fn encode(d: &SetpointDatagram) -> Vec<u8> {
             out.extend_from_slice(&v.to_le_bytes());
         }
     };
-    block(&d.q);
-    if flags & FLAG_VELOCITIES != 0 {
-        block(&d.dq.unwrap_or([0.0; ROBOT_JOINTS]));
-    }
-    if let Some(ddq) = &d.ddq {
-        block(ddq);
+    for values in [Some(&d.q), d.dq.as_ref(), ddq.as_ref()]
+        .into_iter()
+        .flatten()
+    {
+        block(values);
     }
     out
 }
@@ -275,7 +278,13 @@ mod tests {
             let back = decode(&bytes).unwrap();
             // Legs not carried come back as zeros.
             let keep = |v: [f64; ROBOT_JOINTS]| {
-                std::array::from_fn(|j| if d.legs[j / 3] { v[j] } else { 0.0 })
+                std::array::from_fn(|j| {
+                    if d.legs[j / JOINTS_PER_LEG] {
+                        v[j]
+                    } else {
+                        0.0
+                    }
+                })
             };
             assert_eq!(
                 back,
@@ -287,6 +296,17 @@ mod tests {
                 }
             );
         }
+    }
+
+    #[test]
+    fn accelerations_without_velocities_are_not_written() {
+        let d = SetpointDatagram {
+            dq: None,
+            ..full_example()
+        };
+        let bytes = encode(&d);
+        assert_eq!((bytes.len(), bytes[5]), (112, 0));
+        assert_eq!(decode(&bytes).unwrap().ddq, None);
     }
 
     #[test]
