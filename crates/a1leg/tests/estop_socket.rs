@@ -82,6 +82,7 @@ fn start_status_server(f: &Fixture) -> StatusServer {
         recorder: None,
         live: None,
         ros2: None,
+        local_setpoints: None,
     })
     .unwrap()
 }

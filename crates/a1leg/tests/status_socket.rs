@@ -78,6 +78,7 @@ fn start_with(tag: &str, rearm: RearmPolicy) -> Fixture {
         recorder: None,
         live: None,
         ros2: None,
+        local_setpoints: None,
     })
     .unwrap();
     Fixture {
@@ -483,6 +484,7 @@ fn config_for(socket: &Path) -> StatusServerConfig {
         recorder: None,
         live: None,
         ros2: None,
+        local_setpoints: None,
     }
 }
 

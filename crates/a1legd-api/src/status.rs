@@ -99,6 +99,37 @@ pub struct Ros2Counters {
     pub dropped: u64,
 }
 
+/// The local setpoint socket's counters (`setpoints.sock`), as the status socket reports
+/// them. `received` is `accepted + refused + ring_full` (once the datagram being handled is
+/// done).
+#[derive(Clone, Debug, Default, PartialEq, Eq, Serialize, Deserialize)]
+pub struct SetpointSocketCounters {
+    /// Datagrams read.
+    pub received: u64,
+    /// Of those: handed to the loop's ring.
+    pub accepted: u64,
+    /// Refused, unreadable or beyond the limits; by reason in `by_reason`.
+    pub refused: u64,
+    /// Refusals by reason (reasons never seen left out).
+    pub by_reason: std::collections::BTreeMap<String, u64>,
+    /// Datagrams whose sequence did not follow the one before (lost, reordered, or a client
+    /// that restarted); they are used all the same.
+    pub sequence_gaps: u64,
+    /// Valid points the loop's ring had no room for.
+    pub ring_full: u64,
+    /// Receive calls that failed (no datagram).
+    pub receive_errors: u64,
+    /// What was wrong with the last refused datagram.
+    pub last_refusal: Option<String>,
+}
+
+impl SetpointSocketCounters {
+    /// Refusals for `reason`.
+    pub fn refused_for(&self, reason: leg_loop::names::SetpointRefusal) -> u64 {
+        self.by_reason.get(reason.as_str()).copied().unwrap_or(0)
+    }
+}
+
 /// A response line.
 #[derive(Clone, Debug, Default, PartialEq, Serialize, Deserialize)]
 pub struct Response {
@@ -113,6 +144,9 @@ pub struct Response {
     /// The ROS 2 interface, when it runs.
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub ros2: Option<Ros2Counters>,
+    /// The local setpoint socket, when it is served.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub local_setpoints: Option<SetpointSocketCounters>,
     /// The command that was forwarded.
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub accepted: Option<String>,

@@ -10,6 +10,7 @@ use crate::live::{LiveOptions, LiveRates, LiveView};
 use crate::recorder::{Recorder, RecorderConfig};
 use crate::ros2::{Ros2Bridge, Ros2BridgeOptions};
 use crate::rt::{self, RtSetup};
+use crate::setpoint_socket::{SetpointSocket, SetpointSocketConfig};
 use crate::status::{Command, RearmPolicy, StatusServer, StatusServerConfig};
 use crate::udp_link::UdpLink;
 use a1legd_api::config::Config;
@@ -418,11 +419,11 @@ pub fn run(mut options: RunOptions) -> anyhow::Result<()> {
         rt_loop = rt_loop.with_setpoints(rx);
         ros2_setpoints = Some(tx);
     }
-    let mut _local_setpoints = None;
+    let mut local_setpoints = None;
     if cfg.setpoints.local {
         let (tx, rx) = setpoint_channel();
         rt_loop = rt_loop.with_setpoints(rx);
-        _local_setpoints = Some(tx);
+        local_setpoints = Some(tx);
     }
     let shared = rt_loop.shared().clone();
     let rt_ended = Arc::new(AtomicBool::new(false));
@@ -600,6 +601,23 @@ pub fn run(mut options: RunOptions) -> anyhow::Result<()> {
     if let Some(s) = &estop_service {
         tracing::info!(path = %s.path().display(), "e-stop socket");
     }
+    let setpoint_socket = local_setpoints.and_then(|sender| {
+        let started = SetpointSocket::start(SetpointSocketConfig {
+            socket_path: a1legd_api::setpoint_wire::socket_beside(&cfg.status_socket),
+            limits: cfg.setpoint_limits(),
+            sender,
+        });
+        match started {
+            Ok(s) => {
+                tracing::info!(path = %s.path().display(), "setpoint socket");
+                Some(s)
+            }
+            Err(e) => {
+                tracing::error!("setpoint socket unavailable (no local stream): {e}");
+                None
+            }
+        }
+    });
     let status_server = match StatusServer::start(StatusServerConfig {
         socket_path: cfg.status_socket.clone(),
         provider: provider.clone(),
@@ -609,6 +627,7 @@ pub fn run(mut options: RunOptions) -> anyhow::Result<()> {
         recorder: Some(recorder.stats()),
         live: live.as_ref().map(LiveView::stats),
         ros2: ros2.as_ref().map(Ros2Bridge::stats),
+        local_setpoints: setpoint_socket.as_ref().map(SetpointSocket::stats),
     }) {
         Ok(s) => Some(s),
         Err(e) => {
@@ -665,6 +684,9 @@ pub fn run(mut options: RunOptions) -> anyhow::Result<()> {
     }
     if let Some(s) = estop_service {
         s.shutdown();
+    }
+    if let Some(s) = setpoint_socket {
+        s.stop();
     }
     if let Some(l) = live {
         l.stop();

@@ -54,35 +54,7 @@ pub struct SetpointSocketConfig {
     pub sender: SetpointSender,
 }
 
-/// What the service counted since it started. `received` is `accepted + refused +
-/// ring_full` (once the datagram being handled is done).
-#[derive(Clone, Debug, Default, PartialEq, Eq)]
-pub struct SetpointSocketCounters {
-    /// Datagrams read.
-    pub received: u64,
-    /// Of those: handed to the loop's ring.
-    pub accepted: u64,
-    /// Refused, unreadable or beyond the limits; by reason in `by_reason`.
-    pub refused: u64,
-    /// Refusals by reason, indexed as [`SetpointRefusal::ALL`].
-    pub by_reason: [u64; SETPOINT_REFUSALS],
-    /// Datagrams whose sequence did not follow the one before (lost, reordered, or a
-    /// client that restarted); they are used all the same.
-    pub sequence_gaps: u64,
-    /// Valid points the loop's ring had no room for.
-    pub ring_full: u64,
-    /// Receive calls that failed (no datagram).
-    pub receive_errors: u64,
-    /// What was wrong with the last refused datagram.
-    pub last_refusal: Option<String>,
-}
-
-impl SetpointSocketCounters {
-    /// Refusals for `reason`.
-    pub fn refused_for(&self, reason: SetpointRefusal) -> u64 {
-        self.by_reason[refusal_index(reason)]
-    }
-}
+pub use a1legd_api::status::SetpointSocketCounters;
 
 fn refusal_index(reason: SetpointRefusal) -> usize {
     // The enum's values are declared in the order of ALL.
@@ -110,7 +82,12 @@ impl SetpointSocketStats {
             received: get(&self.received),
             accepted: get(&self.accepted),
             refused: get(&self.refused),
-            by_reason: std::array::from_fn(|i| get(&self.by_reason[i])),
+            by_reason: SetpointRefusal::ALL
+                .iter()
+                .zip(&self.by_reason)
+                .map(|(r, n)| (r.as_str().to_string(), get(n)))
+                .filter(|(_, n)| *n > 0)
+                .collect(),
             sequence_gaps: get(&self.sequence_gaps),
             ring_full: get(&self.ring_full),
             receive_errors: get(&self.receive_errors),

@@ -99,6 +99,8 @@ pub struct StatusServerConfig {
     pub live: Option<Arc<LiveStats>>,
     /// The ROS 2 interface's counters, when it runs.
     pub ros2: Option<Arc<Ros2Stats>>,
+    /// The local setpoint socket's counters, when it is served.
+    pub local_setpoints: Option<Arc<crate::setpoint_socket::SetpointSocketStats>>,
 }
 
 /// The connections being served, so that shutdown can end them and wait for their threads.
@@ -445,6 +447,7 @@ pub fn answer(line: &[u8], peer: Option<Peer>, config: &StatusServerConfig) -> R
             recorder: config.recorder.as_ref().map(|r| r.counters()),
             live: config.live.as_ref().map(|l| l.counters()),
             ros2: config.ros2.as_ref().map(|r| r.counters()),
+            local_setpoints: config.local_setpoints.as_ref().map(|l| l.counters()),
             ..Response::default()
         },
         Request::Estop { reason } => estop(reason, peer, config),

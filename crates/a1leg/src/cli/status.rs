@@ -90,6 +90,9 @@ pub fn run(args: &Args) -> anyhow::Result<()> {
                 ),
                 format_ros2(&snapshot, response.ros2.as_ref())
             );
+            if let Some(l) = &response.local_setpoints {
+                print!("{}", format_local(l));
+            }
         }
         Request::Rearm => {
             println!("re-arm sent to the daemon on {}", args.socket.display());
@@ -429,6 +432,28 @@ pub fn format_ros2(s: &StatusSnapshot, ros2: Option<&Ros2Counters>) -> String {
         );
     }
     o
+}
+
+/// The local setpoint socket's counters.
+pub fn format_local(l: &a1legd_api::status::SetpointSocketCounters) -> String {
+    let reasons: Vec<String> = l.by_reason.iter().map(|(r, n)| format!("{n} {r}")).collect();
+    format!(
+        "local:        {} datagrams, {} accepted, {} refused{}, {} sequence gaps, {} ring full{}\n",
+        l.received,
+        l.accepted,
+        l.refused,
+        if reasons.is_empty() {
+            String::new()
+        } else {
+            format!(" ({})", reasons.join(", "))
+        },
+        l.sequence_gaps,
+        l.ring_full,
+        l.last_refusal
+            .as_ref()
+            .map(|e| format!(" (last: {e})"))
+            .unwrap_or_default()
+    )
 }
 
 #[cfg(test)]
