@@ -390,14 +390,15 @@ fn write_row(row: &Row) {
     eprintln!("{v}");
 }
 
-/// Where a row goes in the table: network, robot, start, stop, reload, recording.
+/// Where a row goes in the table: network, robot, start, stop, reload, recording, streams.
 fn group_of(test: &str) -> u32 {
-    let groups: [(&[&str], u32); 5] = [
+    let groups: [(&[&str], u32); 6] = [
         (&["blackout", "exit", "estop", "frozen", "overheat"], 1),
         (&["glitched", "implausible", "lagging", "hostile"], 2),
         (&["sigterm"], 3),
         (&["reload", "restart"], 4),
         (&["disk"], 5),
+        (&["setpoint"], 6),
     ];
     groups
         .iter()
@@ -1530,5 +1531,232 @@ fn one_leg_overheating_damps_the_whole_robot() {
             to_safe_ms: after.to_safe_ms,
             recording: recording_text(&check),
         });
+    });
+}
+
+// ---- setpoint streams (the local socket): stopped, jumped, bad ----
+
+/// `[setpoints]` for the stream rows: FR's path from the local socket.
+const STREAMED: &str = "[setpoints]\nlocal = true\nsource = \"local\"\n";
+
+/// Streams FR's configured path (started softly, as the file's) to the daemon's setpoint
+/// socket at 50 Hz from a thread, until stopped; then answers when the last point went.
+struct Streamer {
+    stop: std::sync::Arc<std::sync::atomic::AtomicBool>,
+    thread: Option<std::thread::JoinHandle<(Instant, [f64; 3])>>,
+    socket: PathBuf,
+}
+
+/// The rig's path (the default `[trajectory]`) at `t`.
+fn streamed_path(t: f64) -> [f64; 3] {
+    let mut h = adaptive::reference::HarmonicReference::paper();
+    h.offset = [-0.1, 0.64, -1.7];
+    let q = h.faded_in(t, 0.2).q;
+    [q[0], q[1], q[2]]
+}
+
+/// FR's point `q` as a datagram.
+fn datagram(q: [f64; 3], sequence: u32) -> Vec<u8> {
+    let mut all = [0.0; 12];
+    all[..3].copy_from_slice(&q);
+    a1legd_api::setpoint_wire::encode(&a1legd_api::setpoint_wire::SetpointDatagram {
+        sequence,
+        legs: [true, false, false, false],
+        after_us: 0,
+        q: all,
+        dq: None,
+        ddq: None,
+    })
+}
+
+impl Streamer {
+    fn start(r: &Rig) -> Streamer {
+        let socket = a1legd_api::setpoint_wire::socket_beside(&r.socket);
+        let stop = std::sync::Arc::new(std::sync::atomic::AtomicBool::new(false));
+        let (flag, path) = (stop.clone(), socket.clone());
+        let thread = std::thread::spawn(move || {
+            let out = std::os::unix::net::UnixDatagram::unbound().expect("a socket");
+            let start = Instant::now();
+            let (mut last_at, mut last_q) = (start, streamed_path(0.0));
+            let mut k = 0u32;
+            while !flag.load(std::sync::atomic::Ordering::Relaxed) {
+                let t = f64::from(k) * 0.02;
+                let q = streamed_path(t);
+                out.send_to(&datagram(q, k), &path).expect("the setpoint socket");
+                (last_at, last_q) = (Instant::now(), q);
+                k += 1;
+                let next = start + Duration::from_millis(20 * u64::from(k));
+                std::thread::sleep(next.saturating_duration_since(Instant::now()));
+            }
+            (last_at, last_q)
+        });
+        Streamer {
+            stop,
+            thread: Some(thread),
+            socket,
+        }
+    }
+
+    /// Stops streaming; when the last point went, and what it was.
+    fn stop(mut self) -> (Instant, [f64; 3]) {
+        self.stop.store(true, std::sync::atomic::Ordering::Relaxed);
+        self.thread
+            .take()
+            .expect("running")
+            .join()
+            .expect("the streaming thread")
+    }
+
+    fn send(&self, bytes: &[u8]) {
+        let out = std::os::unix::net::UnixDatagram::unbound().expect("a socket");
+        out.send_to(bytes, &self.socket).expect("the setpoint socket");
+    }
+}
+
+/// FR's desired position in the status.
+fn q_d(s: &Value) -> [f64; 3] {
+    let v = &s["legs"][0]["q_d"];
+    [0, 1, 2].map(|j| v[j].as_f64().expect("q_d"))
+}
+
+#[test]
+fn a_setpoint_stream_that_stops_holds_its_last_point() {
+    retried("a_setpoint_stream_that_stops_holds_its_last_point", || {
+        let name = "a_setpoint_stream_that_stops_holds_its_last_point";
+        let r = rig(name, "", StateFault::None, STREAMED);
+        r.run_for(Duration::from_millis(300));
+        let streamer = Streamer::start(&r);
+        std::thread::sleep(Duration::from_secs(2));
+        let (onset, last) = streamer.stop();
+        // Past the timeout (200 ms): still Run, holding the last point, one silence counted.
+        let s = r.run_for(Duration::from_millis(800));
+        for (got, want) in q_d(&s).iter().zip(last) {
+            assert!((got - want).abs() < 1e-3, "{name}: holds {:?}, last {last:?}", q_d(&s));
+        }
+        assert_eq!(num(&s, "loop_counters.setpoints.timeouts"), 1.0, "{name}: {s:#}");
+        assert_eq!(num(&s, "loop_counters.setpoints.jumps"), 0.0, "{name}: {s:#}");
+        let (after, rec) = finish(
+            r,
+            "setpoint stream (50 Hz) stops; `on_timeout = hold`",
+            onset,
+            &s,
+            false,
+        );
+        assert!(!rec.path.iter().any(|s| s == "fault" || s == "ramp"), "{:?}", rec.path);
+        assert!(after.peak() <= TORQUE_LIMIT + IMPLIED_SLACK, "{name}: {}", after.peak());
+    });
+}
+
+#[test]
+fn a_setpoint_stream_that_stops_damps_after_its_timeout() {
+    retried("a_setpoint_stream_that_stops_damps_after_its_timeout", || {
+        let name = "a_setpoint_stream_that_stops_damps_after_its_timeout";
+        let extra = format!("{STREAMED}on_timeout = \"damp\"\ntimeout_ms = 200\n");
+        let r = rig(name, "", StateFault::None, &extra);
+        r.run_for(Duration::from_millis(300));
+        let streamer = Streamer::start(&r);
+        std::thread::sleep(Duration::from_secs(2));
+        let s = status(&r.socket).expect("status");
+        assert!(state_is(&s, "run"), "{name}: streamed without a trip: {s:#}");
+        let (onset, _) = streamer.stop();
+        let (after, _) = trips(
+            r,
+            "setpoint stream (50 Hz) stops; `on_timeout = damp`, 200 ms",
+            onset,
+            "setpoint_timeout",
+            200.0,
+        );
+        assert!(after.peak_once_safe() <= RAMP_TORQUE_LIMIT + IMPLIED_SLACK);
+    });
+}
+
+#[test]
+fn a_setpoint_jump_ramps_to_the_new_point() {
+    retried("a_setpoint_jump_ramps_to_the_new_point", || {
+        let name = "a_setpoint_jump_ramps_to_the_new_point";
+        let r = rig(name, "", StateFault::None, STREAMED);
+        r.run_for(Duration::from_millis(300));
+        let streamer = Streamer::start(&r);
+        std::thread::sleep(Duration::from_secs(1));
+        let (_, last) = streamer.stop();
+        // 0.3 rad from the last point on the thigh: beyond the continuity bounds.
+        let jumped = [last[0], last[1] + 0.3, last[2]];
+        let onset = Instant::now();
+        streamer_send(&r, &datagram(jumped, 1000));
+        wait_status(&r.socket, LONG, "the ramp", |s| {
+            state_is(s, "ramp") || num(s, "loop_counters.setpoints.jumps") >= 1.0
+        });
+        let s = r.run_for(Duration::from_millis(1500));
+        for (got, want) in q_d(&s).iter().zip(jumped) {
+            assert!((got - want).abs() < 1e-6, "{name}: holds {:?}, jumped to {jumped:?}", q_d(&s));
+        }
+        assert_eq!(num(&s, "loop_counters.setpoints.jumps"), 1.0, "{name}: {s:#}");
+        let (after, rec) = finish(r, "setpoint 0.3 rad from the path (a jump)", onset, &s, false);
+        // The start's ramp and the jump's, no fault.
+        let ramps = rec.path.iter().filter(|s| *s == "ramp").count();
+        assert_eq!(ramps, 2, "{:?}", rec.path);
+        assert!(!rec.path.iter().any(|s| s == "fault"), "{:?}", rec.path);
+        assert!(
+            after.pd_peak() <= RAMP_TORQUE_LIMIT + IMPLIED_SLACK,
+            "{name}: the ramp implied {} N m",
+            after.pd_peak()
+        );
+    });
+}
+
+/// One datagram to the rig's setpoint socket.
+fn streamer_send(r: &Rig, bytes: &[u8]) {
+    let out = std::os::unix::net::UnixDatagram::unbound().expect("a socket");
+    out.send_to(bytes, a1legd_api::setpoint_wire::socket_beside(&r.socket))
+        .expect("the setpoint socket");
+}
+
+#[test]
+fn bad_setpoints_are_refused_by_reason_and_change_nothing() {
+    retried("bad_setpoints_are_refused_by_reason_and_change_nothing", || {
+        let name = "bad_setpoints_are_refused_by_reason_and_change_nothing";
+        let r = rig(name, "", StateFault::None, STREAMED);
+        r.run_for(Duration::from_millis(300));
+        let streamer = Streamer::start(&r);
+        std::thread::sleep(Duration::from_millis(500));
+        let onset = Instant::now();
+        let ok = streamed_path(0.5);
+        let mut bad = Vec::new();
+        bad.push(datagram([ok[0], f64::NAN, ok[2]], 9000)); // non_finite
+        bad.push(datagram([ok[0], ok[1], -0.95], 9001)); // position_limit (calf band)
+        bad.push(datagram(ok, 9002)[..100].to_vec()); // bad_message (length)
+        let mut other_leg = datagram(ok, 9003);
+        other_leg[6] = 0b0010; // FL, not driven: not_driven
+        bad.push(other_leg);
+        let mut magic = datagram(ok, 9004);
+        magic[0] = b'X'; // bad_message (magic)
+        bad.push(magic);
+        for b in &bad {
+            streamer.send(b);
+        }
+        std::thread::sleep(Duration::from_millis(500));
+        let (_, _) = streamer.stop();
+        let answer = status_request(&r.socket, r#"{"cmd":"status"}"#).expect("status");
+        let local = &answer["local_setpoints"];
+        assert_eq!(local["refused"], 5, "{name}: {local:#}");
+        for (reason, n) in [
+            ("non_finite", 1),
+            ("position_limit", 1),
+            ("bad_message", 2),
+            ("not_driven", 1),
+        ] {
+            assert_eq!(local["by_reason"][reason], n, "{name}: {reason}: {local:#}");
+        }
+        let s = r.run_for(Duration::from_millis(300));
+        assert_eq!(num(&s, "loop_counters.setpoints.jumps"), 0.0, "{name}: {s:#}");
+        let (after, rec) = finish(
+            r,
+            "setpoints with NaN, outside the band, cut short, for a leg not driven, bad magic",
+            onset,
+            &s,
+            false,
+        );
+        assert!(!rec.path.iter().any(|s| s == "fault" || s == "ramp"), "{:?}", rec.path);
+        assert!(after.peak() <= TORQUE_LIMIT + IMPLIED_SLACK, "{name}: {}", after.peak());
     });
 }
