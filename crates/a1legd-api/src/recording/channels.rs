@@ -2,15 +2,19 @@
 //!
 //! A [`Sample`] of the RT loop is split over four topics (`/state`, `/command`,
 //! `/estimates`, `/timing`) so that viewers can plot each group on its own; [`Event`]s go
-//! to `/events`. Every message carries the loop's `tick` and its CLOCK_MONOTONIC `time_ns`,
-//! so messages of the same tick can be joined again. Non-finite numbers (which trip the
+//! to `/events`; the streamed points the legs took ([`SetpointRecord`]) to `/setpoints`.
+//! Every message carries the loop's `tick` and, but for `/setpoints` (logged at the point's
+//! `arrival_ns`), its CLOCK_MONOTONIC `time_ns`, so messages of the same tick can be joined
+//! again. Non-finite numbers (which trip the
 //! safety supervisor) are written as JSON `null`, the schemas allow it, and the readers
 //! here turn them back into NaN.
 
 use super::estimate_error::EstimateTruth;
 use a1_proto::Leg;
-use leg_loop::names::Implausible;
-use leg_loop::telemetry::{ControllerMode, Event, FaultReason, JOINTS, Sample, SupervisorState};
+use leg_loop::names::{Implausible, PathSource};
+use leg_loop::telemetry::{
+    ControllerMode, Event, FaultReason, JOINTS, Sample, SetpointRecord, SupervisorState,
+};
 use serde::{Deserialize, Serialize};
 use serde_json::{Value, json};
 
@@ -24,6 +28,8 @@ pub const COMMAND_TOPIC: &str = "/command";
 pub const ESTIMATES_TOPIC: &str = "/estimates";
 pub const TIMING_TOPIC: &str = "/timing";
 pub const EVENTS_TOPIC: &str = "/events";
+/// The streamed points the legs took ([`SetpointMessage`]); recordings only.
+pub const SETPOINTS_TOPIC: &str = "/setpoints";
 /// The leg's links as a transform tree (`foxglove.FrameTransforms`, protobuf).
 pub const TF_TOPIC: &str = "/tf";
 pub const TF_SCHEMA_NAME: &str = "foxglove.FrameTransforms";
@@ -44,6 +50,10 @@ pub struct StateMessage {
     pub config_generation: u64,
     pub state: SupervisorState,
     pub mode: ControllerMode,
+    /// What drove the leg's desired path (absent in older recordings: the file's, the only
+    /// source there was).
+    #[serde(default)]
+    pub source: PathSource,
     pub fresh_state: bool,
     pub fault: FaultReason,
     #[serde(with = "nullable_array")]
@@ -129,6 +139,65 @@ pub struct TimingMessage {
     pub events_dropped: u64,
 }
 
+/// One streamed point a leg took: a [`SetpointRecord`] with the channels' null convention
+/// for non-finite numbers (the producers refuse them, but a file must still read).
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct SetpointMessage {
+    /// The tick that took it.
+    pub tick: u64,
+    pub leg: Leg,
+    pub source: PathSource,
+    /// When it arrived (its log time) and when it is due (before the delay), ns of
+    /// CLOCK_MONOTONIC.
+    pub arrival_ns: u64,
+    pub due_ns: u64,
+    #[serde(with = "nullable_array")]
+    pub q: [f64; JOINTS],
+    /// `null` when the stream gave none.
+    #[serde(with = "nullable_option_array")]
+    pub dq: Option<[f64; JOINTS]>,
+    #[serde(with = "nullable_option_array")]
+    pub ddq: Option<[f64; JOINTS]>,
+    /// It left the path: the leg ramped to it.
+    pub jump: bool,
+    /// From its arrival to the command of the tick that took it, ns.
+    pub latency_ns: u64,
+}
+
+impl From<&SetpointRecord> for SetpointMessage {
+    fn from(r: &SetpointRecord) -> Self {
+        SetpointMessage {
+            tick: r.tick,
+            leg: r.leg,
+            source: r.source,
+            arrival_ns: r.arrival_ns,
+            due_ns: r.due_ns,
+            q: r.q,
+            dq: r.dq,
+            ddq: r.ddq,
+            jump: r.jump,
+            latency_ns: r.latency_ns,
+        }
+    }
+}
+
+impl From<SetpointMessage> for SetpointRecord {
+    fn from(m: SetpointMessage) -> Self {
+        SetpointRecord {
+            tick: m.tick,
+            leg: m.leg,
+            source: m.source,
+            arrival_ns: m.arrival_ns,
+            due_ns: m.due_ns,
+            q: m.q,
+            dq: m.dq,
+            ddq: m.ddq,
+            jump: m.jump,
+            latency_ns: m.latency_ns,
+        }
+    }
+}
+
 fn first_leg() -> Leg {
     Leg::FR
 }
@@ -142,6 +211,7 @@ impl StateMessage {
             config_generation: s.config_generation,
             state: s.state,
             mode: s.mode,
+            source: s.source,
             fresh_state: s.fresh_state,
             fault: s.fault,
             q: s.q,
@@ -270,7 +340,12 @@ pub mod slot {
     pub const EVENTS: usize = 4;
     pub const TF: usize = 5;
     pub const ROBOT_DESCRIPTION: usize = 6;
+    /// Channels of [`super::channel_specs`] (the live view's and the recording's).
     pub const COUNT: usize = 7;
+    /// `/setpoints`, the first of [`super::recording_channel_specs`]' own.
+    pub const SETPOINTS: usize = 7;
+    /// Channels of [`super::recording_channel_specs`].
+    pub const RECORDING_COUNT: usize = 8;
 }
 
 /// The channels, in the order they are registered in a recording (the live view advertises
@@ -301,6 +376,18 @@ pub fn channel_specs() -> Vec<ChannelSpec> {
             robot_description_schema(),
         ),
     ]
+}
+
+/// The channels of a recording, in [`slot`] order: [`channel_specs`], then `/setpoints`,
+/// which the live view does not advertise (it is not fed setpoint records).
+pub fn recording_channel_specs() -> Vec<ChannelSpec> {
+    let mut specs = channel_specs();
+    specs.push(ChannelSpec {
+        topic: SETPOINTS_TOPIC,
+        schema_name: "a1legd.Setpoint",
+        schema: SchemaData::Json(setpoint_schema()),
+    });
+    specs
 }
 
 const JSON_SCHEMA_DIALECT: &str = "https://json-schema.org/draft/2020-12/schema";
@@ -354,6 +441,22 @@ fn fault_reason_enum() -> Vec<Value> {
     FaultReason::names().map(Value::from).collect()
 }
 
+fn path_source_property(description: &str) -> Value {
+    json!({ "type": "string", "enum": PathSource::names().map(Value::from).collect::<Vec<_>>(),
+            "description": description })
+}
+
+/// Like [`per_joint`], or `null` when the stream gave none.
+fn optional_per_joint(description: &str) -> Value {
+    json!({
+        "type": ["array", "null"],
+        "description": format!("{description}; hip, thigh, calf (null: not given; entries null where not finite)"),
+        "items": { "type": ["number", "null"] },
+        "minItems": JOINTS,
+        "maxItems": JOINTS,
+    })
+}
+
 fn tick_and_time() -> [(&'static str, Value); 2] {
     [
         ("tick", counter("RT loop tick index since the loop started")),
@@ -386,6 +489,7 @@ pub fn state_schema() -> Value {
                        "description": "safety supervisor state" },
             "mode": { "type": "string", "enum": controller_mode_enum(),
                       "description": "controller mode" },
+            "source": path_source_property("what drove the leg's desired path: file (the configured trajectory), ros2 or local (streamed setpoints)"),
             "fresh_state": { "type": "boolean",
                              "description": "a new valid state datagram arrived this tick" },
             "fault": { "type": "string", "enum": fault_reason_enum(),
@@ -408,6 +512,7 @@ pub fn state_schema() -> Value {
             "config_generation",
             "state",
             "mode",
+            "source",
             "fresh_state",
             "fault",
             "q",
@@ -503,6 +608,39 @@ pub fn timing_schema() -> Value {
     )
 }
 
+pub fn setpoint_schema() -> Value {
+    object(
+        "a1legd.Setpoint",
+        "A streamed point a leg took (logged at its arrival); enough to run the generator again",
+        json!({
+            "tick": counter("RT loop tick that took the point"),
+            "leg": { "type": "string", "enum": Leg::ALL.map(|l| l.name()),
+                     "description": "the leg that took it (a point for several legs is one message per leg)" },
+            "source": path_source_property("the stream it came from: ros2 or local"),
+            "arrival_ns": counter("CLOCK_MONOTONIC when the message arrived, ns (the log time)"),
+            "due_ns": counter("CLOCK_MONOTONIC when the point is due, before the stream delay, ns"),
+            "q": per_joint("position, rad"),
+            "dq": optional_per_joint("velocity, rad/s"),
+            "ddq": optional_per_joint("acceleration, rad/s^2"),
+            "jump": { "type": "boolean",
+                      "description": "the point left the path: the leg ramped to it" },
+            "latency_ns": counter("from its arrival to the command of the tick that took it, ns"),
+        }),
+        &[
+            "tick",
+            "leg",
+            "source",
+            "arrival_ns",
+            "due_ns",
+            "q",
+            "dq",
+            "ddq",
+            "jump",
+            "latency_ns",
+        ],
+    )
+}
+
 pub fn event_schema() -> Value {
     let kinds = [
         "started",
@@ -585,6 +723,40 @@ mod nullable_array {
             *o = x.unwrap_or(f64::NAN);
         }
         Ok(out)
+    }
+}
+
+/// `Option<[f64; N]>`: `None` as `null`, else as [`nullable_array`].
+mod nullable_option_array {
+    use serde::{Deserialize, Deserializer, Serializer};
+
+    pub fn serialize<S: Serializer, const N: usize>(
+        v: &Option<[f64; N]>,
+        s: S,
+    ) -> Result<S::Ok, S::Error> {
+        match v {
+            Some(v) => super::nullable_array::serialize(v, s),
+            None => s.serialize_none(),
+        }
+    }
+
+    pub fn deserialize<'de, D: Deserializer<'de>, const N: usize>(
+        d: D,
+    ) -> Result<Option<[f64; N]>, D::Error> {
+        let Some(v) = Option::<Vec<Option<f64>>>::deserialize(d)? else {
+            return Ok(None);
+        };
+        if v.len() != N {
+            return Err(serde::de::Error::invalid_length(
+                v.len(),
+                &format!("an array of {N} numbers or null").as_str(),
+            ));
+        }
+        let mut out = [f64::NAN; N];
+        for (o, x) in out.iter_mut().zip(v) {
+            *o = x.unwrap_or(f64::NAN);
+        }
+        Ok(Some(out))
     }
 }
 
@@ -680,6 +852,11 @@ mod tests {
         ] {
             assert_eq!(topics[slot], topic);
         }
+        // A recording has the same channels in the same slots, then its own.
+        let recorded: Vec<_> = recording_channel_specs().iter().map(|c| c.topic).collect();
+        assert_eq!(recorded.len(), slot::RECORDING_COUNT);
+        assert_eq!(recorded[..slot::COUNT], topics[..]);
+        assert_eq!(recorded[slot::SETPOINTS], SETPOINTS_TOPIC);
         let tf = &channel_specs()[slot::TF];
         assert_eq!(
             (tf.message_encoding(), tf.schema_encoding()),
@@ -688,16 +865,54 @@ mod tests {
         assert!(!tf.schema_bytes().is_empty());
     }
 
+    fn setpoint_record(dq: Option<[f64; JOINTS]>) -> SetpointRecord {
+        SetpointRecord {
+            tick: 40,
+            leg: Leg::RL,
+            source: PathSource::Ros2,
+            arrival_ns: 39_500_000,
+            due_ns: 41_500_000,
+            q: [0.0, 0.7, -1.4],
+            dq,
+            ddq: None,
+            jump: true,
+            latency_ns: 520_000,
+        }
+    }
+
     #[test]
     fn every_schema_requires_exactly_what_its_message_writes() {
         let s = sample();
+        let specs = recording_channel_specs();
         let messages = [
-            serde_json::to_value(StateMessage::from_sample(&s)).unwrap(),
-            serde_json::to_value(CommandMessage::from_sample(&s)).unwrap(),
-            serde_json::to_value(EstimatesMessage::from_sample(&s)).unwrap(),
-            serde_json::to_value(TimingMessage::from_sample(&s, 1, 2)).unwrap(),
+            (
+                slot::STATE,
+                serde_json::to_value(StateMessage::from_sample(&s)).unwrap(),
+            ),
+            (
+                slot::COMMAND,
+                serde_json::to_value(CommandMessage::from_sample(&s)).unwrap(),
+            ),
+            (
+                slot::ESTIMATES,
+                serde_json::to_value(EstimatesMessage::from_sample(&s)).unwrap(),
+            ),
+            (
+                slot::TIMING,
+                serde_json::to_value(TimingMessage::from_sample(&s, 1, 2)).unwrap(),
+            ),
+            (
+                slot::SETPOINTS,
+                serde_json::to_value(SetpointMessage::from(&setpoint_record(None))).unwrap(),
+            ),
+            (
+                slot::SETPOINTS,
+                serde_json::to_value(SetpointMessage::from(&setpoint_record(Some([0.1; 3]))))
+                    .unwrap(),
+            ),
         ];
-        for (spec, message) in channel_specs().iter().zip(messages) {
+        for (slot, message) in messages {
+            let spec = &specs[slot];
             let schema = spec.json_schema().unwrap();
             let required: Vec<&str> = schema["required"]
                 .as_array()
@@ -723,6 +938,56 @@ mod tests {
                 );
             }
         }
+    }
+
+    #[test]
+    fn setpoint_messages_keep_absent_derivatives_apart_from_given_ones() {
+        let none = serde_json::to_value(SetpointMessage::from(&setpoint_record(None))).unwrap();
+        assert_eq!(none["dq"], Value::Null);
+        assert_eq!(none["ddq"], Value::Null);
+        assert_eq!(none["source"], "ros2");
+        assert_eq!(none["leg"], "RL");
+        let back: SetpointMessage = serde_json::from_value(none).unwrap();
+        assert_eq!(SetpointRecord::from(back), setpoint_record(None));
+
+        let given = setpoint_record(Some([0.5, f64::NAN, -0.25]));
+        let v = serde_json::to_value(SetpointMessage::from(&given)).unwrap();
+        assert_eq!(v["dq"], json!([0.5, null, -0.25]));
+        let back = SetpointRecord::from(serde_json::from_value::<SetpointMessage>(v).unwrap());
+        let dq = back.dq.expect("given");
+        assert_eq!((dq[0], dq[2]), (0.5, -0.25));
+        assert!(dq[1].is_nan());
+
+        let mut short = serde_json::to_value(SetpointMessage::from(&given)).unwrap();
+        short["ddq"] = json!([1.0]);
+        let err = serde_json::from_value::<SetpointMessage>(short).unwrap_err();
+        assert!(err.to_string().contains("3 numbers or null"), "{err}");
+    }
+
+    #[test]
+    fn state_without_a_source_reads_as_the_file_path() {
+        let mut v = serde_json::to_value(StateMessage::from_sample(&Sample {
+            source: PathSource::Local,
+            ..sample()
+        }))
+        .unwrap();
+        assert_eq!(v["source"], "local");
+        v.as_object_mut().unwrap().remove("source");
+        let back: StateMessage = serde_json::from_value(v).unwrap();
+        assert_eq!(back.source, PathSource::File);
+    }
+
+    #[test]
+    fn schema_enums_name_every_path_source() {
+        let names: Vec<Value> = PathSource::names().map(Value::from).collect();
+        assert_eq!(
+            state_schema()["properties"]["source"]["enum"],
+            Value::from(names.clone())
+        );
+        assert_eq!(
+            setpoint_schema()["properties"]["source"]["enum"],
+            Value::from(names)
+        );
     }
 
     #[test]

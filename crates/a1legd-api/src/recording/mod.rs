@@ -23,11 +23,17 @@ pub struct RecorderCounters {
     pub finished: bool,
     pub samples_written: u64,
     pub events_written: u64,
+    /// Streamed points the legs took, written to `/setpoints` (absent from older daemons).
+    #[serde(default)]
+    pub setpoints_written: u64,
     /// Bytes of the file on disk so far.
     pub bytes_written: u64,
     /// Samples the RT loop dropped because its ring was full (the recorder fell behind).
     pub samples_dropped: u64,
     pub events_dropped: u64,
+    /// Setpoint records the RT loop dropped because their ring was full.
+    #[serde(default)]
+    pub setpoints_dropped: u64,
     /// Samples drained but not written (recording disabled or stopped by an error).
     pub samples_not_recorded: u64,
     /// The error that stopped the recording, if any.

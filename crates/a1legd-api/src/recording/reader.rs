@@ -2,10 +2,10 @@
 
 use super::channels::{
     COMMAND_TOPIC, CommandMessage, ESTIMATES_TOPIC, EVENTS_TOPIC, EstimatesMessage,
-    MESSAGE_ENCODING, ROBOT_DESCRIPTION_TOPIC, STATE_TOPIC, StateMessage, TF_TOPIC, TIMING_TOPIC,
-    TimingMessage,
+    MESSAGE_ENCODING, ROBOT_DESCRIPTION_TOPIC, SETPOINTS_TOPIC, STATE_TOPIC, SetpointMessage,
+    StateMessage, TF_TOPIC, TIMING_TOPIC, TimingMessage,
 };
-use leg_loop::telemetry::Event;
+use leg_loop::telemetry::{Event, SetpointRecord};
 use std::collections::BTreeMap;
 use std::path::{Path, PathBuf};
 
@@ -53,6 +53,9 @@ pub struct Recording {
     pub estimates: Vec<EstimatesMessage>,
     pub timing: Vec<TimingMessage>,
     pub events: Vec<Event>,
+    /// The streamed points the legs took, in arrival order (empty in recordings made before
+    /// they were recorded, or of runs without a stream).
+    pub setpoints: Vec<SetpointRecord>,
     /// The `a1legd` metadata record (empty if absent).
     pub metadata: BTreeMap<String, String>,
     /// Whether the file has a summary section (it was finished cleanly).
@@ -77,8 +80,8 @@ impl Recording {
             .collect()
     }
 
-    /// The recording of one leg: its states, commands and estimates, the events of that leg
-    /// and of the robot as a whole, and the timing. `None` picks the first recorded leg. An
+    /// The recording of one leg: its states, commands, estimates and setpoints, the events
+    /// of that leg and of the robot as a whole, and the timing. `None` picks the first recorded leg. An
     /// error names the legs the recording has.
     pub fn of_leg(&self, leg: Option<a1_proto::Leg>) -> Result<Recording, String> {
         let legs = self.legs();
@@ -123,6 +126,12 @@ impl Recording {
                 .events
                 .iter()
                 .filter(|e| e.leg.is_none_or(|l| l == leg))
+                .copied()
+                .collect(),
+            setpoints: self
+                .setpoints
+                .iter()
+                .filter(|r| r.leg == leg)
                 .copied()
                 .collect(),
             // The rest as it is (not `..self.clone()`, which would copy every message first).
@@ -180,6 +189,7 @@ pub fn parse_recording(path: &Path, bytes: &[u8]) -> Result<Recording, Recording
             ESTIMATES_TOPIC,
             TIMING_TOPIC,
             EVENTS_TOPIC,
+            SETPOINTS_TOPIC,
         ];
         // The viewer's channels (transforms, URDF) carry nothing the tools read.
         if [TF_TOPIC, ROBOT_DESCRIPTION_TOPIC].contains(&topic) {
@@ -218,6 +228,11 @@ pub fn parse_recording(path: &Path, bytes: &[u8]) -> Result<Recording, Recording
             TIMING_TOPIC => recording
                 .timing
                 .push(serde_json::from_slice(data).map_err(bad)?),
+            SETPOINTS_TOPIC => recording.setpoints.push(
+                serde_json::from_slice::<SetpointMessage>(data)
+                    .map_err(bad)?
+                    .into(),
+            ),
             _ => recording
                 .events
                 .push(serde_json::from_slice(data).map_err(bad)?),
@@ -230,6 +245,8 @@ pub fn parse_recording(path: &Path, bytes: &[u8]) -> Result<Recording, Recording
     recording.estimates.sort_by_key(|m| m.time_ns);
     recording.timing.sort_by_key(|m| m.time_ns);
     recording.events.sort_by_key(|m| m.time_ns);
+    // Stable: the points of one message (one arrival) keep their order.
+    recording.setpoints.sort_by_key(|r| r.arrival_ns);
     Ok(recording)
 }
 
@@ -279,6 +296,80 @@ mod tests {
         out.into_inner()
     }
 
+    /// An MCAP file of `(topic, log time, JSON)` messages, one channel per topic.
+    fn recording_of(messages: &[(&str, u64, &str)]) -> Vec<u8> {
+        let mut out = Cursor::new(Vec::new());
+        let mut w = mcap::Writer::new(&mut out).unwrap();
+        let mut channels = BTreeMap::new();
+        for (sequence, &(topic, log_time, body)) in messages.iter().enumerate() {
+            let channel = *channels.entry(topic).or_insert_with(|| {
+                let schema = w.add_schema("a1legd.X", "jsonschema", b"{}").unwrap();
+                w.add_channel(schema, topic, MESSAGE_ENCODING, &BTreeMap::new())
+                    .unwrap()
+            });
+            let header = mcap::records::MessageHeader {
+                channel_id: channel,
+                sequence: sequence as u32,
+                log_time,
+                publish_time: log_time,
+            };
+            w.write_to_known_channel(&header, body.as_bytes()).unwrap();
+        }
+        w.finish().unwrap();
+        drop(w);
+        out.into_inner()
+    }
+
+    #[test]
+    fn setpoints_read_in_arrival_order_and_by_leg() {
+        let state = |leg: &str| {
+            format!(
+                r#"{{"tick":3,"time_ns":30,"leg":"{leg}","config_generation":1,"state":"run","mode":"proposed","source":"local","fresh_state":true,"fault":"none","q":[0,0,0],"dq":[0,0,0],"tau_est":[0,0,0]}}"#
+            )
+        };
+        let (fr, rl) = (state("FR"), state("RL"));
+        let bytes = recording_of(&[
+            (STATE_TOPIC, 30, &fr),
+            (STATE_TOPIC, 30, &rl),
+            (
+                SETPOINTS_TOPIC,
+                25,
+                r#"{"tick":3,"leg":"RL","source":"local","arrival_ns":25,"due_ns":27,"q":[0.1,0.6,-1.3],"dq":[0.5,null,0.0],"ddq":null,"jump":false,"latency_ns":9}"#,
+            ),
+            (
+                SETPOINTS_TOPIC,
+                21,
+                r#"{"tick":3,"leg":"FR","source":"local","arrival_ns":21,"due_ns":23,"q":[0.0,0.7,-1.4],"dq":null,"ddq":[1.0,2.0,3.0],"jump":true,"latency_ns":13}"#,
+            ),
+        ]);
+        let r = parse_recording(Path::new("streamed.mcap"), &bytes).unwrap();
+        assert_eq!(r.unknown_messages, 0);
+        assert_eq!(r.states[0].source, leg_loop::names::PathSource::Local);
+        let arrivals: Vec<u64> = r.setpoints.iter().map(|p| p.arrival_ns).collect();
+        assert_eq!(arrivals, [21, 25]);
+        let first = r.setpoints[0];
+        assert_eq!(first.leg, a1_proto::Leg::FR);
+        assert_eq!((first.dq, first.ddq), (None, Some([1.0, 2.0, 3.0])));
+        assert!(first.jump);
+        let dq = r.setpoints[1].dq.expect("given");
+        assert_eq!((dq[0], dq[2]), (0.5, 0.0));
+        assert!(dq[1].is_nan(), "null reads as NaN");
+        let rl = r.of_leg(Some(a1_proto::Leg::RL)).unwrap();
+        assert_eq!(rl.setpoints.len(), 1);
+        assert_eq!(rl.setpoints[0].leg, a1_proto::Leg::RL);
+        assert_eq!(r.of_leg(None).unwrap().setpoints, [first]);
+    }
+
+    #[test]
+    fn a_bad_setpoint_message_names_its_topic() {
+        let bytes = recording_of(&[(SETPOINTS_TOPIC, 1, r#"{"tick":1,"leg":"FR"}"#)]);
+        let err = parse_recording(Path::new("bad.mcap"), &bytes).unwrap_err();
+        assert!(
+            matches!(&err, RecordingReadError::Message { topic, .. } if topic == SETPOINTS_TOPIC),
+            "{err}"
+        );
+    }
+
     #[test]
     fn recordings_from_before_the_live_view_still_read() {
         let r = parse_recording(Path::new("old.mcap"), &five_channel_recording()).unwrap();
@@ -287,5 +378,9 @@ mod tests {
         assert_eq!(r.estimates[0].estimates, [1.0, 0.9]);
         assert_eq!(r.estimates[0].estimate_error, None);
         assert_eq!((r.unknown_messages, r.has_summary), (0, true));
+        // Before streamed setpoints: the file's path, and none of them.
+        assert_eq!(r.states[0].source, leg_loop::names::PathSource::File);
+        assert!(r.setpoints.is_empty());
+        assert!(r.of_leg(None).unwrap().setpoints.is_empty());
     }
 }

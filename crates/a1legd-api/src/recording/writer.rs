@@ -1,15 +1,16 @@
-//! An MCAP file of one run: the channels of [`channel_specs`], written sample by sample and
+//! An MCAP file of one run: the channels of [`recording_channel_specs`], written sample by sample and
 //! finished with the summary section and footer so that readers (Foxglove, PlotJuggler, the
 //! `mcap` tools) see a complete, indexed file.
 
 use super::channels::{
     COMMAND_TOPIC, CommandMessage, ESTIMATES_TOPIC, EVENTS_TOPIC, EstimatesMessage,
-    ROBOT_DESCRIPTION_TOPIC, RobotDescriptionMessage, STATE_TOPIC, StateMessage, TIMING_TOPIC,
-    TimingMessage, channel_specs, event_json, slot,
+    ROBOT_DESCRIPTION_TOPIC, RobotDescriptionMessage, SETPOINTS_TOPIC, STATE_TOPIC,
+    SetpointMessage, StateMessage, TIMING_TOPIC, TimingMessage, event_json,
+    recording_channel_specs, slot,
 };
 use super::estimate_error::LegTruths;
 use super::robot_view::{RobotView, RobotViewError};
-use leg_loop::telemetry::{Event, Sample};
+use leg_loop::telemetry::{Event, Sample, SetpointRecord};
 use mcap::records::{MessageHeader, Metadata};
 use std::collections::BTreeMap;
 use std::fs::File;
@@ -139,6 +140,7 @@ pub struct RecordingSummary {
     pub path: PathBuf,
     pub samples: u64,
     pub events: u64,
+    pub setpoints: u64,
     pub bytes: u64,
 }
 
@@ -146,8 +148,8 @@ pub struct RecordingSummary {
 pub struct McapRecording {
     path: PathBuf,
     writer: Option<mcap::Writer<BufWriter<CountingFile>>>,
-    channels: [u16; slot::COUNT],
-    sequences: [u32; slot::COUNT],
+    channels: [u16; slot::RECORDING_COUNT],
+    sequences: [u32; slot::RECORDING_COUNT],
     /// Reused encoding buffer of the `/tf` messages.
     scratch: Vec<u8>,
     /// The truth the estimates' error is taken against, when it is known.
@@ -157,6 +159,7 @@ pub struct McapRecording {
     time_base: TimeBase,
     samples: u64,
     events: u64,
+    setpoints: u64,
     bytes: Arc<AtomicU64>,
 }
 
@@ -208,8 +211,8 @@ impl McapRecording {
             .library(format!("a1legd {}", env!("CARGO_PKG_VERSION")))
             .create(BufWriter::with_capacity(64 * 1024, counting))
             .map_err(mcap_err)?;
-        let mut ids = [0u16; slot::COUNT];
-        for (id, spec) in ids.iter_mut().zip(channel_specs()) {
+        let mut ids = [0u16; slot::RECORDING_COUNT];
+        for (id, spec) in ids.iter_mut().zip(recording_channel_specs()) {
             let schema_id = writer
                 .add_schema(
                     spec.schema_name,
@@ -245,13 +248,14 @@ impl McapRecording {
             path: path.to_path_buf(),
             writer: Some(writer),
             channels: ids,
-            sequences: [0; slot::COUNT],
+            sequences: [0; slot::RECORDING_COUNT],
             scratch: Vec::with_capacity(512),
             estimate_truth: Default::default(),
             timing_tick: None,
             time_base,
             samples: 0,
             events: 0,
+            setpoints: 0,
             bytes,
         })
     }
@@ -274,6 +278,11 @@ impl McapRecording {
     /// Events written so far.
     pub fn events(&self) -> u64 {
         self.events
+    }
+
+    /// Setpoint records written so far.
+    pub fn setpoints(&self) -> u64 {
+        self.setpoints
     }
 
     /// Bytes handed to the file so far (grows chunk by chunk).
@@ -366,6 +375,19 @@ impl McapRecording {
         Ok(())
     }
 
+    /// Writes one point a leg took to `/setpoints`, logged at its arrival.
+    pub fn write_setpoint(&mut self, record: &SetpointRecord) -> Result<(), RecordingError> {
+        let data = serde_json::to_vec(&SetpointMessage::from(record)).map_err(|source| {
+            RecordingError::Encode {
+                topic: SETPOINTS_TOPIC,
+                source,
+            }
+        })?;
+        self.put(slot::SETPOINTS, record.arrival_ns, &data)?;
+        self.setpoints += 1;
+        Ok(())
+    }
+
     /// Writes leg `leg`'s `foxglove.FrameTransforms` at joint positions `q` to `/tf`,
     /// stamped with the log time of `time_ns` (nothing when `q` is not finite or the view
     /// does not draw the leg).
@@ -443,6 +465,7 @@ impl McapRecording {
             path: self.path.clone(),
             samples: self.samples,
             events: self.events,
+            setpoints: self.setpoints,
             bytes: self.bytes(),
         })
     }
