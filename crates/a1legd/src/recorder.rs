@@ -3,7 +3,8 @@
 //! The RT loop pushes samples and events into wait-free SPSC rings and never waits; when the
 //! recorder falls behind, the rings fill and the loop drops and counts (see
 //! [`leg_loop::telemetry`]). This thread polls the rings every few milliseconds, writes each
-//! sample to four JSON channels and each event to `/events` ([`a1legd_api::recording::channels`]), closes a chunk
+//! sample to four JSON channels, each event to `/events` and each streamed point a leg took to
+//! `/setpoints` ([`a1legd_api::recording::channels`]), closes a chunk
 //! every `flush_interval` so the file on disk is never far behind, and on stop drains what
 //! is left and writes the summary and footer ([`a1legd_api::recording::writer`]). A write error (disk full) ends
 //! the recording, not the daemon: the thread keeps draining so the RT loop's rings never
@@ -15,6 +16,7 @@
 //! in the same time order, to each consumer's ring ([`crate::fanout::Feed`]: the live view,
 //! the ROS 2 interface), which drops
 //! and counts when the live view falls behind. The RT loop pushes once, whatever listens.
+//! Setpoint records only go to the file: the feeds have no use for them.
 //!
 //! Each run writes one file, `<dir>/<prefix>-YYYYMMDDTHHMMSSZ.mcap`. Besides the tick data it
 //! holds the leg's frame transforms (`/tf`, every [`TRANSFORMS_EVERY`] ticks) and the display
@@ -28,7 +30,7 @@ pub use a1legd_api::recording::{
     McapRecording, RecorderCounters, RecordingError, RecordingSummary, TimeBase,
 };
 
-use leg_loop::telemetry::{DropCounters, Event, Sample, TelemetryConsumer};
+use leg_loop::telemetry::{DropCounters, Event, Sample, SetpointRecord, TelemetryConsumer};
 use std::collections::BTreeMap;
 use std::path::PathBuf;
 use std::sync::atomic::{AtomicBool, AtomicU64, Ordering};
@@ -59,6 +61,17 @@ pub struct RecorderConfig {
     pub truth: LegTruths,
 }
 
+/// Setpoint records drained at most at once (four legs at 1 kHz for a quarter second).
+const SETPOINT_BATCH: usize = 1024;
+
+/// Which kind of item the merge of a drain writes next.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, PartialOrd, Ord)]
+enum Next {
+    Event,
+    Setpoint,
+    Sample,
+}
+
 /// Ticks between two `/tf` messages in a recording (100 Hz at 1 kHz: a 3D view needs no
 /// more, the joint plots have every tick).
 pub const TRANSFORMS_EVERY: u64 = 10;
@@ -83,6 +96,7 @@ impl Default for RecorderConfig {
 pub struct RecorderStats {
     samples_written: AtomicU64,
     events_written: AtomicU64,
+    setpoints_written: AtomicU64,
     samples_not_recorded: AtomicU64,
     bytes: Mutex<Option<Arc<AtomicU64>>>,
     dropped: Arc<DropCounters>,
@@ -103,6 +117,7 @@ impl RecorderStats {
         RecorderStats {
             samples_written: AtomicU64::new(0),
             events_written: AtomicU64::new(0),
+            setpoints_written: AtomicU64::new(0),
             samples_not_recorded: AtomicU64::new(0),
             bytes: Mutex::new(None),
             dropped,
@@ -130,9 +145,11 @@ impl RecorderStats {
             finished: info.finished,
             samples_written: self.samples_written.load(Ordering::Relaxed),
             events_written: self.events_written.load(Ordering::Relaxed),
+            setpoints_written: self.setpoints_written.load(Ordering::Relaxed),
             bytes_written: bytes,
             samples_dropped: self.dropped.samples.load(Ordering::Relaxed),
             events_dropped: self.dropped.events.load(Ordering::Relaxed),
+            setpoints_dropped: self.dropped.setpoints.load(Ordering::Relaxed),
             samples_not_recorded: self.samples_not_recorded.load(Ordering::Relaxed),
             error: info.error,
         }
@@ -254,6 +271,10 @@ impl Recorder {
             poll_interval: config.poll_interval,
             samples: Vec::with_capacity(1024),
             events: Vec::with_capacity(64),
+            setpoints: Vec::with_capacity(SETPOINT_BATCH),
+            released: Vec::with_capacity(SETPOINT_BATCH),
+            newest_sample_tick: None,
+            flushing: false,
             view: config.view,
             described: false,
             feeds: config.feeds,
@@ -323,6 +344,15 @@ struct Worker {
     poll_interval: Duration,
     samples: Vec<Sample>,
     events: Vec<Event>,
+    /// Setpoint records drained and not written yet (those of a tick that may still be
+    /// pushing its records stay here until a later tick shows).
+    setpoints: Vec<SetpointRecord>,
+    /// The records a drain writes (reused).
+    released: Vec<SetpointRecord>,
+    /// The newest tick a sample was drained of.
+    newest_sample_tick: Option<u64>,
+    /// The last drains: every record held back is written.
+    flushing: bool,
     view: Option<RobotView>,
     /// Whether `/robot_description` was written.
     described: bool,
@@ -343,6 +373,7 @@ impl Worker {
             }
             if stopping || self.producers_gone() {
                 // Loop until the rings are empty (a large backlog takes several batches).
+                self.flushing = true;
                 while self.drain_once() > 0 {}
                 break;
             }
@@ -383,8 +414,10 @@ impl Worker {
     fn producers_gone(&mut self) -> bool {
         if !(self.telemetry.samples.is_abandoned()
             && self.telemetry.rt_events.is_abandoned()
+            && self.telemetry.setpoints.is_abandoned()
             && self.telemetry.samples.is_empty()
-            && self.telemetry.rt_events.is_empty())
+            && self.telemetry.rt_events.is_empty()
+            && self.telemetry.setpoints.is_empty())
         {
             return false;
         }
@@ -399,8 +432,8 @@ impl Worker {
         }
     }
 
-    /// Drains at most one batch of samples and all pending events, writes them in time
-    /// order; returns how many items were drained.
+    /// Drains at most one batch of samples and of setpoint records and all pending events,
+    /// writes them in log-time order; returns how many items were drained.
     fn drain_once(&mut self) -> usize {
         const BATCH: usize = 1024;
         while self.samples.len() < BATCH {
@@ -415,10 +448,21 @@ impl Worker {
         while let Ok(e) = self.telemetry.events.try_recv() {
             self.events.push(e);
         }
-        let drained = self.samples.len() + self.events.len();
-        if drained == 0 {
+        let held = self.setpoints.len();
+        while self.setpoints.len() < held + SETPOINT_BATCH {
+            match self.telemetry.setpoints.pop() {
+                Ok(r) => self.setpoints.push(r),
+                Err(_) => break,
+            }
+        }
+        let drained = self.samples.len() + self.events.len() + self.setpoints.len() - held;
+        if drained == 0 && !(self.flushing && held > 0) {
             return 0;
         }
+        if let Some(tick) = self.samples.iter().map(|s| s.tick).max() {
+            self.newest_sample_tick = self.newest_sample_tick.max(Some(tick));
+        }
+        self.release_setpoints();
         if let Some(last) = self.samples.last() {
             *self
                 .stats
@@ -431,41 +475,90 @@ impl Worker {
         self.events.sort_by_key(|e| e.time_ns);
         let samples = std::mem::take(&mut self.samples);
         let events = std::mem::take(&mut self.events);
+        let points = std::mem::take(&mut self.released);
         let dropped_samples = self.telemetry.dropped.samples.load(Ordering::Relaxed);
         let dropped_events = self.telemetry.dropped.events.load(Ordering::Relaxed);
-        let (mut si, mut ei) = (0, 0);
-        while si < samples.len() || ei < events.len() {
-            let take_event = ei < events.len()
-                && (si >= samples.len() || events[ei].time_ns <= samples[si].time_ns);
-            if take_event {
-                let e = events[ei];
-                ei += 1;
-                for feed in &mut self.feeds {
-                    feed.offer_event(&e);
+        let (mut si, mut ei, mut pi) = (0, 0, 0);
+        loop {
+            // The earliest next item; on a tie an event, then a point (it arrived before the
+            // tick that took it), then a sample.
+            let next = [
+                (events.get(ei).map(|e| e.time_ns), Next::Event),
+                (points.get(pi).map(|p| p.arrival_ns), Next::Setpoint),
+                (samples.get(si).map(|s| s.time_ns), Next::Sample),
+            ]
+            .into_iter()
+            .filter_map(|(t, next)| Some((t?, next)))
+            .min();
+            let Some((_, next)) = next else {
+                break;
+            };
+            match next {
+                Next::Setpoint => {
+                    let p = points[pi];
+                    pi += 1;
+                    if self.with_recording(|r| r.write_setpoint(&p)) {
+                        self.stats.setpoints_written.fetch_add(1, Ordering::Relaxed);
+                    }
                 }
-                if self.with_recording(|r| r.write_event(&e)) {
-                    self.stats.events_written.fetch_add(1, Ordering::Relaxed);
+                Next::Event => {
+                    let e = events[ei];
+                    ei += 1;
+                    for feed in &mut self.feeds {
+                        feed.offer_event(&e);
+                    }
+                    if self.with_recording(|r| r.write_event(&e)) {
+                        self.stats.events_written.fetch_add(1, Ordering::Relaxed);
+                    }
                 }
-            } else {
-                let s = samples[si];
-                si += 1;
-                for feed in &mut self.feeds {
-                    feed.offer_sample(&s, dropped_samples, dropped_events);
-                }
-                if self.write_sample(&s, dropped_samples, dropped_events) {
-                    self.stats.samples_written.fetch_add(1, Ordering::Relaxed);
-                } else {
-                    self.stats
-                        .samples_not_recorded
-                        .fetch_add(1, Ordering::Relaxed);
+                Next::Sample => {
+                    let s = samples[si];
+                    si += 1;
+                    for feed in &mut self.feeds {
+                        feed.offer_sample(&s, dropped_samples, dropped_events);
+                    }
+                    if self.write_sample(&s, dropped_samples, dropped_events) {
+                        self.stats.samples_written.fetch_add(1, Ordering::Relaxed);
+                    } else {
+                        self.stats
+                            .samples_not_recorded
+                            .fetch_add(1, Ordering::Relaxed);
+                    }
                 }
             }
         }
         self.samples = samples;
         self.events = events;
+        self.released = points;
         self.samples.clear();
         self.events.clear();
+        self.released.clear();
         drained
+    }
+
+    /// Moves the held setpoint records that are complete to `released`, in arrival order.
+    /// The loop pushes a tick's records after its samples, one by one: once a record or a
+    /// sample of a later tick is seen, that tick's records are all in, and the points a later
+    /// tick takes arrived later. Writing a tick's records only then keeps `/setpoints` in
+    /// log-time order across drains.
+    fn release_setpoints(&mut self) {
+        let later = self
+            .setpoints
+            .iter()
+            .map(|r| r.tick)
+            .max()
+            .max(self.newest_sample_tick);
+        let all = self.flushing;
+        let released = &mut self.released;
+        self.setpoints.retain(|r| {
+            let complete = all || later.is_some_and(|t| r.tick < t);
+            if complete {
+                released.push(*r);
+            }
+            !complete
+        });
+        // Stable: a message's points (one arrival) keep the loop's leg order.
+        self.released.sort_by_key(|r| r.arrival_ns);
     }
 
     /// Writes a sample's four messages and, every [`TRANSFORMS_EVERY`] ticks, the leg's
@@ -531,4 +624,210 @@ fn with_causes(e: &dyn std::error::Error) -> String {
         cause = c.source();
     }
     text
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use a1_proto::Leg;
+    use a1legd_api::recording::read_recording;
+    use leg_loop::names::PathSource;
+    use leg_loop::telemetry::{self, EventKind, SupervisorState};
+
+    const T0_NS: u64 = 7_000_000_000;
+    const TICK_NS: u64 = 1_000_000;
+    /// Ticks of the runs; the stream drives the legs from STREAM_FROM on.
+    const TICKS: u64 = 400;
+    const STREAM_FROM: u64 = 100;
+    const LEGS: [Leg; 2] = [Leg::FR, Leg::RL];
+
+    fn sample(k: u64, leg: Leg) -> Sample {
+        Sample {
+            tick: k,
+            leg,
+            time_ns: T0_NS + k * TICK_NS,
+            state: SupervisorState::Run,
+            source: if k >= STREAM_FROM {
+                PathSource::Local
+            } else {
+                PathSource::File
+            },
+            q: [0.01 * k as f64, -0.5, 1.0],
+            ..Sample::default()
+        }
+    }
+
+    /// The points tick `k` takes: every other tick (a 500 Hz stream), one per leg, RL's
+    /// message arriving before FR's though the loop records FR first.
+    fn points(k: u64) -> Vec<SetpointRecord> {
+        if k < STREAM_FROM || !k.is_multiple_of(2) {
+            return Vec::new();
+        }
+        LEGS.iter()
+            .enumerate()
+            .map(|(i, &leg)| {
+                let arrival_ns = T0_NS + k * TICK_NS - 400_000 + 100_000 * (1 - i as u64);
+                let x = (k as f64 * 0.37 + i as f64).sin();
+                SetpointRecord {
+                    tick: k,
+                    leg,
+                    source: PathSource::Local,
+                    arrival_ns,
+                    due_ns: arrival_ns + 2_000_000,
+                    q: [x, 0.6 + 0.1 * x, -1.3 - 0.2 * x],
+                    // Every combination of given and absent derivatives.
+                    dq: k.is_multiple_of(4).then_some([0.1 * x, -x, 1.0 / 3.0]),
+                    ddq: k.is_multiple_of(6).then_some([x, 2.0 * x, -x]),
+                    jump: k == STREAM_FROM,
+                    latency_ns: T0_NS + k * TICK_NS + 30_000 - arrival_ns,
+                }
+            })
+            .collect()
+    }
+
+    fn config(dir: &std::path::Path) -> RecorderConfig {
+        RecorderConfig {
+            dir: Some(dir.to_path_buf()),
+            ..RecorderConfig::default()
+        }
+    }
+
+    /// Pushes TICKS ticks as the loop does (each leg's sample, then the points the tick
+    /// took) with an event at the switch, through a running recorder; the file and the
+    /// points pushed, in arrival order.
+    fn record(dir: &std::path::Path, streamed: bool) -> (PathBuf, Vec<SetpointRecord>) {
+        let (mut rt, consumer, _events_tx) = telemetry::channel(4096, 16);
+        let recorder =
+            Recorder::start_with_time_base(config(dir), consumer, TimeBase::identity()).unwrap();
+        let mut pushed = Vec::new();
+        for k in 0..TICKS {
+            if k == STREAM_FROM {
+                assert!(rt.push_event(Event::new(
+                    k,
+                    T0_NS + k * TICK_NS,
+                    EventKind::Rearm,
+                    "switch to the local stream",
+                )));
+            }
+            for leg in LEGS {
+                assert!(rt.push_sample(sample(k, leg)));
+            }
+            for p in points(k).into_iter().filter(|_| streamed) {
+                assert!(rt.push_setpoint(p));
+                pushed.push(p);
+            }
+            if k.is_multiple_of(50) {
+                // Let the recorder drain mid-run, so the run spans several drains.
+                std::thread::sleep(Duration::from_millis(8));
+            }
+        }
+        let stats = recorder.stats();
+        let summary = recorder.stop().unwrap().expect("recording enabled");
+        let counters = stats.counters();
+        assert_eq!(summary.setpoints, pushed.len() as u64);
+        assert_eq!(counters.setpoints_written, pushed.len() as u64);
+        assert_eq!(counters.setpoints_dropped, 0);
+        assert_eq!(counters.samples_written, TICKS * LEGS.len() as u64);
+        assert_eq!(counters.events_written, 1);
+        assert_eq!(counters.error, None);
+        pushed.sort_by_key(|p| p.arrival_ns);
+        (summary.path, pushed)
+    }
+
+    #[test]
+    fn setpoint_records_round_trip_through_the_recorder() {
+        let dir = tempfile::tempdir().unwrap();
+        let (path, pushed) = record(dir.path(), true);
+        assert_eq!(pushed.len() as u64, (TICKS - STREAM_FROM) / 2 * 2);
+        let rec = read_recording(&path).unwrap();
+        assert!(rec.has_summary);
+        assert_eq!(rec.unknown_messages, 0);
+        // Every field, exactly (the JSON numbers round trip), absent derivatives as absent.
+        assert_eq!(rec.setpoints, pushed);
+        assert!(rec.setpoints.iter().any(|p| p.dq.is_none()));
+        assert!(
+            rec.setpoints
+                .iter()
+                .any(|p| p.dq.is_some() && p.ddq.is_some())
+        );
+        assert!(
+            rec.setpoints
+                .iter()
+                .any(|p| p.dq.is_some() && p.ddq.is_none())
+        );
+        assert_eq!(rec.setpoints.iter().filter(|p| p.jump).count(), 2);
+        for leg in LEGS {
+            let of_leg = rec.of_leg(Some(leg)).unwrap();
+            let want: Vec<_> = pushed.iter().filter(|p| p.leg == leg).copied().collect();
+            assert_eq!(of_leg.setpoints, want, "{leg}");
+            for s in &of_leg.states {
+                assert_eq!(
+                    s.source,
+                    sample(s.tick, leg).source,
+                    "{leg} tick {}",
+                    s.tick
+                );
+            }
+        }
+        assert_eq!(rec.states.len() as u64, TICKS * LEGS.len() as u64);
+        assert_eq!(rec.events.len(), 1);
+    }
+
+    #[test]
+    fn a_recording_without_setpoints_reads_with_none() {
+        let dir = tempfile::tempdir().unwrap();
+        let (path, pushed) = record(dir.path(), false);
+        assert!(pushed.is_empty());
+        let rec = read_recording(&path).unwrap();
+        assert!(rec.setpoints.is_empty());
+        assert_eq!(rec.states.len() as u64, TICKS * LEGS.len() as u64);
+        assert_eq!(rec.unknown_messages, 0);
+    }
+
+    #[test]
+    fn setpoints_dropped_by_a_full_ring_are_counted_and_the_rest_written() {
+        let dir = tempfile::tempdir().unwrap();
+        // The points' ring is as long as the samples': 8, filled before anything drains.
+        let (mut rt, consumer, _events_tx) = telemetry::channel(8, 4);
+        let all: Vec<_> = (STREAM_FROM..STREAM_FROM + 20).flat_map(points).collect();
+        let accepted = all.iter().filter(|&&p| rt.push_setpoint(p)).count();
+        assert_eq!(accepted, 8);
+        let recorder =
+            Recorder::start_with_time_base(config(dir.path()), consumer, TimeBase::identity())
+                .unwrap();
+        let stats = recorder.stats();
+        let summary = recorder.stop().unwrap().unwrap();
+        let counters = stats.counters();
+        assert_eq!(counters.setpoints_dropped, all.len() as u64 - 8);
+        assert_eq!((counters.setpoints_written, summary.setpoints), (8, 8));
+        let mut kept = all[..8].to_vec();
+        kept.sort_by_key(|p| p.arrival_ns);
+        assert_eq!(read_recording(&summary.path).unwrap().setpoints, kept);
+    }
+
+    #[test]
+    fn disabled_recording_drains_setpoints_without_counting_them() {
+        let (mut rt, consumer, _events_tx) = telemetry::channel(8, 4);
+        let recorder = Recorder::start(RecorderConfig::default(), consumer).unwrap();
+        let stats = recorder.stats();
+        // More than the ring holds: only possible if the recorder drains it. A push that
+        // finds the ring full counts as dropped, and is tried again.
+        let (mut pushed, mut refused) = (0, 0);
+        let deadline = Instant::now() + Duration::from_secs(60);
+        for p in (STREAM_FROM..STREAM_FROM + 40).flat_map(points) {
+            while !rt.push_setpoint(p) {
+                refused += 1;
+                assert!(Instant::now() < deadline, "the recorder does not drain");
+                std::thread::sleep(Duration::from_millis(1));
+            }
+            pushed += 1;
+        }
+        assert!(pushed > 8);
+        assert!(recorder.stop().unwrap().is_none());
+        let counters = stats.counters();
+        assert_eq!(
+            (counters.setpoints_written, counters.setpoints_dropped),
+            (0, refused)
+        );
+    }
 }

@@ -194,7 +194,8 @@ fn python_mcap_reads_channels_schemas_counts_and_values() {
     assert_eq!(r["problems"], serde_json::json!([]), "{}", r["problems"]);
 
     // Channels: five topics of JSON tick data with JSON schemas that describe them, the
-    // leg's transforms (Foxglove's protobuf schema) and the URDF.
+    // streamed points (none in this run), the leg's transforms (Foxglove's protobuf schema)
+    // and the URDF.
     let channels = r["channels"].as_object().unwrap();
     let mut topics: Vec<&str> = channels.keys().map(String::as_str).collect();
     topics.sort_unstable();
@@ -205,6 +206,7 @@ fn python_mcap_reads_channels_schemas_counts_and_values() {
             "/estimates",
             "/events",
             "/robot_description",
+            "/setpoints",
             "/state",
             "/tf",
             "/timing"

@@ -561,6 +561,62 @@ mod tests {
     }
 
     #[test]
+    fn setpoints_are_logged_at_their_arrival_through_the_time_base() {
+        let path = std::env::temp_dir().join(format!(
+            "a1legd-setpoints-{}-{}.mcap",
+            std::process::id(),
+            clock_ns(libc::CLOCK_MONOTONIC)
+        ));
+        let base = TimeBase {
+            monotonic_to_unix_ns: 1_000_000,
+        };
+        let mut r = McapRecording::create(&path, base, &BTreeMap::new()).unwrap();
+        let record = SetpointRecord {
+            tick: 9,
+            leg: a1_proto::Leg::FL,
+            source: leg_loop::names::PathSource::Ros2,
+            arrival_ns: 8_600_000,
+            due_ns: 10_600_000,
+            q: [0.0, 0.8, -1.5],
+            dq: None,
+            ddq: None,
+            jump: false,
+            latency_ns: 450_000,
+        };
+        r.write_sample(
+            &Sample {
+                tick: 9,
+                time_ns: 9_000_000,
+                ..Sample::default()
+            },
+            0,
+            0,
+        )
+        .unwrap();
+        r.write_setpoint(&record).unwrap();
+        let summary = r.finish().unwrap();
+        assert_eq!((summary.samples, summary.setpoints), (1, 1));
+        let bytes = std::fs::read(&path).unwrap();
+        let _ = std::fs::remove_file(&path);
+        let logged: Vec<_> = mcap::MessageStream::new(&bytes)
+            .unwrap()
+            .map(|m| m.unwrap())
+            .filter(|m| m.channel.topic == SETPOINTS_TOPIC)
+            .collect();
+        assert_eq!(logged.len(), 1);
+        let m = &logged[0];
+        assert_eq!((m.log_time, m.publish_time), (9_600_000, 9_600_000));
+        assert_eq!(m.channel.message_encoding, "json");
+        let schema = m.channel.schema.as_ref().unwrap();
+        assert_eq!(
+            (schema.name.as_str(), schema.encoding.as_str()),
+            ("a1legd.Setpoint", "jsonschema")
+        );
+        let back: SetpointMessage = serde_json::from_slice(&m.data).unwrap();
+        assert_eq!(SetpointRecord::from(back), record);
+    }
+
+    #[test]
     fn time_base_maps_monotonic_to_unix_time() {
         let base = TimeBase::from_system_clocks();
         let now_unix = std::time::SystemTime::now()
