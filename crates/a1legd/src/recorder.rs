@@ -805,6 +805,60 @@ mod tests {
         assert_eq!(read_recording(&summary.path).unwrap().setpoints, kept);
     }
 
+    /// A worker of no file on `consumer` (its drains are driven by the test).
+    fn worker(consumer: TelemetryConsumer) -> Worker {
+        Worker {
+            stats: Arc::new(RecorderStats::new(consumer.dropped.clone())),
+            telemetry: consumer,
+            recording: None,
+            stop: Arc::new(AtomicBool::new(false)),
+            ended: Arc::new(Ended::default()),
+            flush_interval: Duration::from_secs(1),
+            poll_interval: Duration::from_millis(5),
+            samples: Vec::new(),
+            events: Vec::new(),
+            setpoints: Vec::new(),
+            released: Vec::new(),
+            newest_sample_tick: None,
+            flushing: false,
+            view: None,
+            described: false,
+            feeds: Vec::new(),
+        }
+    }
+
+    #[test]
+    fn a_tick_whose_records_may_still_come_is_held_until_a_later_tick_shows() {
+        let (_rt, consumer, _events_tx) = telemetry::channel(8, 4);
+        let mut w = worker(consumer);
+        let (a, b) = (points(STREAM_FROM), points(STREAM_FROM + 2));
+        // Tick 100's two records and the first of tick 102's: the loop may be pushing the
+        // second.
+        w.setpoints = vec![a[0], a[1], b[0]];
+        w.release_setpoints();
+        // Tick 100's, in arrival order (RL's came first); tick 102's kept.
+        assert_eq!(w.released, [a[1], a[0]]);
+        assert_eq!(w.setpoints, [b[0]]);
+        w.released.clear();
+        // Nothing new: still held.
+        w.release_setpoints();
+        assert!(w.released.is_empty());
+        // A sample of a later tick: tick 102's records are all in.
+        w.newest_sample_tick = Some(STREAM_FROM + 3);
+        w.setpoints.push(b[1]);
+        w.release_setpoints();
+        assert_eq!(w.released, [b[1], b[0]]);
+        assert!(w.setpoints.is_empty());
+        w.released.clear();
+        // The last drains write whatever is held.
+        let c = points(STREAM_FROM + 4);
+        w.setpoints = c.clone();
+        w.flushing = true;
+        w.release_setpoints();
+        assert_eq!(w.released, [c[1], c[0]]);
+        assert!(w.setpoints.is_empty());
+    }
+
     #[test]
     fn disabled_recording_drains_setpoints_without_counting_them() {
         let (mut rt, consumer, _events_tx) = telemetry::channel(8, 4);
