@@ -84,7 +84,7 @@ pub fn replay(rec: &Recording, leg: Leg, params: &StreamParams, to: u64) -> (usi
         .iter()
         .map(|t| (t.tick, t.time_ns + t.wake_latency_ns))
         .collect();
-    let commands: HashMap<u64, &a1legd_api::recording::CommandMessage> = rec
+    let commands: HashMap<u64, &a1legd_api::recording::channels::CommandMessage> = rec
         .commands
         .iter()
         .filter(|c| c.leg == leg)

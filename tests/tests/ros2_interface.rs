@@ -195,7 +195,7 @@ fn a_stream_from_the_peer_drives_every_leg_at_50_and_500_hz_like_the_file_and_ba
 {
     let seconds = 6;
     let (v, rec) = run_peer("in", 42, seconds);
-    assert_eq!(v["between"]["legs"], serde_json::json!(["ros2"; 4]), "{v}");
+    assert_eq!(v["between"]["legs"], serde_json::json!(["ros2", "ros2", "ros2", "ros2"]), "{v}");
     let sent = [v["sent"][0].as_u64().unwrap(), v["sent"][1].as_u64().unwrap()];
     assert_eq!(sent, [50 * seconds as u64, 500 * seconds as u64]);
     // Every message accepted, then three refused for their reasons; none reached the loop.
