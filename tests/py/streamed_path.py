@@ -51,4 +51,8 @@ def paced(hz, seconds, send, t0=0.0):
         t = t0 + k * period
         q, dq = robot_at(t)
         send(t, q, dq)
+    # The next segment starts a period after the last point, as the stream would go on.
+    pause = start + n * period - time.monotonic()
+    if pause > 0:
+        time.sleep(pause)
     return t0 + n * period, n

@@ -2,8 +2,8 @@
 //! ticks, and the leg's stream generator run again on the recorded points, to compare with
 //! the recorded desired path.
 
-use a1_proto::Leg;
 use crate::{embedded_daemon_config, only_recording_in, spawn_daemon};
+use a1_proto::Leg;
 use a1legd_api::recording::{Recording, read_recording};
 use leg_loop::SupervisorState;
 use leg_loop::stream::{JointState3, StreamGenerator, StreamParams, StreamPoint};

@@ -1582,7 +1582,8 @@ impl Streamer {
             while !flag.load(std::sync::atomic::Ordering::Relaxed) {
                 let t = f64::from(k) * 0.02;
                 let q = streamed_path(t);
-                out.send_to(&datagram(q, k), &path).expect("the setpoint socket");
+                out.send_to(&datagram(q, k), &path)
+                    .expect("the setpoint socket");
                 (last_at, last_q) = (Instant::now(), q);
                 k += 1;
                 let next = start + Duration::from_millis(20 * u64::from(k));
@@ -1609,7 +1610,8 @@ impl Streamer {
 
     fn send(&self, bytes: &[u8]) {
         let out = std::os::unix::net::UnixDatagram::unbound().expect("a socket");
-        out.send_to(bytes, &self.socket).expect("the setpoint socket");
+        out.send_to(bytes, &self.socket)
+            .expect("the setpoint socket");
     }
 }
 
@@ -1631,10 +1633,22 @@ fn a_setpoint_stream_that_stops_holds_its_last_point() {
         // Past the timeout (200 ms): still Run, holding the last point, one silence counted.
         let s = r.run_for(Duration::from_millis(800));
         for (got, want) in q_d(&s).iter().zip(last) {
-            assert!((got - want).abs() < 1e-3, "{name}: holds {:?}, last {last:?}", q_d(&s));
+            assert!(
+                (got - want).abs() < 1e-3,
+                "{name}: holds {:?}, last {last:?}",
+                q_d(&s)
+            );
         }
-        assert_eq!(num(&s, "loop_counters.setpoints.timeouts"), 1.0, "{name}: {s:#}");
-        assert_eq!(num(&s, "loop_counters.setpoints.jumps"), 0.0, "{name}: {s:#}");
+        assert_eq!(
+            num(&s, "loop_counters.setpoints.timeouts"),
+            1.0,
+            "{name}: {s:#}"
+        );
+        assert_eq!(
+            num(&s, "loop_counters.setpoints.jumps"),
+            0.0,
+            "{name}: {s:#}"
+        );
         let (after, rec) = finish(
             r,
             "setpoint stream (50 Hz) stops; `on_timeout = hold`",
@@ -1642,32 +1656,46 @@ fn a_setpoint_stream_that_stops_holds_its_last_point() {
             &s,
             false,
         );
-        assert!(!rec.path.iter().any(|s| s == "fault" || s == "ramp"), "{:?}", rec.path);
-        assert!(after.peak() <= TORQUE_LIMIT + IMPLIED_SLACK, "{name}: {}", after.peak());
+        assert!(
+            !rec.path.iter().any(|s| s == "fault" || s == "ramp"),
+            "{:?}",
+            rec.path
+        );
+        assert!(
+            after.peak() <= TORQUE_LIMIT + IMPLIED_SLACK,
+            "{name}: {}",
+            after.peak()
+        );
     });
 }
 
 #[test]
 fn a_setpoint_stream_that_stops_damps_after_its_timeout() {
-    retried("a_setpoint_stream_that_stops_damps_after_its_timeout", || {
-        let name = "a_setpoint_stream_that_stops_damps_after_its_timeout";
-        let extra = format!("{STREAMED}on_timeout = \"damp\"\ntimeout_ms = 200\n");
-        let r = rig(name, "", StateFault::None, &extra);
-        r.run_for(Duration::from_millis(300));
-        let streamer = Streamer::start(&r);
-        std::thread::sleep(Duration::from_secs(2));
-        let s = status(&r.socket).expect("status");
-        assert!(state_is(&s, "run"), "{name}: streamed without a trip: {s:#}");
-        let (onset, _) = streamer.stop();
-        let (after, _) = trips(
-            r,
-            "setpoint stream (50 Hz) stops; `on_timeout = damp`, 200 ms",
-            onset,
-            "setpoint_timeout",
-            200.0,
-        );
-        assert!(after.peak_once_safe() <= RAMP_TORQUE_LIMIT + IMPLIED_SLACK);
-    });
+    retried(
+        "a_setpoint_stream_that_stops_damps_after_its_timeout",
+        || {
+            let name = "a_setpoint_stream_that_stops_damps_after_its_timeout";
+            let extra = format!("{STREAMED}on_timeout = \"damp\"\ntimeout_ms = 200\n");
+            let r = rig(name, "", StateFault::None, &extra);
+            r.run_for(Duration::from_millis(300));
+            let streamer = Streamer::start(&r);
+            std::thread::sleep(Duration::from_secs(2));
+            let s = status(&r.socket).expect("status");
+            assert!(
+                state_is(&s, "run"),
+                "{name}: streamed without a trip: {s:#}"
+            );
+            let (onset, _) = streamer.stop();
+            let (after, _) = trips(
+                r,
+                "setpoint stream (50 Hz) stops; `on_timeout = damp`, 200 ms",
+                onset,
+                "setpoint_timeout",
+                200.0,
+            );
+            assert!(after.peak_once_safe() <= RAMP_TORQUE_LIMIT + IMPLIED_SLACK);
+        },
+    );
 }
 
 #[test]
@@ -1688,10 +1716,24 @@ fn a_setpoint_jump_ramps_to_the_new_point() {
         });
         let s = r.run_for(Duration::from_millis(1500));
         for (got, want) in q_d(&s).iter().zip(jumped) {
-            assert!((got - want).abs() < 1e-6, "{name}: holds {:?}, jumped to {jumped:?}", q_d(&s));
+            assert!(
+                (got - want).abs() < 1e-6,
+                "{name}: holds {:?}, jumped to {jumped:?}",
+                q_d(&s)
+            );
         }
-        assert_eq!(num(&s, "loop_counters.setpoints.jumps"), 1.0, "{name}: {s:#}");
-        let (after, rec) = finish(r, "setpoint 0.3 rad from the path (a jump)", onset, &s, false);
+        assert_eq!(
+            num(&s, "loop_counters.setpoints.jumps"),
+            1.0,
+            "{name}: {s:#}"
+        );
+        let (after, rec) = finish(
+            r,
+            "setpoint 0.3 rad from the path (a jump)",
+            onset,
+            &s,
+            false,
+        );
         // The start's ramp and the jump's, no fault.
         let ramps = rec.path.iter().filter(|s| *s == "ramp").count();
         assert_eq!(ramps, 2, "{:?}", rec.path);
@@ -1713,50 +1755,65 @@ fn streamer_send(r: &Rig, bytes: &[u8]) {
 
 #[test]
 fn bad_setpoints_are_refused_by_reason_and_change_nothing() {
-    retried("bad_setpoints_are_refused_by_reason_and_change_nothing", || {
-        let name = "bad_setpoints_are_refused_by_reason_and_change_nothing";
-        let r = rig(name, "", StateFault::None, STREAMED);
-        r.run_for(Duration::from_millis(300));
-        let streamer = Streamer::start(&r);
-        std::thread::sleep(Duration::from_millis(500));
-        let onset = Instant::now();
-        let ok = streamed_path(0.5);
-        let mut bad = Vec::new();
-        bad.push(datagram([ok[0], f64::NAN, ok[2]], 9000)); // non_finite
-        bad.push(datagram([ok[0], ok[1], -0.95], 9001)); // position_limit (calf band)
-        bad.push(datagram(ok, 9002)[..100].to_vec()); // bad_message (length)
-        let mut other_leg = datagram(ok, 9003);
-        other_leg[6] = 0b0010; // FL, not driven: not_driven
-        bad.push(other_leg);
-        let mut magic = datagram(ok, 9004);
-        magic[0] = b'X'; // bad_message (magic)
-        bad.push(magic);
-        for b in &bad {
-            streamer.send(b);
-        }
-        std::thread::sleep(Duration::from_millis(500));
-        let (_, _) = streamer.stop();
-        let answer = status_request(&r.socket, r#"{"cmd":"status"}"#).expect("status");
-        let local = &answer["local_setpoints"];
-        assert_eq!(local["refused"], 5, "{name}: {local:#}");
-        for (reason, n) in [
-            ("non_finite", 1),
-            ("position_limit", 1),
-            ("bad_message", 2),
-            ("not_driven", 1),
-        ] {
-            assert_eq!(local["by_reason"][reason], n, "{name}: {reason}: {local:#}");
-        }
-        let s = r.run_for(Duration::from_millis(300));
-        assert_eq!(num(&s, "loop_counters.setpoints.jumps"), 0.0, "{name}: {s:#}");
-        let (after, rec) = finish(
-            r,
-            "setpoints with NaN, outside the band, cut short, for a leg not driven, bad magic",
-            onset,
-            &s,
-            false,
-        );
-        assert!(!rec.path.iter().any(|s| s == "fault" || s == "ramp"), "{:?}", rec.path);
-        assert!(after.peak() <= TORQUE_LIMIT + IMPLIED_SLACK, "{name}: {}", after.peak());
-    });
+    retried(
+        "bad_setpoints_are_refused_by_reason_and_change_nothing",
+        || {
+            let name = "bad_setpoints_are_refused_by_reason_and_change_nothing";
+            let r = rig(name, "", StateFault::None, STREAMED);
+            r.run_for(Duration::from_millis(300));
+            let streamer = Streamer::start(&r);
+            std::thread::sleep(Duration::from_millis(500));
+            let onset = Instant::now();
+            let ok = streamed_path(0.5);
+            let mut bad = Vec::new();
+            bad.push(datagram([ok[0], f64::NAN, ok[2]], 9000)); // non_finite
+            bad.push(datagram([ok[0], ok[1], -0.95], 9001)); // position_limit (calf band)
+            bad.push(datagram(ok, 9002)[..100].to_vec()); // bad_message (length)
+            let mut other_leg = datagram(ok, 9003);
+            other_leg[6] = 0b0010; // FL, not driven: not_driven
+            bad.push(other_leg);
+            let mut magic = datagram(ok, 9004);
+            magic[0] = b'X'; // bad_message (magic)
+            bad.push(magic);
+            for b in &bad {
+                streamer.send(b);
+            }
+            std::thread::sleep(Duration::from_millis(500));
+            let (_, _) = streamer.stop();
+            let answer = status_request(&r.socket, r#"{"cmd":"status"}"#).expect("status");
+            let local = &answer["local_setpoints"];
+            assert_eq!(local["refused"], 5, "{name}: {local:#}");
+            for (reason, n) in [
+                ("non_finite", 1),
+                ("position_limit", 1),
+                ("bad_message", 2),
+                ("not_driven", 1),
+            ] {
+                assert_eq!(local["by_reason"][reason], n, "{name}: {reason}: {local:#}");
+            }
+            let s = r.run_for(Duration::from_millis(300));
+            assert_eq!(
+                num(&s, "loop_counters.setpoints.jumps"),
+                0.0,
+                "{name}: {s:#}"
+            );
+            let (after, rec) = finish(
+                r,
+                "setpoints with NaN, outside the band, cut short, for a leg not driven, bad magic",
+                onset,
+                &s,
+                false,
+            );
+            assert!(
+                !rec.path.iter().any(|s| s == "fault" || s == "ramp"),
+                "{:?}",
+                rec.path
+            );
+            assert!(
+                after.peak() <= TORQUE_LIMIT + IMPLIED_SLACK,
+                "{name}: {}",
+                after.peak()
+            );
+        },
+    );
 }

@@ -13,7 +13,9 @@
 //!      command outside the band, unknown joints and a short command are refused by reason.
 
 use a1legd_api::recording::{Recording, read_recording};
-use hil_tests::streaming::{file_baseline, four_legs_from, latency_percentile, replay, rms_between};
+use hil_tests::streaming::{
+    file_baseline, four_legs_from, latency_percentile, replay, rms_between,
+};
 use hil_tests::{
     bin_path, embedded_daemon_config, misses_unraised, only_recording_in, venv_python,
 };
@@ -195,11 +197,20 @@ fn a_stream_from_the_peer_drives_every_leg_at_50_and_500_hz_like_the_file_and_ba
 {
     let seconds = 6;
     let (v, rec) = run_peer("in", 42, seconds);
-    assert_eq!(v["between"]["legs"], serde_json::json!(["ros2", "ros2", "ros2", "ros2"]), "{v}");
-    let sent = [v["sent"][0].as_u64().unwrap(), v["sent"][1].as_u64().unwrap()];
+    assert_eq!(
+        v["between"]["legs"],
+        serde_json::json!(["ros2", "ros2", "ros2", "ros2"]),
+        "{v}"
+    );
+    let sent = [
+        v["sent"][0].as_u64().unwrap(),
+        v["sent"][1].as_u64().unwrap(),
+    ];
     assert_eq!(sent, [50 * seconds as u64, 500 * seconds as u64]);
     // Every message accepted, then three refused for their reasons; none reached the loop.
-    let accepted = v["streamed"]["ros2"]["setpoints_accepted"].as_u64().unwrap();
+    let accepted = v["streamed"]["ros2"]["setpoints_accepted"]
+        .as_u64()
+        .unwrap();
     assert_eq!(accepted, sent[0] + sent[1], "{v}");
     let refused = &v["refused"];
     assert_eq!(refused["setpoints_refused"], 3, "{v}");
@@ -207,19 +218,33 @@ fn a_stream_from_the_peer_drives_every_leg_at_50_and_500_hz_like_the_file_and_ba
         assert_eq!(refused["setpoint_refusals"][reason], 1, "{reason}: {v}");
     }
     assert!(
-        refused["last_refusal"].as_str().unwrap().contains("expected 12 positions"),
+        refused["last_refusal"]
+            .as_str()
+            .unwrap()
+            .contains("expected 12 positions"),
         "{v}"
     );
     let after = &v["after"];
     assert_eq!(after["state"], "run");
-    assert_eq!(after["ros2"]["setpoints_accepted"].as_u64().unwrap(), accepted);
+    assert_eq!(
+        after["ros2"]["setpoints_accepted"].as_u64().unwrap(),
+        accepted
+    );
     // No ramp, no jump and no controller restart once the stream began.
     let (before, end) = (&v["before"], &after["setpoints"]);
-    assert_eq!(end["controller_restarts"], before["controller_restarts"], "{v}");
+    assert_eq!(
+        end["controller_restarts"], before["controller_restarts"],
+        "{v}"
+    );
     assert_eq!(end["jumps"], 0, "{v}");
     let first = rec.setpoints.first().expect("points recorded").tick;
+    // Until the daemon was told to stop (a second after the last point).
+    let last = rec.setpoints.last().expect("points recorded").tick + 500;
     assert!(
-        rec.states.iter().filter(|s| s.tick >= first).all(|s| s.state == SupervisorState::Run),
+        rec.states
+            .iter()
+            .filter(|s| (first..last).contains(&s.tick))
+            .all(|s| s.state == SupervisorState::Run),
         "Run throughout after the first point"
     );
     assert_eq!(
@@ -240,11 +265,16 @@ fn a_stream_from_the_peer_drives_every_leg_at_50_and_500_hz_like_the_file_and_ba
     let switch = rec
         .setpoints
         .iter()
-        .find(|r| r.due_ns > rec.setpoints[0].due_ns + (seconds as u64) * 1_000_000_000 - 10_000_000)
+        .find(|r| {
+            r.due_ns > rec.setpoints[0].due_ns + (seconds as u64) * 1_000_000_000 - 10_000_000
+        })
         .map_or(u64::MAX, |r| r.tick);
     for leg in LEGS {
         let (compared, worst) = replay(&rec, leg, &params, u64::MAX);
-        assert!(compared as u64 > 2 * 1000 * seconds as u64, "{leg}: {compared} ticks");
+        assert!(
+            compared as u64 > 2 * 1000 * seconds as u64,
+            "{leg}: {compared} ticks"
+        );
         assert_eq!(worst, 0.0, "{leg}: the replay differs by {worst:e} rad");
     }
     // Tracking: within 1.5x of the same path from the file, over the same windows.
@@ -260,12 +290,21 @@ fn a_stream_from_the_peer_drives_every_leg_at_50_and_500_hz_like_the_file_and_ba
         file[0], file[1], stream[0], stream[1]
     );
     for k in 0..2 {
-        assert!(stream[k] <= 1.5 * file[k], "window {k}: {} against {}", stream[k], file[k]);
+        assert!(
+            stream[k] <= 1.5 * file[k],
+            "window {k}: {} against {}",
+            stream[k],
+            file[k]
+        );
     }
     // Arrival to command at 500 Hz (a loaded machine's outliers allowed for; the latency
     // script reports the figure).
     let p99 = latency_percentile(&rec, switch, u64::MAX, 0.99);
     let p50 = latency_percentile(&rec, switch, u64::MAX, 0.5);
-    eprintln!("arrival to command at 500 Hz: p50 {} us, p99 {} us", p50 / 1000, p99 / 1000);
+    eprintln!(
+        "arrival to command at 500 Hz: p50 {} us, p99 {} us",
+        p50 / 1000,
+        p99 / 1000
+    );
     assert!(p50 < 1_500_000, "p50 {p50} ns");
 }

@@ -41,21 +41,31 @@ fn stream(socket: &Path, segments: &[&str]) -> Value {
 }
 
 fn f64s(v: &Value) -> Vec<f64> {
-    v.as_array().unwrap().iter().map(|x| x.as_f64().unwrap()).collect()
+    v.as_array()
+        .unwrap()
+        .iter()
+        .map(|x| x.as_f64().unwrap())
+        .collect()
 }
 
 #[test]
 fn a_python_client_streams_every_leg_at_50_and_500_hz_like_the_file_path() {
     let dir = tempfile::tempdir().unwrap();
     let config = dir.path().join("a1legd.toml");
-    let text = four_legs_from(embedded_daemon_config(dir.path(), ""), "local", "local = true");
+    let text = four_legs_from(
+        embedded_daemon_config(dir.path(), ""),
+        "local",
+        "local = true",
+    );
     std::fs::write(&config, text).unwrap();
     let sock = dir.path().join("status.sock");
     let setpoints = dir.path().join("setpoints.sock");
     let mut daemon = spawn_daemon(&config, &[]);
     let before = wait_status(&sock, LONG, "Run on every leg", |s| {
         s["legs"].as_array().is_some_and(|l| {
-            l.len() == 4 && l.iter().all(|l| l["state"] == "run" && l["source"] == "local")
+            l.len() == 4
+                && l.iter()
+                    .all(|l| l["state"] == "run" && l["source"] == "local")
         })
     });
     let seconds = 6;
@@ -77,15 +87,16 @@ fn a_python_client_streams_every_leg_at_50_and_500_hz_like_the_file_path() {
     assert_eq!(c["taken"].as_u64().unwrap(), 4 * (sent[0] + sent[1]), "{c}");
     assert_eq!(c["jumps"], 0, "{c}");
     assert_eq!(
-        c["controller_restarts"],
-        before["loop_counters"]["setpoints"]["controller_restarts"],
+        c["controller_restarts"], before["loop_counters"]["setpoints"]["controller_restarts"],
         "no filter restart"
     );
     let first = rec.setpoints.first().expect("points recorded").tick;
+    // Until the daemon was told to stop (a second after the last point).
+    let last = rec.setpoints.last().expect("points recorded").tick + 500;
     assert!(
         rec.states
             .iter()
-            .filter(|s| s.tick >= first)
+            .filter(|s| (first..last).contains(&s.tick))
             .all(|s| s.state == SupervisorState::Run),
         "Run throughout after the first point"
     );
@@ -100,7 +111,10 @@ fn a_python_client_streams_every_leg_at_50_and_500_hz_like_the_file_path() {
     }
     for leg in a1_proto::Leg::ALL {
         let (compared, worst) = replay(&rec, leg, &StreamParams::default(), u64::MAX);
-        assert!(compared as u64 > 2 * 1000 * seconds as u64, "{leg}: {compared} ticks");
+        assert!(
+            compared as u64 > 2 * 1000 * seconds as u64,
+            "{leg}: {compared} ticks"
+        );
         assert_eq!(worst, 0.0, "{leg}: the replay differs by {worst:e} rad");
     }
     let windows = [(2000, 6000), (8000, 12000)];
@@ -114,11 +128,20 @@ fn a_python_client_streams_every_leg_at_50_and_500_hz_like_the_file_path() {
         file[0], file[1], streamed[0], streamed[1]
     );
     for k in 0..2 {
-        assert!(streamed[k] <= 1.5 * file[k], "window {k}: {} against {}", streamed[k], file[k]);
+        assert!(
+            streamed[k] <= 1.5 * file[k],
+            "window {k}: {} against {}",
+            streamed[k],
+            file[k]
+        );
     }
     let fast_from = first + 1000 * seconds as u64 + 500;
     let p50 = latency_percentile(&rec, fast_from, u64::MAX, 0.5);
     let p99 = latency_percentile(&rec, fast_from, u64::MAX, 0.99);
-    eprintln!("arrival to command at 500 Hz: p50 {} us, p99 {} us", p50 / 1000, p99 / 1000);
+    eprintln!(
+        "arrival to command at 500 Hz: p50 {} us, p99 {} us",
+        p50 / 1000,
+        p99 / 1000
+    );
     assert!(p50 < 1_500_000, "p50 {p50} ns");
 }

@@ -436,7 +436,11 @@ pub fn format_ros2(s: &StatusSnapshot, ros2: Option<&Ros2Counters>) -> String {
 
 /// The local setpoint socket's counters.
 pub fn format_local(l: &a1legd_api::status::SetpointSocketCounters) -> String {
-    let reasons: Vec<String> = l.by_reason.iter().map(|(r, n)| format!("{n} {r}")).collect();
+    let reasons: Vec<String> = l
+        .by_reason
+        .iter()
+        .map(|(r, n)| format!("{n} {r}"))
+        .collect();
     format!(
         "local:        {} datagrams, {} accepted, {} refused{}, {} sequence gaps, {} ring full{}\n",
         l.received,
