@@ -207,6 +207,10 @@ pub struct StreamGenerator {
     last_step_ns: Option<u64>,
     /// Arrival of the newest point taken, ns.
     last_taken_ns: Option<u64>,
+    /// The stream's period as its points keep it, ns.
+    beat_ns: Option<f64>,
+    /// The newest point held is a hold (the path at rest), not one of the stream's.
+    last_is_hold: bool,
 }
 
 impl Default for StreamGenerator {
@@ -219,6 +223,8 @@ impl Default for StreamGenerator {
             target: [0.0; JOINTS],
             last_step_ns: None,
             last_taken_ns: None,
+            beat_ns: None,
+            last_is_hold: false,
         }
     }
 }
@@ -271,6 +277,7 @@ impl StreamGenerator {
         self.first = 0;
         self.len = 0;
         self.last_taken_ns = None;
+        self.beat_ns = None;
     }
 
     /// Starts the desired path at `state` (the measured pose at the start of Run, or the
@@ -289,6 +296,7 @@ impl StreamGenerator {
         if self.len == 0 {
             let t = now_ns.saturating_sub(params.delay_ns);
             self.push(held(t, state.q));
+            self.last_is_hold = true;
         }
     }
 
@@ -305,13 +313,22 @@ impl StreamGenerator {
         let mut p = p;
         let t_now = now_ns.saturating_sub(params.delay_ns);
         self.drop_passed(t_now);
-        // A point due no later than ones held replaces them (a new trajectory replaces the
-        // rest of the old one).
-        while self.len > 1 && self.last().is_some_and(|l| l.due_ns >= p.due_ns) {
-            self.len -= 1;
+        if !self.keep_the_beat(&mut p) {
+            // A point due no later than ones held replaces them (a new trajectory replaces
+            // the rest of the old one).
+            while self.len > 1 && self.last().is_some_and(|l| l.due_ns >= p.due_ns) {
+                self.len -= 1;
+            }
+            // A beat is two points of the stream apart, not a point and a hold.
+            self.beat_ns = self.last().filter(|_| !self.last_is_hold).and_then(|l| {
+                let gap = p.due_ns.saturating_sub(l.due_ns);
+                (gap > 0).then_some(gap as f64)
+            });
         }
         if self.len == 0 {
             self.push(held(t_now, hold));
+            self.beat_ns = None;
+            self.last_is_hold = true;
         }
         let Some(last) = self.last().copied() else {
             return Offer::Refused(SetpointRefusal::Overflow);
@@ -326,15 +343,20 @@ impl StreamGenerator {
             // that point, and leaves it from now on, at rest.
             from = held(t_now, last.q);
             *self.at_mut(self.len - 1) = from;
+            self.beat_ns = None;
+            self.last_is_hold = true;
         }
         if p.due_ns <= from.due_ns {
             p.due_ns = from.due_ns + 1;
         }
         self.last_taken_ns = Some(arrival_ns);
         if !continues(&from, &p, params) {
+            // The point alone: the leg ramps to it, and the points after it continue from it.
             self.first = 0;
             self.len = 0;
-            self.push(held(t_now, p.q));
+            self.push(p);
+            self.beat_ns = None;
+            self.last_is_hold = false;
             return Offer::Jump;
         }
         if p.dq.is_none() {
@@ -348,7 +370,28 @@ impl StreamGenerator {
         if !self.push(p) {
             return Offer::Refused(SetpointRefusal::Overflow);
         }
+        self.last_is_hold = false;
         Offer::Taken
+    }
+
+    /// Puts a point of a steady stream on the stream's own beat: its due time is its arrival,
+    /// and arrivals jitter (a thread hop, DDS, the sender's sleep), which a chord of 2 ms
+    /// turns into velocity noise. A point within three quarters of a beat of the next beat is
+    /// placed on it,
+    /// moved a quarter of the way towards its arrival, the beat a sixteenth (a second-order
+    /// loop that follows the sender's clock); true is returned. Any other (the first, after a
+    /// pause, a trajectory's own times) keeps its time, and the caller starts a new beat.
+    fn keep_the_beat(&mut self, p: &mut StreamPoint) -> bool {
+        let (Some(beat), Some(last)) = (self.beat_ns, self.last()) else {
+            return false;
+        };
+        let error = p.due_ns as f64 - (last.due_ns as f64 + beat);
+        if error.abs() >= 0.75 * beat {
+            return false;
+        }
+        p.due_ns = last.due_ns + (beat + error / 4.0).round().max(1.0) as u64;
+        self.beat_ns = Some(beat + error / 16.0);
+        true
     }
 
     /// Forgets the points the path has passed by `t` (keeping the one it is leaving).
@@ -746,13 +789,66 @@ mod tests {
         );
         assert_eq!(g.newest(), Some([0.01, 0.31, 0.01]));
         assert_eq!(g.len, 1);
-        // A velocity step beyond the bounds is one too.
-        let mut fast = point(30, [0.01, 0.31, 0.01]);
+        // The stream goes on from the jumped point: the next one continues it.
+        let mut on = point(30, [0.01, 0.32, 0.01]);
+        on.dq = Some([0.0; 3]);
+        assert_eq!(
+            g.offer(on, 30 * MS, 30 * MS, &params, [0.0; 3]),
+            Offer::Taken
+        );
+        // A velocity step beyond the bounds is a jump too, and its velocity is what the next
+        // point is held to.
+        let mut fast = point(40, [0.01, 0.33, 0.01]);
         fast.dq = Some([0.0, 3.0, 0.0]);
         assert_eq!(
-            g.offer(fast, 30 * MS, 30 * MS, &params, [0.0; 3]),
+            g.offer(fast, 40 * MS, 40 * MS, &params, [0.0; 3]),
             Offer::Jump
         );
+        let mut steady = point(50, [0.01, 0.36, 0.01]);
+        steady.dq = Some([0.0, 3.0, 0.0]);
+        assert_eq!(
+            g.offer(steady, 50 * MS, 50 * MS, &params, [0.0; 3]),
+            Offer::Taken
+        );
+    }
+
+    #[test]
+    fn a_jittered_stream_is_put_on_its_beat() {
+        let params = StreamParams::default();
+        let mut g = StreamGenerator::default();
+        g.restart(JointState3::default(), 0, &params);
+        // 500 Hz with +-400 us of jitter on the arrivals.
+        let jitter = |k: u64| [0i64, 400, -300, 250, -400, 100][(k % 6) as usize] * 1000;
+        let mut dues = Vec::new();
+        for k in 1..400u64 {
+            let arrival = (k * 2 * MS) as i64 + jitter(k);
+            let p = point(0, [k as f64 * 1e-4; 3]);
+            let p = StreamPoint {
+                due_ns: arrival as u64,
+                ..p
+            };
+            assert_eq!(
+                g.offer(p, arrival as u64, arrival as u64, &params, [0.0; 3]),
+                Offer::Taken
+            );
+            dues.push(g.last().unwrap().due_ns);
+        }
+        eprintln!("{:?}", &dues[..12]);
+        // The spacing the chords see varies by far less than the arrivals. 800 us.
+        let spacing: Vec<i64> = dues.windows(2).map(|w| w[1] as i64 - w[0] as i64).collect();
+        let (lo, hi) = (
+            spacing[100..].iter().min().unwrap(),
+            spacing[100..].iter().max().unwrap(),
+        );
+        assert!(hi - lo < 250_000, "spacing {lo}..{hi} ns");
+        // And stays with the arrivals: never more than the jitter away.
+        for (k, d) in dues.iter().enumerate().skip(100) {
+            let arrival = ((k as u64 + 1) * 2 * MS) as i64 + jitter(k as u64 + 1);
+            assert!(
+                (*d as i64 - arrival).abs() < 800_000,
+                "point {k}: {d} vs {arrival}"
+            );
+        }
     }
 
     #[test]
