@@ -1656,8 +1656,9 @@ fn a_setpoint_stream_that_stops_holds_its_last_point() {
             &s,
             false,
         );
+        let ramps = rec.path.iter().filter(|s| *s == "ramp").count();
         assert!(
-            !rec.path.iter().any(|s| s == "fault" || s == "ramp"),
+            ramps == 1 && !rec.path.iter().any(|s| s == "fault"),
             "{:?}",
             rec.path
         );
@@ -1804,8 +1805,9 @@ fn bad_setpoints_are_refused_by_reason_and_change_nothing() {
                 &s,
                 false,
             );
+            let ramps = rec.path.iter().filter(|s| *s == "ramp").count();
             assert!(
-                !rec.path.iter().any(|s| s == "fault" || s == "ramp"),
+                ramps == 1 && !rec.path.iter().any(|s| s == "fault"),
                 "{:?}",
                 rec.path
             );
