@@ -64,8 +64,8 @@ pub fn rms_between(rec: &Recording, from: u64, to: u64) -> f64 {
     let (mut sum, mut n) = (0.0, 0usize);
     for s in rec.states.iter().filter(|s| (from..to).contains(&s.tick)) {
         if let Some(q_d) = desired.get(&(s.tick, s.leg)) {
-            for j in 0..3 {
-                sum += (s.q[j] - q_d[j]).powi(2);
+            for (q, q_d) in s.q.iter().zip(q_d) {
+                sum += (q - q_d).powi(2);
                 n += 1;
             }
         }
@@ -125,11 +125,12 @@ pub fn replay(rec: &Recording, leg: Leg, params: &StreamParams, to: u64) -> (usi
         }
         let d = g.step(now, params);
         let c = commands[&s.tick];
-        for j in 0..3 {
-            worst = worst
-                .max((d.q[j] - c.q_d[j]).abs())
-                .max((d.dq[j] - c.dq_d[j]).abs())
-                .max((g.target()[j] - c.q_r[j]).abs());
+        let target = g.target();
+        let pairs = [(&d.q, &c.q_d), (&d.dq, &c.dq_d), (&target, &c.q_r)];
+        for (mine, recorded) in pairs {
+            for (a, b) in mine.iter().zip(recorded) {
+                worst = worst.max((a - b).abs());
+            }
         }
         compared += 1;
     }
