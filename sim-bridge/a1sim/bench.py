@@ -3,7 +3,7 @@
 Reports simulated seconds per wall second of the legs alone (no sockets), the server's work
 per command (decode, one period, encode) in process, and the lockstep round trip through a
 loopback socket to a server thread next to a bare UDP ping-pong of the same datagram sizes.
-`--legs` picks the simulated legs (default FR, the numbers in the README).
+`--legs` picks the simulated legs (default FR, the numbers in sim-bridge/README.md).
 """
 
 from __future__ import annotations

@@ -3,7 +3,7 @@
 //! implies on the true leg and can falsify the states the daemon is shown. One test per
 //! fault: each injects it, checks the state the daemon reaches, the largest torque its
 //! commands imply from the fault on, the time from the fault to damping, and that the
-//! recording lost nothing; then writes its row of the README's safety table
+//! recording lost nothing; then writes its row of the safety table in docs/safety.md
 //! (`scripts/fault-matrix` prints the table).
 //!
 //! The daemon runs the product's defaults (state timeout 20 ms, frozen timeout 50 ms, ramp

@@ -287,7 +287,7 @@ fn a_foxglove_client_sees_the_leg_live_and_the_recording_matches() {
         "{}",
         read["problems"]
     );
-    let recorded: BTreeMap<String, (String, String, String, Value)> = read["channels"]
+    let mut recorded: BTreeMap<String, (String, String, String, Value)> = read["channels"]
         .as_object()
         .unwrap()
         .iter()
@@ -303,5 +303,11 @@ fn a_foxglove_client_sees_the_leg_live_and_the_recording_matches() {
             )
         })
         .collect();
+    // The streamed points a leg took are the recording's alone (the live view shows the
+    // path they made on /command).
+    assert!(
+        recorded.remove("/setpoints").is_some(),
+        "the recording has its /setpoints channel"
+    );
     assert_eq!(recorded, advertised(&observed));
 }

@@ -79,7 +79,7 @@ pub struct Ros2Options {
 
 /// Publishes counted: what went out and what a full writer refused.
 #[derive(Debug, Default)]
-pub struct Ros2Counters {
+pub struct WriterCounters {
     pub published: AtomicU64,
     pub refused: AtomicU64,
     /// Setpoint messages that did not decode.
@@ -99,7 +99,7 @@ pub struct Ros2Node {
         Subscription<Float64MultiArray>,
     )>,
     options: Ros2Options,
-    counters: std::sync::Arc<Ros2Counters>,
+    counters: std::sync::Arc<WriterCounters>,
 }
 
 /// Reliable, volatile, keep-last 10; a full window fails at once instead of waiting.
@@ -217,7 +217,7 @@ impl Ros2Node {
         }
     }
 
-    pub fn counters(&self) -> std::sync::Arc<Ros2Counters> {
+    pub fn counters(&self) -> std::sync::Arc<WriterCounters> {
         self.counters.clone()
     }
 

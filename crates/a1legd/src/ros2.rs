@@ -11,9 +11,9 @@
 
 use crate::fanout::{ConsumerThread, FEED_CAPACITY, Feed, FeedItem};
 use a1legd_api::recording::TimeBase;
-use a1legd_api::status::Ros2Counters as Ros2Status;
+use a1legd_api::status::Ros2Counters;
 use a1legd_ros2::setpoints::{Refusal, sample_from_commands, samples_from_trajectory};
-use a1legd_ros2::{Ros2Counters, Ros2Error, Ros2Node, Ros2Options, Setpoint};
+use a1legd_ros2::{Ros2Error, Ros2Node, Ros2Options, Setpoint, WriterCounters};
 use leg_loop::names::SetpointRefusal;
 use leg_loop::stream::{SETPOINT_REFUSALS, SetpointLimits, SetpointSender};
 use leg_loop::telemetry::Sample;
@@ -65,14 +65,14 @@ pub struct Ros2Bridge {
 #[derive(Debug)]
 pub struct Ros2Stats {
     domain_id: u16,
-    writes: Arc<Ros2Counters>,
+    writes: Arc<WriterCounters>,
     setpoints: Arc<SetpointCounts>,
     dropped: Arc<AtomicU64>,
 }
 
 impl Ros2Stats {
-    pub fn counters(&self) -> Ros2Status {
-        Ros2Status {
+    pub fn counters(&self) -> Ros2Counters {
+        Ros2Counters {
             domain_id: self.domain_id,
             published: self.writes.published.load(Ordering::Relaxed),
             write_refused: self.writes.refused.load(Ordering::Relaxed),

@@ -1,10 +1,11 @@
-//! Keeps the README's configuration reference in step with the configuration types.
+//! Keeps the configuration reference (docs/configuration.md) in step with the configuration
+//! types.
 //!
 //! The accepted keys are discovered through the public loader alone: a probe key written into
 //! a table is refused with serde's "unknown field `probe`, expected one of ..." message, which
 //! lists that table's fields; a field is itself a table when a probe written under it is
-//! refused the same way. The README's rows must name exactly the keys found, and every default
-//! the README states as a TOML value must load to the same configuration as leaving it out.
+//! refused the same way. Its rows must name exactly the keys found, and every default
+//! it states as a TOML value must load to the same configuration as leaving it out.
 
 use a1legd_api::config::{Config, ConfigError};
 use std::collections::{BTreeMap, BTreeSet};
@@ -14,7 +15,7 @@ mod common;
 use common::repo_root;
 
 const PROBE: &str = "zz_reference_probe";
-const SECTION: &str = "## Configuration reference";
+const SECTION: &str = "# Configuration reference";
 /// `[controller]` keys the loader handles itself instead of passing them to the controller's
 /// schema: `preset` is taken out first; `period` and `reference` are refused (they come from
 /// `realtime.period_us` and `[trajectory]`).
@@ -122,14 +123,14 @@ struct Row {
 }
 
 fn readme_rows() -> Vec<Row> {
-    let path = repo_root().join("README.md");
+    let path = repo_root().join("docs/configuration.md");
     let text = std::fs::read_to_string(&path)
         .unwrap_or_else(|e| panic!("cannot read {}: {e}", path.display()));
     let start = text
         .find(SECTION)
-        .unwrap_or_else(|| panic!("README.md has no `{SECTION}` section"));
+        .unwrap_or_else(|| panic!("docs/configuration.md has no `{SECTION}` section"));
     let body = &text[start + SECTION.len()..];
-    let body = body.find("\n## ").map_or(body, |end| &body[..end]);
+    let body = body.find("\n# ").map_or(body, |end| &body[..end]);
     body.lines()
         .filter(|l| l.starts_with("| `"))
         .map(|line| {
@@ -137,12 +138,14 @@ fn readme_rows() -> Vec<Row> {
             assert_eq!(
                 cells.len(),
                 4,
-                "README row {line:?}: expected 4 cells (key, type, default, meaning)"
+                "docs/configuration.md row {line:?}: expected 4 cells (key, type, default, meaning)"
             );
             let key = cells[0]
                 .strip_prefix('`')
                 .and_then(|k| k.strip_suffix('`'))
-                .unwrap_or_else(|| panic!("README row {line:?}: the key must be in backticks"));
+                .unwrap_or_else(|| {
+                    panic!("docs/configuration.md row {line:?}: the key must be in backticks")
+                });
             Row {
                 key: key.to_string(),
                 kind: cells[1].clone(),
@@ -192,7 +195,7 @@ fn readme_documents_exactly_the_accepted_keys() {
     for row in &rows {
         assert!(
             documented.insert(row.key.clone()),
-            "README documents `{}` twice",
+            "docs/configuration.md documents `{}` twice",
             row.key
         );
     }
@@ -200,14 +203,14 @@ fn readme_documents_exactly_the_accepted_keys() {
     let unknown: Vec<_> = documented.difference(&accepted).collect();
     assert!(
         undocumented.is_empty() && unknown.is_empty(),
-        "README `{SECTION}` is out of step with the config types:\n  \
+        "docs/configuration.md `{SECTION}` is out of step with the config types:\n  \
          accepted but not documented: {undocumented:?}\n  \
          documented but not accepted: {unknown:?}"
     );
     for row in &rows {
         assert!(
             !row.kind.is_empty() && !row.default.is_empty() && !row.meaning.is_empty(),
-            "README row `{}` has an empty cell: {row:?}",
+            "docs/configuration.md row `{}` has an empty cell: {row:?}",
             row.key
         );
     }
@@ -229,7 +232,7 @@ fn controller_period_and_reference_are_refused_in_the_file() {
     }
 }
 
-/// The README's default cell as a TOML literal, when it is one (`none`, prose: None).
+/// The reference's default cell as a TOML literal, when it is one (`none`, prose: None).
 fn default_literal(cell: &str) -> Option<&str> {
     cell.strip_prefix('`')?.strip_suffix('`')
 }
@@ -245,7 +248,7 @@ fn documented_defaults_are_what_the_loader_uses() {
         let Some(value) = default_literal(&row.default) else {
             assert!(
                 row.default.starts_with("none"),
-                "README `{}`: default {:?} is neither a `TOML value` nor none",
+                "docs/configuration.md `{}`: default {:?} is neither a `TOML value` nor none",
                 row.key,
                 row.default
             );
@@ -254,21 +257,21 @@ fn documented_defaults_are_what_the_loader_uses() {
         let text = text_with(&row.key, value);
         let explicit = parse(&text).unwrap_or_else(|e| {
             panic!(
-                "README `{}`: the documented default {value} is refused: {e}",
+                "docs/configuration.md `{}`: the documented default {value} is refused: {e}",
                 row.key
             )
         });
         assert_eq!(
             format!("{explicit:?}"),
             baseline,
-            "README `{}`: writing the documented default {value} changes the configuration, \
+            "docs/configuration.md `{}`: writing the documented default {value} changes the configuration, \
              so it is not the default",
             row.key
         );
         checked.insert(row.key, value.to_string());
     }
     // Defaults that must hold whatever else changes: the real robot's endpoint and the torque
-    // ceiling the README promises.
+    // ceiling the reference promises.
     for (key, value) in [
         ("robot.local", "\"0.0.0.0:8080\""),
         ("robot.address", "\"192.168.123.10:8007\""),
@@ -277,7 +280,7 @@ fn documented_defaults_are_what_the_loader_uses() {
         assert_eq!(
             checked.get(key).map(String::as_str),
             Some(value),
-            "README default of `{key}`"
+            "docs/configuration.md default of `{key}`"
         );
     }
 }
@@ -292,7 +295,7 @@ fn documented_torque_ceiling_is_enforced() {
     let row = readme_rows()
         .into_iter()
         .find(|r| r.key == "limits.torque")
-        .expect("README documents limits.torque");
+        .expect("docs/configuration.md documents limits.torque");
     assert!(row.meaning.contains("33.5"), "{row:?}");
 }
 

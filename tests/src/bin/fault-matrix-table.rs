@@ -1,5 +1,5 @@
 //! Prints the fault matrix's rows (written by `tests/tests/fault_matrix.rs`, one JSON file per
-//! test) as the README's Markdown table.
+//! test) as docs/safety.md's Markdown table.
 
 use std::path::PathBuf;
 

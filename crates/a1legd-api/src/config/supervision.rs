@@ -312,16 +312,18 @@ pub(super) struct RawRamp {
     start_spread: f64,
 }
 
+/// The loop's own defaults (`SupervisorParams::default()`, at its 1 kHz), stated once.
 impl Default for RawRamp {
     fn default() -> Self {
+        let d = SupervisorParams::default();
         Self {
-            max_velocity: 0.5,
-            min_duration_s: 0.5,
-            kp: [40.0; 3],
-            kd: [1.5; 3],
-            torque_limit: 5.0,
-            start_states: 10,
-            start_spread: 0.05,
+            max_velocity: d.ramp_max_velocity,
+            min_duration_s: f64::from(d.ramp_min_ticks) * d.period,
+            kp: d.ramp_kp,
+            kd: d.ramp_kd,
+            torque_limit: d.pd_torque_limit,
+            start_states: d.start_states,
+            start_spread: d.start_spread,
         }
     }
 }
@@ -380,10 +382,11 @@ pub(super) struct RawStopping {
 
 impl Default for RawStopping {
     fn default() -> Self {
+        let d = SupervisorParams::default();
         Self {
-            damping_s: 0.5,
-            stop_commands: 20,
-            damping_kd: [2.0; 3],
+            damping_s: f64::from(d.stop_damping_ticks) * d.period,
+            stop_commands: d.stop_command_ticks,
+            damping_kd: d.damping_kd,
         }
     }
 }

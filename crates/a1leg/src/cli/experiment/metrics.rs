@@ -1,4 +1,4 @@
-//! Metrics of a run, defined once for every controller (see the README's experiment section).
+//! Metrics of a run, defined once for every controller (see docs/results.md).
 
 use serde_json::{Value, json};
 

@@ -72,7 +72,7 @@ pub fn parse_seeds(text: &str) -> Result<Seeds, String> {
     })
 }
 
-/// Columns of the multi-seed table (the README's "Over 20 sensor-noise seeds" table), as
+/// Columns of the multi-seed table (docs/results.md's "Over 20 sensor-noise seeds" table), as
 /// keys of seeds.json. The transient times are null when the error never stays below the
 /// threshold, the monotone time when the error still grows at the end.
 pub const SEED_KEYS: [&str; 6] = [
