@@ -1,13 +1,18 @@
 //! (g) The RT loop body allocates nothing: a counting global allocator (allocation-counter)
 //! counts the allocations and frees made on the loop's thread while the daemon's tick runs
 //! thousands of times over UDP against a loopback emulator (lockstep), through Run, a
-//! configuration switch, an e-stop and a re-arm, with all four legs driven.
+//! configuration switch, an e-stop and a re-arm, with all four legs driven by a setpoint
+//! stream (the local source) that another thread feeds at about 200 Hz.
 
 use a1legd::udp_link::UdpLink;
 use a1legd_api::config::Config;
+use leg_loop::names::PathSource;
+use leg_loop::stream::{ROBOT_JOINTS, SetpointSample, setpoint_channel};
 use leg_loop::supervisor::OperatorRequest;
 use leg_loop::{ControlLoop, ControllerMode, Handover, ManualClock, SupervisorState};
 use std::path::Path;
+use std::sync::Arc;
+use std::sync::atomic::{AtomicU64, Ordering};
 use std::time::Duration;
 
 #[test]
@@ -19,7 +24,7 @@ fn the_loop_body_does_not_allocate_after_warm_up() {
     })
     .expect("start the emulator");
     let text = format!(
-        "[robot]\nlegs = \"all\"\nlocal = \"127.0.0.1:0\"\naddress = \"{}\"\n[ramp]\nmin_duration_s = 0.3\nmax_velocity = 1.0\n[timeouts]\nstate_timeout_ms = 200\n",
+        "[robot]\nlegs = \"all\"\nlocal = \"127.0.0.1:0\"\naddress = \"{}\"\n[ramp]\nmin_duration_s = 0.3\nmax_velocity = 1.0\n[timeouts]\nstate_timeout_ms = 200\n[setpoints]\nlocal = true\nsource = \"local\"\n",
         emulator.local_addr()
     );
     let cfg = Config::parse(&text, Path::new("/nonexistent/no_alloc.toml")).expect("config");
@@ -32,6 +37,7 @@ fn the_loop_body_does_not_allocate_after_warm_up() {
     let (rt_tel, mut consumer, _events) = leg_loop::telemetry::channel(1 << 14, 256);
     let (mut handover_tx, handover_rx) = leg_loop::handover_channel();
     let (status_tx, status) = leg_loop::status_channel();
+    let (mut setpoints, setpoints_rx) = setpoint_channel();
     let mut rt_loop = ControlLoop::new(
         UdpLink::new(endpoint),
         cfg.loop_params(1),
@@ -40,7 +46,18 @@ fn the_loop_body_does_not_allocate_after_warm_up() {
     .expect("loop")
     .with_handover(handover_rx)
     .with_telemetry(rt_tel)
-    .with_status(status_tx);
+    .with_status(status_tx)
+    .with_setpoints(setpoints_rx);
+    // Each leg's path start: the stream moves a little around it.
+    let mut start = [0.0; ROBOT_JOINTS];
+    for p in cfg.loop_params(1).driven() {
+        let q = p.trajectory.at(0.0).q;
+        for j in 0..3 {
+            start[3 * p.leg.index() + j] = q[j];
+        }
+    }
+    // The loop's (manual) clock, for the stream's arrival times.
+    let loop_now = Arc::new(AtomicU64::new(0));
     let shared = rt_loop.shared().clone();
     // The handover is built here, off the loop's thread, like the control plane does.
     let handover = Box::new(Handover {
@@ -50,11 +67,13 @@ fn the_loop_body_does_not_allocate_after_warm_up() {
     });
 
     let sh = shared.clone();
+    let now = loop_now.clone();
     let loop_thread = std::thread::spawn(move || {
         let mut clock = ManualClock::new(0);
         let mut run = |n: usize, rt_loop: &mut ControlLoop<UdpLink>| {
             for _ in 0..n {
                 clock.advance(1_000_000);
+                now.store(leg_loop::Clock::now_ns(&clock), Ordering::Relaxed);
                 rt_loop.tick(&clock, leg_loop::Clock::now_ns(&clock));
                 // Give the lockstep emulator time to answer (sleeping does not allocate).
                 std::thread::sleep(Duration::from_micros(300));
@@ -88,19 +107,44 @@ fn the_loop_body_does_not_allocate_after_warm_up() {
             [Some(SupervisorState::Run); 4],
             "every leg is driven and runs"
         );
-        (faulted, rt_loop.supervisor().state(), info)
+        (
+            faulted,
+            rt_loop.supervisor().state(),
+            info,
+            rt_loop.status_counts(),
+        )
     });
     std::thread::sleep(Duration::from_millis(800));
     assert!(handover_tx.tx.push(handover).is_ok());
     // Drain telemetry as the recorder would, so the rings never fill.
     let mut retired = 0;
+    let mut k = 0.0f64;
     while !loop_thread.is_finished() {
         while consumer.samples.pop().is_ok() {}
         while consumer.rt_events.pop().is_ok() {}
+        while consumer.setpoints.pop().is_ok() {}
         retired += handover_tx.collect_retired();
+        let mut q = start;
+        for v in q.iter_mut() {
+            *v += 0.01 * (k * 0.02).sin();
+        }
+        k += 1.0;
+        setpoints.offer(SetpointSample {
+            source: PathSource::Local,
+            arrival_ns: loop_now.load(Ordering::Relaxed),
+            after_ns: 0,
+            legs: [true; 4],
+            q,
+            dq: None,
+            ddq: None,
+        });
         std::thread::sleep(Duration::from_millis(5));
     }
-    let (faulted, end_state, info) = loop_thread.join().expect("loop thread");
+    let (faulted, end_state, info, counts) = loop_thread.join().expect("loop thread");
+    assert!(
+        counts.setpoints_taken > 1000,
+        "the stream drove the legs: {counts:?}"
+    );
     assert!(faulted, "the e-stop did not latch a fault");
     assert_eq!(
         end_state,

@@ -26,6 +26,16 @@ use std::process::Command;
 
 const LEGS: [a1_proto::Leg; 4] = a1_proto::Leg::ALL;
 
+/// One scenario at a time: each runs a four-leg daemon, a DDS peer (and the stream one a
+/// second daemon for its baseline) on two cores; together they would measure each other.
+static SERIAL: std::sync::Mutex<()> = std::sync::Mutex::new(());
+
+fn serial() -> std::sync::MutexGuard<'static, ()> {
+    SERIAL
+        .lock()
+        .unwrap_or_else(std::sync::PoisonError::into_inner)
+}
+
 /// The whole robot, its joints out; setpoints in (the legs' source) when `accept_setpoints`.
 fn config(dir: &Path, domain: u16, accept_setpoints: bool) -> String {
     let c = embedded_daemon_config(
@@ -104,6 +114,7 @@ fn f64s(v: &Value) -> Vec<f64> {
 
 #[test]
 fn a_dds_peer_receives_joint_states_that_match_the_recording() {
+    let _serial = serial();
     let seconds = 5;
     let (v, rec) = run_peer("out", 41, seconds);
     let states = v["states"].as_array().unwrap();
@@ -195,6 +206,7 @@ fn a_dds_peer_receives_joint_states_that_match_the_recording() {
 #[test]
 fn a_stream_from_the_peer_drives_every_leg_at_50_and_500_hz_like_the_file_and_bad_ones_are_refused()
 {
+    let _serial = serial();
     let seconds = 6;
     let (v, rec) = run_peer("in", 42, seconds);
     assert_eq!(
@@ -225,7 +237,13 @@ fn a_stream_from_the_peer_drives_every_leg_at_50_and_500_hz_like_the_file_and_ba
         "{v}"
     );
     let after = &v["after"];
-    assert_eq!(after["state"], "run");
+    let faults: Vec<&Value> = after["legs"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .map(|l| &l["fault_detail"])
+        .collect();
+    assert_eq!(after["state"], "run", "faults: {faults:?}; {v}");
     assert_eq!(
         after["ros2"]["setpoints_accepted"].as_u64().unwrap(),
         accepted
