@@ -33,6 +33,10 @@ pub const STREAM_POINTS: usize = 128;
 pub const MAX_AHEAD_NS: u64 = 60_000_000_000;
 /// A point due this much later than the path's time (beyond the delay) ends a pause.
 const MIN_PAUSE_NS: u64 = 5_000_000;
+/// Points closer than this are one: the later replaces the earlier.
+const MIN_SPACING_NS: u64 = 500_000;
+/// Chords further apart than this feed no acceleration forward, s.
+const MAX_BENT_SPAN_S: f64 = 0.1;
 /// Refusal reasons, for per-reason counters.
 pub const SETPOINT_REFUSALS: usize = SetpointRefusal::ALL.len();
 
@@ -315,8 +319,13 @@ impl StreamGenerator {
         self.drop_passed(t_now);
         if !self.keep_the_beat(&mut p) {
             // A point due no later than ones held replaces them (a new trajectory replaces
-            // the rest of the old one).
-            while self.len > 1 && self.last().is_some_and(|l| l.due_ns >= p.due_ns) {
+            // the rest of the old one), and so does one due hardly after the last (a burst of
+            // late points): a chord over microseconds is no velocity.
+            while self.len > 1
+                && self
+                    .last()
+                    .is_some_and(|l| l.due_ns.saturating_add(MIN_SPACING_NS) > p.due_ns)
+            {
                 self.len -= 1;
             }
             // A beat is two points of the stream apart, not a point and a hold.
@@ -361,11 +370,18 @@ impl StreamGenerator {
         }
         if p.dq.is_none() {
             // Positions only: the chord from the last point, and how much it turned from the
-            // last chord (the path's acceleration, fed forward to the tracker).
-            let dt = p.due_ns.saturating_sub(from.due_ns).max(1) as f64 * 1e-9;
-            p.chord = [0, 1, 2].map(|j| (p.q[j] - from.q[j]) / dt);
+            // last chord (the path's acceleration, fed forward to the tracker). Both within
+            // the bounds, and no turn over a long span (a slow stream's chords say little of
+            // its acceleration): the parabola stays within A span^2 / 8 of the chord.
+            let (v, a) = (params.max_velocity, params.max_acceleration);
+            let dt = p.due_ns.saturating_sub(from.due_ns).max(MIN_SPACING_NS) as f64 * 1e-9;
+            p.chord = [0, 1, 2].map(|j| ((p.q[j] - from.q[j]) / dt).clamp(-v, v));
             let before = from.dq.unwrap_or(from.chord);
-            p.bend = [0, 1, 2].map(|j| (p.chord[j] - before[j]) / dt);
+            p.bend = if dt <= MAX_BENT_SPAN_S {
+                [0, 1, 2].map(|j| ((p.chord[j] - before[j]) / dt).clamp(-a, a))
+            } else {
+                [0.0; JOINTS]
+            };
         }
         if !self.push(p) {
             return Offer::Refused(SetpointRefusal::Overflow);
@@ -849,6 +865,48 @@ mod tests {
                 "point {k}: {d} vs {arrival}"
             );
         }
+    }
+
+    #[test]
+    fn points_bunched_in_time_feed_no_speed_or_turn_beyond_the_bounds() {
+        let params = StreamParams::default();
+        let mut g = StreamGenerator::default();
+        g.restart(JointState3::default(), 0, &params);
+        let at = |ms: u64, us: u64| ms * MS + us * 1000;
+        // A steady 500 Hz stream, then a burst: two points 1 us apart, then on again.
+        for (k, t) in [at(2, 0), at(4, 0), at(6, 0), at(6, 1), at(8, 0), at(10, 0)]
+            .into_iter()
+            .enumerate()
+        {
+            let q = [0.005 * k as f64; 3];
+            let p = StreamPoint {
+                due_ns: t,
+                ..point(0, q)
+            };
+            assert_eq!(g.offer(p, t, t, &params, [0.0; 3]), Offer::Taken);
+        }
+        // The point 1 us after another replaced it.
+        assert_eq!(g.len, 6, "the hold and five points");
+        for i in 0..g.len {
+            let p = g.at(i);
+            for j in 0..3 {
+                assert!(p.chord[j].abs() <= params.max_velocity, "{p:?}");
+                assert!(p.bend[j].abs() <= params.max_acceleration, "{p:?}");
+            }
+        }
+        // A slow stream's chords (2 Hz, a delay of one period) feed no turn forward: its
+        // parabola is its chord.
+        let slow_params = StreamParams {
+            delay_ns: 500 * MS,
+            ..params
+        };
+        let mut slow = StreamGenerator::default();
+        slow.restart(JointState3::default(), 0, &slow_params);
+        for (k, ms) in [500u64, 1000, 1500].into_iter().enumerate() {
+            let p = point(ms, [0.1 * (k % 2) as f64; 3]);
+            slow.offer(p, ms * MS, ms * MS, &slow_params, [0.0; 3]);
+        }
+        assert_eq!(slow.last().unwrap().bend, [0.0; 3]);
     }
 
     #[test]
