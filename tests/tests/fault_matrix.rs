@@ -1609,9 +1609,7 @@ impl Streamer {
     }
 
     fn send(&self, bytes: &[u8]) {
-        let out = std::os::unix::net::UnixDatagram::unbound().expect("a socket");
-        out.send_to(bytes, &self.socket)
-            .expect("the setpoint socket");
+        send_setpoint(&self.socket, bytes);
     }
 }
 
@@ -1656,17 +1654,7 @@ fn a_setpoint_stream_that_stops_holds_its_last_point() {
             &s,
             false,
         );
-        let ramps = rec.path.iter().filter(|s| *s == "ramp").count();
-        assert!(
-            ramps == 1 && !rec.path.iter().any(|s| s == "fault"),
-            "{:?}",
-            rec.path
-        );
-        assert!(
-            after.peak() <= TORQUE_LIMIT + IMPLIED_SLACK,
-            "{name}: {}",
-            after.peak()
-        );
+        assert_undisturbed(name, &after, &rec);
     });
 }
 
@@ -1711,7 +1699,10 @@ fn a_setpoint_jump_ramps_to_the_new_point() {
         // 0.3 rad from the last point on the thigh: beyond the continuity bounds.
         let jumped = [last[0], last[1] + 0.3, last[2]];
         let onset = Instant::now();
-        streamer_send(&r, &datagram(jumped, 1000));
+        send_setpoint(
+            &a1legd_api::setpoint_wire::socket_beside(&r.socket),
+            &datagram(jumped, 1000),
+        );
         wait_status(&r.socket, LONG, "the ramp", |s| {
             state_is(s, "ramp") || num(s, "loop_counters.setpoints.jumps") >= 1.0
         });
@@ -1747,11 +1738,26 @@ fn a_setpoint_jump_ramps_to_the_new_point() {
     });
 }
 
-/// One datagram to the rig's setpoint socket.
-fn streamer_send(r: &Rig, bytes: &[u8]) {
+/// One datagram to the setpoint socket at `socket`.
+fn send_setpoint(socket: &Path, bytes: &[u8]) {
     let out = std::os::unix::net::UnixDatagram::unbound().expect("a socket");
-    out.send_to(bytes, a1legd_api::setpoint_wire::socket_beside(&r.socket))
-        .expect("the setpoint socket");
+    out.send_to(bytes, socket).expect("the setpoint socket");
+}
+
+/// A stream scenario that must leave the leg as it was: the start's ramp only, no fault, and
+/// no command implying more than the torque limit.
+fn assert_undisturbed(name: &str, after: &AfterOnset, rec: &RecordingCheck) {
+    let ramps = rec.path.iter().filter(|s| *s == "ramp").count();
+    assert!(
+        ramps == 1 && !rec.path.iter().any(|s| s == "fault"),
+        "{name}: {:?}",
+        rec.path
+    );
+    assert!(
+        after.peak() <= TORQUE_LIMIT + IMPLIED_SLACK,
+        "{name}: {}",
+        after.peak()
+    );
 }
 
 #[test]
@@ -1805,17 +1811,7 @@ fn bad_setpoints_are_refused_by_reason_and_change_nothing() {
                 &s,
                 false,
             );
-            let ramps = rec.path.iter().filter(|s| *s == "ramp").count();
-            assert!(
-                ramps == 1 && !rec.path.iter().any(|s| s == "fault"),
-                "{:?}",
-                rec.path
-            );
-            assert!(
-                after.peak() <= TORQUE_LIMIT + IMPLIED_SLACK,
-                "{name}: {}",
-                after.peak()
-            );
+            assert_undisturbed(name, &after, &rec);
         },
     );
 }

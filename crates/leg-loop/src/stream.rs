@@ -256,11 +256,6 @@ impl StreamGenerator {
         self.len.checked_sub(1).map(|i| self.at(i))
     }
 
-    /// The desired path of the last step.
-    pub fn desired(&self) -> &JointState3 {
-        &self.state
-    }
-
     /// The interpolated target of the last step (before the tracker).
     pub fn target(&self) -> [f64; JOINTS] {
         self.target
