@@ -79,10 +79,7 @@ fn start_status_server(f: &Fixture) -> StatusServer {
         shared: f.shared.clone(),
         commands: f.commands_tx.clone(),
         rearm: RearmPolicy::for_this_process(None),
-        recorder: None,
-        live: None,
-        ros2: None,
-        local_setpoints: None,
+        parts: Vec::new(),
     })
     .unwrap()
 }

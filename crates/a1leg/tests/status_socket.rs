@@ -75,10 +75,7 @@ fn start_with(tag: &str, rearm: RearmPolicy) -> Fixture {
         shared: shared.clone(),
         commands: tx,
         rearm,
-        recorder: None,
-        live: None,
-        ros2: None,
-        local_setpoints: None,
+        parts: Vec::new(),
     })
     .unwrap();
     Fixture {
@@ -481,10 +478,7 @@ fn config_for(socket: &Path) -> StatusServerConfig {
         shared: Arc::new(LoopShared::new()),
         commands: tx,
         rearm: RearmPolicy::for_this_process(None),
-        recorder: None,
-        live: None,
-        ros2: None,
-        local_setpoints: None,
+        parts: Vec::new(),
     }
 }
 

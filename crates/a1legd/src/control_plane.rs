@@ -258,7 +258,7 @@ pub struct PlaneOptions {
 
 /// Runs the control plane until the RT loop has finished. Blocks the calling thread.
 pub fn run(
-    mut reloader: Reloader,
+    reloader: Reloader,
     commands: crossbeam_channel::Receiver<Command>,
     options: PlaneOptions,
 ) -> anyhow::Result<()> {
@@ -272,117 +272,170 @@ pub fn run(
         let mut int = signal(SignalKind::interrupt())?;
         let (fs_tx, mut fs_rx) = tokio::sync::mpsc::unbounded_channel::<()>();
         let _watcher = watch_dir(reloader.path(), fs_tx);
-        let shared = reloader.shared.clone();
-        let status = reloader.status.clone();
-        let events = reloader.events.clone();
-        let deadline = options.duration.map(|d| tokio::time::Instant::now() + d);
         let mut poll = tokio::time::interval(Duration::from_millis(5));
         let mut line = tokio::time::interval(Duration::from_millis(200));
-        let status_line = options.status_line && std::io::stderr().is_terminal();
-        let notifier = options.notifier;
-        let period = Duration::from_nanos(reloader.current.realtime.period_ns);
-        let mut watchdog = crate::sdnotify::watchdog_interval()
-            .map(|interval| HeartbeatWatchdog::for_interval(interval, period));
-        let mut ready_sent = false;
         let mut notify_status = tokio::time::interval(Duration::from_secs(1));
-        let mut stopping = false;
-        let mut last_seen = {
-            let s = status.latest();
-            (s.state, s.fault)
-        };
-        let stop = |why: &str, stopping: &mut bool| {
-            if !*stopping {
-                *stopping = true;
-                tracing::info!("stopping: {why}");
-                shared.request_stop();
-                let tick = shared.heartbeat();
-                let _ = events.try_send(Event::new(
-                    tick,
-                    crate::rt::monotonic_ns(),
-                    EventKind::Stopping,
-                    why,
-                ));
-            }
-        };
+        let mut plane = Plane::new(reloader, options);
+        let (status_line, notifying) = (plane.status_line, plane.notifier.is_enabled());
         loop {
             tokio::select! {
                 _ = hup.recv() => {
-                    tracing::info!("SIGHUP: reloading {}", reloader.path().display());
-                    let _ = reloader.reload(true);
+                    tracing::info!("SIGHUP: reloading {}", plane.reloader.path().display());
+                    let _ = plane.reloader.reload(true);
                 }
-                _ = term.recv() => stop("SIGTERM", &mut stopping),
-                _ = int.recv() => stop("SIGINT", &mut stopping),
+                _ = term.recv() => plane.stop("SIGTERM"),
+                _ = int.recv() => plane.stop("SIGINT"),
                 Some(()) = fs_rx.recv() => {
                     // Editors write in several steps: let them finish, then coalesce.
                     tokio::time::sleep(Duration::from_millis(30)).await;
                     while fs_rx.try_recv().is_ok() {}
-                    let _ = reloader.reload(false);
+                    let _ = plane.reloader.reload(false);
                 }
                 _ = poll.tick() => {
-                    reloader.collect_retired();
-                    if let Some(w) = watchdog.as_mut() {
-                        let _ = w.poll(&notifier, shared.heartbeat(), std::time::Instant::now());
-                    }
-                    let now = status.latest();
-                    let seen = (now.state, now.fault);
-                    if seen != last_seen {
-                        log_state_change(last_seen, &now);
-                        last_seen = seen;
-                    }
-                    // The status server has already requested these from the loop and
-                    // logged who sent them; the e-stop's reason goes into the recording here
-                    // (the loop records its own re-arm event when it leaves the fault).
-                    while let Ok(c) = commands.try_recv() {
-                        if let Command::Source { source, leg, by } = c {
-                            // A stop in progress takes no new path.
-                            if !stopping {
-                                tracing::info!(uid = by.uid, pid = by.pid, %source, "source switch");
-                                let _ = reloader.switch_source(source, leg);
-                            }
-                        } else if let Command::Estop { reason, by } = c {
-                            let who = by.map_or_else(
-                                || "unknown client".to_string(),
-                                |p| p.to_string(),
-                            );
-                            let tick = shared.heartbeat();
-                            let _ = events.try_send(Event::new(
-                                tick,
-                                crate::rt::monotonic_ns(),
-                                EventKind::Estop { reason: FaultReason::OperatorEstop },
-                                &format!("{reason} ({who})"),
-                            ));
-                        }
-                    }
-                    if deadline.is_some_and(|d| tokio::time::Instant::now() >= d) {
-                        stop("end of the bounded run", &mut stopping);
-                    }
-                    if shared.finished() {
+                    plane.poll(&commands);
+                    if plane.shared.finished() {
                         break;
                     }
                 }
                 _ = line.tick(), if status_line => {
-                    draw_status_line(&status.latest(), &shared);
+                    draw_status_line(&plane.status.latest(), &plane.shared);
                 }
-                _ = notify_status.tick(), if notifier.is_enabled() => {
-                    let now = status.latest();
-                    if !ready_sent && now.connected {
-                        ready_sent = true;
-                        let _ = notifier.ready(&summary_text(&now));
-                    } else {
-                        let _ = notifier.status(&summary_text(&now));
-                    }
-                    if let Some(w) = watchdog.as_mut() {
-                        let _ = w.poll(&notifier, shared.heartbeat(), std::time::Instant::now());
-                    }
-                }
+                _ = notify_status.tick(), if notifying => plane.notify_systemd(),
             }
         }
         if status_line {
             crate::terminal::STDERR.end_status();
         }
-        reloader.collect_retired();
+        plane.reloader.collect_retired();
         Ok::<(), anyhow::Error>(())
     })
+}
+
+/// What the control plane keeps between its wake-ups.
+struct Plane {
+    reloader: Reloader,
+    shared: Arc<LoopShared>,
+    status: StatusReader,
+    events: EventSender,
+    deadline: Option<std::time::Instant>,
+    status_line: bool,
+    notifier: Notifier,
+    watchdog: Option<HeartbeatWatchdog>,
+    ready_sent: bool,
+    stopping: bool,
+    last_seen: (SupervisorState, FaultReason),
+}
+
+impl Plane {
+    fn new(reloader: Reloader, options: PlaneOptions) -> Plane {
+        let period = Duration::from_nanos(reloader.current.realtime.period_ns);
+        let status = reloader.status.clone();
+        let last_seen = {
+            let s = status.latest();
+            (s.state, s.fault)
+        };
+        Plane {
+            shared: reloader.shared.clone(),
+            events: reloader.events.clone(),
+            status,
+            reloader,
+            deadline: options.duration.map(|d| std::time::Instant::now() + d),
+            status_line: options.status_line && std::io::stderr().is_terminal(),
+            notifier: options.notifier,
+            watchdog: crate::sdnotify::watchdog_interval()
+                .map(|interval| HeartbeatWatchdog::for_interval(interval, period)),
+            ready_sent: false,
+            stopping: false,
+            last_seen,
+        }
+    }
+
+    /// Asks the loop to stop (once) and records why.
+    fn stop(&mut self, why: &str) {
+        if self.stopping {
+            return;
+        }
+        self.stopping = true;
+        tracing::info!("stopping: {why}");
+        self.shared.request_stop();
+        self.record(EventKind::Stopping, why);
+    }
+
+    /// Best effort: a full event channel loses the event, not the run.
+    fn record(&self, kind: EventKind, message: &str) {
+        let tick = self.shared.heartbeat();
+        let _ = self
+            .events
+            .try_send(Event::new(tick, crate::rt::monotonic_ns(), kind, message));
+    }
+
+    /// The 5 ms housekeeping: retired handovers, the systemd watchdog, state changes, the
+    /// sockets' commands and the end of a bounded run.
+    fn poll(&mut self, commands: &crossbeam_channel::Receiver<Command>) {
+        self.reloader.collect_retired();
+        self.pet_watchdog();
+        let now = self.status.latest();
+        let seen = (now.state, now.fault);
+        if seen != self.last_seen {
+            log_state_change(self.last_seen, &now);
+            self.last_seen = seen;
+        }
+        while let Ok(c) = commands.try_recv() {
+            self.apply(c);
+        }
+        if self
+            .deadline
+            .is_some_and(|d| std::time::Instant::now() >= d)
+        {
+            self.stop("end of the bounded run");
+        }
+    }
+
+    /// The status server has already requested re-arms and e-stops from the loop and logged
+    /// who sent them; the e-stop's reason goes into the recording here (the loop records its
+    /// own re-arm event when it leaves the fault). Source switches are applied here.
+    fn apply(&mut self, command: Command) {
+        match command {
+            // A stop in progress takes no new path.
+            Command::Source { .. } if self.stopping => {}
+            Command::Source { source, leg, by } => {
+                tracing::info!(uid = by.uid, pid = by.pid, %source, "source switch");
+                let _ = self.reloader.switch_source(source, leg);
+            }
+            Command::Estop { reason, by } => {
+                let who = by.map_or_else(|| "unknown client".to_string(), |p| p.to_string());
+                self.record(
+                    EventKind::Estop {
+                        reason: FaultReason::OperatorEstop,
+                    },
+                    &format!("{reason} ({who})"),
+                );
+            }
+            Command::Rearm { .. } => {}
+        }
+    }
+
+    fn pet_watchdog(&mut self) {
+        if let Some(w) = self.watchdog.as_mut() {
+            let _ = w.poll(
+                &self.notifier,
+                self.shared.heartbeat(),
+                std::time::Instant::now(),
+            );
+        }
+    }
+
+    /// READY after the first valid state, STATUS every second after.
+    fn notify_systemd(&mut self) {
+        let now = self.status.latest();
+        if !self.ready_sent && now.connected {
+            self.ready_sent = true;
+            let _ = self.notifier.ready(&summary_text(&now));
+        } else {
+            let _ = self.notifier.status(&summary_text(&now));
+        }
+        self.pet_watchdog();
+    }
 }
 
 fn summary_text(status: &LoopStatus) -> String {

@@ -1,28 +1,20 @@
-//! The recorder thread: drains the RT loop's telemetry rings into an MCAP recording.
+//! The recording: the fan-out's sink ([`crate::fanout`]) that writes the RT loop's telemetry
+//! into an MCAP file.
 //!
-//! The RT loop pushes samples and events into wait-free SPSC rings and never waits; when the
-//! recorder falls behind, the rings fill and the loop drops and counts (see
-//! [`leg_loop::telemetry`]). This thread polls the rings every few milliseconds, writes each
-//! sample to four JSON channels, each event to `/events` and each streamed point a leg took to
-//! `/setpoints` ([`a1legd_api::recording::channels`]), closes a chunk
-//! every `flush_interval` so the file on disk is never far behind, and on stop drains what
-//! is left and writes the summary and footer ([`a1legd_api::recording::writer`]). A write error (disk full) ends
-//! the recording, not the daemon: the thread keeps draining so the RT loop's rings never
-//! stay full, and the error shows in the status. When the loop is dead and the orderly stop
-//! never comes, the last-gasp watchdog ends the recording the same way through a
+//! Each sample goes to four JSON channels, each event to `/events` and each streamed point a
+//! leg took to `/setpoints` ([`a1legd_api::recording::channels`]); a chunk is closed every
+//! `flush_interval` so the file on disk is never far behind, and at the end of the run the
+//! summary and footer are written ([`a1legd_api::recording::writer`]). A write error (disk
+//! full) ends the recording, not the daemon: the fan-out keeps draining so the RT loop's
+//! rings never stay full, and the error shows in the status. When the loop is dead and the
+//! orderly stop never comes, the last-gasp watchdog ends the recording the same way through a
 //! [`FinishHandle`], with a bounded wait.
-//!
-//! The recorder is also the telemetry fan-out: every sample and event it drains is offered,
-//! in the same time order, to each consumer's ring ([`crate::fanout::Feed`]: the live view,
-//! the ROS 2 interface), which drops
-//! and counts when the live view falls behind. The RT loop pushes once, whatever listens.
-//! Setpoint records only go to the file: the feeds have no use for them.
 //!
 //! Each run writes one file, `<dir>/<prefix>-YYYYMMDDTHHMMSSZ.mcap`. Besides the tick data it
 //! holds the leg's frame transforms (`/tf`, every [`TRANSFORMS_EVERY`] ticks) and the display
 //! URDF (`/robot_description`, once), so a recording opens in Foxglove as the live view does.
 
-use crate::fanout::Feed;
+use crate::fanout::{Drops, FanOut, Sink};
 use a1legd_api::recording::estimate_error::LegTruths;
 use a1legd_api::recording::robot_view::RobotView;
 use a1legd_api::recording::writer;
@@ -35,41 +27,24 @@ use std::collections::BTreeMap;
 use std::path::PathBuf;
 use std::sync::atomic::{AtomicBool, AtomicU64, Ordering};
 use std::sync::{Arc, Condvar, Mutex, PoisonError};
-use std::thread::JoinHandle;
 use std::time::{Duration, Instant};
 
-/// How the recorder runs.
+/// How the recording is made.
 #[derive(Debug)]
 pub struct RecorderConfig {
-    /// Directory for the recordings (created if missing); `None` drains the rings without
-    /// recording (the latest sample and the counters stay available).
+    /// Directory for the recordings (created if missing); `None` records nothing (the latest
+    /// sample and the counters stay available).
     pub dir: Option<PathBuf>,
     /// File name prefix.
     pub prefix: String,
     /// Close a chunk and hand it to the OS at least this often.
     pub flush_interval: Duration,
-    /// Sleep between drains when the rings are empty. With 4096 samples of ring at 1 kHz,
-    /// anything well below 4 s keeps up.
-    pub poll_interval: Duration,
     /// Written into the file's `a1legd` metadata record (config path, mode, host, ...).
     pub metadata: BTreeMap<String, String>,
     /// The leg's transforms and URDF go into the recording when set.
     pub view: Option<RobotView>,
-    /// Where every drained sample and event is offered next (the live view, ROS 2).
-    pub feeds: Vec<Feed>,
     /// The truth `/estimates` takes the estimates' error against, when known.
     pub truth: LegTruths,
-}
-
-/// Setpoint records drained at most at once (four legs at 1 kHz for a quarter second).
-const SETPOINT_BATCH: usize = 1024;
-
-/// Which kind of item the merge of a drain writes next.
-#[derive(Clone, Copy, Debug, PartialEq, Eq, PartialOrd, Ord)]
-enum Next {
-    Event,
-    Setpoint,
-    Sample,
 }
 
 /// Ticks between two `/tf` messages in a recording (100 Hz at 1 kHz: a 3D view needs no
@@ -82,16 +57,14 @@ impl Default for RecorderConfig {
             dir: None,
             prefix: "a1legd".to_string(),
             flush_interval: Duration::from_secs(1),
-            poll_interval: Duration::from_millis(5),
             metadata: BTreeMap::new(),
             view: None,
-            feeds: Vec::new(),
             truth: Default::default(),
         }
     }
 }
 
-/// Counters shared between the recorder thread and status readers.
+/// Counters shared between the recording (on the fan-out's thread) and status readers.
 #[derive(Debug)]
 pub struct RecorderStats {
     samples_written: AtomicU64,
@@ -166,7 +139,13 @@ impl RecorderStats {
     }
 }
 
-/// How the recorder thread ended, as [`FinishHandle::finish_within`] reports it.
+impl crate::status::StatusPart for RecorderStats {
+    fn report(&self, response: &mut a1legd_api::status::Response) {
+        response.recorder = Some(self.counters());
+    }
+}
+
+/// How the recording ended, as [`FinishHandle::finish_within`] reports it.
 #[derive(Debug, Clone, PartialEq, Eq)]
 pub enum FinishOutcome {
     /// The rings were drained and the summary and footer written (and synced).
@@ -179,15 +158,24 @@ pub enum FinishOutcome {
     TimedOut,
 }
 
-/// Where the recorder thread leaves its [`FinishOutcome`].
+/// Where the recording leaves its [`FinishOutcome`].
 #[derive(Debug, Default)]
 struct Ended {
     outcome: Mutex<Option<FinishOutcome>>,
     changed: Condvar,
+    /// Why the file could not be finished, for [`Recorder::stop`].
+    error: Mutex<Option<RecordingError>>,
 }
 
-/// Lets a thread other than the [`Recorder`]'s owner end the recording: the last-gasp
-/// watchdog, when the loop is dead and the orderly [`Recorder::stop`] will never run.
+impl Ended {
+    fn set(&self, outcome: FinishOutcome) {
+        *self.outcome.lock().unwrap_or_else(PoisonError::into_inner) = Some(outcome);
+        self.changed.notify_all();
+    }
+}
+
+/// Lets a thread other than the fan-out's owner end the recording: the last-gasp watchdog,
+/// when the loop is dead and the orderly stop will never run.
 #[derive(Debug, Clone)]
 pub struct FinishHandle {
     stop: Arc<AtomicBool>,
@@ -195,7 +183,7 @@ pub struct FinishHandle {
 }
 
 impl FinishHandle {
-    /// Asks the recorder thread to drain the rings and finish the file, and waits at most
+    /// Asks the fan-out to drain the rings and finish the file, and waits at most
     /// `timeout` for it. Samples the RT loop pushes after the request may be left out.
     pub fn finish_within(&self, timeout: Duration) -> FinishOutcome {
         self.stop.store(true, Ordering::Release);
@@ -213,18 +201,68 @@ impl FinishHandle {
     }
 }
 
-/// The running recorder thread.
-pub struct Recorder {
-    stop: Arc<AtomicBool>,
-    ended: Arc<Ended>,
+/// What the owner of a recording keeps while the fan-out writes it: its counters, its file
+/// and how it ended.
+#[derive(Debug, Clone)]
+pub struct RecordingHandle {
     stats: Arc<RecorderStats>,
+    ended: Arc<Ended>,
     path: Option<PathBuf>,
-    thread: Option<JoinHandle<Result<Option<RecordingSummary>, RecordingError>>>,
+}
+
+impl RecordingHandle {
+    /// Shared counters, for the status socket.
+    pub fn stats(&self) -> Arc<RecorderStats> {
+        self.stats.clone()
+    }
+
+    /// The recording file, when recording is enabled.
+    pub fn path(&self) -> Option<&std::path::Path> {
+        self.path.as_deref()
+    }
+
+    /// A handle that ends the recording from another thread by stopping `fanout`.
+    pub fn finish_handle(&self, fanout: &FanOut) -> FinishHandle {
+        FinishHandle {
+            stop: fanout.stop_flag(),
+            ended: self.ended.clone(),
+        }
+    }
+
+    /// How the recording ended, once the fan-out finished it: the summary (`None` when not
+    /// recording, or when a write error had already ended it: the status says which).
+    pub fn result(&self) -> Result<Option<RecordingSummary>, RecordingError> {
+        if let Some(e) = self
+            .ended
+            .error
+            .lock()
+            .unwrap_or_else(PoisonError::into_inner)
+            .take()
+        {
+            return Err(e);
+        }
+        match &*self
+            .ended
+            .outcome
+            .lock()
+            .unwrap_or_else(PoisonError::into_inner)
+        {
+            Some(FinishOutcome::Finished(summary)) => Ok(Some(summary.clone())),
+            _ => Ok(None),
+        }
+    }
+}
+
+/// A recording on a fan-out of its own (offline tools, tests; the daemon's fan-out also
+/// feeds the live view and ROS 2).
+pub struct Recorder {
+    fanout: FanOut,
+    handle: RecordingHandle,
 }
 
 impl Recorder {
     /// Creates the recording file (errors surface here, before the loop starts) and starts
-    /// the thread draining `telemetry`.
+    /// the fan-out draining `telemetry` into it.
     pub fn start(
         config: RecorderConfig,
         telemetry: TelemetryConsumer,
@@ -238,341 +276,121 @@ impl Recorder {
         telemetry: TelemetryConsumer,
         time_base: TimeBase,
     ) -> Result<Recorder, RecordingError> {
-        let stats = Arc::new(RecorderStats::new(telemetry.dropped.clone()));
-        let mut recording = match &config.dir {
-            Some(dir) => Some(writer::create_in_dir(
-                dir,
-                &config.prefix,
-                time_base,
-                &config.metadata,
-            )?),
-            None => None,
-        };
-        if let Some(r) = recording.as_mut() {
-            r.set_estimate_truth(config.truth.clone());
-        }
-        let path = recording.as_ref().map(|r| r.path().to_path_buf());
-        if let Some(r) = &recording {
-            *stats.bytes.lock().unwrap_or_else(PoisonError::into_inner) = Some(r.bytes_counter());
-            stats.set_info(|i| {
-                i.path = Some(r.path().to_path_buf());
-                i.recording = true;
-            });
-        }
-        let stop = Arc::new(AtomicBool::new(false));
-        let ended = Arc::new(Ended::default());
-        let worker = Worker {
+        let (recording, handle) = Recording::create(config, telemetry.dropped.clone(), time_base)?;
+        let fanout = FanOut::start(
             telemetry,
-            recording,
-            stats: stats.clone(),
-            stop: stop.clone(),
-            ended: ended.clone(),
-            flush_interval: config.flush_interval,
-            poll_interval: config.poll_interval,
-            samples: Vec::with_capacity(1024),
-            events: Vec::with_capacity(64),
-            setpoints: Vec::with_capacity(SETPOINT_BATCH),
-            released: Vec::with_capacity(SETPOINT_BATCH),
-            newest_sample_tick: None,
-            flushing: false,
-            view: config.view,
-            described: false,
-            feeds: config.feeds,
-        };
-        let thread = std::thread::Builder::new()
-            .name("a1legd-recorder".into())
-            .stack_size(crate::rt::SERVICE_THREAD_STACK)
-            .spawn(move || worker.run())
-            .map_err(|source| RecordingError::CreateFile {
-                path: path.clone().unwrap_or_default(),
-                source,
-            })?;
-        Ok(Recorder {
-            stop,
-            ended,
-            stats,
-            path,
-            thread: Some(thread),
-        })
+            vec![Box::new(recording)],
+            crate::fanout::POLL_INTERVAL,
+        )
+        .map_err(|source| RecordingError::CreateFile {
+            path: handle.path.clone().unwrap_or_default(),
+            source,
+        })?;
+        Ok(Recorder { fanout, handle })
     }
 
-    /// Shared counters, for the status socket.
     pub fn stats(&self) -> Arc<RecorderStats> {
-        self.stats.clone()
+        self.handle.stats()
     }
 
     /// A handle that can finish the recording from another thread.
     pub fn finish_handle(&self) -> FinishHandle {
-        FinishHandle {
-            stop: self.stop.clone(),
-            ended: self.ended.clone(),
-        }
+        self.handle.finish_handle(&self.fanout)
     }
 
-    /// The recording file, when recording is enabled.
     pub fn path(&self) -> Option<&std::path::Path> {
-        self.path.as_deref()
+        self.handle.path()
     }
 
     /// Drains what is left in the rings, finishes the file and joins the thread. Call it
     /// after the RT loop has pushed its last sample.
-    pub fn stop(mut self) -> Result<Option<RecordingSummary>, RecordingError> {
-        self.stop.store(true, Ordering::Release);
-        match self.thread.take() {
-            Some(t) => t.join().map_err(|_| RecordingError::ThreadPanicked)?,
-            None => Ok(None),
+    pub fn stop(self) -> Result<Option<RecordingSummary>, RecordingError> {
+        if !self.fanout.stop() {
+            return Err(RecordingError::ThreadPanicked);
         }
+        self.handle.result()
     }
 }
 
-impl Drop for Recorder {
-    fn drop(&mut self) {
-        self.stop.store(true, Ordering::Release);
-        if let Some(t) = self.thread.take() {
-            let _ = t.join();
-        }
-    }
-}
-
-struct Worker {
-    telemetry: TelemetryConsumer,
+/// The sink that writes the file.
+pub struct Recording {
     recording: Option<McapRecording>,
     stats: Arc<RecorderStats>,
-    stop: Arc<AtomicBool>,
     ended: Arc<Ended>,
-    flush_interval: Duration,
-    poll_interval: Duration,
-    samples: Vec<Sample>,
-    events: Vec<Event>,
-    /// Setpoint records drained and not written yet (those of a tick that may still be
-    /// pushing its records stay here until a later tick shows).
-    setpoints: Vec<SetpointRecord>,
-    /// The records a drain writes (reused).
-    released: Vec<SetpointRecord>,
-    /// The newest tick a sample was drained of.
-    newest_sample_tick: Option<u64>,
-    /// The last drains: every record held back is written.
-    flushing: bool,
     view: Option<RobotView>,
     /// Whether `/robot_description` was written.
     described: bool,
-    feeds: Vec<Feed>,
+    flush_interval: Duration,
+    last_flush: Instant,
+    /// The newest sample handed on, published after each pass.
+    latest: Option<Sample>,
 }
 
-impl Worker {
-    fn run(mut self) -> Result<Option<RecordingSummary>, RecordingError> {
-        let mut last_flush = Instant::now();
-        loop {
-            // Read the flag before draining: whatever was pushed before stop() was called
-            // is then drained by this pass.
-            let stopping = self.stop.load(Ordering::Acquire);
-            let drained = self.drain_once();
-            if last_flush.elapsed() >= self.flush_interval {
-                self.with_recording(|r| r.flush());
-                last_flush = Instant::now();
+impl Recording {
+    /// Creates the file (none when `config.dir` is `None`); returns the sink for the fan-out
+    /// and the handle for its owner.
+    pub fn create(
+        config: RecorderConfig,
+        dropped: Arc<DropCounters>,
+        time_base: TimeBase,
+    ) -> Result<(Recording, RecordingHandle), RecordingError> {
+        let stats = Arc::new(RecorderStats::new(dropped));
+        let recording = match &config.dir {
+            Some(dir) => {
+                let mut r =
+                    writer::create_in_dir(dir, &config.prefix, time_base, &config.metadata)?;
+                r.set_estimate_truth(config.truth.clone());
+                *stats.bytes.lock().unwrap_or_else(PoisonError::into_inner) =
+                    Some(r.bytes_counter());
+                stats.set_info(|i| {
+                    i.path = Some(r.path().to_path_buf());
+                    i.recording = true;
+                });
+                Some(r)
             }
-            if stopping || self.producers_gone() {
-                // Loop until the rings are empty (a large backlog takes several batches).
-                self.flushing = true;
-                while self.drain_once() > 0 {}
-                break;
-            }
-            if drained == 0 {
-                std::thread::sleep(self.poll_interval);
-            }
-        }
-        self.stats.set_info(|i| i.recording = false);
-        let result = match self.recording.take() {
-            Some(r) => r.finish().map(Some),
-            None => Ok(None),
+            None => None,
         };
-        let outcome = match &result {
-            Ok(Some(summary)) => {
-                self.stats.set_info(|i| i.finished = true);
-                FinishOutcome::Finished(summary.clone())
-            }
-            Ok(None) => match self.stats.counters().error {
-                Some(text) => FinishOutcome::Failed(text),
-                None => FinishOutcome::NotRecording,
-            },
-            Err(e) => {
-                let text = e.to_string();
-                self.stats.set_info(|i| i.error = Some(text.clone()));
-                FinishOutcome::Failed(text)
-            }
+        let ended = Arc::new(Ended::default());
+        let handle = RecordingHandle {
+            stats: stats.clone(),
+            ended: ended.clone(),
+            path: recording.as_ref().map(|r| r.path().to_path_buf()),
         };
-        *self
-            .ended
-            .outcome
-            .lock()
-            .unwrap_or_else(PoisonError::into_inner) = Some(outcome);
-        self.ended.changed.notify_all();
-        result
+        let sink = Recording {
+            recording,
+            stats,
+            ended,
+            view: config.view,
+            described: false,
+            flush_interval: config.flush_interval,
+            last_flush: Instant::now(),
+            latest: None,
+        };
+        Ok((sink, handle))
     }
 
-    /// Whether every producer is gone and nothing is left (then the run is over).
-    fn producers_gone(&mut self) -> bool {
-        if !(self.telemetry.samples.is_abandoned()
-            && self.telemetry.rt_events.is_abandoned()
-            && self.telemetry.setpoints.is_abandoned()
-            && self.telemetry.samples.is_empty()
-            && self.telemetry.rt_events.is_empty()
-            && self.telemetry.setpoints.is_empty())
-        {
-            return false;
-        }
-        match self.telemetry.events.try_recv() {
-            Err(crossbeam_channel::TryRecvError::Disconnected) => true,
-            Err(crossbeam_channel::TryRecvError::Empty) => false,
-            Ok(e) => {
-                // Keep it for the next drain.
-                self.events.push(e);
-                false
-            }
-        }
-    }
-
-    /// Drains at most one batch of samples and of setpoint records and all pending events,
-    /// writes them in log-time order; returns how many items were drained.
-    fn drain_once(&mut self) -> usize {
-        const BATCH: usize = 1024;
-        while self.samples.len() < BATCH {
-            match self.telemetry.samples.pop() {
-                Ok(s) => self.samples.push(s),
-                Err(_) => break,
-            }
-        }
-        while let Ok(e) = self.telemetry.rt_events.pop() {
-            self.events.push(e);
-        }
-        while let Ok(e) = self.telemetry.events.try_recv() {
-            self.events.push(e);
-        }
-        let held = self.setpoints.len();
-        while self.setpoints.len() < held + SETPOINT_BATCH {
-            match self.telemetry.setpoints.pop() {
-                Ok(r) => self.setpoints.push(r),
-                Err(_) => break,
-            }
-        }
-        let drained = self.samples.len() + self.events.len() + self.setpoints.len() - held;
-        if drained == 0 && !(self.flushing && held > 0) {
-            return 0;
-        }
-        if let Some(tick) = self.samples.iter().map(|s| s.tick).max() {
-            self.newest_sample_tick = self.newest_sample_tick.max(Some(tick));
-        }
-        self.release_setpoints();
-        if let Some(last) = self.samples.last() {
+    fn publish_latest(&self) {
+        if self.latest.is_some() {
             *self
                 .stats
                 .latest
                 .lock()
-                .unwrap_or_else(PoisonError::into_inner) = Some(*last);
+                .unwrap_or_else(PoisonError::into_inner) = self.latest;
         }
-        // Events from the control plane may be older than the newest sample; merge by time
-        // so streaming readers see log times in order.
-        self.events.sort_by_key(|e| e.time_ns);
-        let samples = std::mem::take(&mut self.samples);
-        let events = std::mem::take(&mut self.events);
-        let points = std::mem::take(&mut self.released);
-        let dropped_samples = self.telemetry.dropped.samples.load(Ordering::Relaxed);
-        let dropped_events = self.telemetry.dropped.events.load(Ordering::Relaxed);
-        let (mut si, mut ei, mut pi) = (0, 0, 0);
-        loop {
-            // The earliest next item; on a tie an event, then a point (it arrived before the
-            // tick that took it), then a sample.
-            let next = [
-                (events.get(ei).map(|e| e.time_ns), Next::Event),
-                (points.get(pi).map(|p| p.arrival_ns), Next::Setpoint),
-                (samples.get(si).map(|s| s.time_ns), Next::Sample),
-            ]
-            .into_iter()
-            .filter_map(|(t, next)| Some((t?, next)))
-            .min();
-            let Some((_, next)) = next else {
-                break;
-            };
-            match next {
-                Next::Setpoint => {
-                    let p = points[pi];
-                    pi += 1;
-                    if self.with_recording(|r| r.write_setpoint(&p)) {
-                        self.stats.setpoints_written.fetch_add(1, Ordering::Relaxed);
-                    }
-                }
-                Next::Event => {
-                    let e = events[ei];
-                    ei += 1;
-                    for feed in &mut self.feeds {
-                        feed.offer_event(&e);
-                    }
-                    if self.with_recording(|r| r.write_event(&e)) {
-                        self.stats.events_written.fetch_add(1, Ordering::Relaxed);
-                    }
-                }
-                Next::Sample => {
-                    let s = samples[si];
-                    si += 1;
-                    for feed in &mut self.feeds {
-                        feed.offer_sample(&s, dropped_samples, dropped_events);
-                    }
-                    if self.write_sample(&s, dropped_samples, dropped_events) {
-                        self.stats.samples_written.fetch_add(1, Ordering::Relaxed);
-                    } else {
-                        self.stats
-                            .samples_not_recorded
-                            .fetch_add(1, Ordering::Relaxed);
-                    }
-                }
-            }
-        }
-        self.samples = samples;
-        self.events = events;
-        self.released = points;
-        self.samples.clear();
-        self.events.clear();
-        self.released.clear();
-        drained
-    }
-
-    /// Moves the held setpoint records that are complete to `released`, in arrival order.
-    /// The loop pushes a tick's records after its samples, one by one: once a record or a
-    /// sample of a later tick is seen, that tick's records are all in, and the points a later
-    /// tick takes arrived later. Writing a tick's records only then keeps `/setpoints` in
-    /// log-time order across drains.
-    fn release_setpoints(&mut self) {
-        let later = self
-            .setpoints
-            .iter()
-            .map(|r| r.tick)
-            .max()
-            .max(self.newest_sample_tick);
-        let all = self.flushing;
-        let released = &mut self.released;
-        self.setpoints.retain(|r| {
-            let complete = all || later.is_some_and(|t| r.tick < t);
-            if complete {
-                released.push(*r);
-            }
-            !complete
-        });
-        // Stable: a message's points (one arrival) keep the loop's leg order.
-        self.released.sort_by_key(|r| r.arrival_ns);
     }
 
     /// Writes a sample's four messages and, every [`TRANSFORMS_EVERY`] ticks, the leg's
     /// transforms (the URDF before the first). Returns whether the sample was written.
-    fn write_sample(&mut self, s: &Sample, dropped_samples: u64, dropped_events: u64) -> bool {
+    fn write_sample(&mut self, s: &Sample, drops: Drops) -> bool {
         let Some(view) = self.view.take() else {
-            return self.with_recording(|r| r.write_sample(s, dropped_samples, dropped_events));
+            return self.with_recording(|r| r.write_sample(s, drops.samples, drops.events));
         };
         if !self.described {
             self.described =
                 self.with_recording(|r| r.write_robot_description(s.time_ns, view.urdf()));
         }
         let written = self.with_recording(|r| {
-            r.write_sample(s, dropped_samples, dropped_events)?;
+            r.write_sample(s, drops.samples, drops.events)?;
             if s.tick.is_multiple_of(TRANSFORMS_EVERY) {
                 r.write_transforms(&view, s.leg, s.time_ns, &s.q)?;
             }
@@ -607,6 +425,71 @@ impl Worker {
                 false
             }
         }
+    }
+
+    /// Writes the summary and footer; what the run's end was.
+    fn finish_file(&mut self) -> FinishOutcome {
+        let Some(recording) = self.recording.take() else {
+            return match self.stats.counters().error {
+                Some(text) => FinishOutcome::Failed(text),
+                None => FinishOutcome::NotRecording,
+            };
+        };
+        match recording.finish() {
+            Ok(summary) => {
+                self.stats.set_info(|i| i.finished = true);
+                FinishOutcome::Finished(summary)
+            }
+            Err(e) => {
+                let text = e.to_string();
+                self.stats.set_info(|i| i.error = Some(text.clone()));
+                *self
+                    .ended
+                    .error
+                    .lock()
+                    .unwrap_or_else(PoisonError::into_inner) = Some(e);
+                FinishOutcome::Failed(text)
+            }
+        }
+    }
+}
+
+impl Sink for Recording {
+    fn sample(&mut self, sample: &Sample, drops: Drops) {
+        self.latest = Some(*sample);
+        let counter = if self.write_sample(sample, drops) {
+            &self.stats.samples_written
+        } else {
+            &self.stats.samples_not_recorded
+        };
+        counter.fetch_add(1, Ordering::Relaxed);
+    }
+
+    fn event(&mut self, event: &Event) {
+        if self.with_recording(|r| r.write_event(event)) {
+            self.stats.events_written.fetch_add(1, Ordering::Relaxed);
+        }
+    }
+
+    fn setpoint(&mut self, record: &SetpointRecord) {
+        if self.with_recording(|r| r.write_setpoint(record)) {
+            self.stats.setpoints_written.fetch_add(1, Ordering::Relaxed);
+        }
+    }
+
+    fn after_drain(&mut self) {
+        self.publish_latest();
+        if self.last_flush.elapsed() >= self.flush_interval {
+            self.with_recording(|r| r.flush());
+            self.last_flush = Instant::now();
+        }
+    }
+
+    fn finish(&mut self) {
+        self.publish_latest();
+        self.stats.set_info(|i| i.recording = false);
+        let outcome = self.finish_file();
+        self.ended.set(outcome);
     }
 }
 
@@ -803,60 +686,6 @@ mod tests {
         let mut kept = all[..8].to_vec();
         kept.sort_by_key(|p| p.arrival_ns);
         assert_eq!(read_recording(&summary.path).unwrap().setpoints, kept);
-    }
-
-    /// A worker of no file on `consumer` (its drains are driven by the test).
-    fn worker(consumer: TelemetryConsumer) -> Worker {
-        Worker {
-            stats: Arc::new(RecorderStats::new(consumer.dropped.clone())),
-            telemetry: consumer,
-            recording: None,
-            stop: Arc::new(AtomicBool::new(false)),
-            ended: Arc::new(Ended::default()),
-            flush_interval: Duration::from_secs(1),
-            poll_interval: Duration::from_millis(5),
-            samples: Vec::new(),
-            events: Vec::new(),
-            setpoints: Vec::new(),
-            released: Vec::new(),
-            newest_sample_tick: None,
-            flushing: false,
-            view: None,
-            described: false,
-            feeds: Vec::new(),
-        }
-    }
-
-    #[test]
-    fn a_tick_whose_records_may_still_come_is_held_until_a_later_tick_shows() {
-        let (_rt, consumer, _events_tx) = telemetry::channel(8, 4);
-        let mut w = worker(consumer);
-        let (a, b) = (points(STREAM_FROM), points(STREAM_FROM + 2));
-        // Tick 100's two records and the first of tick 102's: the loop may be pushing the
-        // second.
-        w.setpoints = vec![a[0], a[1], b[0]];
-        w.release_setpoints();
-        // Tick 100's, in arrival order (RL's came first); tick 102's kept.
-        assert_eq!(w.released, [a[1], a[0]]);
-        assert_eq!(w.setpoints, [b[0]]);
-        w.released.clear();
-        // Nothing new: still held.
-        w.release_setpoints();
-        assert!(w.released.is_empty());
-        // A sample of a later tick: tick 102's records are all in.
-        w.newest_sample_tick = Some(STREAM_FROM + 3);
-        w.setpoints.push(b[1]);
-        w.release_setpoints();
-        assert_eq!(w.released, [b[1], b[0]]);
-        assert!(w.setpoints.is_empty());
-        w.released.clear();
-        // The last drains write whatever is held.
-        let c = points(STREAM_FROM + 4);
-        w.setpoints = c.clone();
-        w.flushing = true;
-        w.release_setpoints();
-        assert_eq!(w.released, [c[1], c[0]]);
-        assert!(w.setpoints.is_empty());
     }
 
     #[test]

@@ -97,6 +97,12 @@ impl Ros2Stats {
     }
 }
 
+impl crate::status::StatusPart for Ros2Stats {
+    fn report(&self, response: &mut a1legd_api::status::Response) {
+        response.ros2 = Some(self.counters());
+    }
+}
+
 impl Ros2Bridge {
     /// Joins the DDS domain (errors surface here) and starts the thread; returns the feed the
     /// recorder offers every drained item to.

@@ -74,6 +74,12 @@ pub struct SetpointSocketStats {
     last_refusal: Mutex<Option<String>>,
 }
 
+impl crate::status::StatusPart for SetpointSocketStats {
+    fn report(&self, response: &mut a1legd_api::status::Response) {
+        response.local_setpoints = Some(self.counters());
+    }
+}
+
 impl SetpointSocketStats {
     /// The counters now.
     pub fn counters(&self) -> SetpointSocketCounters {

@@ -32,9 +32,6 @@
 
 pub mod peer;
 
-use crate::live::LiveStats;
-use crate::recorder::RecorderStats;
-use crate::ros2::Ros2Stats;
 use a1legd_api::status::{
     IO_TIMEOUT, MAX_CLIENTS, MAX_REQUEST_BYTES, Request, Response, StatusProvider,
     TOO_MANY_CLIENTS, parse_request,
@@ -93,14 +90,15 @@ pub struct StatusServerConfig {
     pub commands: crossbeam_channel::Sender<Command>,
     /// Who may re-arm.
     pub rearm: RearmPolicy,
-    /// The recorder's counters, reported next to the snapshot.
-    pub recorder: Option<Arc<RecorderStats>>,
-    /// The live view's counters, when it runs.
-    pub live: Option<Arc<LiveStats>>,
-    /// The ROS 2 interface's counters, when it runs.
-    pub ros2: Option<Arc<Ros2Stats>>,
-    /// The local setpoint socket's counters, when it is served.
-    pub local_setpoints: Option<Arc<crate::setpoint_socket::SetpointSocketStats>>,
+    /// The running services' counters (the recording, the live view, ROS 2, the setpoint
+    /// socket), each reported next to the snapshot.
+    pub parts: Vec<Arc<dyn StatusPart>>,
+}
+
+/// A service's counters in the status response: each service fills its own part, so the
+/// server knows none of them.
+pub trait StatusPart: Send + Sync {
+    fn report(&self, response: &mut Response);
 }
 
 /// The connections being served, so that shutdown can end them and wait for their threads.
@@ -441,15 +439,17 @@ pub fn answer(line: &[u8], peer: Option<Peer>, config: &StatusServerConfig) -> R
         Err(e) => return Response::error(e),
     };
     match request {
-        Request::Status => Response {
-            ok: true,
-            status: Some((config.provider)()),
-            recorder: config.recorder.as_ref().map(|r| r.counters()),
-            live: config.live.as_ref().map(|l| l.counters()),
-            ros2: config.ros2.as_ref().map(|r| r.counters()),
-            local_setpoints: config.local_setpoints.as_ref().map(|l| l.counters()),
-            ..Response::default()
-        },
+        Request::Status => {
+            let mut response = Response {
+                ok: true,
+                status: Some((config.provider)()),
+                ..Response::default()
+            };
+            for part in &config.parts {
+                part.report(&mut response);
+            }
+            response
+        }
         Request::Estop { reason } => estop(reason, peer, config),
         Request::Rearm => rearm(peer, config),
         Request::Source { source, leg } => switch_source(source, leg, peer, config),

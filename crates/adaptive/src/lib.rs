@@ -18,6 +18,7 @@ mod gram;
 pub mod identifiable;
 pub mod layout;
 mod monitor;
+mod point;
 pub mod reference;
 pub mod spline;
 pub mod support;

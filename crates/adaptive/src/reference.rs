@@ -4,13 +4,7 @@
 use nalgebra::{Matrix2, Vector3};
 use serde::{Deserialize, Serialize};
 
-/// Position, velocity and acceleration of a trajectory at one instant (per joint).
-#[derive(Debug, Clone, Copy, PartialEq)]
-pub struct TrajectoryPoint {
-    pub q: Vector3<f64>,
-    pub dq: Vector3<f64>,
-    pub ddq: Vector3<f64>,
-}
+pub use crate::point::TrajectoryPoint;
 
 /// q_r,i(t) = offset_i + amplitude_i sin(2 pi frequency_i t).
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]

@@ -7,7 +7,7 @@
 //! polynomial rather than by sampling, so [`SplinePath::check_limits`] can refuse a path whose
 //! overshoot between two knots would leave the joint limits.
 
-use crate::reference::TrajectoryPoint;
+use crate::point::TrajectoryPoint;
 use nalgebra::Vector3;
 use serde::{Deserialize, Serialize};
 

@@ -7,10 +7,10 @@
 //! plane's thread, never in the loop.
 
 use crate::estimation::EstimationParams;
+use crate::names::JOINTS;
 use crate::names::{ControllerMode, FaultScope, PathSource};
 use crate::stream::StreamParams;
 use crate::supervisor::SupervisorParams;
-use crate::telemetry::JOINTS;
 use a1_proto::{Leg, MotorCmd, NUM_LEG_MOTORS, Robot};
 use adaptive::Controller;
 use adaptive::reference::PathReference;
@@ -18,8 +18,7 @@ use adaptive::reference::PathReference;
 /// The legs of a robot, indexed by [`Leg::index`]: `None` for a leg the loop does not drive.
 pub type PerLeg<T> = [Option<T>; LEGS];
 
-/// Legs of the robot.
-pub const LEGS: usize = 4;
+pub use crate::names::LEGS;
 
 /// Everything the loop needs from a configuration. Fixed size but for a path of points, which
 /// is shared ([`PathReference::Points`]): the loop swaps parameters and sends the old ones

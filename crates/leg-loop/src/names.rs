@@ -1,6 +1,11 @@
 //! The loop's enums, each defined once with its list of values and their names. The status
 //! JSON, the recording's schema and the configuration parser all use these lists and names.
 
+/// Legs of the robot.
+pub const LEGS: usize = 4;
+/// Joints of one leg (hip, thigh, calf).
+pub const JOINTS: usize = 3;
+
 /// Defines a field-less enum with `ALL` (every value, in order), `as_str` / `from_name` (its
 /// snake_case name), `Display`, and serde as that name.
 macro_rules! named_enum {

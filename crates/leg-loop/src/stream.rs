@@ -17,9 +17,7 @@
 // Joint loops index several parallel fixed-size arrays at once.
 #![allow(clippy::needless_range_loop)]
 
-use crate::handover::LEGS;
-use crate::names::{PathSource, SetpointRefusal, StreamTimeout};
-use crate::telemetry::JOINTS;
+use crate::names::{JOINTS, LEGS, PathSource, SetpointRefusal, StreamTimeout};
 use std::sync::Arc;
 use std::sync::atomic::{AtomicU64, Ordering};
 

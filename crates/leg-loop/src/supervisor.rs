@@ -11,8 +11,8 @@
 // Joint loops index several parallel fixed-size arrays at once.
 #![allow(clippy::needless_range_loop)]
 
+use crate::names::JOINTS;
 use crate::names::{FaultReason, SupervisorState};
-use crate::telemetry::JOINTS;
 
 /// Safety and sequencing parameters, all fixed size (copied into the RT loop).
 #[derive(Debug, Clone, Copy, PartialEq)]

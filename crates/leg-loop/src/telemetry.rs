@@ -13,8 +13,7 @@ use serde::{Deserialize, Serialize};
 use std::sync::Arc;
 use std::sync::atomic::{AtomicU64, Ordering};
 
-/// Joints of one leg (hip, thigh, calf).
-pub const JOINTS: usize = 3;
+pub use crate::names::JOINTS;
 /// Leading estimates carried in every sample (parameter vectors longer than this are cut):
 /// the tuned preset's 39 fit, so the live view and the recorder see every estimate and can
 /// tell how far they are from the truth when it is known.

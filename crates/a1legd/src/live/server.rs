@@ -1,7 +1,6 @@
 //! The live view's thread: a current-thread tokio runtime that hosts the SDK's WebSocket
 //! server and, between the server's own tasks, drains the feed ring and logs each item.
 
-use super::{BACKLOG_MESSAGES, LiveRates};
 use crate::fanout::{ConsumerThread, FEED_CAPACITY, Feed, FeedItem};
 use a1legd_api::recording::TimeBase;
 use a1legd_api::recording::channels::{
@@ -19,6 +18,26 @@ use std::net::SocketAddr;
 use std::sync::Arc;
 use std::sync::atomic::{AtomicBool, AtomicU64, Ordering};
 use std::time::Duration;
+
+/// Messages the SDK queues per client before it drops the oldest.
+pub const BACKLOG_MESSAGES: usize = 1024;
+
+/// How often each kind of message is published, in ticks (1 = every tick).
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub struct LiveRates {
+    /// `/state`, `/command` and `/timing`.
+    pub state_every: u64,
+    /// `/estimates`.
+    pub estimates_every: u64,
+    /// `/tf`.
+    pub transforms_every: u64,
+}
+
+impl LiveRates {
+    fn due(every: u64, tick: u64) -> bool {
+        tick.is_multiple_of(every.max(1))
+    }
+}
 
 /// Sleep between two drains of the feed ring (a 1 kHz loop fills 5 items meanwhile).
 pub(super) const POLL_INTERVAL: Duration = Duration::from_millis(5);
@@ -65,6 +84,12 @@ impl LiveStats {
             clients: self.clients.load(Ordering::Relaxed),
             dropped: self.dropped.load(Ordering::Relaxed),
         }
+    }
+}
+
+impl crate::status::StatusPart for LiveStats {
+    fn report(&self, response: &mut a1legd_api::status::Response) {
+        response.live = Some(self.counters());
     }
 }
 
@@ -344,5 +369,19 @@ impl Publisher {
     fn log(&self, slot: usize, time_ns: u64, data: &[u8]) {
         let log_time = self.time_base.log_time(time_ns);
         self.channels[slot].log_with_meta(data, PartialMetadata::with_log_time(log_time));
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn rates_pick_every_nth_tick() {
+        let due: Vec<u64> = (0..25).filter(|&t| LiveRates::due(10, t)).collect();
+        assert_eq!(due, [0, 10, 20]);
+        assert!((0..5).all(|t| LiveRates::due(1, t)));
+        // A zero (refused by the config) never divides by zero here.
+        assert!(LiveRates::due(0, 7));
     }
 }

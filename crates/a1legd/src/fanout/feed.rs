@@ -1,9 +1,8 @@
-//! The telemetry fan-out: the recorder drains the RT loop's rings and offers every sample and
-//! event, in time order, to each consumer's own wait-free ring (the live view, the ROS 2
-//! interface). An offer never waits: a full ring drops the item and counts it, so a consumer
-//! that falls behind costs the recorder nothing and the loop less than nothing (the loop
-//! pushes once, into the recorder's ring, whoever listens).
+//! A sink for a consumer on its own thread (the live view, the ROS 2 interface): the fan-out
+//! offers each item to the consumer's wait-free ring. An offer never waits: a full ring
+//! drops the item and counts it, so a consumer that falls behind costs the fan-out nothing.
 
+use super::sink::{Drops, Sink};
 use leg_loop::telemetry::{Event, Sample};
 use std::sync::Arc;
 use std::sync::atomic::{AtomicBool, AtomicU64, Ordering};
@@ -14,7 +13,7 @@ use std::thread::JoinHandle;
 /// memory (1024 were 672 KiB).
 pub const FEED_CAPACITY: usize = 512;
 
-/// What the recorder hands on: a drained sample (with the drop counters of the moment, as
+/// What a feed hands on: a drained sample (with the drop counters of the moment, as
 /// `/timing` carries them) or an event.
 // Items live by value in the preallocated ring: boxing the sample would allocate per item.
 #[allow(clippy::large_enum_variant)]
@@ -28,7 +27,7 @@ pub enum FeedItem {
     Event(Event),
 }
 
-/// The recorder's side of one consumer's ring.
+/// The fan-out's side of one consumer's ring.
 pub struct Feed {
     items: rtrb::Producer<FeedItem>,
     dropped: Arc<AtomicU64>,
@@ -54,22 +53,24 @@ impl Feed {
         (feed, consumer, dropped)
     }
 
-    pub fn offer_sample(&mut self, sample: &Sample, samples_dropped: u64, events_dropped: u64) {
-        self.offer(FeedItem::Sample {
-            sample: *sample,
-            samples_dropped,
-            events_dropped,
-        });
-    }
-
-    pub fn offer_event(&mut self, event: &Event) {
-        self.offer(FeedItem::Event(*event));
-    }
-
     fn offer(&mut self, item: FeedItem) {
         if self.items.push(item).is_err() {
             self.dropped.fetch_add(1, Ordering::Relaxed);
         }
+    }
+}
+
+impl Sink for Feed {
+    fn sample(&mut self, sample: &Sample, drops: Drops) {
+        self.offer(FeedItem::Sample {
+            sample: *sample,
+            samples_dropped: drops.samples,
+            events_dropped: drops.events,
+        });
+    }
+
+    fn event(&mut self, event: &Event) {
+        self.offer(FeedItem::Event(*event));
     }
 }
 
@@ -126,13 +127,12 @@ mod tests {
     fn a_full_feed_drops_and_counts_without_waiting() {
         let (mut feed, mut consumer, dropped) = Feed::ring(2);
         for tick in 0..5 {
-            feed.offer_sample(
+            feed.sample(
                 &Sample {
                     tick,
                     ..Sample::default()
                 },
-                0,
-                0,
+                Drops::default(),
             );
         }
         assert_eq!(dropped.load(Ordering::Relaxed), 3);
