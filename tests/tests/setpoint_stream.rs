@@ -93,12 +93,15 @@ fn a_python_client_streams_every_leg_at_50_and_500_hz_like_the_file_path() {
     let first = rec.setpoints.first().expect("points recorded").tick;
     // Until the daemon was told to stop (a second after the last point).
     let last = rec.setpoints.last().expect("points recorded").tick + 500;
+    let left_run = rec
+        .states
+        .iter()
+        .filter(|s| (first..last).contains(&s.tick))
+        .find(|s| s.state != SupervisorState::Run);
     assert!(
-        rec.states
-            .iter()
-            .filter(|s| (first..last).contains(&s.tick))
-            .all(|s| s.state == SupervisorState::Run),
-        "Run throughout after the first point"
+        left_run.is_none(),
+        "Run throughout after the first point; left it: {:?}",
+        left_run.map(|s| (s.tick, s.leg, s.state, s.fault, s.state_age_ms))
     );
     assert_eq!(rec.setpoints.len() as u64, 4 * (sent[0] + sent[1]));
     // Held at the last point.

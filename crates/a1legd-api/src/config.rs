@@ -6,6 +6,7 @@
 //! (`preset = "tuned"` by default, or `"paper"`): only the keys that differ need writing, and
 //! each is still checked against the controller's schema.
 
+mod context;
 mod controller;
 mod derived;
 mod emulator;
@@ -18,7 +19,10 @@ mod ros2;
 mod setpoints;
 mod supervision;
 mod trajectory;
+mod validated;
 
+use context::Cx;
+pub use context::{ConfigError, MAX_TORQUE, MAX_VELOCITY};
 pub use derived::ControllerBuildError;
 pub use emulator::EmulatorConfig;
 pub use legs::LegOverrides;
@@ -28,6 +32,7 @@ pub use robot::RobotConfig;
 pub use ros2::Ros2Config;
 pub use supervision::{LimitsConfig, OtherMotors};
 pub use trajectory::TrajectoryConfig;
+pub use validated::{Config, LegSettings};
 
 use controller::controller_config;
 use emulator::RawEmulator;
@@ -44,41 +49,9 @@ use supervision::{
 };
 use trajectory::RawTrajectory;
 
-use adaptive::ControllerConfig;
-use leg_loop::estimation::EstimationParams;
 use leg_loop::supervisor::SupervisorParams;
-use leg_loop::telemetry::{ControllerMode, JOINTS};
 use serde::Deserialize;
-use std::net::SocketAddr;
-use std::path::{Path, PathBuf};
-
-/// The A1 actuator's peak torque, N m: no configuration may command more.
-pub const MAX_TORQUE: f64 = 33.5;
-/// The A1 actuator's top speed, rad/s.
-pub const MAX_VELOCITY: f64 = 21.0;
-
-/// A configuration that cannot be used.
-#[derive(Debug, Clone, PartialEq, thiserror::Error)]
-pub enum ConfigError {
-    #[error("{file}: cannot read: {reason}")]
-    Read { file: PathBuf, reason: String },
-    #[error("{file}: `{key}` = {value}: {reason}")]
-    Invalid {
-        file: PathBuf,
-        key: String,
-        value: String,
-        reason: String,
-    },
-}
-
-impl ConfigError {
-    pub fn key(&self) -> Option<&str> {
-        match self {
-            ConfigError::Read { .. } => None,
-            ConfigError::Invalid { key, .. } => Some(key),
-        }
-    }
-}
+use std::path::Path;
 
 // ---- the file as written (each section's type lives in its module) ----
 
@@ -128,78 +101,7 @@ struct RawConfig {
 
 // ---- the validated configuration ----
 
-/// A validated configuration.
-#[derive(Debug, Clone)]
-pub struct Config {
-    /// Where it was read from.
-    pub path: PathBuf,
-    pub robot: RobotConfig,
-    /// Nominal URDF (None: built-in nominal A1 set).
-    pub urdf: Option<PathBuf>,
-    pub controller: ControllerConfig,
-    pub trajectory: TrajectoryConfig,
-    pub limits: LimitsConfig,
-    pub supervisor: SupervisorParams,
-    /// Where the controllers' joint velocity comes from (every leg).
-    pub estimation: EstimationParams,
-    /// What the motors the loop does not drive are sent.
-    pub other_motors: OtherMotors,
-    pub realtime: RealtimeConfig,
-    pub recording: RecordingConfig,
-    pub telemetry: TelemetryConfig,
-    pub live: LiveConfig,
-    pub ros2: Ros2Config,
-    /// What drives the legs' path, and how a setpoint stream is followed.
-    pub setpoints: SetpointsConfig,
-    pub status_socket: PathBuf,
-    /// Members of this group may re-arm over the status socket (besides the daemon's own
-    /// user and root); `None`: nobody else.
-    pub status_rearm_group: Option<UnixGroup>,
-    pub emulator: EmulatorConfig,
-    /// Each driven leg's own settings (`[legs.<leg>]`), at its leg's index; `None` and the
-    /// `None` fields run the robot-wide sections above.
-    pub legs: [Option<LegOverrides>; 4],
-}
-
-/// One driven leg's settings: its own where it has them, else the robot-wide ones.
-#[derive(Debug, Clone, Copy)]
-pub struct LegSettings<'a> {
-    pub leg: a1_proto::Leg,
-    pub controller: &'a ControllerConfig,
-    pub trajectory: &'a TrajectoryConfig,
-    pub limits: &'a LimitsConfig,
-    pub supervisor: &'a SupervisorParams,
-}
-
 impl Config {
-    /// The driven legs, in leg order.
-    pub fn driven_legs(&self) -> impl Iterator<Item = a1_proto::Leg> + use<> {
-        self.robot.legs.legs()
-    }
-
-    /// Leg `leg`'s resolved settings (driven or not: a leg not driven has the robot-wide).
-    pub fn leg(&self, leg: a1_proto::Leg) -> LegSettings<'_> {
-        let own = self.legs[leg.index()].as_ref();
-        LegSettings {
-            leg,
-            controller: own
-                .and_then(|o| o.controller.as_ref())
-                .unwrap_or(&self.controller),
-            trajectory: own
-                .and_then(|o| o.trajectory.as_ref())
-                .unwrap_or(&self.trajectory),
-            limits: own.and_then(|o| o.limits.as_ref()).unwrap_or(&self.limits),
-            supervisor: own
-                .and_then(|o| o.supervisor.as_ref())
-                .unwrap_or(&self.supervisor),
-        }
-    }
-
-    /// The first driven leg (the one leg of a one-leg configuration).
-    pub fn first_leg(&self) -> a1_proto::Leg {
-        self.driven_legs().next().unwrap_or(a1_proto::Leg::FR)
-    }
-
     /// Reads and validates a file.
     pub fn load(path: &Path) -> Result<Config, ConfigError> {
         let text = std::fs::read_to_string(path).map_err(|e| ConfigError::Read {
@@ -219,153 +121,6 @@ impl Config {
             base: path.parent().unwrap_or(Path::new(".")),
         };
         build(raw, &document, &cx)
-    }
-
-    pub fn mode(&self) -> ControllerMode {
-        self.controller.mode
-    }
-
-    /// Start of the trajectory (the ramp's target).
-    pub fn trajectory_start(&self) -> [f64; JOINTS] {
-        let p = self.trajectory.path().at(0.0);
-        [p.q[0], p.q[1], p.q[2]]
-    }
-
-    /// Keys that cannot change while running (a reload that changes them is refused).
-    pub fn restart_only_differences(&self, other: &Config) -> Vec<&'static str> {
-        let mut out = Vec::new();
-        if self.robot != other.robot {
-            out.push("robot");
-        }
-        if self.urdf != other.urdf {
-            out.push("model.urdf");
-        }
-        if self.realtime != other.realtime {
-            out.push("realtime");
-        }
-        if self.recording != other.recording {
-            out.push("recording");
-        }
-        if self.telemetry != other.telemetry {
-            out.push("telemetry");
-        }
-        if self.live != other.live {
-            out.push("live");
-        }
-        if self.ros2 != other.ros2 {
-            out.push("ros2");
-        }
-        if self.setpoints.local != other.setpoints.local {
-            out.push("setpoints.local");
-        }
-        if self.status_socket != other.status_socket {
-            out.push("status.socket");
-        }
-        if self.status_rearm_group != other.status_rearm_group {
-            out.push("status.rearm_group");
-        }
-        if self.emulator != other.emulator {
-            out.push("emulator");
-        }
-        for leg in self.driven_legs() {
-            let (a, b) = (self.leg(leg).controller, other.leg(leg).controller);
-            if a.parameters != b.parameters {
-                out.push("controller.parameters");
-            }
-            if a.period != b.period {
-                out.push("controller.period");
-            }
-        }
-        out.dedup();
-        out
-    }
-}
-
-/// Where errors point to and relative paths start from.
-struct Cx<'a> {
-    file: &'a Path,
-    /// The config file's folder.
-    base: &'a Path,
-}
-
-/// Why an address was refused, wherever one is read.
-const ADDRESS_EXPECTED: &str = "expected an IP address and port such as \"192.168.123.10:8007\"";
-
-impl Cx<'_> {
-    fn err(
-        &self,
-        key: &str,
-        value: impl std::fmt::Display,
-        reason: impl Into<String>,
-    ) -> ConfigError {
-        ConfigError::Invalid {
-            file: self.file.to_path_buf(),
-            key: key.to_string(),
-            value: value.to_string(),
-            reason: reason.into(),
-        }
-    }
-
-    fn addr(&self, key: &str, text: &str) -> Result<SocketAddr, ConfigError> {
-        text.parse()
-            .map_err(|_| self.err(key, format!("{text:?}"), ADDRESS_EXPECTED))
-    }
-
-    fn positive(&self, key: &str, v: f64) -> Result<f64, ConfigError> {
-        if v.is_finite() && v > 0.0 {
-            Ok(v)
-        } else {
-            Err(self.err(key, v, "expected a positive finite number"))
-        }
-    }
-
-    fn in_range(
-        &self,
-        key: &str,
-        v: f64,
-        lo: f64,
-        hi: f64,
-        unit: &str,
-    ) -> Result<f64, ConfigError> {
-        if v.is_finite() && v >= lo && v <= hi {
-            Ok(v)
-        } else {
-            Err(self.err(key, v, format!("expected a value in [{lo}, {hi}] {unit}")))
-        }
-    }
-
-    fn gains(&self, key: &str, v: [f64; 3], hi: f64) -> Result<[f64; 3], ConfigError> {
-        for (j, g) in v.iter().enumerate() {
-            if !(g.is_finite() && *g >= 0.0 && *g <= hi) {
-                return Err(self.err(
-                    &format!("{key}[{j}]"),
-                    g,
-                    format!("expected a gain in [0, {hi}]"),
-                ));
-            }
-        }
-        Ok(v)
-    }
-
-    fn existing_file(&self, key: &str, p: &Path) -> Result<PathBuf, ConfigError> {
-        let full = resolve(self.base, p);
-        if full.is_file() {
-            Ok(full)
-        } else {
-            Err(self.err(
-                key,
-                format!("{:?}", p.display().to_string()),
-                format!("no such file ({})", full.display()),
-            ))
-        }
-    }
-}
-
-fn resolve(base: &Path, p: &Path) -> PathBuf {
-    if p.is_absolute() {
-        p.to_path_buf()
-    } else {
-        base.join(p)
     }
 }
 
@@ -499,6 +254,9 @@ fn build(raw: RawConfig, document: &toml::Table, cx: &Cx) -> Result<Config, Conf
 #[cfg(test)]
 mod tests {
     use super::*;
+    use adaptive::ControllerConfig;
+    use leg_loop::telemetry::ControllerMode;
+    use std::path::PathBuf;
 
     const MINIMAL: &str = "[robot]\nlocal = \"127.0.0.1:0\"\naddress = \"127.0.0.1:8007\"\n";
 

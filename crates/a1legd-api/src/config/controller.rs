@@ -1,6 +1,6 @@
 //! `[controller]`: an `adaptive::ControllerConfig` written as overrides of a preset.
 
-use super::{ConfigError, Cx};
+use super::context::{ConfigError, Cx};
 use adaptive::ControllerConfig;
 use adaptive::reference::HarmonicReference;
 

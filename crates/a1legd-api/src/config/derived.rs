@@ -1,7 +1,7 @@
 //! What the daemon makes of a configuration: the loop's fixed-size parameters and a ready
 //! controller. Used by the daemon and by `a1leg experiment`, so both run the same thing.
 
-use super::Config;
+use super::validated::Config;
 use a1_proto::Leg;
 use adaptive::Controller;
 use leg_dynamics::{LegModel, ModelError};

@@ -1,7 +1,7 @@
 //! `[emulator]`: the embedded mock-motor. Its settings are checked by mock-motor
 //! ([`mock_motor::EmbeddedConfig`]); this side names the key and the value as written.
 
-use super::{ADDRESS_EXPECTED, ConfigError, Cx, resolve};
+use super::context::{ADDRESS_EXPECTED, ConfigError, Cx, resolve};
 use mock_motor::{EmbeddedConfig, EmbeddedConfigError, EmbeddedSettings};
 use serde::Deserialize;
 use std::net::SocketAddr;

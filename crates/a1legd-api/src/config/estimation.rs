@@ -1,7 +1,7 @@
 //! `[estimation]`: where the controllers' joint velocity comes from (live-reloadable: a
 //! change carries the current estimate over, so the controller sees no step).
 
-use super::{ConfigError, Cx};
+use super::context::{ConfigError, Cx};
 use leg_loop::estimation::EstimationParams;
 use leg_loop::names::VelocityEstimator;
 use serde::Deserialize;

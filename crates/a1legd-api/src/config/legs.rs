@@ -13,8 +13,10 @@ pub(super) struct LegDefaults {
     pub(super) position_band: f64,
     pub(super) velocity: f64,
 }
+use super::context::{ConfigError, Cx};
+use super::supervision::LimitsConfig;
 use super::trajectory::RawTrajectory;
-use super::{ConfigError, Cx, LimitsConfig, TrajectoryConfig};
+use super::trajectory::TrajectoryConfig;
 use a1_proto::{Leg, LegSet};
 use adaptive::ControllerConfig;
 use leg_loop::supervisor::SupervisorParams;

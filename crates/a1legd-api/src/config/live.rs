@@ -1,6 +1,6 @@
 //! `[live]`: the Foxglove WebSocket live view (restart-only).
 
-use super::{ConfigError, Cx};
+use super::context::{ConfigError, Cx};
 use serde::Deserialize;
 use std::net::SocketAddr;
 

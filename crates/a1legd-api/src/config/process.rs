@@ -1,7 +1,7 @@
 //! How the daemon process runs: `[realtime]`, `[recording]`, `[telemetry]` and `[status]`
 //! (all restart-only).
 
-use super::{ConfigError, Cx, resolve};
+use super::context::{ConfigError, Cx, resolve};
 use serde::Deserialize;
 use std::ffi::CString;
 use std::path::PathBuf;

@@ -1,6 +1,6 @@
 //! `[robot]` (the robot's endpoint) and `[model]` (the nominal model).
 
-use super::{ConfigError, Cx};
+use super::context::{ConfigError, Cx};
 use serde::Deserialize;
 use std::net::SocketAddr;
 use std::path::PathBuf;

@@ -1,6 +1,6 @@
 //! `[ros2]`: the ROS 2 interface over DDS (restart-only).
 
-use super::{ConfigError, Cx};
+use super::context::{ConfigError, Cx};
 use serde::Deserialize;
 use std::net::IpAddr;
 

@@ -4,7 +4,7 @@
 //! restart-only. Points are checked against `trajectory.max_velocity` and
 //! `trajectory.max_acceleration`, which also bound the generated path.
 
-use super::{ConfigError, Cx};
+use super::context::{ConfigError, Cx};
 use leg_loop::names::{PathSource, StreamTimeout};
 use leg_loop::stream::StreamParams;
 use serde::Deserialize;

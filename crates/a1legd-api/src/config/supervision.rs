@@ -3,7 +3,7 @@
 //! timeouts stay wall time (ns);
 //! [`supervisor_params`] puts them together.
 
-use super::{ConfigError, Cx, MAX_TORQUE, MAX_VELOCITY};
+use super::context::{ConfigError, Cx, MAX_TORQUE, MAX_VELOCITY};
 use leg_loop::supervisor::SupervisorParams;
 use leg_loop::telemetry::JOINTS;
 use serde::Deserialize;

@@ -4,7 +4,7 @@
 //! whole length, between the points too, against the joint limits less the protection band
 //! and against `max_velocity` and `max_acceleration`; an error names the rows.
 
-use super::{ConfigError, Cx, resolve};
+use super::context::{ConfigError, Cx, resolve};
 use adaptive::reference::{HarmonicReference, PathReference};
 use adaptive::spline::{PathEnd, SplinePath};
 use serde::Deserialize;
