@@ -4,9 +4,11 @@
 
 use a1legd_api::recording::RecorderCounters;
 use a1legd_api::status::{self, Request, Response};
-use a1legd_api::status::{LiveCounters, Ros2Counters, StatusSnapshot};
+use a1legd_api::status::{
+    EstimatesSummary, LegSnapshot, LiveCounters, Ros2Counters, RtStatus, StatusSnapshot,
+};
 use anyhow::{Context, bail};
-use leg_loop::telemetry::{FaultReason, Percentiles, SupervisorState};
+use leg_loop::telemetry::{FaultReason, Percentiles, SupervisorState, TimingSummary};
 use std::fmt::Write as _;
 use std::path::PathBuf;
 
@@ -178,6 +180,25 @@ pub fn format_summary(
     live: Option<&LiveCounters>,
 ) -> String {
     let mut o = String::new();
+    write_state_and_config(&mut o, s);
+    write_realtime(&mut o, &s.rt);
+    write_timing(&mut o, &s.timing);
+    write_loop_counters(&mut o, s);
+    write_joints_and_motors(&mut o, s);
+    if s.legs.len() > 1 {
+        // Several legs: the lines above are the first one's; one line each here.
+        write_legs(&mut o, &s.legs);
+    }
+    write_estimates(&mut o, &s.estimates);
+    write_recorder(&mut o, recorder);
+    if let Some(l) = live {
+        write_live_view(&mut o, l);
+    }
+    o
+}
+
+/// The state, the controller and its configuration, the connection.
+fn write_state_and_config(o: &mut String, s: &StatusSnapshot) {
     let _ = writeln!(o, "state:        {}", state_text(s));
     let _ = writeln!(
         o,
@@ -204,42 +225,52 @@ pub fn format_summary(
         s.uptime_s,
         s.heartbeat
     );
-    let rt = &s.rt;
-    let mut rt_line = if rt.sched_fifo {
+}
+
+/// The real-time line and a line for each reason it is degraded.
+fn write_realtime(o: &mut String, rt: &RtStatus) {
+    let _ = writeln!(
+        o,
+        "real-time:    {} — {}",
+        if rt.realtime { "yes" } else { "DEGRADED" },
+        realtime_details(rt)
+    );
+    for reason in rt.degraded_reasons.iter().filter(|r| !r.is_empty()) {
+        let _ = writeln!(o, "              degraded: {reason}");
+    }
+}
+
+/// Scheduling, pinning, memory locking, timer slack and page faults of the loop thread.
+fn realtime_details(rt: &RtStatus) -> String {
+    let mut text = if rt.sched_fifo {
         format!("SCHED_FIFO priority {}", rt.priority)
     } else {
         "not SCHED_FIFO".to_string()
     };
     match rt.cpu {
         Some(cpu) if rt.pinned => {
-            let _ = write!(rt_line, ", pinned to CPU {cpu}");
+            let _ = write!(text, ", pinned to CPU {cpu}");
         }
         Some(cpu) => {
-            let _ = write!(rt_line, ", NOT pinned (wanted CPU {cpu})");
+            let _ = write!(text, ", NOT pinned (wanted CPU {cpu})");
         }
-        None => rt_line.push_str(", not pinned"),
+        None => text.push_str(", not pinned"),
     }
-    rt_line.push_str(if rt.memory_locked {
+    text.push_str(if rt.memory_locked {
         ", memory locked"
     } else {
         ", memory NOT locked"
     });
     if rt.timer_slack_1ns {
-        rt_line.push_str(", timer slack 1 ns");
+        text.push_str(", timer slack 1 ns");
     }
     if let Some(n) = rt.page_faults {
-        let _ = write!(rt_line, ", {n} page faults in the loop");
+        let _ = write!(text, ", {n} page faults in the loop");
     }
-    let _ = writeln!(
-        o,
-        "real-time:    {} — {}",
-        if rt.realtime { "yes" } else { "DEGRADED" },
-        rt_line
-    );
-    for reason in rt.degraded_reasons.iter().filter(|r| !r.is_empty()) {
-        let _ = writeln!(o, "              degraded: {reason}");
-    }
-    let t = &s.timing;
+    text
+}
+
+fn write_timing(o: &mut String, t: &TimingSummary) {
     let _ = writeln!(o, "wake latency: {}", percentiles(&t.wake_latency));
     let _ = writeln!(o, "compute:      {}", percentiles(&t.compute));
     let _ = writeln!(o, "state to cmd: {}", percentiles(&t.state_to_command));
@@ -248,6 +279,10 @@ pub fn format_summary(
         "deadlines:    {} missed, {} skipped",
         t.deadline_misses, t.skipped_deadlines
     );
+}
+
+/// The loop's ticks, the states it did not use, and the wire protocol's counters.
+fn write_loop_counters(o: &mut String, s: &StatusSnapshot) {
     let l = &s.loop_counters;
     let _ = writeln!(
         o,
@@ -277,6 +312,10 @@ pub fn format_summary(
         "protocol:     sent {} ({} errors), received {} valid, {} invalid, {} superseded",
         p.sent, p.send_errors, p.received_valid, p.received_invalid, p.superseded
     );
+}
+
+/// The first leg's joints, motor temperatures and torque derating.
+fn write_joints_and_motors(o: &mut String, s: &StatusSnapshot) {
     let _ = writeln!(
         o,
         "joints:       q {}  q_d {}  tau {}",
@@ -297,29 +336,33 @@ pub fn format_summary(
         "motors:       {:.0} / {:.0} / {:.0} deg C{derating}",
         s.temperature[0], s.temperature[1], s.temperature[2]
     );
-    if s.legs.len() > 1 {
-        // Several legs: the lines above are the first one's; one line each here.
-        for l in &s.legs {
-            let fault = if l.fault_detail.is_empty() {
-                String::new()
-            } else {
-                format!("  fault {}", l.fault_detail)
-            };
-            let _ = writeln!(
-                o,
-                "leg {}:       {:<10} {:<12} |q-q_d| {:.4} rad  tau {}  motors {:.0} / {:.0} / {:.0} deg C{fault}",
-                l.leg,
-                l.state.as_str(),
-                l.controller_mode.name(),
-                l.tracking_error,
-                joints(&l.tau_cmd),
-                l.temperature[0],
-                l.temperature[1],
-                l.temperature[2],
-            );
-        }
+}
+
+/// One line per driven leg.
+fn write_legs(o: &mut String, legs: &[LegSnapshot]) {
+    for l in legs {
+        let fault = if l.fault_detail.is_empty() {
+            String::new()
+        } else {
+            format!("  fault {}", l.fault_detail)
+        };
+        let _ = writeln!(
+            o,
+            "leg {}:       {:<10} {:<12} |q-q_d| {:.4} rad  tau {}  motors {:.0} / {:.0} / {:.0} deg C{fault}",
+            l.leg,
+            l.state.as_str(),
+            l.controller_mode.name(),
+            l.tracking_error,
+            joints(&l.tau_cmd),
+            l.temperature[0],
+            l.temperature[1],
+            l.temperature[2],
+        );
     }
-    let e = &s.estimates;
+}
+
+/// The count of parameters, the first six estimates, the prediction error and excitation.
+fn write_estimates(o: &mut String, e: &EstimatesSummary) {
     let shown: Vec<String> = e
         .leading
         .iter()
@@ -339,46 +382,46 @@ pub fn format_summary(
         e.prediction_error_norm,
         e.sigma_min
     );
-    match recorder {
-        Some(r) => {
-            let file = r.path.as_deref().unwrap_or("(not recording)");
-            let _ = writeln!(
-                o,
-                "recording:    {} — {} samples, {} events, {:.1} MiB{}{}",
-                file,
-                r.samples_written,
-                r.events_written,
-                r.bytes_written as f64 / (1024.0 * 1024.0),
-                if r.samples_dropped > 0 {
-                    format!(", {} samples dropped", r.samples_dropped)
-                } else {
-                    String::new()
-                },
-                r.error
-                    .as_ref()
-                    .map(|e| format!(", STOPPED: {e}"))
-                    .unwrap_or_default()
-            );
+}
+
+fn write_recorder(o: &mut String, recorder: Option<&RecorderCounters>) {
+    let Some(r) = recorder else {
+        let _ = writeln!(o, "recording:    (no recorder)");
+        return;
+    };
+    let file = r.path.as_deref().unwrap_or("(not recording)");
+    let _ = writeln!(
+        o,
+        "recording:    {} — {} samples, {} events, {:.1} MiB{}{}",
+        file,
+        r.samples_written,
+        r.events_written,
+        r.bytes_written as f64 / (1024.0 * 1024.0),
+        if r.samples_dropped > 0 {
+            format!(", {} samples dropped", r.samples_dropped)
+        } else {
+            String::new()
+        },
+        r.error
+            .as_ref()
+            .map(|e| format!(", STOPPED: {e}"))
+            .unwrap_or_default()
+    );
+}
+
+fn write_live_view(o: &mut String, l: &LiveCounters) {
+    let _ = writeln!(
+        o,
+        "live view:    {} — {} client{}{}",
+        l.url,
+        l.clients,
+        if l.clients == 1 { "" } else { "s" },
+        if l.dropped > 0 {
+            format!(", {} items dropped", l.dropped)
+        } else {
+            String::new()
         }
-        None => {
-            let _ = writeln!(o, "recording:    (no recorder)");
-        }
-    }
-    if let Some(l) = live {
-        let _ = writeln!(
-            o,
-            "live view:    {} — {} client{}{}",
-            l.url,
-            l.clients,
-            if l.clients == 1 { "" } else { "s" },
-            if l.dropped > 0 {
-                format!(", {} items dropped", l.dropped)
-            } else {
-                String::new()
-            }
-        );
-    }
-    o
+    );
 }
 
 /// What drives each leg's path and what the streams did, and the ROS 2 interface's counters
