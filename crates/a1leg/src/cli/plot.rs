@@ -52,119 +52,153 @@ pub fn write_plots(
     };
     std::fs::create_dir_all(out)
         .with_context(|| format!("cannot create the output directory {}", out.display()))?;
-    let t0 = first.time_ns;
-    let seconds = |time_ns: u64| time_ns.saturating_sub(t0) as f64 * 1e-9;
-    let line = |label: &str, pts: Vec<(f64, f64)>| {
-        Series::new(label, plotting::decimate(&pts, max_points))
+    let lines = Lines {
+        t0: first.time_ns,
+        max_points,
     };
-    let time_axis = "t (s)";
-    let mut written = Vec::new();
-
-    // Tracking: measured against desired and reference, per joint.
-    let tracking: Vec<Panel> = (0..JOINTS)
-        .map(|j| {
-            let q = recording
-                .states
-                .iter()
-                .map(|m| (seconds(m.time_ns), m.q[j]))
-                .collect();
-            let q_d = recording
-                .commands
-                .iter()
-                .map(|m| (seconds(m.time_ns), m.q_d[j]))
-                .collect();
-            let q_r = recording
-                .commands
-                .iter()
-                .map(|m| (seconds(m.time_ns), m.q_r[j]))
-                .collect();
-            Panel::new(format!("{} position", JOINT_NAMES[j]), time_axis, "rad")
-                .with(line("q (measured)", q))
-                .with(line("q_d (desired)", q_d).dashed())
-                .with(
-                    line("q_r (reference)", q_r)
-                        .color(plotting::PALETTE[7])
-                        .dashed(),
-                )
+    PLOTS
+        .iter()
+        .map(|(name, title, panels_of, size)| {
+            save(out, name, title, &panels_of(recording, &lines), *size)
         })
-        .collect();
-    written.push(save(out, "tracking.png", "Tracking", &tracking, SIZE_3)?);
+        .collect()
+}
 
-    // Tracking error q_d - q, joining state and command of the same tick.
-    let errors: Vec<Panel> = (0..JOINTS)
-        .map(|j| {
-            let pts = recording
-                .states
-                .iter()
-                .zip(&recording.commands)
-                .filter(|(s, c)| s.tick == c.tick)
-                .map(|(s, c)| (seconds(s.time_ns), c.q_d[j] - s.q[j]))
-                .collect();
-            Panel::new(
-                format!("{} tracking error", JOINT_NAMES[j]),
-                time_axis,
-                "q_d - q (rad)",
-            )
-            .with(line("q_d - q", pts))
-        })
-        .collect();
-    written.push(save(
-        out,
+/// The panels of one plot.
+type PanelsOf = fn(&Recording, &Lines) -> Vec<Panel>;
+
+/// Every plot, in the order written: its file, title, panels and size in pixels.
+const PLOTS: [(&str, &str, PanelsOf, (u32, u32)); 6] = [
+    ("tracking.png", "Tracking", tracking, SIZE_3),
+    (
         "tracking_error.png",
         "Tracking error",
-        &errors,
+        tracking_error,
         SIZE_3,
-    )?);
+    ),
+    ("torque.png", "Joint torque", torque, SIZE_3),
+    (
+        "temperature.png",
+        "Motor temperature",
+        temperature,
+        (1400, 500),
+    ),
+    ("estimates.png", "Estimates", estimates, SIZE_3),
+    ("timing.png", "Loop timing", timing, (1400, 800)),
+];
 
-    // Torque: commanded (after limits), asked for by the controller, estimated by the motor.
-    let torque: Vec<Panel> = (0..JOINTS)
+const TIME_AXIS: &str = "t (s)";
+
+/// Makes the plotted lines: time in seconds from the first state, at most `max_points`
+/// points each.
+struct Lines {
+    t0: u64,
+    max_points: usize,
+}
+
+impl Lines {
+    fn seconds(&self, time_ns: u64) -> f64 {
+        time_ns.saturating_sub(self.t0) as f64 * 1e-9
+    }
+
+    fn line(&self, label: &str, pts: Vec<(f64, f64)>) -> Series {
+        Series::new(label, plotting::decimate(&pts, self.max_points))
+    }
+
+    /// A line of one value per message; `point` gives the message's time (ns) and value.
+    fn over_time<M>(
+        &self,
+        label: &str,
+        messages: &[M],
+        point: impl Fn(&M) -> (u64, f64),
+    ) -> Series {
+        let pts = messages
+            .iter()
+            .map(|m| {
+                let (time_ns, value) = point(m);
+                (self.seconds(time_ns), value)
+            })
+            .collect();
+        self.line(label, pts)
+    }
+}
+
+/// A panel per joint titled "<joint> `what`", filled by `fill` with the joint's lines.
+fn per_joint(what: &str, unit: &str, fill: impl Fn(usize, Panel) -> Panel) -> Vec<Panel> {
+    (0..JOINTS)
         .map(|j| {
-            let cmd = recording
-                .commands
-                .iter()
-                .map(|m| (seconds(m.time_ns), m.tau_cmd[j]))
-                .collect();
-            let raw = recording
-                .commands
-                .iter()
-                .map(|m| (seconds(m.time_ns), m.tau_raw[j]))
-                .collect();
-            let est = recording
-                .states
-                .iter()
-                .map(|m| (seconds(m.time_ns), m.tau_est[j]))
-                .collect();
-            Panel::new(format!("{} torque", JOINT_NAMES[j]), time_axis, "N m")
-                .with(line("tau_cmd (sent)", cmd))
-                .with(line("tau_est (motor)", est))
-                .with(
-                    line("tau_raw (controller)", raw)
-                        .color(plotting::PALETTE[7])
-                        .dashed(),
-                )
+            let panel = Panel::new(format!("{} {what}", JOINT_NAMES[j]), TIME_AXIS, unit);
+            fill(j, panel)
         })
-        .collect();
-    written.push(save(out, "torque.png", "Joint torque", &torque, SIZE_3)?);
+        .collect()
+}
 
-    // Motor temperatures, one panel: derating and the fault act on the hottest.
-    let mut heat = Panel::new("motor temperature", time_axis, "deg C");
-    for (j, name) in JOINT_NAMES.iter().enumerate() {
+/// A line drawn grey and dashed: the one the others are read against.
+fn in_background(line: Series) -> Series {
+    line.color(plotting::PALETTE[7]).dashed()
+}
+
+/// Measured against desired and reference, per joint.
+fn tracking(recording: &Recording, lines: &Lines) -> Vec<Panel> {
+    per_joint("position", "rad", |j, panel| {
+        let (states, commands) = (&recording.states, &recording.commands);
+        panel
+            .with(lines.over_time("q (measured)", states, |m| (m.time_ns, m.q[j])))
+            .with(
+                lines
+                    .over_time("q_d (desired)", commands, |m| (m.time_ns, m.q_d[j]))
+                    .dashed(),
+            )
+            .with(in_background(lines.over_time(
+                "q_r (reference)",
+                commands,
+                |m| (m.time_ns, m.q_r[j]),
+            )))
+    })
+}
+
+/// The tracking error q_d - q, joining state and command of the same tick.
+fn tracking_error(recording: &Recording, lines: &Lines) -> Vec<Panel> {
+    per_joint("tracking error", "q_d - q (rad)", |j, panel| {
         let pts = recording
             .states
             .iter()
-            .map(|m| (seconds(m.time_ns), m.temperature[j]))
+            .zip(&recording.commands)
+            .filter(|(s, c)| s.tick == c.tick)
+            .map(|(s, c)| (lines.seconds(s.time_ns), c.q_d[j] - s.q[j]))
             .collect();
-        heat = heat.with(line(name, pts));
-    }
-    written.push(save(
-        out,
-        "temperature.png",
-        "Motor temperature",
-        std::slice::from_ref(&heat),
-        (1400, 500),
-    )?);
+        panel.with(lines.line("q_d - q", pts))
+    })
+}
 
-    // Estimates: the parameters, the prediction error and the excitation.
+/// Commanded (after limits), asked for by the controller, estimated by the motor.
+fn torque(recording: &Recording, lines: &Lines) -> Vec<Panel> {
+    per_joint("torque", "N m", |j, panel| {
+        let (states, commands) = (&recording.states, &recording.commands);
+        panel
+            .with(lines.over_time("tau_cmd (sent)", commands, |m| (m.time_ns, m.tau_cmd[j])))
+            .with(lines.over_time("tau_est (motor)", states, |m| (m.time_ns, m.tau_est[j])))
+            .with(in_background(lines.over_time(
+                "tau_raw (controller)",
+                commands,
+                |m| (m.time_ns, m.tau_raw[j]),
+            )))
+    })
+}
+
+/// Motor temperatures in one panel: derating and the fault act on the hottest.
+fn temperature(recording: &Recording, lines: &Lines) -> Vec<Panel> {
+    let panel = JOINT_NAMES.iter().enumerate().fold(
+        Panel::new("motor temperature", TIME_AXIS, "deg C"),
+        |panel, (j, name)| {
+            panel.with(lines.over_time(name, &recording.states, |m| (m.time_ns, m.temperature[j])))
+        },
+    );
+    vec![panel]
+}
+
+/// The parameters, the prediction error and the excitation.
+fn estimates(recording: &Recording, lines: &Lines) -> Vec<Panel> {
     let count = recording
         .estimates
         .iter()
@@ -173,14 +207,14 @@ pub fn write_plots(
         .unwrap_or(0);
     let mut parameters = Panel::new(
         format!("parameter estimates ({count})"),
-        time_axis,
+        TIME_AXIS,
         "estimate",
     );
     for i in 0..count {
         let pts = recording
             .estimates
             .iter()
-            .filter_map(|m| m.estimates.get(i).map(|v| (seconds(m.time_ns), *v)))
+            .filter_map(|m| m.estimates.get(i).map(|v| (lines.seconds(m.time_ns), *v)))
             .collect();
         // Labels only for the first few: a legend of 39 entries hides the plot.
         let label = if i < 8 {
@@ -188,61 +222,36 @@ pub fn write_plots(
         } else {
             String::new()
         };
-        parameters = parameters.with(line(&label, pts));
+        parameters = parameters.with(lines.line(&label, pts));
     }
-    let prediction = Panel::new("momentum prediction error", time_axis, "norm")
-        .with(line(
-            "|prediction error|",
-            recording
-                .estimates
-                .iter()
-                .map(|m| (seconds(m.time_ns), m.prediction_error_norm))
-                .collect(),
-        ))
+    let prediction = Panel::new("momentum prediction error", TIME_AXIS, "norm")
+        .with(
+            lines.over_time("|prediction error|", &recording.estimates, |m| {
+                (m.time_ns, m.prediction_error_norm)
+            }),
+        )
         .log_y();
-    let sigma = Panel::new("excitation", time_axis, "sigma_min")
-        .with(line(
-            "sigma_min",
-            recording
-                .estimates
-                .iter()
-                .map(|m| (seconds(m.time_ns), m.sigma_min))
-                .collect(),
-        ))
+    let sigma = Panel::new("excitation", TIME_AXIS, "sigma_min")
+        .with(lines.over_time("sigma_min", &recording.estimates, |m| {
+            (m.time_ns, m.sigma_min)
+        }))
         .log_y();
-    written.push(save(
-        out,
-        "estimates.png",
-        "Estimates",
-        &[parameters, prediction, sigma],
-        SIZE_3,
-    )?);
+    vec![parameters, prediction, sigma]
+}
 
-    // Timing of the loop.
-    let wake = Panel::new("wake latency", time_axis, "us").with(line(
+/// The loop's wake latency and compute time, us.
+fn timing(recording: &Recording, lines: &Lines) -> Vec<Panel> {
+    let wake = Panel::new("wake latency", TIME_AXIS, "us").with(lines.over_time(
         "wake latency",
-        recording
-            .timing
-            .iter()
-            .map(|m| (seconds(m.time_ns), m.wake_latency_ns as f64 * 1e-3))
-            .collect(),
+        &recording.timing,
+        |m| (m.time_ns, m.wake_latency_ns as f64 * 1e-3),
     ));
-    let compute = Panel::new("compute time", time_axis, "us").with(line(
+    let compute = Panel::new("compute time", TIME_AXIS, "us").with(lines.over_time(
         "wake-up to command sent",
-        recording
-            .timing
-            .iter()
-            .map(|m| (seconds(m.time_ns), m.compute_ns as f64 * 1e-3))
-            .collect(),
+        &recording.timing,
+        |m| (m.time_ns, m.compute_ns as f64 * 1e-3),
     ));
-    written.push(save(
-        out,
-        "timing.png",
-        "Loop timing",
-        &[wake, compute],
-        (1400, 800),
-    )?);
-    Ok(written)
+    vec![wake, compute]
 }
 
 fn save(
