@@ -185,14 +185,7 @@ pub fn seeds_table(
     let rows: Vec<Value> = per_seed
         .iter()
         .zip(&figures)
-        .map(|((seed, _), f)| {
-            let mut row = serde_json::Map::new();
-            row.insert("seed".into(), json!(seed));
-            for (k, v) in SEED_KEYS.iter().zip(f) {
-                row.insert((*k).into(), json!(v));
-            }
-            Value::Object(row)
-        })
+        .map(|((seed, _), f)| figures_row("seed", json!(seed), f))
         .collect();
     let range: serde_json::Map<String, Value> = SEED_KEYS
         .iter()
@@ -204,24 +197,7 @@ pub fn seeds_table(
             )
         })
         .collect();
-    // Incomplete runs, grouped by controller in plan order.
-    let incomplete: Vec<(&str, Vec<(u64, String)>)> = names
-        .iter()
-        .map(|name| {
-            let seeds = per_seed
-                .iter()
-                .filter_map(|(seed, m)| {
-                    let c = m["controllers"].get(*name)?;
-                    (c["completed"].as_bool() != Some(true)).then(|| {
-                        let why = c["failure"].as_str().unwrap_or("stopped early");
-                        (*seed, why.to_string())
-                    })
-                })
-                .collect::<Vec<_>>();
-            (*name, seeds)
-        })
-        .filter(|(_, v)| !v.is_empty())
-        .collect();
+    let incomplete = incomplete_runs(names, per_seed);
     let table = json!({
         "preset": preset,
         "seeds": per_seed.iter().map(|(s, _)| *s).collect::<Vec<_>>(),
@@ -239,8 +215,54 @@ pub fn seeds_table(
             "others": "not available (no such run, or no samples)",
         },
     });
+    let md = seeds_markdown(preset, seeds_text, per_seed.len(), &spreads, &incomplete);
+    (table, md)
+}
 
-    let n = per_seed.len();
+/// One row of figures (in the order of [`SEED_KEYS`]) under `key` = `id`.
+fn figures_row(key: &str, id: Value, figures: &[Option<f64>; 6]) -> Value {
+    let mut row = serde_json::Map::new();
+    row.insert(key.into(), id);
+    for (k, v) in SEED_KEYS.iter().zip(figures) {
+        row.insert((*k).into(), json!(v));
+    }
+    Value::Object(row)
+}
+
+/// The seeds on which each controller's run did not complete, with why, grouped by
+/// controller in plan order (controllers whose runs all completed left out).
+fn incomplete_runs<'a>(
+    names: &[&'a str],
+    per_seed: &[(u64, &Value)],
+) -> Vec<(&'a str, Vec<(u64, String)>)> {
+    names
+        .iter()
+        .map(|name| {
+            let seeds = per_seed
+                .iter()
+                .filter_map(|(seed, m)| {
+                    let c = m["controllers"].get(*name)?;
+                    (c["completed"].as_bool() != Some(true)).then(|| {
+                        let why = c["failure"].as_str().unwrap_or("stopped early");
+                        (*seed, why.to_string())
+                    })
+                })
+                .collect::<Vec<_>>();
+            (*name, seeds)
+        })
+        .filter(|(_, v)| !v.is_empty())
+        .collect()
+}
+
+/// seeds.md: the spread of every figure over the `n` seeds, and the runs that did not
+/// complete.
+fn seeds_markdown(
+    preset: &str,
+    seeds_text: &str,
+    n: usize,
+    spreads: &[Spread],
+    incomplete: &[(&str, Vec<(u64, String)>)],
+) -> String {
     let monotone = &spreads[5];
     let growth = match monotone.max {
         _ if spreads[4].min.is_none() => String::new(),
@@ -261,7 +283,7 @@ pub fn seeds_table(
     );
     if !incomplete.is_empty() {
         md.push_str("\nRuns that did not complete:\n\n");
-        for (name, v) in &incomplete {
+        for (name, v) in incomplete {
             let (seed, why) = &v[0];
             md.push_str(&format!(
                 "- {name}: on {} of {n} seeds (seed {seed}: {why})\n",
@@ -269,7 +291,7 @@ pub fn seeds_table(
             ));
         }
     }
-    (table, md)
+    md
 }
 
 /// legs.json and legs.md: the same figures as the seeds table, one row per leg (one seed's
@@ -284,12 +306,7 @@ pub fn legs_table(preset: &str, seed: u64, per_leg: &[(a1_proto::Leg, &Value)]) 
     );
     for (leg, metrics) in per_leg {
         let f = seed_figures(metrics);
-        let mut row = serde_json::Map::new();
-        row.insert("leg".into(), json!(leg.name()));
-        for (k, v) in SEED_KEYS.iter().zip(&f) {
-            row.insert((*k).into(), json!(v));
-        }
-        rows.push(Value::Object(row));
+        rows.push(figures_row("leg", json!(leg.name()), &f));
         let one = |v: Option<f64>| spread(&[v]);
         md.push_str(&format!(
             "| {leg} | {} / {} | {} | {} | {} |\n",
