@@ -9,7 +9,7 @@
 use a1_proto::Robot;
 use a1legd_api::config::Config;
 use a1legd_api::recording::estimate_error::EstimateTruth;
-use adaptive::{Controller, ControllerConfig};
+use adaptive::{Controller, ControllerConfig, Diagnostics};
 use anyhow::Context;
 use leg_dynamics::{Leg, LegModel, Vec3};
 use leg_loop::{Clock, ControlLoop, ManualClock, RobotLink, SupervisorState};
@@ -132,69 +132,151 @@ pub fn run(
     name: &str,
     config: &ControllerConfig,
     scenario: &Scenario,
-    mut progress: impl FnMut(u64),
+    progress: impl FnMut(u64),
 ) -> anyhow::Result<Run> {
     let cfg = config_of(scenario, config);
+    let mut lp = emulated_loop(name, &cfg, scenario)?;
+    let truth = TruthOfRun::new(&lp, &scenario.truth)?;
+    let phase = run_phase(&mut lp, &cfg, scenario.duration, &truth, progress);
+    let c = lp.controller();
+    let final_estimates = (0..c.parameter_count())
+        .map(|i| {
+            (
+                c.parameter_name(i).to_string(),
+                c.physical_estimate(i),
+                truth.rho[i] * c.scales()[i],
+            )
+        })
+        .collect();
     let period = cfg.controller.period;
-    let period_ns = cfg.realtime.period_ns;
-    let truth = &scenario.truth;
+    Ok(Run {
+        name: name.to_string(),
+        config: cfg.controller.clone(),
+        samples: phase.samples,
+        true_masses: truth.masses,
+        failure: phase.failure,
+        identifiable_rank: truth.rank,
+        parameter_count: c.parameter_count(),
+        final_estimates,
+        ramp_s: phase.run_start.map_or(phase.ticks, |r| r - 1) as f64 * period,
+        limited_ticks: lp.status_counts().limited_ticks,
+    })
+}
+
+/// The experiment's loop on the scenario's emulated leg, at rest at [`START_POSE`].
+fn emulated_loop(
+    name: &str,
+    cfg: &Config,
+    scenario: &Scenario,
+) -> anyhow::Result<ControlLoop<PlantLink>> {
     let robot = EmulatedRobot::new(
-        truth,
+        &scenario.truth,
         &[scenario.leg],
         Robot::A1,
         Vec3::from(START_POSE),
         scenario.seed,
-        Duration::from_nanos(period_ns),
+        Duration::from_nanos(cfg.realtime.period_ns),
     )
     .context("building the emulated leg")?;
-    let mut lp = experiment_loop(PlantLink::new(robot, Robot::A1), &cfg, &scenario.nominal)
-        .with_context(|| format!("controller `{name}`"))?;
-    let controller = lp.controller();
-    let plant = lp.link().robot().plant();
-    let rho_true = controller.relative_of(
-        plant.model(),
-        &truth.armature,
-        &truth.viscous,
-        &truth.coulomb,
-    );
-    let (projector, rank) = controller.identifiable_projector();
-    let estimate_truth = EstimateTruth::new(rho_true.clone(), projector)
-        .context("the truth has no identifiable part to measure the estimates against")?;
-    let true_masses = {
-        let p = plant.model().params_full10();
-        [p[0], p[10], p[20]]
-    };
-    let (lower, upper) = plant.joint_limits();
+    experiment_loop(PlantLink::new(robot, Robot::A1), cfg, &scenario.nominal)
+        .with_context(|| format!("controller `{name}`"))
+}
 
-    let ticks = (scenario.duration / period).round() as u64;
+/// What a run is judged against: the true parameters in the controller's relative scaling,
+/// their identifiable part, the true masses and the plant's joint range.
+struct TruthOfRun {
+    rho: Vec<f64>,
+    estimates: EstimateTruth,
+    rank: usize,
+    masses: [f64; 3],
+    lower: Vec3,
+    upper: Vec3,
+}
+
+impl TruthOfRun {
+    fn new(lp: &ControlLoop<PlantLink>, truth: &Truth) -> anyhow::Result<Self> {
+        let controller = lp.controller();
+        let plant = lp.link().robot().plant();
+        let rho = controller.relative_of(
+            plant.model(),
+            &truth.armature,
+            &truth.viscous,
+            &truth.coulomb,
+        );
+        let (projector, rank) = controller.identifiable_projector();
+        let estimates = EstimateTruth::new(rho.clone(), projector)
+            .context("the truth has no identifiable part to measure the estimates against")?;
+        let p = plant.model().params_full10();
+        let (lower, upper) = plant.joint_limits();
+        Ok(TruthOfRun {
+            rho,
+            estimates,
+            rank,
+            masses: [p[0], p[10], p[20]],
+            lower,
+            upper,
+        })
+    }
+
+    /// Why the run is not a result when the leg is 0.3 rad past a hard stop (an unstable
+    /// run) or its state is not finite; `t` is the time the state is at.
+    fn out_of_range(&self, lp: &ControlLoop<PlantLink>, t: f64) -> Option<String> {
+        let (q, _) = lp.link().robot().plant().true_state();
+        let outside = (0..3).any(|j| q[j] < self.lower[j] - 0.3 || q[j] > self.upper[j] + 0.3);
+        (outside || !q.iter().all(|v| v.is_finite())).then(|| {
+            format!(
+                "the leg left its joint range at t = {t:.3} s (q = [{:.2}, {:.2}, {:.2}])",
+                q[0], q[1], q[2]
+            )
+        })
+    }
+}
+
+/// The Run phase's samples, why it stopped early if it did, its first tick and the ticks
+/// taken in all (connecting and the ramp included).
+struct RunPhase {
+    samples: Vec<Sample>,
+    failure: Option<String>,
+    run_start: Option<u64>,
+    ticks: u64,
+}
+
+/// Ticks the loop in lockstep with the plant until the Run phase has lasted `duration` or
+/// the run fails.
+fn run_phase(
+    lp: &mut ControlLoop<PlantLink>,
+    cfg: &Config,
+    duration: f64,
+    truth: &TruthOfRun,
+    mut progress: impl FnMut(u64),
+) -> RunPhase {
+    let period = cfg.controller.period;
+    let period_ns = cfg.realtime.period_ns;
+    let ticks = (duration / period).round() as u64;
     let start_budget = (START_BUDGET_S / period).round() as u64;
-    let mut samples = Vec::with_capacity(ticks as usize);
-    let mut failure = None;
-    let mut run_start: Option<u64> = None;
+    let mut phase = RunPhase {
+        samples: Vec::with_capacity(ticks as usize),
+        failure: None,
+        run_start: None,
+        ticks: 0,
+    };
     let mut clock = ManualClock::new(0);
-    let mut k: u64 = 0;
-    while (samples.len() as u64) < ticks {
-        k += 1;
-        let deadline = k * period_ns;
-        clock.sleep_until_ns(deadline);
+    while (phase.samples.len() as u64) < ticks {
+        phase.ticks += 1;
+        let k = phase.ticks;
+        clock.sleep_until_ns(k * period_ns);
         // The true state the state about to be read was sampled from.
         let (q_true, _) = lp.link().robot().plant().true_state();
         let out = lp.tick(&clock, clock.now_ns());
         let s = out.sample();
         if s.state == SupervisorState::Fault {
-            let t = run_start.map_or(0.0, |r| (k - r) as f64 * period);
-            failure = Some(format!(
-                "the supervisor tripped ({}{}) at t = {t:.3} s",
-                s.fault,
-                lp.supervisor()
-                    .fault_joint()
-                    .map_or(String::new(), |j| format!(" on joint {j}"))
-            ));
+            let t = phase.run_start.map_or(0.0, |r| (k - r) as f64 * period);
+            phase.failure = Some(trip_text(lp, s, t));
             break;
         }
         let Some(d) = out.driven().next().and_then(|o| o.diagnostics) else {
-            if run_start.is_none() && k > start_budget {
-                failure = Some(format!(
+            if phase.run_start.is_none() && k > start_budget {
+                phase.failure = Some(format!(
                     "the loop did not reach Run within {START_BUDGET_S} s (state {})",
                     s.state
                 ));
@@ -202,65 +284,58 @@ pub fn run(
             }
             continue;
         };
-        let r0 = *run_start.get_or_insert(k);
+        let r0 = *phase.run_start.get_or_insert(k);
         let t = (k - r0) as f64 * period;
-        let param_error = estimate_truth
+        let param_error = truth
+            .estimates
             .error(lp.controller().estimates())
             .unwrap_or(f64::NAN);
-        samples.push(Sample {
-            t,
-            q: q_true,
-            q_meas: Vec3::from(s.q),
-            dq_meas: Vec3::from(s.dq),
-            dq_est: Vec3::from(s.dq_est),
-            q_d: Vec3::from(s.q_d),
-            q_r: Vec3::from(s.q_r),
-            tau: Vec3::from(s.tau_cmd).map(|v| f64::from(a1_proto::quantize_tau(v as f32))),
-            masses: d.masses,
-            param_error,
-            sigma_min: d.sigma_min,
-            prediction_error: d.prediction_error_norm,
-            prediction_norm: d.prediction_norm,
-        });
-        // A leg driven 0.3 rad into a hard stop is an unstable run, not a result.
-        let (q_now, _) = lp.link().robot().plant().true_state();
-        if (0..3).any(|j| q_now[j] < lower[j] - 0.3 || q_now[j] > upper[j] + 0.3)
-            || !q_now.iter().all(|v| v.is_finite())
-        {
-            failure = Some(format!(
-                "the leg left its joint range at t = {:.3} s (q = [{:.2}, {:.2}, {:.2}])",
-                t + period,
-                q_now[0],
-                q_now[1],
-                q_now[2]
-            ));
+        phase.samples.push(sample_of(s, &d, q_true, t, param_error));
+        if let Some(why) = truth.out_of_range(lp, t + period) {
+            phase.failure = Some(why);
             break;
         }
-        let run_tick = samples.len() as u64 - 1;
+        let run_tick = phase.samples.len() as u64 - 1;
         if run_tick.is_multiple_of(100) {
             progress(run_tick);
         }
     }
-    let c = lp.controller();
-    let final_estimates = (0..c.parameter_count())
-        .map(|i| {
-            (
-                c.parameter_name(i).to_string(),
-                c.physical_estimate(i),
-                rho_true[i] * c.scales()[i],
-            )
-        })
-        .collect();
-    Ok(Run {
-        name: name.to_string(),
-        config: cfg.controller.clone(),
-        samples,
-        true_masses,
-        failure,
-        identifiable_rank: rank,
-        parameter_count: c.parameter_count(),
-        final_estimates,
-        ramp_s: run_start.map_or(k, |r| r - 1) as f64 * period,
-        limited_ticks: lp.status_counts().limited_ticks,
-    })
+    phase
+}
+
+/// Why the supervisor tripped, at `t` into the Run phase.
+fn trip_text(lp: &ControlLoop<PlantLink>, s: &leg_loop::telemetry::Sample, t: f64) -> String {
+    format!(
+        "the supervisor tripped ({}{}) at t = {t:.3} s",
+        s.fault,
+        lp.supervisor()
+            .fault_joint()
+            .map_or(String::new(), |j| format!(" on joint {j}"))
+    )
+}
+
+/// One Run tick's sample from the loop's telemetry, the controller's diagnostics and the
+/// true joint positions.
+fn sample_of(
+    s: &leg_loop::telemetry::Sample,
+    d: &Diagnostics,
+    q_true: Vec3,
+    t: f64,
+    param_error: f64,
+) -> Sample {
+    Sample {
+        t,
+        q: q_true,
+        q_meas: Vec3::from(s.q),
+        dq_meas: Vec3::from(s.dq),
+        dq_est: Vec3::from(s.dq_est),
+        q_d: Vec3::from(s.q_d),
+        q_r: Vec3::from(s.q_r),
+        tau: Vec3::from(s.tau_cmd).map(|v| f64::from(a1_proto::quantize_tau(v as f32))),
+        masses: d.masses,
+        param_error,
+        sigma_min: d.sigma_min,
+        prediction_error: d.prediction_error_norm,
+        prediction_norm: d.prediction_norm,
+    }
 }
