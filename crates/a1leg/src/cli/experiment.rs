@@ -212,58 +212,16 @@ pub fn run(args: &Args) -> anyhow::Result<()> {
         );
     }
     let base = preset_config(args)?;
-    let mut truth = match &args.truth {
-        Some(path) => {
-            Truth::from_path(path).with_context(|| format!("truth file {}", path.display()))?
-        }
-        None => Truth::a1_2022(),
-    };
-    if let Some(p) = args.payload {
-        if !(p.is_finite() && p >= 0.0) {
-            bail!("--payload is {p}, expected a non-negative mass in kg");
-        }
-        truth.payload_mass = p;
-    }
-    let daemon = match &args.daemon_config {
-        Some(path) => a1legd_api::config::Config::load(path)
-            .with_context(|| format!("--daemon-config {}", path.display()))?,
-        None => runner::default_daemon_config(&base)?,
-    };
+    let truth = truth_of(args)?;
+    let daemon = daemon_config_of(args, &base)?;
     let seeds = args
         .seeds
         .as_ref()
         .map_or_else(|| vec![args.seed], |s| s.list.clone());
-    let multi = seeds.len() > 1;
     let legs: Vec<Leg> = args.legs.legs().collect();
-    let several_legs = legs.len() > 1;
-    // Scenarios leg by leg, each leg's seeds in order.
-    let mut scenarios = Vec::new();
-    let mut dirs = Vec::new();
-    for &leg in &legs {
-        let leg_out = if several_legs {
-            args.out.join(leg.name())
-        } else {
-            args.out.clone()
-        };
-        for &seed in &seeds {
-            scenarios.push(Scenario {
-                truth: truth.clone(),
-                nominal: LegModel::a1_nominal(leg),
-                daemon: runner::daemon_config_for_leg(&daemon, leg),
-                duration: args.duration,
-                seed,
-                leg,
-            });
-            // One seed writes into the leg's folder itself, as before `--seeds` existed.
-            dirs.push(if multi {
-                leg_out.join(format!("seed-{seed}"))
-            } else {
-                leg_out.clone()
-            });
-        }
-    }
+    let (scenarios, dirs) = scenarios_of(args, &legs, &seeds, &truth, &daemon);
     if args.sweep == Some(Sweep::Noise) {
-        if several_legs {
+        if legs.len() > 1 {
             bail!("--sweep noise runs on one leg; give --legs one leg");
         }
         return run_noise_sweep(args, &base, &scenarios[0], &seeds);
@@ -272,29 +230,17 @@ pub fn run(args: &Args) -> anyhow::Result<()> {
         std::fs::create_dir_all(dir)
             .with_context(|| format!("creating output directory {}", dir.display()))?;
     }
-    let preset = preset_name(args.preset);
     let plan = plan(&base, args.controller, args.sweep);
     let tasks = scenarios.len() * plan.len();
-    let jobs = jobs_for(args, tasks);
-    let ticks_per_run = (args.duration / base.period).round() as u64;
-    let bar = if std::io::stderr().is_terminal() {
-        let bar = indicatif::ProgressBar::new(ticks_per_run * tasks as u64);
-        bar.set_style(
-            indicatif::ProgressStyle::with_template("{msg:>28} [{bar:40}] {percent:>3}% {eta}")
-                .unwrap_or_else(|_| indicatif::ProgressStyle::default_bar()),
-        );
-        bar.set_message(format!("0/{tasks} runs, {jobs} jobs"));
-        Some(bar)
-    } else {
-        None
-    };
     let outputs = Outputs {
-        preset,
+        preset: preset_name(args.preset),
         base: &base,
         duration: args.duration,
         sweep: args.sweep,
-        jobs,
+        jobs: jobs_for(args, tasks),
     };
+    let ticks_per_run = (args.duration / base.period).round() as u64;
+    let bar = progress_bar(ticks_per_run * tasks as u64, tasks, outputs.jobs);
     let started = Instant::now();
     let result = execute(
         &plan,
@@ -309,51 +255,159 @@ pub fn run(args: &Args) -> anyhow::Result<()> {
         b.finish_and_clear();
     }
     let (seed_metrics, timings) = result?;
+    report_legs(args, &legs, &seeds, &plan, &seed_metrics)?;
+    report_timing(&args.out, outputs.jobs, wall_s, &plan, &timings)?;
+    eprintln!("wrote {}", args.out.display());
+    Ok(())
+}
 
+/// The emulated leg: the truth file's or the built-in 2022 leg, with `--payload`.
+fn truth_of(args: &Args) -> anyhow::Result<Truth> {
+    let mut truth = match &args.truth {
+        Some(path) => {
+            Truth::from_path(path).with_context(|| format!("truth file {}", path.display()))?
+        }
+        None => Truth::a1_2022(),
+    };
+    if let Some(p) = args.payload {
+        if !(p.is_finite() && p >= 0.0) {
+            bail!("--payload is {p}, expected a non-negative mass in kg");
+        }
+        truth.payload_mass = p;
+    }
+    Ok(truth)
+}
+
+/// The daemon configuration the loop runs with: `--daemon-config`, else the daemon's
+/// defaults.
+fn daemon_config_of(
+    args: &Args,
+    base: &ControllerConfig,
+) -> anyhow::Result<a1legd_api::config::Config> {
+    match &args.daemon_config {
+        Some(path) => a1legd_api::config::Config::load(path)
+            .with_context(|| format!("--daemon-config {}", path.display())),
+        None => runner::default_daemon_config(base),
+    }
+}
+
+/// Where a leg's outputs go: OUT itself, or OUT/<leg>/ when there are several legs.
+fn leg_dir(out: &Path, leg: Leg, several_legs: bool) -> PathBuf {
+    if several_legs {
+        out.join(leg.name())
+    } else {
+        out.to_path_buf()
+    }
+}
+
+/// The scenarios leg by leg, each leg's seeds in order, and the directory of each.
+fn scenarios_of(
+    args: &Args,
+    legs: &[Leg],
+    seeds: &[u64],
+    truth: &Truth,
+    daemon: &a1legd_api::config::Config,
+) -> (Vec<Scenario>, Vec<PathBuf>) {
+    let mut scenarios = Vec::new();
+    let mut dirs = Vec::new();
+    for &leg in legs {
+        let leg_out = leg_dir(&args.out, leg, legs.len() > 1);
+        for &seed in seeds {
+            scenarios.push(Scenario {
+                truth: truth.clone(),
+                nominal: LegModel::a1_nominal(leg),
+                daemon: runner::daemon_config_for_leg(daemon, leg),
+                duration: args.duration,
+                seed,
+                leg,
+            });
+            // One seed writes into the leg's folder itself, as before `--seeds` existed.
+            dirs.push(if seeds.len() > 1 {
+                leg_out.join(format!("seed-{seed}"))
+            } else {
+                leg_out.clone()
+            });
+        }
+    }
+    (scenarios, dirs)
+}
+
+/// A progress bar over every tick of every run, on a terminal only.
+fn progress_bar(ticks: u64, tasks: usize, jobs: usize) -> Option<indicatif::ProgressBar> {
+    if !std::io::stderr().is_terminal() {
+        return None;
+    }
+    let bar = indicatif::ProgressBar::new(ticks);
+    bar.set_style(
+        indicatif::ProgressStyle::with_template("{msg:>28} [{bar:40}] {percent:>3}% {eta}")
+            .unwrap_or_else(|_| indicatif::ProgressStyle::default_bar()),
+    );
+    bar.set_message(format!("0/{tasks} runs, {jobs} jobs"));
+    Some(bar)
+}
+
+/// Per leg the seeds table (several seeds) or one line per controller (one seed), and over
+/// several legs the table of the legs. `seed_metrics` is leg by leg, each leg's seeds in
+/// order.
+fn report_legs(
+    args: &Args,
+    legs: &[Leg],
+    seeds: &[u64],
+    plan: &[(String, ControllerConfig)],
+    seed_metrics: &[serde_json::Value],
+) -> anyhow::Result<()> {
+    let preset = preset_name(args.preset);
     let names: Vec<&str> = plan.iter().map(|(n, _)| n.as_str()).collect();
-    for (k, &leg) in legs.iter().enumerate() {
-        let leg_metrics = &seed_metrics[k * seeds.len()..(k + 1) * seeds.len()];
-        let leg_out = if several_legs {
-            args.out.join(leg.name())
-        } else {
-            args.out.clone()
-        };
+    let several_legs = legs.len() > 1;
+    for (&leg, leg_metrics) in legs.iter().zip(seed_metrics.chunks(seeds.len())) {
         if several_legs {
             eprintln!("{leg}:");
         }
-        if multi {
+        if seeds.len() > 1 {
             let per_seed: Vec<(u64, &serde_json::Value)> =
                 seeds.iter().copied().zip(leg_metrics).collect();
             let text = args.seeds.as_ref().map_or("", |s| s.text.as_str());
             let (table, markdown) = seeds::seeds_table(preset, text, &names, &per_seed);
-            let path = leg_out.join("seeds.json");
-            std::fs::write(&path, serde_json::to_string_pretty(&table)? + "\n")
-                .with_context(|| format!("writing {}", path.display()))?;
-            let path = leg_out.join("seeds.md");
-            std::fs::write(&path, &markdown)
-                .with_context(|| format!("writing {}", path.display()))?;
-            eprint!("{markdown}");
+            write_table(
+                &leg_dir(&args.out, leg, several_legs),
+                "seeds",
+                &table,
+                &markdown,
+            )?;
         } else if let Some(m) = leg_metrics.first() {
-            print_summary(&plan, m);
+            print_summary(plan, m);
         }
     }
     if several_legs {
         // The first seed's figures of every leg side by side.
         let per_leg: Vec<(Leg, &serde_json::Value)> = legs
             .iter()
-            .enumerate()
-            .map(|(k, &l)| (l, &seed_metrics[k * seeds.len()]))
+            .copied()
+            .zip(seed_metrics.iter().step_by(seeds.len()))
             .collect();
         let (table, markdown) = seeds::legs_table(preset, seeds[0], &per_leg);
-        let path = args.out.join("legs.json");
-        std::fs::write(&path, serde_json::to_string_pretty(&table)? + "\n")
-            .with_context(|| format!("writing {}", path.display()))?;
-        let path = args.out.join("legs.md");
-        std::fs::write(&path, &markdown).with_context(|| format!("writing {}", path.display()))?;
-        eprint!("{markdown}");
+        write_table(&args.out, "legs", &table, &markdown)?;
     }
-    report_timing(&args.out, jobs, wall_s, &plan, &timings)?;
-    eprintln!("wrote {}", args.out.display());
+    Ok(())
+}
+
+/// Writes `value` as pretty JSON with a final newline.
+fn write_json(path: &Path, value: &serde_json::Value) -> anyhow::Result<()> {
+    std::fs::write(path, serde_json::to_string_pretty(value)? + "\n")
+        .with_context(|| format!("writing {}", path.display()))
+}
+
+/// Writes DIR/STEM.json and DIR/STEM.md, and shows the markdown on stderr.
+fn write_table(
+    dir: &Path,
+    stem: &str,
+    table: &serde_json::Value,
+    markdown: &str,
+) -> anyhow::Result<()> {
+    write_json(&dir.join(format!("{stem}.json")), table)?;
+    let path = dir.join(format!("{stem}.md"));
+    std::fs::write(&path, markdown).with_context(|| format!("writing {}", path.display()))?;
+    eprint!("{markdown}");
     Ok(())
 }
 
@@ -523,39 +577,54 @@ fn write_outputs(
     let metrics = json!({
         "preset": o.preset,
         "controllers": controllers,
-        "scenario": {
-            "duration_s": o.duration,
-            "period_s": o.base.period,
-            "seed": scenario.seed,
-            "start_pose_rad": runner::START_POSE,
-            "reference_omega_rad_s": scenario.daemon.trajectory.omega,
-            "fade_in_s": scenario.daemon.trajectory.fade_in_s,
-            "reference": scenario.daemon.trajectory.reference,
-            "torque_limit_nm": scenario.daemon.limits.torque,
-            "ramp": {
-                "max_velocity_rad_s": scenario.daemon.supervisor.ramp_max_velocity,
-                "min_ticks": scenario.daemon.supervisor.ramp_min_ticks,
-            },
-            "time_origin": "the first Run tick, after the daemon's connect and ramp",
-            "truth": {
-                "rigid_body": "2022 set",
-                "armature": scenario.truth.armature,
-                "viscous": scenario.truth.viscous,
-                "coulomb": scenario.truth.coulomb,
-                "coulomb_smoothing": scenario.truth.coulomb_smoothing,
-                "payload_mass_kg": scenario.truth.payload_mass,
-                "encoder_resolution_rad": scenario.truth.sensors.encoder_resolution,
-                "velocity_noise_std_rad_s": scenario.truth.sensors.velocity_noise_std,
-            },
-            "thresholds_rad": metrics::THRESHOLDS,
-            "param_error_monotone_tolerance": format!("{} x initial", metrics::MONOTONE_TOLERANCE),
-        },
+        "scenario": scenario_json(scenario, o),
         "config": o.base,
     });
-    let path = dir.join("metrics.json");
-    std::fs::write(&path, serde_json::to_string_pretty(&metrics)? + "\n")
-        .with_context(|| format!("writing {}", path.display()))?;
+    write_json(&dir.join("metrics.json"), &metrics)?;
+    draw_figures(dir, &figure_plan(runs, o.sweep), o)?;
+    Ok(metrics)
+}
 
+/// metrics.json's account of the scenario: the run's length, the daemon's settings and the
+/// emulated leg.
+fn scenario_json(scenario: &Scenario, o: &Outputs) -> serde_json::Value {
+    json!({
+        "duration_s": o.duration,
+        "period_s": o.base.period,
+        "seed": scenario.seed,
+        "start_pose_rad": runner::START_POSE,
+        "reference_omega_rad_s": scenario.daemon.trajectory.omega,
+        "fade_in_s": scenario.daemon.trajectory.fade_in_s,
+        "reference": scenario.daemon.trajectory.reference,
+        "torque_limit_nm": scenario.daemon.limits.torque,
+        "ramp": {
+            "max_velocity_rad_s": scenario.daemon.supervisor.ramp_max_velocity,
+            "min_ticks": scenario.daemon.supervisor.ramp_min_ticks,
+        },
+        "time_origin": "the first Run tick, after the daemon's connect and ramp",
+        "truth": {
+            "rigid_body": "2022 set",
+            "armature": scenario.truth.armature,
+            "viscous": scenario.truth.viscous,
+            "coulomb": scenario.truth.coulomb,
+            "coulomb_smoothing": scenario.truth.coulomb_smoothing,
+            "payload_mass_kg": scenario.truth.payload_mass,
+            "encoder_resolution_rad": scenario.truth.sensors.encoder_resolution,
+            "velocity_noise_std_rad_s": scenario.truth.sensors.velocity_noise_std,
+        },
+        "thresholds_rad": metrics::THRESHOLDS,
+        "param_error_monotone_tolerance": format!("{} x initial", metrics::MONOTONE_TOLERANCE),
+    })
+}
+
+type Draw = fn(&Path, &str, &[&Run]) -> anyhow::Result<()>;
+
+/// A figure of a seed: its file, what it shows, how it is drawn and the runs it shows.
+type Figure<'a> = (&'static str, &'static str, Draw, Vec<&'a Run>);
+
+/// The paper's figures (Fig. 3 to 5) and, with the gain sweep, its figure. A figure whose
+/// runs are all missing from the plan shows every run.
+fn figure_plan(runs: &[Run], sweep: Option<Sweep>) -> Vec<Figure<'_>> {
     let find = |n: &str| runs.iter().find(|r| r.name == n);
     let some_or_all = |names: &[&str]| {
         let found: Vec<&Run> = names.iter().filter_map(|n| find(n)).collect();
@@ -572,8 +641,7 @@ fn write_outputs(
         "composite",
         "proposed_gamma_p_0",
     ]);
-    type Draw = fn(&Path, &str, &[&Run]) -> anyhow::Result<()>;
-    let mut figs: Vec<(&str, &str, Draw, Vec<&Run>)> = vec![
+    let mut figs: Vec<Figure> = vec![
         (
             "fig3_tracking.png",
             "Joint tracking",
@@ -588,7 +656,7 @@ fn write_outputs(
             main,
         ),
     ];
-    if o.sweep == Some(Sweep::Gains) {
+    if sweep == Some(Sweep::Gains) {
         let sweep: Vec<&Run> = [
             "conventional",
             "conventional_gamma_c_x10",
@@ -605,7 +673,12 @@ fn write_outputs(
             sweep,
         ));
     }
-    let draw = |(file, what, f, runs): &(&str, &str, Draw, Vec<&Run>)| {
+    figs
+}
+
+/// Draws the figures into `dir`.
+fn draw_figures(dir: &Path, figs: &[Figure], o: &Outputs) -> anyhow::Result<()> {
+    let draw = |(file, what, f, runs): &Figure| {
         let title = format!("{what} ({} preset, emulated 2022 leg)", o.preset);
         f(&dir.join(file), &title, runs)
     };
@@ -617,11 +690,10 @@ fn write_outputs(
             handles
                 .into_iter()
                 .try_for_each(|h| h.join().unwrap_or_else(|p| std::panic::resume_unwind(p)))
-        })?;
+        })
     } else {
-        figs.iter().try_for_each(draw)?;
+        figs.iter().try_for_each(draw)
     }
-    Ok(metrics)
 }
 
 /// One line per controller of a single-seed run.
@@ -707,8 +779,5 @@ fn report_timing(
         "note": "wall_s: all runs and the writing of their outputs; per run: the run alone (connect, ramp and the Run phase), on one thread",
         "runs": runs,
     });
-    let path = out.join("timing.json");
-    std::fs::write(&path, serde_json::to_string_pretty(&timing)? + "\n")
-        .with_context(|| format!("writing {}", path.display()))?;
-    Ok(())
+    write_json(&out.join("timing.json"), &timing)
 }

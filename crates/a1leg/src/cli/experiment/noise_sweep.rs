@@ -19,7 +19,7 @@ use serde_json::json;
 use super::metrics::{FINAL_WINDOW_S, MAIN_THRESHOLD, errors, rms_last, transient_time};
 use super::runner::{self, Scenario};
 use super::seeds::{Spread, spread, value_cell};
-use super::{lock, with_estimator};
+use super::{lock, with_estimator, write_table};
 use crate::plotting::{Panel, Series, panels};
 
 /// Standard deviations of the reported joint velocity, rad/s.
@@ -138,13 +138,7 @@ pub fn run(
         seeds,
         cells: &done,
     };
-    let path = out.join("noise.json");
-    std::fs::write(&path, serde_json::to_string_pretty(&table.json())? + "\n")
-        .with_context(|| format!("writing {}", path.display()))?;
-    let markdown = table.markdown();
-    let path = out.join("noise.md");
-    std::fs::write(&path, &markdown).with_context(|| format!("writing {}", path.display()))?;
-    eprint!("{markdown}");
+    write_table(out, "noise", &table.json(), &table.markdown())?;
     table.figure(&out.join("fig_noise.png"))
 }
 
