@@ -442,10 +442,57 @@ fn run_noise_sweep(
     Ok(())
 }
 
-/// Runs every (seed, controller) of the plan on `--jobs` threads, each taking the next run
-/// from a shared index, and writes each seed's outputs as soon as its last run ends (which
-/// frees that seed's samples). Returns each seed's metrics and each run's timing, in plan
-/// order whatever order the runs finished in.
+/// Runs `task(0)` to `task(count - 1)` on `jobs` threads, each taking the next index from a
+/// shared counter, and returns their results in index order. After an error no further
+/// task starts and the error of the lowest failed index is returned: every lower index had
+/// already started and runs to its end, so which error that is does not depend on the
+/// scheduling.
+fn run_tasks<T: Send>(
+    count: usize,
+    jobs: usize,
+    task: impl Fn(usize) -> anyhow::Result<T> + Sync,
+) -> anyhow::Result<Vec<T>> {
+    let next = AtomicUsize::new(0);
+    let stop = AtomicBool::new(false);
+    let results: Vec<Mutex<Option<T>>> = (0..count).map(|_| Mutex::new(None)).collect();
+    let error: Mutex<Option<(usize, anyhow::Error)>> = Mutex::new(None);
+    let worker = || {
+        while !stop.load(Ordering::Relaxed) {
+            let i = next.fetch_add(1, Ordering::Relaxed);
+            if i >= count {
+                break;
+            }
+            match task(i) {
+                Ok(r) => *lock(&results[i]) = Some(r),
+                Err(e) => {
+                    stop.store(true, Ordering::Relaxed);
+                    let mut slot = lock(&error);
+                    if slot.as_ref().is_none_or(|(j, _)| i < *j) {
+                        *slot = Some((i, e));
+                    }
+                    break;
+                }
+            }
+        }
+    };
+    std::thread::scope(|s| {
+        for _ in 0..jobs.max(1) {
+            s.spawn(worker);
+        }
+    });
+    if let Some((_, e)) = error.into_inner().unwrap_or_else(PoisonError::into_inner) {
+        return Err(e);
+    }
+    results
+        .into_iter()
+        .map(|m| m.into_inner().unwrap_or_else(PoisonError::into_inner))
+        .collect::<Option<Vec<_>>>()
+        .ok_or_else(|| anyhow!("a task did not report its result"))
+}
+
+/// Runs every (seed, controller) of the plan on `--jobs` threads and writes each seed's
+/// outputs as soon as its last run ends (which frees that seed's samples). Returns each
+/// seed's metrics and each run's timing, in plan order whatever order the runs finished in.
 fn execute(
     plan: &[(String, ControllerConfig)],
     scenarios: &[Scenario],
@@ -456,110 +503,73 @@ fn execute(
 ) -> anyhow::Result<(Vec<serde_json::Value>, Vec<RunTiming>)> {
     let per_seed = plan.len();
     let tasks = scenarios.len() * per_seed;
-    let next = AtomicUsize::new(0);
     let finished = AtomicUsize::new(0);
-    let stop = AtomicBool::new(false);
     let runs: Vec<Mutex<Option<Run>>> = (0..tasks).map(|_| Mutex::new(None)).collect();
-    let timings: Vec<Mutex<Option<RunTiming>>> = (0..tasks).map(|_| Mutex::new(None)).collect();
     let left: Vec<AtomicUsize> = scenarios
         .iter()
         .map(|_| AtomicUsize::new(per_seed))
         .collect();
-    let metrics: Vec<Mutex<Option<serde_json::Value>>> =
-        scenarios.iter().map(|_| Mutex::new(None)).collect();
-    // The error of the earliest run in plan order, so that which one is reported does not
-    // depend on the scheduling.
-    let error: Mutex<Option<(usize, anyhow::Error)>> = Mutex::new(None);
-    let fail = |i: usize, e: anyhow::Error| {
-        stop.store(true, Ordering::Relaxed);
-        let mut slot = lock(&error);
-        if slot.as_ref().is_none_or(|(j, _)| i < *j) {
-            *slot = Some((i, e));
+    let results = run_tasks(tasks, outputs.jobs, |i| {
+        let (si, ci) = (i / per_seed, i % per_seed);
+        let (name, config) = &plan[ci];
+        let scenario = &scenarios[si];
+        let t0 = Instant::now();
+        let result = run_with_progress(name, config, scenario, ticks_per_run, bar);
+        let wall_s = t0.elapsed().as_secs_f64();
+        if let Some(b) = bar {
+            let done = finished.fetch_add(1, Ordering::Relaxed) + 1;
+            b.set_message(format!("{done}/{tasks} runs"));
         }
-    };
-    let worker = || {
-        while !stop.load(Ordering::Relaxed) {
-            let i = next.fetch_add(1, Ordering::Relaxed);
-            if i >= tasks {
-                break;
-            }
-            let (si, ci) = (i / per_seed, i % per_seed);
-            let (name, config) = &plan[ci];
-            let scenario = &scenarios[si];
-            let t0 = Instant::now();
-            let mut shown = 0;
-            let result = runner::run(name, config, scenario, |k| {
-                if let Some(b) = bar {
-                    b.inc(k.saturating_sub(shown));
-                    shown = k;
-                }
-            });
-            let wall_s = t0.elapsed().as_secs_f64();
-            if let Some(b) = bar {
-                // A run that stopped early still counts as done.
-                b.inc(ticks_per_run.saturating_sub(shown));
-                let done = finished.fetch_add(1, Ordering::Relaxed) + 1;
-                b.set_message(format!("{done}/{tasks} runs"));
-            }
-            let run = match result {
-                Ok(r) => r,
-                Err(e) => {
-                    fail(
-                        i,
-                        e.context(format!("seed {}, controller `{name}`", scenario.seed)),
-                    );
-                    break;
-                }
-            };
-            // The CSV needs this run alone: written now, in parallel with the other runs.
-            let csv = dirs[si].join(format!("timeseries_{name}.csv"));
-            if let Err(e) = figures::csv(&csv, &run) {
-                fail(i, e);
-                break;
-            }
-            *lock(&timings[i]) = Some(RunTiming {
-                seed: scenario.seed,
-                name: name.clone(),
-                wall_s,
-                simulated_s: run.ramp_s + run.samples.len() as f64 * run.config.period,
-            });
-            *lock(&runs[i]) = Some(run);
-            // The thread that ends a seed's last run writes that seed's outputs.
-            if left[si].fetch_sub(1, Ordering::AcqRel) == 1 {
-                let first = si * per_seed;
-                let seed_runs: Vec<Run> = runs[first..first + per_seed]
-                    .iter()
-                    .filter_map(|m| lock(m).take())
-                    .collect();
-                match write_outputs(&dirs[si], &seed_runs, scenario, outputs) {
-                    Ok(m) => *lock(&metrics[si]) = Some(m),
-                    Err(e) => {
-                        fail(first, e);
-                        break;
-                    }
-                }
-            }
+        let run = result.with_context(|| format!("seed {}, controller `{name}`", scenario.seed))?;
+        // The CSV needs this run alone: written now, in parallel with the other runs.
+        figures::csv(&dirs[si].join(format!("timeseries_{name}.csv")), &run)?;
+        let timing = RunTiming {
+            seed: scenario.seed,
+            name: name.clone(),
+            wall_s,
+            simulated_s: run.ramp_s + run.samples.len() as f64 * run.config.period,
+        };
+        *lock(&runs[i]) = Some(run);
+        // The task that ends a seed's last run writes that seed's outputs.
+        if left[si].fetch_sub(1, Ordering::AcqRel) != 1 {
+            return Ok((timing, None));
         }
-    };
-    std::thread::scope(|s| {
-        for _ in 0..outputs.jobs {
-            s.spawn(worker);
+        let seed_runs: Vec<Run> = runs[si * per_seed..(si + 1) * per_seed]
+            .iter()
+            .filter_map(|m| lock(m).take())
+            .collect();
+        let metrics = write_outputs(&dirs[si], &seed_runs, scenario, outputs)?;
+        Ok((timing, Some(metrics)))
+    })?;
+    let (timings, metrics): (Vec<RunTiming>, Vec<Option<serde_json::Value>>) =
+        results.into_iter().unzip();
+    // One run of each seed wrote its outputs, and the runs are in seed order.
+    let metrics: Vec<serde_json::Value> = metrics.into_iter().flatten().collect();
+    if metrics.len() != scenarios.len() {
+        bail!("a seed's outputs were not written");
+    }
+    Ok((metrics, timings))
+}
+
+/// One run, advancing `bar` by its ticks (a run that stopped early still counts as done).
+fn run_with_progress(
+    name: &str,
+    config: &ControllerConfig,
+    scenario: &Scenario,
+    ticks_per_run: u64,
+    bar: Option<&indicatif::ProgressBar>,
+) -> anyhow::Result<Run> {
+    let mut shown = 0;
+    let result = runner::run(name, config, scenario, |k| {
+        if let Some(b) = bar {
+            b.inc(k.saturating_sub(shown));
+            shown = k;
         }
     });
-    if let Some((_, e)) = error.into_inner().unwrap_or_else(PoisonError::into_inner) {
-        return Err(e);
+    if let Some(b) = bar {
+        b.inc(ticks_per_run.saturating_sub(shown));
     }
-    let metrics = metrics
-        .into_iter()
-        .map(|m| m.into_inner().unwrap_or_else(PoisonError::into_inner))
-        .collect::<Option<Vec<_>>>()
-        .ok_or_else(|| anyhow!("a seed's outputs were not written"))?;
-    let timings = timings
-        .into_iter()
-        .map(|m| m.into_inner().unwrap_or_else(PoisonError::into_inner))
-        .collect::<Option<Vec<_>>>()
-        .ok_or_else(|| anyhow!("a run did not report its timing"))?;
-    Ok((metrics, timings))
+    result
 }
 
 /// Writes one seed's metrics.json and figures into `dir` (the runs in plan order; each run's

@@ -8,8 +8,6 @@
 #![allow(clippy::needless_range_loop)]
 
 use std::path::Path;
-use std::sync::Mutex;
-use std::sync::atomic::{AtomicUsize, Ordering};
 
 use adaptive::ControllerConfig;
 use anyhow::Context;
@@ -19,7 +17,7 @@ use serde_json::json;
 use super::metrics::{FINAL_WINDOW_S, MAIN_THRESHOLD, errors, rms_last, transient_time};
 use super::runner::{self, Scenario};
 use super::seeds::{Spread, spread, value_cell};
-use super::{lock, with_estimator, write_table};
+use super::{run_tasks, with_estimator, write_table};
 use crate::plotting::{Panel, Series, panels};
 
 /// Standard deviations of the reported joint velocity, rad/s.
@@ -97,41 +95,23 @@ pub fn run(
     out: &Path,
 ) -> anyhow::Result<()> {
     let tasks = tasks(plan.len(), seeds.len());
-    let cells: Vec<Mutex<Option<anyhow::Result<Cell>>>> =
-        tasks.iter().map(|_| Mutex::new(None)).collect();
-    let next = AtomicUsize::new(0);
-    let worker = || {
-        loop {
-            let i = next.fetch_add(1, Ordering::Relaxed);
-            let Some(t) = tasks.get(i) else { break };
-            let mut s = scenario.clone();
-            s.truth.sensors.velocity_noise_std = LEVELS[t.level];
-            s.seed = seeds[t.seed];
-            with_estimator(&mut s.daemon, ESTIMATORS[t.estimator]);
-            let (name, config) = &plan[t.law];
-            let result = runner::run(name, config, &s, |_| {}).map(|r| cell_of(&r));
-            *lock(&cells[i]) = Some(result);
-        }
-    };
-    std::thread::scope(|scope| {
-        for _ in 0..jobs.max(1) {
-            scope.spawn(worker);
-        }
-    });
-    let mut done = Vec::with_capacity(tasks.len());
-    for (t, c) in tasks.iter().zip(cells) {
-        let cell = c
-            .into_inner()
-            .unwrap_or_else(std::sync::PoisonError::into_inner)
-            .context("a sweep run was not run")?
+    let cells = run_tasks(tasks.len(), jobs, |i| {
+        let t = &tasks[i];
+        let mut s = scenario.clone();
+        s.truth.sensors.velocity_noise_std = LEVELS[t.level];
+        s.seed = seeds[t.seed];
+        with_estimator(&mut s.daemon, ESTIMATORS[t.estimator]);
+        let (name, config) = &plan[t.law];
+        runner::run(name, config, &s, |_| {})
+            .map(|r| cell_of(&r))
             .with_context(|| {
                 format!(
-                    "noise {} rad/s, {}, `{}`, seed {}",
-                    LEVELS[t.level], ESTIMATORS[t.estimator], plan[t.law].0, seeds[t.seed]
+                    "noise {} rad/s, {}, `{name}`, seed {}",
+                    LEVELS[t.level], ESTIMATORS[t.estimator], s.seed
                 )
-            })?;
-        done.push((*t, cell));
-    }
+            })
+    })?;
+    let done: Vec<(Task, Cell)> = tasks.into_iter().zip(cells).collect();
     let names: Vec<&str> = plan.iter().map(|(n, _)| n.as_str()).collect();
     let table = Table {
         names: &names,
