@@ -137,20 +137,49 @@ pub fn read_recording_records(
     leg: Option<a1_proto::Leg>,
 ) -> anyhow::Result<Vec<Record>> {
     use a1legd_api::recording::parse_recording;
-    use leg_loop::telemetry::SupervisorState;
     let origin = path.display();
     let rec = parse_recording(path, bytes)?
         .of_leg(leg)
         .map_err(|e| anyhow::anyhow!("{origin}: {e}"))?;
+    let usable = usable_ticks(&rec);
+    let run = &usable[longest_consecutive(&usable)];
+    if run.len() < 100 {
+        bail!(
+            "{origin}: the longest run of consecutive ticks with the controller driving the leg \
+             in torque mode has {} samples, expected at least 100 ({} states, {} usable)",
+            run.len(),
+            rec.states.len(),
+            usable.len()
+        );
+    }
+    // The loop's period, from its own clock over the run.
+    let (first, last) = (&run[0], &run[run.len() - 1]);
+    let period = (last.1 - first.1) as f64 * 1e-9 / (last.0 - first.0) as f64;
+    if period.is_nan() || period <= 0.0 {
+        bail!("{origin}: the tick times do not increase over the run");
+    }
+    Ok(run
+        .iter()
+        .map(|(tick, _, r)| Record {
+            t: (tick - first.0) as f64 * period,
+            ..*r
+        })
+        .collect())
+}
+
+/// (tick, time_ns, record) of every tick identification can use, in tick order: the
+/// controller drove the leg in torque mode on a fresh, finite state. The records' `t` is
+/// not set yet.
+fn usable_ticks(rec: &a1legd_api::recording::Recording) -> Vec<(u64, u64, Record)> {
+    use leg_loop::telemetry::SupervisorState;
     let mut commands = rec.commands.iter().peekable();
-    // (tick, time_ns, record) of every usable tick, in tick order.
     // The loop's velocity estimate where the recording has it (older ones hold zeros there):
     // the motors' own report lags and is noisy, which biases the friction.
     let estimated = rec
         .states
         .iter()
         .any(|s| s.dq_est.iter().any(|v| *v != 0.0));
-    let mut usable: Vec<(u64, u64, Record)> = Vec::new();
+    let mut usable = Vec::new();
     for s in &rec.states {
         let dq = if estimated { s.dq_est } else { s.dq };
         while commands.next_if(|c| c.tick < s.tick).is_some() {}
@@ -182,7 +211,11 @@ pub fn read_recording_records(
             },
         ));
     }
-    // Longest run of consecutive ticks.
+    usable
+}
+
+/// The longest run of consecutive ticks in `usable` (the first of equal length).
+fn longest_consecutive(usable: &[(u64, u64, Record)]) -> std::ops::Range<usize> {
     let (mut best, mut start) = (0..0, 0);
     for k in 1..=usable.len() {
         if k == usable.len() || usable[k].0 != usable[k - 1].0 + 1 {
@@ -192,29 +225,7 @@ pub fn read_recording_records(
             start = k;
         }
     }
-    let run = &usable[best];
-    if run.len() < 100 {
-        bail!(
-            "{origin}: the longest run of consecutive ticks with the controller driving the leg \
-             in torque mode has {} samples, expected at least 100 ({} states, {} usable)",
-            run.len(),
-            rec.states.len(),
-            usable.len()
-        );
-    }
-    // The loop's period, from its own clock over the run.
-    let (first, last) = (&run[0], &run[run.len() - 1]);
-    let period = (last.1 - first.1) as f64 * 1e-9 / (last.0 - first.0) as f64;
-    if period.is_nan() || period <= 0.0 {
-        bail!("{origin}: the tick times do not increase over the run");
-    }
-    Ok(run
-        .iter()
-        .map(|(tick, _, r)| Record {
-            t: (tick - first.0) as f64 * period,
-            ..*r
-        })
-        .collect())
+    best
 }
 
 /// Result of the regression.
@@ -240,15 +251,7 @@ pub fn identify(
     decimate: usize,
     rank_tolerance: f64,
 ) -> anyhow::Result<Identification> {
-    if !(alpha.is_finite() && alpha > 0.0) {
-        bail!("--alpha is {alpha}, expected a positive pole in 1/s");
-    }
-    if !(smoothing.is_finite() && smoothing > 0.0) {
-        bail!("--smoothing is {smoothing}, expected a positive velocity in rad/s");
-    }
-    if decimate == 0 {
-        bail!("--decimate is 0, expected at least 1");
-    }
+    check_options(alpha, smoothing, decimate)?;
     let period = records[1].t - records[0].t;
     if period.is_nan() || period <= 0.0 {
         bail!(
@@ -258,11 +261,59 @@ pub fn identify(
         );
     }
     let model = LegModel::a1_nominal(Leg::FR);
+    let layout = friction_layout(&model, smoothing)?;
+    let (a, y) = regression(records, &model, &layout, alpha, period, decimate)?;
+    let rho0 = layout.to_relative(&layout.nominal);
+    let rho0 = DVector::from_column_slice(rho0.as_slice());
+    let fit = truncated_least_squares(&a, &y, &rho0, rank_tolerance)?;
+    let residual = &y - &a * &fit.rho;
+    let rows = a.nrows();
+    Ok(Identification {
+        names: (0..N).map(|i| layout.name(i)).collect(),
+        theta: (0..N).map(|i| fit.rho[i] * layout.scale[i]).collect(),
+        nominal: layout.nominal.iter().copied().collect(),
+        singular_values: fit.singular_values,
+        rank: fit.rank,
+        condition_number: fit.condition_number,
+        residual_rms: residual.norm() / (rows as f64).sqrt(),
+        relative_residual: residual.norm() / y.norm(),
+        rows,
+    })
+}
+
+fn check_options(alpha: f64, smoothing: f64, decimate: usize) -> anyhow::Result<()> {
+    if !(alpha.is_finite() && alpha > 0.0) {
+        bail!("--alpha is {alpha}, expected a positive pole in 1/s");
+    }
+    if !(smoothing.is_finite() && smoothing > 0.0) {
+        bail!("--smoothing is {smoothing}, expected a positive velocity in rad/s");
+    }
+    if decimate == 0 {
+        bail!("--decimate is 0, expected at least 1");
+    }
+    Ok(())
+}
+
+/// The parameter layout of the tuned controller on `model` with friction estimated from
+/// zero (its viscous and dry terms are what is identified), at `smoothing`.
+fn friction_layout(model: &LegModel, smoothing: f64) -> anyhow::Result<Layout<N>> {
     let mut config = ControllerConfig::tuned();
     config.friction.smoothing = smoothing;
     config.friction.viscous = [0.0; 3];
     config.friction.coulomb = [0.0; 3];
-    let layout = Layout::<N>::new(&config, &model).context("parameter layout")?;
+    Layout::<N>::new(&config, model).context("parameter layout")
+}
+
+/// The stacked regression Y rho = y: three rows (one per joint) for every `decimate`-th
+/// record after the first, through a first-order momentum filter with pole `alpha`.
+fn regression(
+    records: &[Record],
+    model: &LegModel,
+    layout: &Layout<N>,
+    alpha: f64,
+    period: f64,
+    decimate: usize,
+) -> anyhow::Result<(DMatrix<f64>, DVector<f64>)> {
     let bank = FilterBank {
         order: 1,
         alpha: Coefficients::List(vec![alpha]),
@@ -274,8 +325,8 @@ pub fn identify(
     let mut rows_y: Vec<f64> = Vec::new();
     let mut rows_a: Vec<[f64; N]> = Vec::new();
     for (k, r) in records.iter().enumerate() {
-        let phi_p = layout.phi_p(&model, &r.q, &r.dq);
-        let phi_h = layout.phi_h(&model, &r.q, &r.dq);
+        let phi_p = layout.phi_p(model, &r.q, &r.dq);
+        let phi_h = layout.phi_h(model, &r.q, &r.dq);
         if k == 0 {
             filters.reset(&phi_p, &phi_h, &zero);
             continue;
@@ -303,18 +354,33 @@ pub fn identify(
             rows_y.push(y[j]);
         }
     }
-    let rows = rows_a.len();
-    let a = DMatrix::from_fn(rows, N, |i, j| rows_a[i][j]);
-    let y = DVector::from_vec(rows_y);
-    let rho0 = layout.to_relative(&layout.nominal);
-    let rho0 = DVector::from_column_slice(rho0.as_slice());
+    let a = DMatrix::from_fn(rows_a.len(), N, |i, j| rows_a[i][j]);
+    Ok((a, DVector::from_vec(rows_y)))
+}
+
+/// The least-squares solution of a rho = y nearest `rho0`: only the directions whose
+/// singular value is above `rank_tolerance` times the largest move away from it.
+struct Fit {
+    rho: DVector<f64>,
+    rank: usize,
+    condition_number: f64,
+    /// Largest first.
+    singular_values: Vec<f64>,
+}
+
+fn truncated_least_squares(
+    a: &DMatrix<f64>,
+    y: &DVector<f64>,
+    rho0: &DVector<f64>,
+    rank_tolerance: f64,
+) -> anyhow::Result<Fit> {
     let svd = a.clone().svd(true, true);
     let (u, v_t) = match (&svd.u, &svd.v_t) {
         (Some(u), Some(v)) => (u, v),
         _ => bail!("singular value decomposition failed"),
     };
     let largest = svd.singular_values.max();
-    let residual0 = &y - &a * &rho0;
+    let residual0 = y - a * rho0;
     let mut delta = DVector::<f64>::zeros(N);
     let mut rank = 0;
     let mut smallest_kept = largest;
@@ -327,21 +393,13 @@ pub fn identify(
             smallest_kept = smallest_kept.min(s);
         }
     }
-    let rho = &rho0 + delta;
-    let residual = &y - &a * &rho;
     let mut singular_values: Vec<f64> = svd.singular_values.iter().copied().collect();
     singular_values.sort_by(|a, b| b.total_cmp(a));
-    let theta: Vec<f64> = (0..N).map(|i| rho[i] * layout.scale[i]).collect();
-    Ok(Identification {
-        names: (0..N).map(|i| layout.name(i)).collect(),
-        theta,
-        nominal: layout.nominal.iter().copied().collect(),
-        singular_values,
+    Ok(Fit {
+        rho: rho0 + delta,
         rank,
         condition_number: largest / smallest_kept,
-        residual_rms: residual.norm() / (rows as f64).sqrt(),
-        relative_residual: residual.norm() / y.norm(),
-        rows,
+        singular_values,
     })
 }
 
