@@ -435,7 +435,6 @@ pub fn format_ros2(s: &StatusSnapshot, ros2: Option<&Ros2Counters>) -> String {
             .map(|l| format!("{} {}", l.leg, l.source))
             .collect();
         let c = &s.loop_counters.setpoints;
-        let refused: Vec<String> = c.refused.iter().map(|(r, n)| format!("{n} {r}")).collect();
         let _ = writeln!(
             o,
             "paths:        {}; {} points taken, {} jumps, {} silences{}",
@@ -443,11 +442,7 @@ pub fn format_ros2(s: &StatusSnapshot, ros2: Option<&Ros2Counters>) -> String {
             c.taken,
             c.jumps,
             c.timeouts,
-            if refused.is_empty() {
-                String::new()
-            } else {
-                format!(", refused: {}", refused.join(", "))
-            }
+            counts_by_reason(&c.refused, ", refused: ", "")
         );
         let _ = writeln!(
             o,
@@ -468,10 +463,7 @@ pub fn format_ros2(s: &StatusSnapshot, ros2: Option<&Ros2Counters>) -> String {
             },
             r.setpoints_accepted,
             r.setpoints_refused,
-            r.last_refusal
-                .as_ref()
-                .map(|e| format!(" (last: {e})"))
-                .unwrap_or_default()
+            last_refusal(r.last_refusal.as_deref())
         );
     }
     o
@@ -479,28 +471,34 @@ pub fn format_ros2(s: &StatusSnapshot, ros2: Option<&Ros2Counters>) -> String {
 
 /// The local setpoint socket's counters.
 pub fn format_local(l: &a1legd_api::status::SetpointSocketCounters) -> String {
-    let reasons: Vec<String> = l
-        .by_reason
-        .iter()
-        .map(|(r, n)| format!("{n} {r}"))
-        .collect();
     format!(
         "local:        {} datagrams, {} accepted, {} refused{}, {} sequence gaps, {} ring full{}\n",
         l.received,
         l.accepted,
         l.refused,
-        if reasons.is_empty() {
-            String::new()
-        } else {
-            format!(" ({})", reasons.join(", "))
-        },
+        counts_by_reason(&l.by_reason, " (", ")"),
         l.sequence_gaps,
         l.ring_full,
-        l.last_refusal
-            .as_ref()
-            .map(|e| format!(" (last: {e})"))
-            .unwrap_or_default()
+        last_refusal(l.last_refusal.as_deref())
     )
+}
+
+/// "N reason, M reason" between `before` and `after`, or nothing when there are no counts.
+fn counts_by_reason(
+    counts: &std::collections::BTreeMap<String, u64>,
+    before: &str,
+    after: &str,
+) -> String {
+    if counts.is_empty() {
+        return String::new();
+    }
+    let parts: Vec<String> = counts.iter().map(|(r, n)| format!("{n} {r}")).collect();
+    format!("{before}{}{after}", parts.join(", "))
+}
+
+/// " (last: WHY)" after a count of refusals, when one was refused.
+fn last_refusal(why: Option<&str>) -> String {
+    why.map(|e| format!(" (last: {e})")).unwrap_or_default()
 }
 
 #[cfg(test)]
