@@ -5,6 +5,7 @@ use std::path::Path;
 use std::sync::Once;
 
 use anyhow::{Context, anyhow};
+use plotters::coord::ranged1d::ValueFormatter;
 use plotters::prelude::*;
 use plotters::style::FontStyle;
 
@@ -209,53 +210,71 @@ where
         let mut chart = builder
             .build_cartesian_2d(xr.0..xr.1, (yr.0..yr.1).log_scale())
             .map_err(err)?;
-        chart
-            .configure_mesh()
-            .x_desc(&panel.x_label)
-            .y_desc(&panel.y_label)
-            .label_style((FAMILY, 14))
-            .y_label_formatter(&|v| {
-                if *v >= 0.01 && *v < 1000.0 {
-                    format!("{v:.3}")
-                } else {
-                    format!("{v:.1e}")
-                }
-            })
-            .draw()
-            .map_err(err)?;
-        for (i, s) in panel.series.iter().enumerate() {
-            let pts: Vec<(f64, f64)> = s
-                .points
-                .iter()
-                .copied()
-                .filter(|p| p.1 > 0.0 && p.0.is_finite() && p.1.is_finite())
-                .collect();
-            draw_series(&mut chart, s, i, pts)?;
-        }
-        finish_legend(&mut chart, panel)?;
+        draw_mesh(&mut chart, panel, Some(&log_axis_label))?;
+        // A log axis has no place for the points at or below zero.
+        draw_all_series(&mut chart, panel, |p| p.1 > 0.0)
     } else {
         let mut chart = builder
             .build_cartesian_2d(xr.0..xr.1, yr.0..yr.1)
             .map_err(err)?;
-        chart
-            .configure_mesh()
-            .x_desc(&panel.x_label)
-            .y_desc(&panel.y_label)
-            .label_style((FAMILY, 14))
-            .draw()
-            .map_err(err)?;
-        for (i, s) in panel.series.iter().enumerate() {
-            let pts: Vec<(f64, f64)> = s
-                .points
-                .iter()
-                .copied()
-                .filter(|p| p.0.is_finite() && p.1.is_finite())
-                .collect();
-            draw_series(&mut chart, s, i, pts)?;
-        }
-        finish_legend(&mut chart, panel)?;
+        draw_mesh(&mut chart, panel, None)?;
+        draw_all_series(&mut chart, panel, |_| true)
     }
-    Ok(())
+}
+
+/// A tick label of a log axis: three decimals in the usual range, else an exponent.
+fn log_axis_label(v: &f64) -> String {
+    if *v >= 0.01 && *v < 1000.0 {
+        format!("{v:.3}")
+    } else {
+        format!("{v:.1e}")
+    }
+}
+
+/// The panel's axes, their descriptions and grid; `y_label` formats the y ticks if given
+/// (else plotters' default).
+fn draw_mesh<DB, X, Y>(
+    chart: &mut ChartContext<'_, DB, Cartesian2d<X, Y>>,
+    panel: &Panel,
+    y_label: Option<&dyn Fn(&f64) -> String>,
+) -> anyhow::Result<()>
+where
+    DB: DrawingBackend,
+    DB::ErrorType: 'static,
+    X: Ranged<ValueType = f64> + ValueFormatter<f64>,
+    Y: Ranged<ValueType = f64> + ValueFormatter<f64>,
+{
+    let mut mesh = chart.configure_mesh();
+    mesh.x_desc(&panel.x_label)
+        .y_desc(&panel.y_label)
+        .label_style((FAMILY, 14));
+    if let Some(format) = y_label {
+        mesh.y_label_formatter(format);
+    }
+    mesh.draw().map_err(|e| anyhow!("{e:?}"))
+}
+
+/// Every series of `panel`, with its finite points that `keep` accepts, and the legend.
+fn draw_all_series<'a, DB, CT>(
+    chart: &mut ChartContext<'a, DB, CT>,
+    panel: &Panel,
+    keep: impl Fn(&(f64, f64)) -> bool,
+) -> anyhow::Result<()>
+where
+    DB: DrawingBackend + 'a,
+    DB::ErrorType: 'static,
+    CT: plotters::coord::CoordTranslate<From = (f64, f64)>,
+{
+    for (i, s) in panel.series.iter().enumerate() {
+        let pts: Vec<(f64, f64)> = s
+            .points
+            .iter()
+            .copied()
+            .filter(|p| p.0.is_finite() && p.1.is_finite() && keep(p))
+            .collect();
+        draw_series(chart, s, i, pts)?;
+    }
+    finish_legend(chart, panel)
 }
 
 fn draw_series<'a, DB, CT>(
