@@ -9,25 +9,28 @@
 pub mod figures;
 pub mod metrics;
 pub mod noise_sweep;
+mod output_files;
 pub mod runner;
 pub mod seeds;
+mod tasks;
 
 use std::io::IsTerminal;
 use std::num::NonZeroUsize;
 use std::path::{Path, PathBuf};
-use std::sync::atomic::{AtomicBool, AtomicUsize, Ordering};
-use std::sync::{Mutex, MutexGuard, PoisonError};
+use std::sync::Mutex;
+use std::sync::atomic::{AtomicUsize, Ordering};
 use std::time::Instant;
 
 use adaptive::{ControllerConfig, Mode};
-use anyhow::{Context, anyhow, bail};
+use anyhow::{Context, bail};
 use leg_dynamics::{Leg, LegModel};
-use leg_loop::names::VelocityEstimator;
 use leg_plant::Truth;
 use serde_json::json;
 
+use output_files::{write_json, write_table};
 use runner::{Run, Scenario};
 use seeds::{Seeds, parse_seeds};
+use tasks::{lock, run_tasks};
 
 #[derive(Debug, Clone, Copy, PartialEq, Eq, clap::ValueEnum)]
 pub enum Preset {
@@ -124,11 +127,6 @@ fn preset_config(args: &Args) -> anyhow::Result<ControllerConfig> {
     Ok(config)
 }
 
-/// `daemon` with the controllers' joint velocity from `estimator`.
-fn with_estimator(daemon: &mut a1legd_api::config::Config, estimator: VelocityEstimator) {
-    daemon.estimation.velocity = estimator;
-}
-
 fn with_mode(base: &ControllerConfig, mode: Mode) -> ControllerConfig {
     let mut c = base.clone();
     c.mode = mode;
@@ -197,11 +195,6 @@ struct RunTiming {
     name: String,
     wall_s: f64,
     simulated_s: f64,
-}
-
-fn lock<T>(m: &Mutex<T>) -> MutexGuard<'_, T> {
-    // A panicking worker fails the whole scope anyway; the data behind it is never read then.
-    m.lock().unwrap_or_else(PoisonError::into_inner)
 }
 
 pub fn run(args: &Args) -> anyhow::Result<()> {
@@ -391,26 +384,6 @@ fn report_legs(
     Ok(())
 }
 
-/// Writes `value` as pretty JSON with a final newline.
-fn write_json(path: &Path, value: &serde_json::Value) -> anyhow::Result<()> {
-    std::fs::write(path, serde_json::to_string_pretty(value)? + "\n")
-        .with_context(|| format!("writing {}", path.display()))
-}
-
-/// Writes DIR/STEM.json and DIR/STEM.md, and shows the markdown on stderr.
-fn write_table(
-    dir: &Path,
-    stem: &str,
-    table: &serde_json::Value,
-    markdown: &str,
-) -> anyhow::Result<()> {
-    write_json(&dir.join(format!("{stem}.json")), table)?;
-    let path = dir.join(format!("{stem}.md"));
-    std::fs::write(&path, markdown).with_context(|| format!("writing {}", path.display()))?;
-    eprint!("{markdown}");
-    Ok(())
-}
-
 /// Threads for `tasks` runs: `--jobs`, else the number of cores, never more than the runs.
 fn jobs_for(args: &Args, tasks: usize) -> usize {
     args.jobs
@@ -440,54 +413,6 @@ fn run_noise_sweep(
         args.out.display()
     );
     Ok(())
-}
-
-/// Runs `task(0)` to `task(count - 1)` on `jobs` threads, each taking the next index from a
-/// shared counter, and returns their results in index order. After an error no further
-/// task starts and the error of the lowest failed index is returned: every lower index had
-/// already started and runs to its end, so which error that is does not depend on the
-/// scheduling.
-fn run_tasks<T: Send>(
-    count: usize,
-    jobs: usize,
-    task: impl Fn(usize) -> anyhow::Result<T> + Sync,
-) -> anyhow::Result<Vec<T>> {
-    let next = AtomicUsize::new(0);
-    let stop = AtomicBool::new(false);
-    let results: Vec<Mutex<Option<T>>> = (0..count).map(|_| Mutex::new(None)).collect();
-    let error: Mutex<Option<(usize, anyhow::Error)>> = Mutex::new(None);
-    let worker = || {
-        while !stop.load(Ordering::Relaxed) {
-            let i = next.fetch_add(1, Ordering::Relaxed);
-            if i >= count {
-                break;
-            }
-            match task(i) {
-                Ok(r) => *lock(&results[i]) = Some(r),
-                Err(e) => {
-                    stop.store(true, Ordering::Relaxed);
-                    let mut slot = lock(&error);
-                    if slot.as_ref().is_none_or(|(j, _)| i < *j) {
-                        *slot = Some((i, e));
-                    }
-                    break;
-                }
-            }
-        }
-    };
-    std::thread::scope(|s| {
-        for _ in 0..jobs.max(1) {
-            s.spawn(worker);
-        }
-    });
-    if let Some((_, e)) = error.into_inner().unwrap_or_else(PoisonError::into_inner) {
-        return Err(e);
-    }
-    results
-        .into_iter()
-        .map(|m| m.into_inner().unwrap_or_else(PoisonError::into_inner))
-        .collect::<Option<Vec<_>>>()
-        .ok_or_else(|| anyhow!("a task did not report its result"))
 }
 
 /// Runs every (seed, controller) of the plan on `--jobs` threads and writes each seed's

@@ -15,9 +15,10 @@ use leg_loop::names::VelocityEstimator;
 use serde_json::json;
 
 use super::metrics::{FINAL_WINDOW_S, MAIN_THRESHOLD, errors, rms_last, transient_time};
+use super::output_files::write_table;
 use super::runner::{self, Scenario};
 use super::seeds::{Spread, spread, value_cell};
-use super::{run_tasks, with_estimator, write_table};
+use super::tasks::run_tasks;
 use crate::plotting::{Panel, Series, panels};
 
 /// Standard deviations of the reported joint velocity, rad/s.
@@ -287,4 +288,9 @@ impl Table<'_> {
         }
         panels(path, "", &[rms, param], 2, (1800, 700))
     }
+}
+
+/// `daemon` with the controllers' joint velocity from `estimator`.
+fn with_estimator(daemon: &mut a1legd_api::config::Config, estimator: VelocityEstimator) {
+    daemon.estimation.velocity = estimator;
 }
