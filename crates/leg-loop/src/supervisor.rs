@@ -497,6 +497,20 @@ impl Supervisor {
 
     /// One tick. Returns the action and, if the state changed, the transition.
     pub fn step(&mut self, input: &TickInput) -> (Action, Option<Transition>) {
+        self.observe(input);
+        let requested = self.stop_or_estop(input);
+        let (action, transition) = match self.state {
+            SupervisorState::Connecting => self.step_connecting(input),
+            SupervisorState::Ramp | SupervisorState::Run => self.step_driven(input),
+            SupervisorState::Fault => self.step_fault(input),
+            SupervisorState::Stopping => self.step_stopping(),
+            SupervisorState::Stopped => self.step_stopped(),
+        };
+        (action, transition.or(requested))
+    }
+
+    /// Takes in what the tick saw: the arrivals, a late state, a fresh one.
+    fn observe(&mut self, input: &TickInput) {
         self.ticks_in_state = self.ticks_in_state.saturating_add(1);
         if input.arrived || input.fresh.is_some() {
             self.last_arrival_ns = Some(input.now_ns);
@@ -512,95 +526,100 @@ impl Supervisor {
                 self.ever_connected = true;
             }
         }
-        let mut transition = None;
+    }
 
-        if input.stop
-            && !matches!(
-                self.state,
-                SupervisorState::Stopping | SupervisorState::Stopped
-            )
-        {
+    /// A stop request, then an operator's e-stop, move every state but the ending ones (an
+    /// e-stop is not latched twice).
+    fn stop_or_estop(&mut self, input: &TickInput) -> Option<Transition> {
+        let ending = matches!(
+            self.state,
+            SupervisorState::Stopping | SupervisorState::Stopped
+        );
+        let mut transition = None;
+        if input.stop && !ending {
             transition = Some(self.enter(SupervisorState::Stopping));
         }
-
-        if input.operator == OperatorRequest::Estop
-            && !matches!(
-                self.state,
-                SupervisorState::Stopping | SupervisorState::Stopped
-            )
-            && !(self.state == SupervisorState::Fault && self.fault == FaultReason::OperatorEstop)
-        {
+        let estopped =
+            self.state == SupervisorState::Fault && self.fault == FaultReason::OperatorEstop;
+        if input.operator == OperatorRequest::Estop && !ending && !estopped {
             transition = Some(self.trip(FaultReason::OperatorEstop, None));
         }
+        transition
+    }
 
-        match self.state {
-            SupervisorState::Connecting => {
-                if let Some(m) = input.fresh
-                    && self.ever_connected
-                {
-                    transition = Some(self.begin_ramp(m.q));
-                    return (self.ramp_action(), transition);
-                }
-                (Action::ZeroTorque, transition)
+    fn step_connecting(&mut self, input: &TickInput) -> (Action, Option<Transition>) {
+        match input.fresh {
+            Some(m) if self.ever_connected => {
+                let t = self.begin_ramp(m.q);
+                (self.ramp_action(), Some(t))
             }
-            SupervisorState::Ramp | SupervisorState::Run => {
-                if let Some(reason) = self.timed_out(input.now_ns) {
-                    transition = Some(self.trip(reason, None));
-                    return (self.damping_or_zero(), transition);
-                }
-                if input.implausible_for_ns > self.params.implausible_fault_ns
-                    && let Some((reason, joint)) = input.implausible_fault
-                {
-                    transition = Some(self.trip(reason, Some(joint)));
-                    return (self.damping_or_zero(), transition);
-                }
-                if let Some(m) = input.fresh {
-                    let band_all = self.state == SupervisorState::Run;
-                    if let Some((reason, joint)) = self.check(&m, band_all) {
-                        transition = Some(self.trip(reason, joint));
-                        return (self.damping_or_zero(), transition);
-                    }
-                }
-                if self.state == SupervisorState::Ramp {
-                    if self.ticks_in_state > self.ramp.ticks {
-                        transition = Some(self.enter(SupervisorState::Run));
-                        self.run_ticks = 0;
-                    } else {
-                        return (self.ramp_action(), transition);
-                    }
-                }
-                let start = self.run_ticks == 0;
-                let t = self.run_ticks as f64 * self.params.period;
-                self.run_ticks += 1;
-                (Action::Control { start, t }, transition)
+            _ => (Action::ZeroTorque, None),
+        }
+    }
+
+    /// Ramp and Run: a lost, lasting implausible or out-of-bounds state trips; the ramp ends
+    /// in Run; Run controls.
+    fn step_driven(&mut self, input: &TickInput) -> (Action, Option<Transition>) {
+        if let Some(trip) = self.driven_trip(input) {
+            return (self.damping_or_zero(), Some(trip));
+        }
+        let mut transition = None;
+        if self.state == SupervisorState::Ramp {
+            if self.ticks_in_state <= self.ramp.ticks {
+                return (self.ramp_action(), None);
             }
-            SupervisorState::Fault => {
-                if input.operator == OperatorRequest::Rearm {
-                    match self.rearm_check(input.now_ns) {
-                        Ok(q) => {
-                            self.last_rearm_refusal = None;
-                            transition = Some(self.begin_ramp(q));
-                            return (self.ramp_action(), transition);
-                        }
-                        Err(refusal) => self.last_rearm_refusal = Some(refusal),
-                    }
+            transition = Some(self.enter(SupervisorState::Run));
+            self.run_ticks = 0;
+        }
+        let start = self.run_ticks == 0;
+        let t = self.run_ticks as f64 * self.params.period;
+        self.run_ticks += 1;
+        (Action::Control { start, t }, transition)
+    }
+
+    fn driven_trip(&mut self, input: &TickInput) -> Option<Transition> {
+        if let Some(reason) = self.timed_out(input.now_ns) {
+            return Some(self.trip(reason, None));
+        }
+        if input.implausible_for_ns > self.params.implausible_fault_ns
+            && let Some((reason, joint)) = input.implausible_fault
+        {
+            return Some(self.trip(reason, Some(joint)));
+        }
+        let m = input.fresh?;
+        let band_all = self.state == SupervisorState::Run;
+        let (reason, joint) = self.check(&m, band_all)?;
+        Some(self.trip(reason, joint))
+    }
+
+    /// Fault damps until a re-arm that passes its checks ramps back.
+    fn step_fault(&mut self, input: &TickInput) -> (Action, Option<Transition>) {
+        if input.operator == OperatorRequest::Rearm {
+            match self.rearm_check(input.now_ns) {
+                Ok(q) => {
+                    self.last_rearm_refusal = None;
+                    let t = self.begin_ramp(q);
+                    return (self.ramp_action(), Some(t));
                 }
-                (self.damping_or_zero(), transition)
+                Err(refusal) => self.last_rearm_refusal = Some(refusal),
             }
-            SupervisorState::Stopping => {
-                if self.ticks_in_state >= self.params.stop_damping_ticks {
-                    transition = Some(self.enter(SupervisorState::Stopped));
-                    return (Action::Stop, transition);
-                }
-                (self.damping_or_zero(), transition)
-            }
-            SupervisorState::Stopped => {
-                if self.ticks_in_state >= self.params.stop_command_ticks {
-                    (Action::Exit, transition)
-                } else {
-                    (Action::Stop, transition)
-                }
-            }
+        }
+        (self.damping_or_zero(), None)
+    }
+
+    fn step_stopping(&mut self) -> (Action, Option<Transition>) {
+        if self.ticks_in_state >= self.params.stop_damping_ticks {
+            let t = self.enter(SupervisorState::Stopped);
+            return (Action::Stop, Some(t));
+        }
+        (self.damping_or_zero(), None)
+    }
+
+    fn step_stopped(&self) -> (Action, Option<Transition>) {
+        if self.ticks_in_state >= self.params.stop_command_ticks {
+            (Action::Exit, None)
+        } else {
+            (Action::Stop, None)
         }
     }
 

@@ -1,4 +1,4 @@
-//! The 1 kHz tick, in six stages:
+//! The 1 kHz tick, in these stages:
 //!
 //! ```text
 //! read       newest state from the link        -> Reading { fresh, late }  (robot tick, age)
@@ -6,10 +6,15 @@
 //! estimate   per leg: velocity from the encoder -> the controller's dq (raw kept for safety)
 //! setpoints  per leg: its source's stream points  -> taken by its generator, or a jump (ramp)
 //! supervise  the safety state machine          -> Supervised { action, transition }
-//! control    the controller, when told to run  -> Controlled { action, tau_raw, desired }
+//! control    the controller, when told to run  -> Controlled { tau_raw, desired, report }
+//! judge      the supervisors on control's report, then the fault scope -> the final action
 //! command    limits and the switch blend, wire -> Commanded { tau, kp, kd, exit }  -> link.send
 //! publish    one Copy sample: ring, status, histograms, heartbeat
 //! ```
+//!
+//! Control decides nothing about safety: it reports what it found (a silent stream that is
+//! to damp, a non-finite torque, the tracking error), and the judge stage turns that into
+//! trips, in one place with the robot-wide fault scope.
 //!
 //! Generic over the [`RobotLink`] and the [`Clock`] (no dynamic dispatch). No allocation,
 //! lock, log call or blocking call other than the clock's sleep and the link's non-blocking
@@ -237,8 +242,18 @@ struct Desired {
     q_r: [f64; JOINTS],
 }
 
-/// Control: the controller's torque (Control actions only; a failing controller turns the
-/// action into damping).
+/// What control found that the supervisor judges.
+#[derive(Debug, Clone, Copy, PartialEq, Default)]
+struct ControlReport {
+    /// The leg's path or its controller failed: a silent stream that is to damp, a non-finite
+    /// torque.
+    failed: Option<FaultReason>,
+    /// The largest |q - q_d| over the joints, on ticks the controller ran.
+    tracking_error: Option<f64>,
+}
+
+/// Control: the controller's torque (Control actions only) and its report; the action is
+/// the supervisor's until the judge stage makes it final.
 #[derive(Debug, Clone, Copy, PartialEq)]
 struct Controlled {
     action: Action,
@@ -247,6 +262,7 @@ struct Controlled {
     tau_raw: [f64; JOINTS],
     desired: Option<Desired>,
     diagnostics: Option<Diagnostics>,
+    report: ControlReport,
 }
 
 /// Command: what went into the command datagram for the leg's motors.
@@ -602,31 +618,11 @@ impl<L: RobotLink> ControlLoop<L> {
         self.apply_handover(wake_ns);
         let reading = self.read(wake_ns);
         let read_ns = clock.now_ns();
-        let operator = self.operator_request(wake_ns);
-        let stop = self.shared.stop_requested();
-        let mut controlled: PerLeg<Controlled> = [None; LEGS];
-        let mut plausible: PerLeg<Measured> = [None; LEGS];
-        for (i, ch) in self.legs.iter_mut().enumerate() {
-            if let (Some(ch), Some(p)) = (ch.as_mut(), self.params.legs[i].as_ref()) {
-                let fresh = reading.fresh.as_ref().map(|s| measured(s, ch.leg.motors()));
-                if let Some(s) = reading.newest.as_ref() {
-                    ch.reported_dq = measured(s, ch.leg.motors()).dq;
-                }
-                plausible[i] = ch.plausible(fresh, &reading, wake_ns, &mut self.counts);
-                ch.estimate(plausible[i].as_ref(), &reading, wake_ns, p);
-            }
-        }
+        let plausible = self.measure(&reading, wake_ns);
         let jumps = self.take_setpoints(wake_ns);
-        for (i, ch) in self.legs.iter_mut().enumerate() {
-            if let (Some(ch), Some(p)) = (ch.as_mut(), self.params.legs[i].as_ref()) {
-                let mut supervised = ch.supervise(plausible[i], &reading, operator, stop, wake_ns);
-                if supervised.transition.is_none() {
-                    supervised.transition = jumps[i];
-                }
-                controlled[i] = Some(ch.control(supervised, p, &mut self.counts));
-            }
-        }
-        self.contain_faults(&mut controlled);
+        let supervised = self.supervise(&plausible, &reading, &jumps, wake_ns);
+        let mut controlled = self.control(&supervised);
+        self.judge(&mut controlled, wake_ns);
         let commanded = self.command(&controlled);
         self.link.send(&self.cmd);
         let times = TickTimes {
@@ -679,6 +675,24 @@ impl<L: RobotLink> ControlLoop<L> {
             late: arrival == Some(Arrival::Late),
             newest,
         }
+    }
+
+    // ---- plausible, estimate ----
+
+    /// Each leg's plausible state of this tick (fed to its velocity estimator).
+    fn measure(&mut self, reading: &Reading, now_ns: u64) -> PerLeg<Measured> {
+        let mut plausible: PerLeg<Measured> = [None; LEGS];
+        for (i, ch) in self.legs.iter_mut().enumerate() {
+            if let (Some(ch), Some(p)) = (ch.as_mut(), self.params.legs[i].as_ref()) {
+                let fresh = reading.fresh.as_ref().map(|s| measured(s, ch.leg.motors()));
+                if let Some(s) = reading.newest.as_ref() {
+                    ch.reported_dq = measured(s, ch.leg.motors()).dq;
+                }
+                plausible[i] = ch.plausible(fresh, reading, now_ns, &mut self.counts);
+                ch.estimate(plausible[i].as_ref(), reading, now_ns, p);
+            }
+        }
+        plausible
     }
 
     // ---- setpoints ----
@@ -739,6 +753,28 @@ impl<L: RobotLink> ControlLoop<L> {
 
     // ---- supervise ----
 
+    /// Every leg's supervisor step on its plausible state and the operator's request; a
+    /// stream's jump re-ramps a leg whose step changed nothing.
+    fn supervise(
+        &mut self,
+        plausible: &PerLeg<Measured>,
+        reading: &Reading,
+        jumps: &PerLeg<Transition>,
+        now_ns: u64,
+    ) -> PerLeg<Supervised> {
+        let operator = self.operator_request(now_ns);
+        let stop = self.shared.stop_requested();
+        let mut out: PerLeg<Supervised> = [None; LEGS];
+        for (i, ch) in self.legs.iter_mut().enumerate() {
+            if let Some(ch) = ch.as_mut() {
+                let mut s = ch.supervise(plausible[i], reading, operator, stop, now_ns);
+                s.transition = s.transition.or(jumps[i]);
+                out[i] = Some(s);
+            }
+        }
+        out
+    }
+
     /// The operator's request of this tick, as every leg is to see it. With the robot as the
     /// fault scope a re-arm happens on every faulted leg or on none: if one of them could not
     /// re-arm, none is asked to (the refusal is recorded on the leg that could not).
@@ -767,6 +803,32 @@ impl<L: RobotLink> ControlLoop<L> {
             return OperatorRequest::None;
         }
         operator
+    }
+
+    // ---- control ----
+
+    fn control(&mut self, supervised: &PerLeg<Supervised>) -> PerLeg<Controlled> {
+        let mut out: PerLeg<Controlled> = [None; LEGS];
+        for (i, ch) in self.legs.iter_mut().enumerate() {
+            if let (Some(ch), Some(p), Some(s)) =
+                (ch.as_mut(), self.params.legs[i].as_ref(), supervised[i])
+            {
+                out[i] = Some(ch.control(s, p, &mut self.counts));
+            }
+        }
+        out
+    }
+
+    // ---- judge ----
+
+    /// Each leg's supervisor judges what its control reported; then the fault scope.
+    fn judge(&mut self, controlled: &mut PerLeg<Controlled>, now_ns: u64) {
+        for (ch, c) in self.legs.iter_mut().zip(controlled.iter_mut()) {
+            if let (Some(ch), Some(c)) = (ch.as_mut(), c.as_mut()) {
+                ch.judge(c, now_ns);
+            }
+        }
+        self.contain_faults(controlled);
     }
 
     /// With the robot as the fault scope, a leg in Fault damps every other leg too (it
@@ -1232,6 +1294,7 @@ impl LegChannel {
             tau_raw: [0.0; JOINTS],
             desired: None,
             diagnostics: None,
+            report: ControlReport::default(),
         };
         let Action::Control { start, t } = s.action else {
             self.control.live =
@@ -1243,47 +1306,20 @@ impl LegChannel {
             return out;
         };
         if p.source.is_stream() && self.stream_timed_out(s.now_ns, p, counts) {
-            out.transition = self
-                .supervisor
-                .controller_failed(FaultReason::SetpointTimeout);
-            out.action = self.supervisor.damping_or_zero();
-            self.control.live = false;
+            out.report.failed = Some(FaultReason::SetpointTimeout);
             return out;
         }
-        let c = &mut self.control;
         let (q, dq) = (v3(&m.q), v3(&self.estimator.velocity()));
-        let restart = start || !c.live;
+        let restart = start || !self.control.live;
         if restart {
             counts.controller_restarts += 1;
+            let c = &mut self.control;
             c.controller.reset(&q, &dq);
             c.live = true;
             c.applied_tau = [0.0; JOINTS];
         }
-        let (d, q_r) = if p.source.is_stream() {
-            if restart {
-                let measured = JointState3 {
-                    q: m.q,
-                    dq: self.estimator.velocity(),
-                    ddq: [0.0; JOINTS],
-                };
-                self.stream.restart(measured, s.now_ns, &p.stream);
-            }
-            let d = self.stream.step(s.now_ns, &p.stream);
-            (d, self.stream.target())
-        } else {
-            let r = p.trajectory.faded_in(t, p.fade_in_s);
-            if restart {
-                c.reference.reset(&q, &dq, &r);
-            }
-            let d = c.reference.desired(&r);
-            c.reference.advance();
-            let d = JointState3 {
-                q: arr(&d.q),
-                dq: arr(&d.dq),
-                ddq: arr(&d.ddq),
-            };
-            (d, arr(&r.q))
-        };
+        let (d, q_r) = self.desired(&m, t, restart, s.now_ns, p);
+        let c = &mut self.control;
         c.last_desired = d;
         let input = ControlInput {
             q,
@@ -1305,23 +1341,76 @@ impl LegChannel {
                 self.tracking_error = (0..JOINTS)
                     .map(|j| (m.q[j] - d.q[j]).abs())
                     .fold(0.0, f64::max);
-                if let Some(t) = self.supervisor.following(self.tracking_error, s.now_ns) {
-                    out.transition = Some(t);
-                    out.action = Action::Damping {
-                        kd: self.supervisor.params().damping_kd,
-                    };
-                    c.live = false;
-                }
+                out.report.tracking_error = Some(self.tracking_error);
             }
-            _ => {
-                out.transition = self.supervisor.controller_failed(FaultReason::NonFinite);
-                out.action = Action::Damping {
-                    kd: self.supervisor.params().damping_kd,
-                };
-                c.live = false;
-            }
+            _ => out.report.failed = Some(FaultReason::NonFinite),
         }
         out
+    }
+
+    // ---- judge ----
+
+    /// The supervisor's verdict on what control reported: a failed path or controller trips
+    /// the leg at once, a tracking error that lasts trips it too. A tripped leg damps, and its
+    /// controller restarts when Run begins again.
+    fn judge(&mut self, c: &mut Controlled, now_ns: u64) {
+        let tripped = match c.report.failed {
+            Some(reason) => {
+                c.transition = self.supervisor.controller_failed(reason);
+                true
+            }
+            None => {
+                let trip = c
+                    .report
+                    .tracking_error
+                    .and_then(|e| self.supervisor.following(e, now_ns));
+                c.transition = trip.or(c.transition);
+                trip.is_some()
+            }
+        };
+        if tripped {
+            c.action = self.supervisor.damping_or_zero();
+            self.control.live = false;
+        }
+    }
+
+    /// The desired path at this tick, and the raw target it follows: the stream's generator,
+    /// or the file's trajectory through the reference model. A restart starts either from
+    /// the measured state.
+    fn desired(
+        &mut self,
+        m: &Measured,
+        t: f64,
+        restart: bool,
+        now_ns: u64,
+        p: &LegParams,
+    ) -> (JointState3, [f64; JOINTS]) {
+        if p.source.is_stream() {
+            if restart {
+                let measured = JointState3 {
+                    q: m.q,
+                    dq: self.estimator.velocity(),
+                    ddq: [0.0; JOINTS],
+                };
+                self.stream.restart(measured, now_ns, &p.stream);
+            }
+            let d = self.stream.step(now_ns, &p.stream);
+            return (d, self.stream.target());
+        }
+        let c = &mut self.control;
+        let r = p.trajectory.faded_in(t, p.fade_in_s);
+        if restart {
+            c.reference
+                .reset(&v3(&m.q), &v3(&self.estimator.velocity()), &r);
+        }
+        let d = c.reference.desired(&r);
+        c.reference.advance();
+        let d = JointState3 {
+            q: arr(&d.q),
+            dq: arr(&d.dq),
+            ddq: arr(&d.ddq),
+        };
+        (d, arr(&r.q))
     }
 
     /// Whether the leg's stream has been silent for longer than its timeout and is to damp;
@@ -1361,23 +1450,7 @@ impl LegChannel {
                     cmd.motor_cmd[m] = MotorCmd::torque(0.0);
                 }
             }
-            Action::Damping { kd } => {
-                for (j, &slot) in motors.iter().enumerate() {
-                    // Passive: no set-point; the gain falls with the reported speed (the
-                    // faster of the last plausible and the newest state's) so the braking
-                    // torque stays within the bound.
-                    let dq = m.map_or(0.0, |m| m.dq[j]);
-                    let reported = self.reported_dq[j];
-                    let fastest = if reported.is_finite() && reported.abs() > dq.abs() {
-                        reported
-                    } else {
-                        dq
-                    };
-                    let kd = damping_gain(kd[j], fastest, pd_limit);
-                    cmd.motor_cmd[slot] = MotorCmd::damping(kd as f32);
-                    out.kd[j] = kd;
-                }
-            }
+            Action::Damping { kd } => self.damping_command(kd, m, pd_limit, cmd, &mut out),
             Action::Ramp { q, dq, kp, kd } => {
                 for (j, &slot) in motors.iter().enumerate() {
                     // The plan's set-point, fixed when the ramp began; the gains, not the
@@ -1421,6 +1494,31 @@ impl LegChannel {
             self.control.applied_tau[j] = f64::from(a1_proto::quantize_tau(out.tau[j] as f32));
         }
         out
+    }
+
+    /// Passive damping: no set-point; the gain falls with the reported speed (the faster of
+    /// the last plausible and the newest state's) so the braking torque stays within the
+    /// bound.
+    fn damping_command(
+        &self,
+        kd: [f64; JOINTS],
+        m: Option<Measured>,
+        pd_limit: f64,
+        cmd: &mut LowCmd,
+        out: &mut Commanded,
+    ) {
+        for (j, &slot) in self.leg.motors().iter().enumerate() {
+            let dq = m.map_or(0.0, |m| m.dq[j]);
+            let reported = self.reported_dq[j];
+            let fastest = if reported.is_finite() && reported.abs() > dq.abs() {
+                reported
+            } else {
+                dq
+            };
+            let kd = damping_gain(kd[j], fastest, pd_limit);
+            cmd.motor_cmd[slot] = MotorCmd::damping(kd as f32);
+            out.kd[j] = kd;
+        }
     }
 
     // ---- configuration hand-over ----
