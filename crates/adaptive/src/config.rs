@@ -420,26 +420,6 @@ impl ControllerConfig {
 
     /// Checks every key; the error names the first wrong one and why.
     pub fn validate(&self) -> Result<(), ConfigError> {
-        let positive = |key: &'static str, v: f64| {
-            if v.is_finite() && v > 0.0 {
-                Ok(())
-            } else {
-                Err(invalid(
-                    key,
-                    format!("is {v}, expected a positive finite number"),
-                ))
-            }
-        };
-        let non_negative = |key: &'static str, v: f64| {
-            if v.is_finite() && v >= 0.0 {
-                Ok(())
-            } else {
-                Err(invalid(
-                    key,
-                    format!("is {v}, expected a non-negative finite number"),
-                ))
-            }
-        };
         positive("period", self.period)?;
         if self.period > 0.1 {
             return Err(invalid(
@@ -447,54 +427,13 @@ impl ControllerConfig {
                 format!("is {} s, expected at most 0.1 s", self.period),
             ));
         }
-        positive("gains.lambda", self.gains.lambda)?;
-        non_negative("gains.gamma_c", self.gains.gamma_c)?;
-        non_negative("gains.gamma_p", self.gains.gamma_p)?;
-        match &self.gains.k {
-            FeedbackGain::Rule(_) => {}
-            FeedbackGain::Diagonal(d) => {
-                for v in d {
-                    non_negative("gains.k", *v)?;
-                }
-            }
-            FeedbackGain::Matrix(m) => {
-                let k = nalgebra::Matrix3::from_fn(|i, j| m[i][j]);
-                if !k.iter().all(|v| v.is_finite()) || (k - k.transpose()).norm() > 1e-9 * k.norm()
-                {
-                    return Err(invalid("gains.k", "expected a finite symmetric matrix"));
-                }
-                if k.symmetric_eigenvalues().min() < 0.0 {
-                    return Err(invalid(
-                        "gains.k",
-                        "expected a positive semi-definite matrix",
-                    ));
-                }
-            }
-        }
+        self.gains.validate()?;
         if self.parameters.actuator {
             for v in self.parameters.initial_armature {
                 non_negative("parameters.initial_armature", v)?;
             }
         }
-        let r = self.filters.order;
-        if r == 0 || r > MAX_FILTER_ORDER {
-            return Err(invalid(
-                "filters.order",
-                format!("is {r}, expected 1..={MAX_FILTER_ORDER}"),
-            ));
-        }
-        self.filters.alpha.values(r, "filters.alpha")?;
-        self.filters.beta.values(r, "filters.beta")?;
-        for (key, c) in [
-            ("filters.alpha", &self.filters.alpha),
-            ("filters.beta", &self.filters.beta),
-        ] {
-            if let Coefficients::Spread { min, max, .. } = c
-                && min > max
-            {
-                return Err(invalid(key, format!("min {min} exceeds max {max}")));
-            }
-        }
+        self.filters.validate()?;
         if let Some(b) = self.bounds.relative_box {
             positive("bounds.relative_box", b)?;
         }
@@ -505,6 +444,14 @@ impl ControllerConfig {
             non_negative("friction.coulomb", v)?;
         }
         positive("friction.smoothing", self.friction.smoothing)?;
+        self.validate_per_joint()?;
+        positive("switching.max_torque_step", self.switching.max_torque_step)?;
+        Ok(())
+    }
+
+    /// The reference path and the hold and damping gains, joint by joint (the first wrong
+    /// joint names the error, whichever key it is).
+    fn validate_per_joint(&self) -> Result<(), ConfigError> {
         for j in 0..3 {
             non_negative("reference.frequency_hz", self.reference.frequency_hz[j])?;
             if !(self.reference.offset[j].is_finite() && self.reference.amplitude[j].is_finite()) {
@@ -514,8 +461,79 @@ impl ControllerConfig {
             non_negative("hold.kd", self.hold.kd[j])?;
             non_negative("damping_kd", self.damping_kd[j])?;
         }
-        positive("switching.max_torque_step", self.switching.max_torque_step)?;
         Ok(())
+    }
+}
+
+impl Gains {
+    fn validate(&self) -> Result<(), ConfigError> {
+        positive("gains.lambda", self.lambda)?;
+        non_negative("gains.gamma_c", self.gamma_c)?;
+        non_negative("gains.gamma_p", self.gamma_p)?;
+        match &self.k {
+            FeedbackGain::Rule(_) => Ok(()),
+            FeedbackGain::Diagonal(d) => d.iter().try_for_each(|v| non_negative("gains.k", *v)),
+            FeedbackGain::Matrix(m) => validate_gain_matrix(m),
+        }
+    }
+}
+
+/// A full K must be finite, symmetric and positive semi-definite.
+fn validate_gain_matrix(m: &[[f64; 3]; 3]) -> Result<(), ConfigError> {
+    let k = nalgebra::Matrix3::from_fn(|i, j| m[i][j]);
+    if !k.iter().all(|v| v.is_finite()) || (k - k.transpose()).norm() > 1e-9 * k.norm() {
+        return Err(invalid("gains.k", "expected a finite symmetric matrix"));
+    }
+    if k.symmetric_eigenvalues().min() < 0.0 {
+        return Err(invalid(
+            "gains.k",
+            "expected a positive semi-definite matrix",
+        ));
+    }
+    Ok(())
+}
+
+impl FilterBank {
+    fn validate(&self) -> Result<(), ConfigError> {
+        let r = self.order;
+        if r == 0 || r > MAX_FILTER_ORDER {
+            return Err(invalid(
+                "filters.order",
+                format!("is {r}, expected 1..={MAX_FILTER_ORDER}"),
+            ));
+        }
+        self.alpha.values(r, "filters.alpha")?;
+        self.beta.values(r, "filters.beta")?;
+        for (key, c) in [("filters.alpha", &self.alpha), ("filters.beta", &self.beta)] {
+            if let Coefficients::Spread { min, max, .. } = c
+                && min > max
+            {
+                return Err(invalid(key, format!("min {min} exceeds max {max}")));
+            }
+        }
+        Ok(())
+    }
+}
+
+fn positive(key: &'static str, v: f64) -> Result<(), ConfigError> {
+    if v.is_finite() && v > 0.0 {
+        Ok(())
+    } else {
+        Err(invalid(
+            key,
+            format!("is {v}, expected a positive finite number"),
+        ))
+    }
+}
+
+fn non_negative(key: &'static str, v: f64) -> Result<(), ConfigError> {
+    if v.is_finite() && v >= 0.0 {
+        Ok(())
+    } else {
+        Err(invalid(
+            key,
+            format!("is {v}, expected a non-negative finite number"),
+        ))
     }
 }
 
