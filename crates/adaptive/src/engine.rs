@@ -64,6 +64,14 @@ pub(crate) struct Engine<const L: usize> {
     tick: MomentumTick<L>,
 }
 
+impl Law {
+    /// The semi-implicit composite update solves with the Gram matrix of the extended
+    /// regressor.
+    fn solves_with_gram(&self) -> bool {
+        self.mode.adapts() && self.gamma_p > 0.0 && self.update == Update::SemiImplicit
+    }
+}
+
 fn law_of(config: &ControllerConfig, model: &LegModel) -> Result<Law, ConfigError> {
     let g = &config.gains;
     let k = match &g.k {
@@ -108,6 +116,26 @@ fn law_of(config: &ControllerConfig, model: &LegModel) -> Result<Law, ConfigErro
         hold_kd: Vec3::from(config.hold.kd),
         damping_kd: Vec3::from(config.damping_kd),
     })
+}
+
+/// One tick's prediction errors of the filter bank, as the update and the diagnostics use them.
+struct Prediction<const L: usize> {
+    /// sum_i Y_i^T e_i.
+    grad_p: SVector<f64, L>,
+    /// sum_i ||e_i||^2.
+    err_sq: f64,
+    /// sum_i ||y_i||^2.
+    out_sq: f64,
+}
+
+#[inline]
+fn check_input(input: &ControlInput) -> Result<(), ControlError> {
+    check3(&input.q, "q")?;
+    check3(&input.dq, "dq")?;
+    check3(&input.q_d, "q_d")?;
+    check3(&input.dq_d, "dq_d")?;
+    check3(&input.ddq_d, "ddq_d")?;
+    check3(&input.applied_tau, "applied_tau")
 }
 
 fn check3(v: &Vec3, what: &'static str) -> Result<(), ControlError> {
@@ -273,58 +301,80 @@ impl<const L: usize> Engine<L> {
         input: &ControlInput,
         reference: bool,
     ) -> Result<ControlOutput, ControlError> {
-        check3(&input.q, "q")?;
-        check3(&input.dq, "dq")?;
-        check3(&input.q_d, "q_d")?;
-        check3(&input.dq_d, "dq_d")?;
-        check3(&input.ddq_d, "ddq_d")?;
-        check3(&input.applied_tau, "applied_tau")?;
+        check_input(input)?;
         let (q, dq) = (&input.q, &input.dq);
-        let law = &self.law;
-        let lay = &self.layout;
-
         let desired = TrajectoryPoint {
             q: input.q_d,
             dq: input.dq_d,
             ddq: input.ddq_d,
         };
-        let tr = Tracking::new(q, dq, &desired, law.lambda);
-        let tick = &mut self.tick;
-        match law.mode {
+        let tr = Tracking::new(q, dq, &desired, self.law.lambda);
+        self.fill_regressors(q, dq, &tr);
+        let psi_rho = self.advance_filters(&input.applied_tau, dq);
+        let prediction = self.prediction(&psi_rho);
+        let sigma_capture = self.monitor.wants_capture();
+        let b_p = if self.law.solves_with_gram() || sigma_capture {
+            self.build_gram(reference, sigma_capture)
+        } else {
+            SVector::zeros()
+        };
+        let tau = self.law_torque(q, dq, &tr);
+        check3(&tau, "torque")?;
+        if self.law.mode.adapts() {
+            self.update_parameters(&tr, &prediction.grad_p, &b_p, reference)?;
+        }
+        // sigma_min of the extended regressor on the identifiable subspace: a bounded slice
+        // of its computation every tick.
+        self.monitor.tick();
+        self.last_q = *q;
+        self.last_dq = *dq;
+        self.last_tau = tau;
+        self.ticks += 1;
+        let diagnostics = self.diagnostics(&tr, &prediction);
+        Ok(ControlOutput { tau, diagnostics })
+    }
+
+    /// This tick's regressors, each mode's own, into `self.tick`.
+    #[inline]
+    fn fill_regressors(&mut self, q: &Vec3, dq: &Vec3, tr: &Tracking) {
+        let (lay, model, tick) = (&self.layout, &self.model, &mut self.tick);
+        match self.law.mode {
             // Y = Y_c - lambda Phi_p(q, s) = Y_c(q, dq, dq_s, ddq_s - lambda s).
             Mode::Proposed => {
-                let a = tr.ddq_s - law.lambda * tr.s;
-                lay.tick_into(&self.model, q, dq, &tr.dq_s, &a, tick)
+                let a = tr.ddq_s - self.law.lambda * tr.s;
+                lay.tick_into(model, q, dq, &tr.dq_s, &a, tick)
             }
             Mode::Conventional | Mode::Composite => {
-                lay.tick_into(&self.model, q, dq, &tr.dq_s, &tr.ddq_s, tick)
+                lay.tick_into(model, q, dq, &tr.dq_s, &tr.ddq_s, tick)
             }
             // Hold needs the gravity term only: Y_c(q, dq, 0, 0) theta = g(q).
             Mode::Hold | Mode::Damping => {
                 let zero = Vec3::zeros();
-                lay.tick_into(&self.model, q, dq, &zero, &zero, tick)
+                lay.tick_into(model, q, dq, &zero, &zero, tick)
             }
         }
-        let tick = &self.tick;
-        let phi_p = &tick.phi_p_dq;
+    }
 
-        // Momentum filter bank, advanced over the period that just ended.
+    /// Advances the momentum filter bank over the period that just ended (or starts it at
+    /// this sample after a reset); returns Psi_i rho for every filter.
+    #[inline]
+    fn advance_filters(&mut self, applied_tau: &Vec3, dq: &Vec3) -> [Vec3; MAX_FILTER_ORDER] {
         let known = -self.friction_model(dq);
-        let psi_rho = if self.needs_init || !self.filters.is_initialized() {
-            self.filters.reset(phi_p, &tick.phi_h, &known);
+        let tick = &self.tick;
+        if self.needs_init || !self.filters.is_initialized() {
+            self.filters.reset(&tick.phi_p_dq, &tick.phi_h, &known);
             self.needs_init = false;
             self.filters.psi_times(&self.rho)
         } else {
             self.filters
-                .advance(&input.applied_tau, phi_p, &tick.phi_h, &known, &self.rho)
-        };
+                .advance(applied_tau, &tick.phi_p_dq, &tick.phi_h, &known, &self.rho)
+        }
+    }
 
-        // Prediction errors, their gradient and (when needed) the Gram matrix of the
-        // extended regressor.
-        let sigma_capture = self.monitor.wants_capture();
-        let need_gram =
-            (law.mode.adapts() && law.gamma_p > 0.0 && law.update == Update::SemiImplicit)
-                || sigma_capture;
+    /// The filters' prediction errors: their gradient and the sizes the diagnostics report.
+    #[inline]
+    fn prediction(&self, psi_rho: &[Vec3; MAX_FILTER_ORDER]) -> Prediction<L> {
+        let phi_p = &self.tick.phi_p_dq;
         // With Y_i = Psi_i + beta_i Phi_p: Y_i rho = Psi_i rho + beta_i (Phi_p rho), and
         // sum_i Y_i^T e_i = sum_i Psi_i^T e_i + Phi_p^T sum_i beta_i e_i, so Y_i itself is
         // only formed when the Gram matrix is needed.
@@ -343,30 +393,45 @@ impl<const L: usize> Engine<L> {
             pred_err[i] = e;
         }
         let grad_p = self.filters.psi_tr_times_sum(&pred_err) + phi_p.tr_mul(&beta_err);
-        let mut b_p = SVector::<f64, L>::zeros();
-        if need_gram {
-            if reference {
-                self.gram.fill(0.0);
-                for i in 0..self.filters.order() {
-                    let yi = self.filters.regressor(i, phi_p);
-                    b_p += yi.tr_mul(&self.filters.output(i));
-                    self.gram += yi.tr_mul(&yi);
-                }
-                if sigma_capture {
-                    let gram = &self.gram;
-                    self.monitor.capture(|g| *g = *gram);
-                }
-            } else {
-                b_p = self.fast.build(&self.filters);
-                if sigma_capture {
-                    let fast = &self.fast;
-                    self.monitor.capture(|g| fast.copy_to(g));
-                }
-            }
+        Prediction {
+            grad_p,
+            err_sq,
+            out_sq,
         }
+    }
 
-        // Control law.
-        let tau_law = match law.mode {
+    /// The Gram matrix of the extended regressor (in `self.fast`, or densely in `self.gram`
+    /// for the reference step), handed to the sigma_min monitor when it asks; returns
+    /// sum_i Y_i^T y_i.
+    #[inline]
+    fn build_gram(&mut self, reference: bool, sigma_capture: bool) -> SVector<f64, L> {
+        if !reference {
+            let b_p = self.fast.build(&self.filters);
+            if sigma_capture {
+                let fast = &self.fast;
+                self.monitor.capture(|g| fast.copy_to(g));
+            }
+            return b_p;
+        }
+        let mut b_p = SVector::<f64, L>::zeros();
+        self.gram.fill(0.0);
+        for i in 0..self.filters.order() {
+            let yi = self.filters.regressor(i, &self.tick.phi_p_dq);
+            b_p += yi.tr_mul(&self.filters.output(i));
+            self.gram += yi.tr_mul(&yi);
+        }
+        if sigma_capture {
+            let gram = &self.gram;
+            self.monitor.capture(|g| *g = *gram);
+        }
+        b_p
+    }
+
+    /// The control law's torque.
+    #[inline]
+    fn law_torque(&self, q: &Vec3, dq: &Vec3, tr: &Tracking) -> Vec3 {
+        let (law, tick) = (&self.law, &self.tick);
+        match law.mode {
             Mode::Damping => -law.damping_kd.component_mul(dq),
             Mode::Hold => {
                 let gravity = tick.y_c * self.rho;
@@ -378,70 +443,59 @@ impl<const L: usize> Engine<L> {
             }
             // tick.y_c already holds Y_c - lambda Phi_p(q, s).
             Mode::Proposed => tick.y_c * self.rho + self.friction_model(&tr.dq_s),
-        };
-        check3(&tau_law, "torque")?;
-
-        // Parameter update.
-        if law.mode.adapts() {
-            let t = law.period;
-            // The adapted regressor is the law's own: Y_c (conventional, composite) or
-            // Y_c - lambda Phi_p(q, s) (proposed), both in tick.y_c.
-            let grad_c = tick.y_c.tr_mul(&tr.s);
-            let next = match law.update {
-                Update::Explicit => self.rho - t * (law.gamma_c * grad_c + law.gamma_p * grad_p),
-                Update::SemiImplicit if law.gamma_p > 0.0 => {
-                    let rhs = self.rho + t * (-law.gamma_c * grad_c + law.gamma_p * b_p);
-                    let solved = if reference {
-                        let a = SMatrix::<f64, L, L>::identity() + (t * law.gamma_p) * self.gram;
-                        a.cholesky().map(|ch| ch.solve(&rhs))
-                    } else {
-                        self.fast.solve(t * law.gamma_p, &rhs)
-                    };
-                    match solved {
-                        Some(x) => x,
-                        None => {
-                            return Err(ControlError::NonFinite {
-                                what: "parameter update",
-                            });
-                        }
-                    }
-                }
-                Update::SemiImplicit => self.rho - (t * law.gamma_c) * grad_c,
-            };
-            if !next.iter().all(|v| v.is_finite()) {
-                return Err(ControlError::NonFinite {
-                    what: "parameter estimate",
-                });
-            }
-            self.rho = next.sup(&self.lower).inf(&self.upper);
         }
+    }
 
-        // sigma_min of the extended regressor on the identifiable subspace: a bounded slice
-        // of its computation every tick.
-        self.monitor.tick();
+    /// One step of the adaptation law, kept within the bounds.
+    #[inline]
+    fn update_parameters(
+        &mut self,
+        tr: &Tracking,
+        grad_p: &SVector<f64, L>,
+        b_p: &SVector<f64, L>,
+        reference: bool,
+    ) -> Result<(), ControlError> {
+        let law = &self.law;
+        let t = law.period;
+        // The adapted regressor is the law's own: Y_c (conventional, composite) or
+        // Y_c - lambda Phi_p(q, s) (proposed), both in tick.y_c.
+        let grad_c = self.tick.y_c.tr_mul(&tr.s);
+        let next = match law.update {
+            Update::Explicit => self.rho - t * (law.gamma_c * grad_c + law.gamma_p * *grad_p),
+            Update::SemiImplicit if law.gamma_p > 0.0 => {
+                let rhs = self.rho + t * (-law.gamma_c * grad_c + law.gamma_p * *b_p);
+                solve_semi_implicit(&mut self.fast, &self.gram, t * law.gamma_p, &rhs, reference)
+                    .ok_or(ControlError::NonFinite {
+                        what: "parameter update",
+                    })?
+            }
+            Update::SemiImplicit => self.rho - (t * law.gamma_c) * grad_c,
+        };
+        if !next.iter().all(|v| v.is_finite()) {
+            return Err(ControlError::NonFinite {
+                what: "parameter estimate",
+            });
+        }
+        self.rho = next.sup(&self.lower).inf(&self.upper);
+        Ok(())
+    }
 
-        let tau = tau_law;
-        check3(&tau, "torque")?;
-
-        self.last_q = *q;
-        self.last_dq = *dq;
-        self.last_tau = tau;
-        self.ticks += 1;
-
+    #[inline]
+    fn diagnostics(&self, tr: &Tracking, prediction: &Prediction<L>) -> Diagnostics {
+        let lay = &self.layout;
         let masses = lay.mass_indices().map(|i| self.rho[i] * lay.scale[i]);
         let (sigma_min, sigma_min_age_ticks) = self.monitor.sigma_min();
-        let diagnostics = Diagnostics {
-            mode: law.mode,
+        Diagnostics {
+            mode: self.law.mode,
             s: tr.s,
             q_err: tr.q_err,
-            prediction_error_norm: err_sq.sqrt(),
-            prediction_norm: out_sq.sqrt(),
+            prediction_error_norm: prediction.err_sq.sqrt(),
+            prediction_norm: prediction.out_sq.sqrt(),
             sigma_min,
             sigma_min_age_ticks,
             masses,
             estimate_change_norm: (self.rho - self.rho0).norm(),
-        };
-        Ok(ControlOutput { tau, diagnostics })
+        }
     }
 
     /// The current physical estimates.
@@ -454,6 +508,24 @@ impl<const L: usize> Engine<L> {
     pub(crate) fn lyapunov(&self, m_true: &Mat3, s: &Vec3, rho_true: &SVector<f64, L>) -> f64 {
         let e = self.rho - rho_true;
         0.5 * ((s.transpose() * m_true * s)[0] + e.norm_squared() / self.law.gamma_c)
+    }
+}
+
+/// Solves (I + gain G) x = rhs with this tick's Gram matrix G: `fast`'s, or the dense
+/// `gram` with nalgebra's Cholesky for the reference step.
+#[inline]
+fn solve_semi_implicit<const L: usize>(
+    fast: &mut Gram<L>,
+    gram: &SMatrix<f64, L, L>,
+    gain: f64,
+    rhs: &SVector<f64, L>,
+    reference: bool,
+) -> Option<SVector<f64, L>> {
+    if reference {
+        let a = SMatrix::<f64, L, L>::identity() + gain * gram;
+        a.cholesky().map(|ch| ch.solve(rhs))
+    } else {
+        fast.solve(gain, rhs)
     }
 }
 
