@@ -94,12 +94,15 @@ fn add(a: &mut SpatialInertia, b: &SpatialInertia) {
     a.inertia_origin += b.inertia_origin;
 }
 
+/// Poses of the links merged into one body, in that body's frame.
+type MergedPoses = Vec<(String, Mat3, Vec3)>;
+
 /// Sums the inertia of `link` and of every link hanging off it through fixed joints, in the
 /// frame of `link`; records the pose of each merged link (for the foot point).
 fn merged_body(
     robot: &urdf_rs::Robot,
     link_name: &str,
-    poses: &mut Vec<(String, Mat3, Vec3)>,
+    poses: &mut MergedPoses,
 ) -> Result<SpatialInertia, ModelError> {
     let mut total = SpatialInertia {
         mass: 0.0,
@@ -131,6 +134,26 @@ pub(crate) fn load(text: &str, path: &str, leg: Leg) -> Result<LegModel, ModelEr
         path: path.to_string(),
         message: e.to_string(),
     })?;
+    let urdf_joints = chain_joints(&robot, leg)?;
+    let mut joints = Vec::with_capacity(3);
+    for j in &urdf_joints {
+        joints.push(joint_model(j)?);
+    }
+    let (bodies, calf_poses) = chain_bodies(&robot, &urdf_joints)?;
+    let foot_name = format!("{}_foot", leg.name());
+    let (foot_rotation, foot_offset) = calf_poses
+        .iter()
+        .find(|(n, _, _)| *n == foot_name)
+        .map(|(_, rot, pos)| (*rot, *pos))
+        .ok_or(ModelError::MissingLink(foot_name))?;
+    let joints: [JointModel; 3] = [joints[0].clone(), joints[1].clone(), joints[2].clone()];
+    let bodies: [BodyInertia; 3] = [bodies[0].clone(), bodies[1].clone(), bodies[2].clone()];
+    LegModel::from_parts(leg, joints, bodies, foot_offset, foot_rotation)
+}
+
+/// The leg's hip, thigh and calf joints, in that order: each present and revolute, each
+/// hanging off the link the one before moves.
+fn chain_joints(robot: &urdf_rs::Robot, leg: Leg) -> Result<Vec<&urdf_rs::Joint>, ModelError> {
     let p = leg.name();
     let names = [
         format!("{p}_hip_joint"),
@@ -164,68 +187,70 @@ pub(crate) fn load(text: &str, path: &str, leg: Leg) -> Result<LegModel, ModelEr
             });
         }
     }
-    let mut joints = Vec::with_capacity(3);
-    for j in &urdf_joints {
-        let axis_raw = j.axis.xyz.0;
-        let axis = Vec3::from(axis_raw);
-        let norm = axis.norm();
-        if !(norm.is_finite() && norm > 1e-12) {
-            return Err(ModelError::InvalidAxis {
-                name: j.name.clone(),
-                axis: axis_raw,
-            });
-        }
-        let lim = &j.limit;
-        let checks = [
-            ("lower limit", lim.lower),
-            ("upper limit", lim.upper),
-            ("velocity limit", lim.velocity),
-            ("effort limit", lim.effort),
-        ];
-        for (what, v) in checks {
-            if !v.is_finite() {
-                return Err(ModelError::InvalidValue {
-                    what: format!("{what} of joint `{}`", j.name),
-                    value: v,
-                    expected: "a finite number".into(),
-                });
-            }
-        }
-        if lim.lower >= lim.upper {
-            return Err(ModelError::InvalidValue {
-                what: format!("upper limit of joint `{}`", j.name),
-                value: lim.upper,
-                expected: format!("a value above the lower limit {}", lim.lower),
-            });
-        }
-        joints.push(JointModel {
+    Ok(urdf_joints)
+}
+
+/// One revolute joint's origin, unit axis and limits, each checked finite.
+fn joint_model(j: &urdf_rs::Joint) -> Result<JointModel, ModelError> {
+    let axis_raw = j.axis.xyz.0;
+    let axis = Vec3::from(axis_raw);
+    let norm = axis.norm();
+    if !(norm.is_finite() && norm > 1e-12) {
+        return Err(ModelError::InvalidAxis {
             name: j.name.clone(),
-            origin_xyz: finite3(j.origin.xyz.0, || format!("origin of joint `{}`", j.name))?,
-            origin_rotation: rpy_to_matrix(j.origin.rpy.0),
-            axis: axis / norm,
-            lower: lim.lower,
-            upper: lim.upper,
-            velocity_limit: lim.velocity,
-            effort_limit: lim.effort,
+            axis: axis_raw,
         });
     }
+    let lim = &j.limit;
+    let checks = [
+        ("lower limit", lim.lower),
+        ("upper limit", lim.upper),
+        ("velocity limit", lim.velocity),
+        ("effort limit", lim.effort),
+    ];
+    for (what, v) in checks {
+        if !v.is_finite() {
+            return Err(ModelError::InvalidValue {
+                what: format!("{what} of joint `{}`", j.name),
+                value: v,
+                expected: "a finite number".into(),
+            });
+        }
+    }
+    if lim.lower >= lim.upper {
+        return Err(ModelError::InvalidValue {
+            what: format!("upper limit of joint `{}`", j.name),
+            value: lim.upper,
+            expected: format!("a value above the lower limit {}", lim.lower),
+        });
+    }
+    Ok(JointModel {
+        name: j.name.clone(),
+        origin_xyz: finite3(j.origin.xyz.0, || format!("origin of joint `{}`", j.name))?,
+        origin_rotation: rpy_to_matrix(j.origin.rpy.0),
+        axis: axis / norm,
+        lower: lim.lower,
+        upper: lim.upper,
+        velocity_limit: lim.velocity,
+        effort_limit: lim.effort,
+    })
+}
+
+/// The body each chain joint moves (its child link with the fixed links under it merged in),
+/// and the merged poses of the last (calf) body, where the foot is.
+fn chain_bodies(
+    robot: &urdf_rs::Robot,
+    urdf_joints: &[&urdf_rs::Joint],
+) -> Result<(Vec<BodyInertia>, MergedPoses), ModelError> {
     let mut bodies = Vec::with_capacity(3);
     let mut calf_poses = Vec::new();
     for (k, j) in urdf_joints.iter().enumerate() {
         let mut poses = Vec::new();
-        let s = merged_body(&robot, &j.child.link, &mut poses)?;
+        let s = merged_body(robot, &j.child.link, &mut poses)?;
         bodies.push(BodyInertia::from_spatial(j.child.link.clone(), &s)?);
         if k == 2 {
             calf_poses = poses;
         }
     }
-    let foot_name = format!("{p}_foot");
-    let (foot_rotation, foot_offset) = calf_poses
-        .iter()
-        .find(|(n, _, _)| *n == foot_name)
-        .map(|(_, rot, pos)| (*rot, *pos))
-        .ok_or(ModelError::MissingLink(foot_name))?;
-    let joints: [JointModel; 3] = [joints[0].clone(), joints[1].clone(), joints[2].clone()];
-    let bodies: [BodyInertia; 3] = [bodies[0].clone(), bodies[1].clone(), bodies[2].clone()];
-    LegModel::from_parts(leg, joints, bodies, foot_offset, foot_rotation)
+    Ok((bodies, calf_poses))
 }
