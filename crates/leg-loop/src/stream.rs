@@ -313,21 +313,8 @@ impl StreamGenerator {
         let t_now = now_ns.saturating_sub(params.delay_ns);
         self.drop_passed(t_now);
         if !self.keep_the_beat(&mut p) {
-            // A point due no later than ones held replaces them (a new trajectory replaces
-            // the rest of the old one), and so does one due hardly after the last (a burst of
-            // late points): a chord over microseconds is no velocity.
-            while self.len > 1
-                && self
-                    .last()
-                    .is_some_and(|l| l.due_ns.saturating_add(MIN_SPACING_NS) > p.due_ns)
-            {
-                self.len -= 1;
-            }
-            // A beat is two points of the stream apart, not a point and a hold.
-            self.beat_ns = self.last().filter(|_| !self.last_is_hold).and_then(|l| {
-                let gap = p.due_ns.saturating_sub(l.due_ns);
-                (gap > 0).then_some(gap as f64)
-            });
+            self.drop_overtaken(p.due_ns);
+            self.start_beat(p.due_ns);
         }
         if self.len == 0 {
             self.push(held(t_now, hold));
@@ -337,52 +324,72 @@ impl StreamGenerator {
         let Some(last) = self.last().copied() else {
             return Offer::Refused(SetpointRefusal::Overflow);
         };
-        let mut from = last;
-        if last
-            .due_ns
-            .saturating_add(params.delay_ns.max(MIN_PAUSE_NS))
-            < t_now
-        {
-            // The stream paused (a late point is not a pause): the path has been holding
-            // that point, and leaves it from now on, at rest.
-            from = held(t_now, last.q);
-            *self.at_mut(self.len - 1) = from;
-            self.beat_ns = None;
-            self.last_is_hold = true;
-        }
+        let from = self.leave_pause(last, t_now, params);
         if p.due_ns <= from.due_ns {
             p.due_ns = from.due_ns + 1;
         }
         self.last_taken_ns = Some(arrival_ns);
         if !continues(&from, &p, params) {
-            // The point alone: the leg ramps to it, and the points after it continue from it.
-            self.first = 0;
-            self.len = 0;
-            self.push(p);
-            self.beat_ns = None;
-            self.last_is_hold = false;
+            self.start_alone(p);
             return Offer::Jump;
         }
         if p.dq.is_none() {
-            // Positions only: the chord from the last point, and how much it turned from the
-            // last chord (the path's acceleration, fed forward to the tracker). Both within
-            // the bounds, and no turn over a long span (a slow stream's chords say little of
-            // its acceleration): the parabola stays within A span^2 / 8 of the chord.
-            let (v, a) = (params.max_velocity, params.max_acceleration);
-            let dt = p.due_ns.saturating_sub(from.due_ns).max(MIN_SPACING_NS) as f64 * 1e-9;
-            p.chord = [0, 1, 2].map(|j| ((p.q[j] - from.q[j]) / dt).clamp(-v, v));
-            let before = from.dq.unwrap_or(from.chord);
-            p.bend = if dt <= MAX_BENT_SPAN_S {
-                [0, 1, 2].map(|j| ((p.chord[j] - before[j]) / dt).clamp(-a, a))
-            } else {
-                [0.0; JOINTS]
-            };
+            feed_chord_forward(&mut p, &from, params);
         }
         if !self.push(p) {
             return Offer::Refused(SetpointRefusal::Overflow);
         }
         self.last_is_hold = false;
         Offer::Taken
+    }
+
+    /// A point due no later than ones held replaces them (a new trajectory replaces the rest
+    /// of the old one), and so does one due hardly after the last (a burst of late points): a
+    /// chord over microseconds is no velocity.
+    fn drop_overtaken(&mut self, due_ns: u64) {
+        while self.len > 1
+            && self
+                .last()
+                .is_some_and(|l| l.due_ns.saturating_add(MIN_SPACING_NS) > due_ns)
+        {
+            self.len -= 1;
+        }
+    }
+
+    /// The beat a point due at `due_ns` starts after the newest point held. A beat is two
+    /// points of the stream apart, not a point and a hold.
+    fn start_beat(&mut self, due_ns: u64) {
+        self.beat_ns = self.last().filter(|_| !self.last_is_hold).and_then(|l| {
+            let gap = due_ns.saturating_sub(l.due_ns);
+            (gap > 0).then_some(gap as f64)
+        });
+    }
+
+    /// The point the path goes on from: `last`, or, when the stream paused (a late point is
+    /// not a pause), `last` held until `t_now`: the path has been holding that point, and
+    /// leaves it from now on, at rest.
+    fn leave_pause(&mut self, last: StreamPoint, t_now: u64, params: &StreamParams) -> StreamPoint {
+        if last
+            .due_ns
+            .saturating_add(params.delay_ns.max(MIN_PAUSE_NS))
+            >= t_now
+        {
+            return last;
+        }
+        let from = held(t_now, last.q);
+        *self.at_mut(self.len - 1) = from;
+        self.beat_ns = None;
+        self.last_is_hold = true;
+        from
+    }
+
+    /// Holds the point alone: the leg ramps to it, and the points after it continue from it.
+    fn start_alone(&mut self, p: StreamPoint) {
+        self.first = 0;
+        self.len = 0;
+        self.push(p);
+        self.beat_ns = None;
+        self.last_is_hold = false;
     }
 
     /// Puts a point of a steady stream on the stream's own beat: its due time is its arrival,
@@ -465,6 +472,22 @@ fn continues(from: &StreamPoint, p: &StreamPoint, params: &StreamParams) -> bool
         };
         (p.q[j] - from.q[j]).abs() <= reach && velocity_ok
     })
+}
+
+/// For a point of positions only: the chord from `from`, and how much it turned from the
+/// last chord (the path's acceleration, fed forward to the tracker). Both within the bounds,
+/// and no turn over a long span (a slow stream's chords say little of its acceleration): the
+/// parabola stays within A span^2 / 8 of the chord.
+fn feed_chord_forward(p: &mut StreamPoint, from: &StreamPoint, params: &StreamParams) {
+    let (v, a) = (params.max_velocity, params.max_acceleration);
+    let dt = p.due_ns.saturating_sub(from.due_ns).max(MIN_SPACING_NS) as f64 * 1e-9;
+    p.chord = [0, 1, 2].map(|j| ((p.q[j] - from.q[j]) / dt).clamp(-v, v));
+    let before = from.dq.unwrap_or(from.chord);
+    p.bend = if dt <= MAX_BENT_SPAN_S {
+        [0, 1, 2].map(|j| ((p.chord[j] - before[j]) / dt).clamp(-a, a))
+    } else {
+        [0.0; JOINTS]
+    };
 }
 
 /// The path between `a` and `b` at `t`: quintic Hermite where both give velocities and
