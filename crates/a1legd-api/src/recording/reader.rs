@@ -164,24 +164,41 @@ pub fn parse_recording(path: &Path, bytes: &[u8]) -> Result<Recording, Recording
         return Err(mcap_err(mcap::McapError::BadMagic));
     }
     let mut recording = Recording::default();
-    // A file cut short has no footer to find its summary by: read it as unfinished.
-    if let Ok(Some(summary)) = mcap::Summary::read(bytes) {
-        recording.has_summary = true;
-        for index in &summary.metadata_indexes {
-            if index.name == "a1legd" {
-                let m = mcap::read::metadata(bytes, index).map_err(mcap_err)?;
-                recording.metadata = m.metadata;
-            }
-        }
-    }
+    recording.read_summary(bytes).map_err(mcap_err)?;
     for message in mcap::MessageStream::new(bytes).map_err(mcap_err)? {
-        let message = match message {
-            Ok(m) => m,
+        match message {
+            Ok(m) => recording.add_message(path, &m)?,
             Err(e) => {
                 recording.truncated = Some(e.to_string());
                 break;
             }
-        };
+        }
+    }
+    recording.sort_by_time();
+    Ok(recording)
+}
+
+impl Recording {
+    /// The summary's `a1legd` metadata, when the file has a summary.
+    fn read_summary(&mut self, bytes: &[u8]) -> Result<(), mcap::McapError> {
+        // A file cut short has no footer to find its summary by: read it as unfinished.
+        if let Ok(Some(summary)) = mcap::Summary::read(bytes) {
+            self.has_summary = true;
+            for index in &summary.metadata_indexes {
+                if index.name == "a1legd" {
+                    self.metadata = mcap::read::metadata(bytes, index)?.metadata;
+                }
+            }
+        }
+        Ok(())
+    }
+
+    /// Files one message under its topic, or counts it as unknown.
+    fn add_message(
+        &mut self,
+        path: &Path,
+        message: &mcap::Message<'_>,
+    ) -> Result<(), RecordingReadError> {
         let topic = message.channel.topic.as_str();
         let known = [
             STATE_TOPIC,
@@ -193,11 +210,11 @@ pub fn parse_recording(path: &Path, bytes: &[u8]) -> Result<Recording, Recording
         ];
         // The viewer's channels (transforms, URDF) carry nothing the tools read.
         if [TF_TOPIC, ROBOT_DESCRIPTION_TOPIC].contains(&topic) {
-            continue;
+            return Ok(());
         }
         if !known.contains(&topic) {
-            recording.unknown_messages += 1;
-            continue;
+            self.unknown_messages += 1;
+            return Ok(());
         }
         if message.channel.message_encoding != MESSAGE_ENCODING {
             return Err(RecordingReadError::Encoding {
@@ -208,46 +225,42 @@ pub fn parse_recording(path: &Path, bytes: &[u8]) -> Result<Recording, Recording
             });
         }
         let data: &[u8] = &message.data;
-        let bad = |source| RecordingReadError::Message {
-            path: path.to_path_buf(),
-            topic: topic.to_string(),
-            sequence: message.sequence,
-            snippet: String::from_utf8_lossy(&data[..data.len().min(120)]).into_owned(),
-            source,
-        };
-        match topic {
-            STATE_TOPIC => recording
-                .states
-                .push(serde_json::from_slice(data).map_err(bad)?),
-            COMMAND_TOPIC => recording
-                .commands
-                .push(serde_json::from_slice(data).map_err(bad)?),
-            ESTIMATES_TOPIC => recording
-                .estimates
-                .push(serde_json::from_slice(data).map_err(bad)?),
-            TIMING_TOPIC => recording
-                .timing
-                .push(serde_json::from_slice(data).map_err(bad)?),
-            SETPOINTS_TOPIC => recording.setpoints.push(
-                serde_json::from_slice::<SetpointMessage>(data)
-                    .map_err(bad)?
-                    .into(),
-            ),
-            _ => recording
-                .events
-                .push(serde_json::from_slice(data).map_err(bad)?),
-        }
+        self.decode(topic, data)
+            .map_err(|source| RecordingReadError::Message {
+                path: path.to_path_buf(),
+                topic: topic.to_string(),
+                sequence: message.sequence,
+                snippet: String::from_utf8_lossy(&data[..data.len().min(120)]).into_owned(),
+                source,
+            })
     }
-    // Chunks are written in time order, but sort anyway: a recording merged by other tools
-    // may not be.
-    recording.states.sort_by_key(|m| m.time_ns);
-    recording.commands.sort_by_key(|m| m.time_ns);
-    recording.estimates.sort_by_key(|m| m.time_ns);
-    recording.timing.sort_by_key(|m| m.time_ns);
-    recording.events.sort_by_key(|m| m.time_ns);
-    // Stable: the points of one message (one arrival) keep their order.
-    recording.setpoints.sort_by_key(|r| r.arrival_ns);
-    Ok(recording)
+
+    /// Decodes one message of a known topic onto its list.
+    fn decode(&mut self, topic: &str, data: &[u8]) -> Result<(), serde_json::Error> {
+        match topic {
+            STATE_TOPIC => self.states.push(serde_json::from_slice(data)?),
+            COMMAND_TOPIC => self.commands.push(serde_json::from_slice(data)?),
+            ESTIMATES_TOPIC => self.estimates.push(serde_json::from_slice(data)?),
+            TIMING_TOPIC => self.timing.push(serde_json::from_slice(data)?),
+            SETPOINTS_TOPIC => self
+                .setpoints
+                .push(serde_json::from_slice::<SetpointMessage>(data)?.into()),
+            _ => self.events.push(serde_json::from_slice(data)?),
+        }
+        Ok(())
+    }
+
+    fn sort_by_time(&mut self) {
+        // Chunks are written in time order, but sort anyway: a recording merged by other tools
+        // may not be.
+        self.states.sort_by_key(|m| m.time_ns);
+        self.commands.sort_by_key(|m| m.time_ns);
+        self.estimates.sort_by_key(|m| m.time_ns);
+        self.timing.sort_by_key(|m| m.time_ns);
+        self.events.sort_by_key(|m| m.time_ns);
+        // Stable: the points of one message (one arrival) keep their order.
+        self.setpoints.sort_by_key(|r| r.arrival_ns);
+    }
 }
 
 #[cfg(test)]
