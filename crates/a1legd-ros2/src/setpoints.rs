@@ -13,7 +13,7 @@
 //! Every point is checked against the joint limits less the band and the velocity and
 //! acceleration limits ([`SetpointLimits::check`]), and so is the speed between two points.
 
-use crate::messages::{Float64MultiArray, JointTrajectory};
+use crate::messages::{Float64MultiArray, JointTrajectory, JointTrajectoryPoint};
 use leg_loop::names::{PathSource, SetpointRefusal};
 use leg_loop::stream::{ROBOT_JOINTS, STREAM_POINTS, SetpointLimits, SetpointSample};
 
@@ -48,66 +48,17 @@ pub fn samples_from_trajectory(
     arrival_ns: u64,
 ) -> Result<Vec<SetpointSample>, Refusal> {
     let (slots, legs) = joint_slots(&msg.joint_names)?;
-    if msg.points.is_empty() {
-        return Err(refuse(
-            SetpointRefusal::NoPoints,
-            "the trajectory has no points",
-        ));
-    }
-    if msg.points.len() > STREAM_POINTS - 1 {
-        return Err(refuse(
-            SetpointRefusal::TooManyPoints,
-            format!(
-                "{} points: at most {} in one trajectory",
-                msg.points.len(),
-                STREAM_POINTS - 1
-            ),
-        ));
-    }
+    check_point_count(msg.points.len())?;
     let n = msg.joint_names.len();
     let all_velocities = msg.points.iter().all(|p| !p.velocities.is_empty());
     let all_accelerations =
         all_velocities && msg.points.iter().all(|p| !p.accelerations.is_empty());
     let mut out: Vec<SetpointSample> = Vec::with_capacity(msg.points.len());
     for (i, p) in msg.points.iter().enumerate() {
-        let count = |what: &str, found: usize| {
-            refuse(
-                SetpointRefusal::ValueCount,
-                format!("point {}: {found} {what} for {n} joints", i + 1),
-            )
-        };
-        if p.positions.len() != n {
-            return Err(count("positions", p.positions.len()));
-        }
-        if !p.velocities.is_empty() && p.velocities.len() != n {
-            return Err(count("velocities", p.velocities.len()));
-        }
-        if !p.accelerations.is_empty() && p.accelerations.len() != n {
-            return Err(count("accelerations", p.accelerations.len()));
-        }
-        let after_ns = u64::try_from(p.time_from_start.to_nanos()).map_err(|_| {
-            refuse(
-                SetpointRefusal::TimeNotIncreasing,
-                format!("point {}: time_from_start is negative", i + 1),
-            )
-        })?;
-        if out.last().is_some_and(|last| after_ns <= last.after_ns) {
-            return Err(refuse(
-                SetpointRefusal::TimeNotIncreasing,
-                format!(
-                    "point {}: time_from_start {} s is not after the previous point's",
-                    i + 1,
-                    after_ns as f64 * 1e-9
-                ),
-            ));
-        }
-        let place = |values: &[f64]| {
-            let mut all = [0.0; ROBOT_JOINTS];
-            for (k, &slot) in slots.iter().enumerate() {
-                all[slot] = values[k];
-            }
-            all
-        };
+        let point = i + 1;
+        check_value_counts(p, n, point)?;
+        let after_ns = point_after_ns(p, out.last(), point)?;
+        let place = |values: &[f64]| in_robot_order(&slots, values);
         let sample = SetpointSample {
             source: PathSource::Ros2,
             arrival_ns,
@@ -117,13 +68,90 @@ pub fn samples_from_trajectory(
             dq: all_velocities.then(|| place(&p.velocities)),
             ddq: all_accelerations.then(|| place(&p.accelerations)),
         };
-        checked(&sample, limits, i + 1)?;
+        checked(&sample, limits, point)?;
         if let Some(last) = out.last() {
-            between(last, &sample, limits, i + 1)?;
+            between(last, &sample, limits, point)?;
         }
         out.push(sample);
     }
     Ok(out)
+}
+
+/// One trajectory takes at least one point and leaves the stream room for the point it
+/// starts from.
+fn check_point_count(points: usize) -> Result<(), Refusal> {
+    if points == 0 {
+        return Err(refuse(
+            SetpointRefusal::NoPoints,
+            "the trajectory has no points",
+        ));
+    }
+    if points > STREAM_POINTS - 1 {
+        return Err(refuse(
+            SetpointRefusal::TooManyPoints,
+            format!(
+                "{} points: at most {} in one trajectory",
+                points,
+                STREAM_POINTS - 1
+            ),
+        ));
+    }
+    Ok(())
+}
+
+/// A point gives a position for each of the `n` joints named, and velocities and
+/// accelerations either for each of them or not at all.
+fn check_value_counts(p: &JointTrajectoryPoint, n: usize, point: usize) -> Result<(), Refusal> {
+    let count = |what: &str, found: usize| {
+        refuse(
+            SetpointRefusal::ValueCount,
+            format!("point {point}: {found} {what} for {n} joints"),
+        )
+    };
+    if p.positions.len() != n {
+        return Err(count("positions", p.positions.len()));
+    }
+    if !p.velocities.is_empty() && p.velocities.len() != n {
+        return Err(count("velocities", p.velocities.len()));
+    }
+    if !p.accelerations.is_empty() && p.accelerations.len() != n {
+        return Err(count("accelerations", p.accelerations.len()));
+    }
+    Ok(())
+}
+
+/// The point's time after arrival: not negative, and after the previous point's.
+fn point_after_ns(
+    p: &JointTrajectoryPoint,
+    previous: Option<&SetpointSample>,
+    point: usize,
+) -> Result<u64, Refusal> {
+    let after_ns = u64::try_from(p.time_from_start.to_nanos()).map_err(|_| {
+        refuse(
+            SetpointRefusal::TimeNotIncreasing,
+            format!("point {point}: time_from_start is negative"),
+        )
+    })?;
+    if previous.is_some_and(|last| after_ns <= last.after_ns) {
+        return Err(refuse(
+            SetpointRefusal::TimeNotIncreasing,
+            format!(
+                "point {point}: time_from_start {} s is not after the previous point's",
+                after_ns as f64 * 1e-9
+            ),
+        ));
+    }
+    Ok(after_ns)
+}
+
+/// The message's values (one for each of its joints) at their slots in the robot's order;
+/// joints it does not name are zero.
+fn in_robot_order(slots: &[usize], values: &[f64]) -> [f64; ROBOT_JOINTS] {
+    let mut all = [0.0; ROBOT_JOINTS];
+    for (k, &slot) in slots.iter().enumerate() {
+        all[slot] = values[k];
+    }
+    all
 }
 
 /// The command's positions (and velocities) for every driven leg, arrived at `arrival_ns`,
