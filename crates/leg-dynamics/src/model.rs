@@ -117,21 +117,6 @@ pub struct LegModel {
 }
 
 impl LegModel {
-    /// Loads `leg` from a URDF file (our assets or Unitree's full A1 description).
-    pub fn from_urdf_path(path: impl AsRef<std::path::Path>, leg: Leg) -> Result<Self, ModelError> {
-        let path = path.as_ref();
-        let text = std::fs::read_to_string(path).map_err(|e| ModelError::UrdfParse {
-            path: path.display().to_string(),
-            message: e.to_string(),
-        })?;
-        crate::urdf::load(&text, &path.display().to_string(), leg)
-    }
-
-    /// Loads `leg` from URDF text.
-    pub fn from_urdf_str(urdf: &str, leg: Leg) -> Result<Self, ModelError> {
-        crate::urdf::load(urdf, "<string>", leg)
-    }
-
     /// The nominal model (what the controller is told): Unitree's committed URDF numbers.
     pub fn a1_nominal(leg: Leg) -> Self {
         // The embedded asset is covered by tests for every leg.

@@ -96,6 +96,23 @@ fn add(a: &mut SpatialInertia, b: &SpatialInertia) {
 
 /// Poses of the links merged into one body, in that body's frame.
 type MergedPoses = Vec<(String, Mat3, Vec3)>;
+/// A leg model from a URDF (the rest of the model is in [`crate::model`]).
+impl LegModel {
+    /// Loads `leg` from a URDF file (our assets or Unitree's full A1 description).
+    pub fn from_urdf_path(path: impl AsRef<std::path::Path>, leg: Leg) -> Result<Self, ModelError> {
+        let path = path.as_ref();
+        let text = std::fs::read_to_string(path).map_err(|e| ModelError::UrdfParse {
+            path: path.display().to_string(),
+            message: e.to_string(),
+        })?;
+        load(&text, &path.display().to_string(), leg)
+    }
+
+    /// Loads `leg` from URDF text.
+    pub fn from_urdf_str(urdf: &str, leg: Leg) -> Result<Self, ModelError> {
+        load(urdf, "<string>", leg)
+    }
+}
 
 /// Sums the inertia of `link` and of every link hanging off it through fixed joints, in the
 /// frame of `link`; records the pose of each merged link (for the foot point).
