@@ -136,7 +136,7 @@ fn reload_by_edit_and_sighup_switches_modes_and_refuses_invalid_files() {
         &base.replace("mode = \"proposed\"", "mode = \"composite\""),
     );
     let s = wait_status(&r.socket, LONG, "composite", |s| {
-        text(s, "controller_mode") == "composite"
+        text(&s["legs"][0], "controller_mode") == "composite"
     });
     assert_eq!(num(&s, "config_generation"), 2.0);
     assert!(
@@ -155,7 +155,7 @@ fn reload_by_edit_and_sighup_switches_modes_and_refuses_invalid_files() {
     let s = wait_status(&r.socket, LONG, "generation 3", |s| {
         num(s, "config_generation") >= 3.0
     });
-    assert_eq!(text(&s, "controller_mode"), "composite");
+    assert_eq!(text(&s["legs"][0], "controller_mode"), "composite");
 
     // SIGHUP after an in-place write (no rename event needed).
     std::fs::write(
@@ -165,7 +165,7 @@ fn reload_by_edit_and_sighup_switches_modes_and_refuses_invalid_files() {
     .unwrap();
     r.daemon.signal(libc::SIGHUP);
     let s = wait_status(&r.socket, LONG, "conventional", |s| {
-        text(s, "controller_mode") == "conventional"
+        text(&s["legs"][0], "controller_mode") == "conventional"
     });
     assert!(
         num(&s, "loop_counters.config_switch_latency_ticks") <= 2.0,
@@ -196,7 +196,7 @@ fn reload_by_edit_and_sighup_switches_modes_and_refuses_invalid_files() {
     assert!(err.contains("a1legd.toml"), "{err}");
     std::thread::sleep(Duration::from_millis(300));
     let s = status(&r.socket).unwrap();
-    assert_eq!(text(&s, "controller_mode"), "conventional");
+    assert_eq!(text(&s["legs"][0], "controller_mode"), "conventional");
     assert_eq!(num(&s, "config_generation"), generation);
     assert_eq!(text(&s, "state"), "run", "{s:#}");
     drop(r.dir);
@@ -298,7 +298,7 @@ fn the_locked_rt_thread_takes_no_page_fault_through_reload_estop_and_rearm() {
         &base.replace("mode = \"proposed\"", "mode = \"composite\""),
     );
     wait_status(&r.socket, LONG, "composite", |s| {
-        text(s, "controller_mode") == "composite"
+        text(&s["legs"][0], "controller_mode") == "composite"
     });
     let ans = status_request(&r.socket, r#"{"cmd":"estop","reason":"test"}"#).expect("answer");
     assert_eq!(ans["ok"], true, "{ans}");
@@ -342,7 +342,11 @@ fn full_rate_flood_keeps_the_loop_on_the_robots_states() {
     let quiet_ticks = num(&base, "loop_counters.ticks") - num(&quiet, "loop_counters.ticks");
     let quiet_stale =
         num(&base, "loop_counters.stale_ticks") - num(&quiet, "loop_counters.stale_ticks");
-    let counted0 = num(&base, "protocol.received_invalid");
+    // The flood comes from another port than the robot's: foreign, or refused as invalid.
+    let dropped = |s: &serde_json::Value| {
+        num(s, "protocol.received_invalid") + num(s, "protocol.foreign_source")
+    };
+    let counted0 = dropped(&base);
     let misses0 = num(&base, "timing.deadline_misses");
     let ticks0 = num(&base, "loop_counters.ticks");
     let stale0 = num(&base, "loop_counters.stale_ticks");
@@ -402,10 +406,10 @@ fn full_rate_flood_keeps_the_loop_on_the_robots_states() {
 
     // What was queued when the flooder ended is read within a few ticks.
     let settled = wait_status(&r.socket, LONG, "every flood datagram accounted for", |s| {
-        let counted = num(s, "protocol.received_invalid") - counted0;
+        let counted = dropped(s) - counted0;
         counted + (udp_drops(r.local_port) - drops0) as f64 >= sent
     });
-    let counted = num(&settled, "protocol.received_invalid") - counted0;
+    let counted = dropped(&settled) - counted0;
     let kernel_drops = (udp_drops(r.local_port) - drops0) as f64;
     let daemon_kernel_drops =
         num(&settled, "protocol.kernel_drops") - num(&base, "protocol.kernel_drops");

@@ -152,7 +152,12 @@ fn the_loop_body_does_not_allocate_after_warm_up() {
         "re-arm did not lead back to Run"
     );
     for l in status.latest().driven() {
-        assert_eq!(l.mode, ControllerMode::Composite, "{:?}", l.leg);
+        assert_eq!(
+            l.sample.mode,
+            ControllerMode::Composite,
+            "{:?}",
+            l.sample.leg
+        );
     }
     retired += handover_tx.collect_retired();
     assert_eq!(

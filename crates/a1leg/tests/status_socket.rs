@@ -4,14 +4,15 @@
 //! socket mode, stale socket removal, refusals, and the `a1leg status` client.
 
 mod support;
+use a1_proto::Leg;
 use a1legd::socket_file::SocketFileError;
 use a1legd::status::{
     Command, Peer, RearmGrant, RearmPolicy, StatusServer, StatusServerConfig, StatusServerError,
 };
 use a1legd_api::config::UnixGroup;
-use a1legd_api::status::{self, ClientError, Request, StatusProvider, StatusSnapshot};
+use a1legd_api::status::{self, ClientError, LegSnapshot, Request, StatusProvider, StatusSnapshot};
 use leg_loop::supervisor::OperatorRequest;
-use leg_loop::{ControllerMode, FaultReason, LoopShared, SupervisorState};
+use leg_loop::{ControllerMode, FaultReason, LegStatus, LoopShared, SupervisorState};
 use std::io::{BufRead, BufReader, Read, Write};
 use std::os::unix::fs::{FileTypeExt, PermissionsExt};
 use std::os::unix::net::{UnixListener, UnixStream};
@@ -27,11 +28,14 @@ use support::{captured_logs, log_lines_with};
 fn fake_provider(calls: Arc<AtomicU64>) -> StatusProvider {
     Arc::new(move || {
         let n = calls.fetch_add(1, Ordering::Relaxed) + 1;
+        let mut leg = LegSnapshot::of(&LegStatus::new(Leg::FR, ControllerMode::Composite));
+        leg.fault_detail = "calf velocity 31.2 rad/s above 30".into();
+        leg.estimates.count = 2;
+        leg.estimates.leading = vec![0.5, -1.5];
         let mut s = StatusSnapshot {
             state: SupervisorState::Fault,
             fault_reason: FaultReason::Velocity,
-            fault_detail: "calf velocity 31.2 rad/s above 30".into(),
-            controller_mode: ControllerMode::Composite,
+            legs: vec![leg],
             config_generation: 3,
             config_path: "/etc/a1legd/a1legd.toml".into(),
             config_error: Some("a1legd.toml: limits.torque = 50: above 33.5 N m".into()),
@@ -42,8 +46,6 @@ fn fake_provider(calls: Arc<AtomicU64>) -> StatusProvider {
         s.rt.priority = 80;
         s.protocol.received_valid = 4321;
         s.timing.wake_latency.p99_ns = 12_345;
-        s.estimates.count = 2;
-        s.estimates.leading = vec![0.5, -1.5];
         s
     })
 }
@@ -144,10 +146,11 @@ fn status_request_returns_the_providers_snapshot() {
     let s = first.status.unwrap();
     assert_eq!(s.state, SupervisorState::Fault);
     assert_eq!(s.fault_reason, FaultReason::Velocity);
-    assert_eq!(s.controller_mode, ControllerMode::Composite);
+    let leg = s.first_leg().expect("a driven leg");
+    assert_eq!(leg.controller_mode, ControllerMode::Composite);
+    assert_eq!(leg.estimates.leading, vec![0.5, -1.5]);
     assert_eq!(s.config_generation, 3);
     assert!(s.config_error.unwrap().contains("33.5"));
-    assert_eq!(s.estimates.leading, vec![0.5, -1.5]);
     assert_eq!(s.heartbeat, 1000);
     let second = status::request(&f.socket, &Request::Status).unwrap();
     assert_eq!(
@@ -597,7 +600,7 @@ fn a1leg_status_prints_a_summary_and_json() {
         .unwrap();
     assert!(out.status.success());
     let v: serde_json::Value = serde_json::from_slice(&out.stdout).unwrap();
-    assert_eq!(v["status"]["controller_mode"], "composite");
+    assert_eq!(v["status"]["legs"][0]["controller_mode"], "composite");
     assert_eq!(v["status"]["config_generation"], 3);
 }
 

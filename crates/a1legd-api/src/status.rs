@@ -196,25 +196,6 @@ pub struct RtStatus {
     pub page_faults: Option<u64>,
 }
 
-/// UDP protocol counters.
-#[derive(Clone, Copy, Debug, Default, PartialEq, Serialize, Deserialize)]
-pub struct ProtocolCounters {
-    pub sent: u64,
-    pub send_errors: u64,
-    pub received_valid: u64,
-    /// Datagrams refused (bad length, head, CRC, source).
-    pub received_invalid: u64,
-    /// Valid states superseded by a newer one in the same tick.
-    pub superseded: u64,
-    /// Ticks whose read stopped at the per-tick bound (a flood); the rest waited a tick.
-    #[serde(default)]
-    pub recv_bound_hits: u64,
-    /// Datagrams the kernel dropped for the loop's socket: foreign ones its source filter
-    /// refused, and any that met a full receive queue.
-    #[serde(default)]
-    pub kernel_drops: u64,
-}
-
 /// Loop counters.
 #[derive(Clone, Debug, Default, PartialEq, Serialize, Deserialize)]
 pub struct LoopCounters {
@@ -287,43 +268,35 @@ pub struct EstimatesSummary {
 /// What the status socket answers. Built on demand (never on the RT thread).
 #[derive(Clone, Debug, Default, PartialEq, Serialize, Deserialize)]
 pub struct StatusSnapshot {
+    /// The robot's state and fault: the gravest leg's (each leg's own are in `legs`).
     pub state: SupervisorState,
     pub fault_reason: FaultReason,
-    /// Text for the fault (e.g. which joint, which value).
-    pub fault_detail: String,
-    pub controller_mode: ControllerMode,
     /// Generation of the configuration the loop runs with (1 = the one loaded at start).
     pub config_generation: u64,
     /// Path of the configuration file.
     pub config_path: String,
     /// Error of the last refused reload, if the last reload attempt failed.
     pub config_error: Option<String>,
-    pub protocol: ProtocolCounters,
+    pub protocol: leg_loop::LinkCounters,
     pub loop_counters: LoopCounters,
     pub timing: TimingSummary,
     pub rt: RtStatus,
-    pub estimates: EstimatesSummary,
-    /// Latest joint positions, desired positions and commanded torques.
-    pub q: [f64; JOINTS],
-    pub q_d: [f64; JOINTS],
-    pub tau_cmd: [f64; JOINTS],
-    /// Motor winding temperatures, deg C.
-    #[serde(default)]
-    pub temperature: [f64; JOINTS],
-    /// Share of the torque limit the hottest motor leaves (1: not derated).
-    #[serde(default = "full_torque")]
-    pub torque_derating: f64,
     /// Seconds since the daemon started.
     pub uptime_s: f64,
     /// Whether a valid state has ever been received (systemd READY).
     pub connected: bool,
     /// RT loop heartbeat: increments every tick (systemd WATCHDOG only while it advances).
     pub heartbeat: u64,
-    /// Every driven leg, in leg order. The top-level `state` and `fault_reason` are the
-    /// robot's (the gravest leg's); `controller_mode`, `fault_detail`, `q`, `q_d`, `tau_cmd`,
-    /// `temperature`, `torque_derating` and `estimates` are the first driven leg's.
+    /// Every driven leg, in leg order.
     #[serde(default)]
     pub legs: Vec<LegSnapshot>,
+}
+
+impl StatusSnapshot {
+    /// The first driven leg (the one leg of a one-leg setup).
+    pub fn first_leg(&self) -> Option<&LegSnapshot> {
+        self.legs.first()
+    }
 }
 
 /// One driven leg in the status.
@@ -347,8 +320,36 @@ pub struct LegSnapshot {
     pub estimates: EstimatesSummary,
 }
 
-fn full_torque() -> f64 {
-    1.0
+impl LegSnapshot {
+    /// The leg as the loop published it (the one conversion from the loop's status).
+    pub fn of(l: &leg_loop::LegStatus) -> LegSnapshot {
+        let s = &l.sample;
+        let fault_detail = match (s.fault, l.fault_joint) {
+            (FaultReason::None, _) => String::new(),
+            (f, Some(j)) => format!("{} on joint {j}", f.as_str()),
+            (f, None) => f.as_str().to_string(),
+        };
+        LegSnapshot {
+            leg: s.leg,
+            state: s.state,
+            fault_reason: s.fault,
+            fault_detail,
+            controller_mode: s.mode,
+            source: s.source,
+            q: s.q,
+            q_d: s.q_d,
+            tau_cmd: s.tau_cmd,
+            temperature: s.temperature,
+            torque_derating: l.torque_derating,
+            tracking_error: l.tracking_error,
+            estimates: EstimatesSummary {
+                count: l.estimates_count,
+                leading: l.leading_estimates().to_vec(),
+                prediction_error_norm: s.prediction_error_norm,
+                sigma_min: s.sigma_min,
+            },
+        }
+    }
 }
 
 /// Builds a status snapshot on demand (called from the status server's thread).

@@ -441,9 +441,9 @@ impl Plane {
 fn summary_text(status: &LoopStatus) -> String {
     let mut s = status.state.as_str().to_string();
     for l in status.driven() {
-        s.push_str(&format!(" {}={}", l.leg, l.mode.name()));
-        if l.fault != FaultReason::None {
-            s.push_str(&format!("(fault={})", l.fault.as_str()));
+        s.push_str(&format!(" {}={}", l.sample.leg, l.sample.mode.name()));
+        if l.sample.fault != FaultReason::None {
+            s.push_str(&format!("(fault={})", l.sample.fault.as_str()));
         }
     }
     s
@@ -454,12 +454,12 @@ fn log_state_change(from: (SupervisorState, FaultReason), to: &LoopStatus) {
         tracing::info!("state {} -> {}", from.0.as_str(), to.state.as_str());
         return;
     }
-    for l in to.driven().filter(|l| l.fault != FaultReason::None) {
-        let q = l.q;
+    for l in to.driven().filter(|l| l.sample.fault != FaultReason::None) {
+        let q = l.sample.q;
         tracing::warn!(
             "FAULT on {}: {} (joint {}), q = [{:.3}, {:.3}, {:.3}]: damping until re-armed",
-            l.leg,
-            l.fault.as_str(),
+            l.sample.leg,
+            l.sample.fault.as_str(),
             l.fault_joint.map_or("-".into(), |j| j.to_string()),
             q[0],
             q[1],
@@ -473,11 +473,11 @@ fn draw_status_line(status: &LoopStatus, shared: &LoopShared) {
     let t = shared.timing.summary();
     let mut line = format!("{:<10}", status.state.as_str());
     for l in status.driven() {
-        let tau = l.tau_cmd;
+        let tau = l.sample.tau_cmd;
         line.push_str(&format!(
             " | {} {} |q-q_d| {:5.3} tau [{:+5.1} {:+5.1} {:+5.1}]",
-            l.leg,
-            l.mode.name(),
+            l.sample.leg,
+            l.sample.mode.name(),
             l.tracking_error,
             tau[0],
             tau[1],

@@ -205,8 +205,8 @@ pub fn damping_command(plan: &Plan, dq: Option<[f64; NUM_LEG_MOTORS]>) -> LowCmd
 fn last_speeds(status: &leg_loop::LoopStatus) -> [f64; NUM_LEG_MOTORS] {
     let mut dq = [0.0; NUM_LEG_MOTORS];
     for l in status.driven() {
-        for (j, m) in l.leg.motors().into_iter().enumerate() {
-            dq[m] = l.dq[j];
+        for (j, m) in l.sample.leg.motors().into_iter().enumerate() {
+            dq[m] = l.sample.dq[j];
         }
     }
     dq

@@ -5,8 +5,9 @@
 
 use a1_proto::{LowCmd, LowState};
 
-/// A link's counters, as the status shows them.
-#[derive(Clone, Copy, Debug, Default, PartialEq, Eq)]
+/// A link's counters, as the status shows them (its `protocol`).
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, serde::Serialize, serde::Deserialize)]
+#[serde(default)]
 pub struct LinkCounters {
     /// Commands handed to the robot.
     pub sent: u64,
@@ -16,7 +17,8 @@ pub struct LinkCounters {
     pub received_valid: u64,
     /// Datagrams refused (bad length, head, flag or CRC).
     pub received_invalid: u64,
-    /// Datagrams from an address other than the robot's.
+    /// Datagrams from an address other than the robot's, dropped unread (those a kernel
+    /// source filter refused are in `kernel_drops`).
     pub foreign_source: u64,
     /// Reads that stopped at the per-tick bound with more possibly queued (a flood).
     pub recv_bound_hits: u64,

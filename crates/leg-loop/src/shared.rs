@@ -11,7 +11,7 @@ use crate::histogram::Histogram;
 use crate::names::{ControllerMode, FaultReason, SupervisorState};
 use crate::seam::LinkCounters;
 use crate::supervisor::OperatorRequest;
-use crate::telemetry::{ESTIMATES_IN_SAMPLE, JOINTS, TimingSummary};
+use crate::telemetry::{ESTIMATES_IN_SAMPLE, Sample, TimingSummary};
 use a1_proto::Leg;
 use std::sync::atomic::{AtomicBool, AtomicU8, AtomicU64, Ordering};
 use std::sync::{Arc, Mutex, PoisonError};
@@ -181,31 +181,18 @@ pub struct LoopStatus {
     pub legs: PerLeg<LegStatus>,
 }
 
-/// One driven leg after a tick.
+/// One driven leg after a tick: its sample, and what the supervisor and the controller know
+/// of it besides.
 #[derive(Clone, Copy, Debug, PartialEq)]
 pub struct LegStatus {
-    pub leg: Leg,
-    pub state: SupervisorState,
-    pub fault: FaultReason,
+    /// The tick's sample of the leg (state, mode, source, joints, commands, estimates).
+    pub sample: Sample,
     /// Joint that tripped the fault, if one did.
     pub fault_joint: Option<usize>,
-    pub mode: ControllerMode,
-    /// What drives the leg's desired path.
-    pub source: crate::names::PathSource,
-    pub q: [f64; JOINTS],
-    /// Measured joint speeds: what damping commands are bounded against.
-    pub dq: [f64; JOINTS],
-    pub q_d: [f64; JOINTS],
-    pub tau_cmd: [f64; JOINTS],
-    /// Motor winding temperatures, deg C.
-    pub temperature: [f64; JOINTS],
     /// Share of the torque limit left by hot motors (1: none derated).
     pub torque_derating: f64,
-    /// Leading estimates; `estimates_count` is the controller's full count.
-    pub estimates: [f64; ESTIMATES_IN_SAMPLE],
+    /// The controller's count of estimates (the sample carries the leading ones).
     pub estimates_count: usize,
-    pub prediction_error_norm: f64,
-    pub sigma_min: f64,
     /// Largest |q - q_d| of the last controlled tick, rad.
     pub tracking_error: f64,
 }
@@ -229,29 +216,21 @@ impl LegStatus {
     /// A leg before its first tick.
     pub fn new(leg: Leg, mode: ControllerMode) -> LegStatus {
         LegStatus {
-            leg,
-            state: SupervisorState::Connecting,
-            fault: FaultReason::None,
+            sample: Sample {
+                leg,
+                mode,
+                ..Sample::default()
+            },
             fault_joint: None,
-            mode,
-            source: crate::names::PathSource::File,
-            q: [0.0; JOINTS],
-            dq: [0.0; JOINTS],
-            q_d: [0.0; JOINTS],
-            tau_cmd: [0.0; JOINTS],
-            temperature: [0.0; JOINTS],
             torque_derating: 1.0,
-            estimates: [0.0; ESTIMATES_IN_SAMPLE],
             estimates_count: 0,
-            prediction_error_norm: 0.0,
-            sigma_min: 0.0,
             tracking_error: 0.0,
         }
     }
 
     /// The meaningful leading estimates.
     pub fn leading_estimates(&self) -> &[f64] {
-        &self.estimates[..self.estimates_count.min(ESTIMATES_IN_SAMPLE)]
+        &self.sample.estimates[..self.estimates_count.min(ESTIMATES_IN_SAMPLE)]
     }
 }
 

@@ -1023,30 +1023,18 @@ impl<L: RobotLink> ControlLoop<L> {
     fn status_of(&self, samples: &PerLeg<Sample>) -> LoopStatus {
         let mut legs: PerLeg<LegStatus> = [None; LEGS];
         for (i, (ch, s)) in self.legs.iter().zip(samples).enumerate() {
-            let (Some(ch), Some(s), Some(p)) = (ch, s, self.params.legs[i].as_ref()) else {
+            let (Some(ch), Some(s)) = (ch, s) else {
                 continue;
             };
             legs[i] = Some(LegStatus {
-                leg: ch.leg,
-                state: s.state,
-                fault: s.fault,
+                sample: *s,
                 fault_joint: ch.supervisor.fault_joint(),
-                mode: p.mode,
-                source: p.source,
-                q: s.q,
-                dq: s.dq,
-                q_d: s.q_d,
-                tau_cmd: s.tau_cmd,
-                temperature: s.temperature,
                 torque_derating: ch.supervisor.torque_derating(),
-                estimates: s.estimates,
                 estimates_count: ch.control.controller.estimates().len(),
-                prediction_error_norm: s.prediction_error_norm,
-                sigma_min: s.sigma_min,
                 tracking_error: ch.tracking_error,
             });
         }
-        let driven = legs.iter().flatten();
+        let driven = legs.iter().flatten().map(|l| &l.sample);
         LoopStatus {
             ticks: self.tick,
             state: robot_state(driven.clone().map(|l| l.state)),

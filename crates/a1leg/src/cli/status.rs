@@ -144,8 +144,9 @@ fn parse_source(text: &str) -> Result<leg_loop::names::PathSource, String> {
 fn state_text(s: &StatusSnapshot) -> String {
     if s.state == SupervisorState::Fault || s.fault_reason != FaultReason::None {
         let mut t = format!("{} ({})", s.state.as_str(), s.fault_reason.as_str());
-        if !s.fault_detail.is_empty() {
-            let _ = write!(t, ": {}", s.fault_detail);
+        let detail = s.first_leg().map_or("", |l| l.fault_detail.as_str());
+        if !detail.is_empty() {
+            let _ = write!(t, ": {detail}");
         }
         t
     } else {
@@ -184,12 +185,16 @@ pub fn format_summary(
     write_realtime(&mut o, &s.rt);
     write_timing(&mut o, &s.timing);
     write_loop_counters(&mut o, s);
-    write_joints_and_motors(&mut o, s);
+    if let Some(first) = s.first_leg() {
+        write_joints_and_motors(&mut o, first);
+    }
     if s.legs.len() > 1 {
         // Several legs: the lines above are the first one's; one line each here.
         write_legs(&mut o, &s.legs);
     }
-    write_estimates(&mut o, &s.estimates);
+    if let Some(first) = s.first_leg() {
+        write_estimates(&mut o, &first.estimates);
+    }
     write_recorder(&mut o, recorder);
     if let Some(l) = live {
         write_live_view(&mut o, l);
@@ -203,7 +208,7 @@ fn write_state_and_config(o: &mut String, s: &StatusSnapshot) {
     let _ = writeln!(
         o,
         "controller:   {} (config generation {}{})",
-        s.controller_mode.name(),
+        s.first_leg().map_or("-", |l| l.controller_mode.name()),
         s.config_generation,
         if s.config_path.is_empty() {
             String::new()
@@ -309,13 +314,14 @@ fn write_loop_counters(o: &mut String, s: &StatusSnapshot) {
     let p = &s.protocol;
     let _ = writeln!(
         o,
-        "protocol:     sent {} ({} errors), received {} valid, {} invalid, {} superseded",
-        p.sent, p.send_errors, p.received_valid, p.received_invalid, p.superseded
+        "protocol:     sent {} ({} errors), received {} valid, {} invalid, {} foreign, {} \
+         superseded",
+        p.sent, p.send_errors, p.received_valid, p.received_invalid, p.foreign_source, p.superseded
     );
 }
 
 /// The first leg's joints, motor temperatures and torque derating.
-fn write_joints_and_motors(o: &mut String, s: &StatusSnapshot) {
+fn write_joints_and_motors(o: &mut String, s: &LegSnapshot) {
     let _ = writeln!(
         o,
         "joints:       q {}  q_d {}  tau {}",
@@ -505,16 +511,18 @@ fn last_refusal(why: Option<&str>) -> String {
 mod tests {
     use super::*;
     use a1legd_api::status::LegSnapshot;
+    use leg_loop::LegStatus;
     use leg_loop::names::PathSource;
     use leg_loop::telemetry::ControllerMode;
 
     #[test]
     fn summary_names_state_fault_mode_and_degraded_rt() {
+        let mut leg = LegSnapshot::of(&LegStatus::new(a1_proto::Leg::FR, ControllerMode::Hold));
+        leg.fault_detail = "no state for 25 ms".into();
         let mut s = StatusSnapshot {
             state: SupervisorState::Fault,
             fault_reason: FaultReason::StateTimeout,
-            fault_detail: "no state for 25 ms".into(),
-            controller_mode: ControllerMode::Hold,
+            legs: vec![leg],
             config_generation: 4,
             config_error: Some("bad key".into()),
             ..StatusSnapshot::default()
@@ -577,22 +585,10 @@ mod tests {
 
     #[test]
     fn summary_says_when_ros2_setpoints_drive_the_path() {
+        let mut leg = LegSnapshot::of(&LegStatus::new(a1_proto::Leg::FR, ControllerMode::Proposed));
+        leg.source = PathSource::Ros2;
         let mut s = StatusSnapshot {
-            legs: vec![LegSnapshot {
-                leg: a1_proto::Leg::FR,
-                state: SupervisorState::Run,
-                fault_reason: FaultReason::None,
-                fault_detail: String::new(),
-                controller_mode: ControllerMode::Proposed,
-                source: PathSource::Ros2,
-                q: [0.0; 3],
-                q_d: [0.0; 3],
-                tau_cmd: [0.0; 3],
-                temperature: [0.0; 3],
-                torque_derating: 1.0,
-                tracking_error: 0.0,
-                estimates: Default::default(),
-            }],
+            legs: vec![leg],
             ..StatusSnapshot::default()
         };
         s.loop_counters.setpoints.taken = 250;

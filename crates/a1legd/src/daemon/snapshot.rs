@@ -4,12 +4,11 @@
 use crate::control_plane::PlaneInfo;
 use crate::rt::RtSetup;
 use a1legd_api::status::{
-    EstimatesSummary, LegSnapshot, LoopCounters, ProtocolCounters, SetpointCounters,
-    StatusProvider, StatusSnapshot,
+    LegSnapshot, LoopCounters, SetpointCounters, StatusProvider, StatusSnapshot,
 };
 use leg_loop::names::{Implausible, SetpointRefusal};
 use leg_loop::telemetry::DropCounters;
-use leg_loop::{LegStatus, LinkCounters, LoopShared, LoopStatus, StatusReader};
+use leg_loop::{LoopShared, LoopStatus, StatusReader};
 use std::collections::BTreeMap;
 use std::sync::atomic::Ordering;
 use std::sync::{Arc, Mutex, PoisonError};
@@ -36,48 +35,23 @@ pub fn status_provider(
             .unwrap_or_else(PoisonError::into_inner)
             .status_now();
         let s = status.latest();
-        let legs: Vec<LegSnapshot> = s.driven().map(leg_snapshot).collect();
-        let first = legs.first().cloned().unwrap_or_else(|| {
-            leg_snapshot(&LegStatus::new(a1_proto::Leg::FR, Default::default()))
-        });
+        let legs: Vec<LegSnapshot> = s.driven().map(LegSnapshot::of).collect();
         StatusSnapshot {
             state: s.state,
             fault_reason: s.fault,
-            fault_detail: first.fault_detail.clone(),
-            controller_mode: first.controller_mode,
             config_generation: s.generation,
             config_path: config_path.clone(),
             config_error,
-            protocol: protocol_counters(&s.link),
+            protocol: s.link,
             loop_counters: loop_counters(&s, &legs, &dropped),
             timing: shared.timing.summary(),
             rt,
-            estimates: first.estimates.clone(),
-            q: first.q,
-            q_d: first.q_d,
-            tau_cmd: first.tau_cmd,
-            temperature: first.temperature,
-            torque_derating: first.torque_derating,
             uptime_s: started.elapsed().as_secs_f64(),
             connected: s.connected,
             heartbeat: shared.heartbeat(),
             legs,
         }
     })
-}
-
-/// The link's counters; `received_invalid` counts every datagram dropped, the foreign ones
-/// (from another source than the robot) included.
-fn protocol_counters(link: &LinkCounters) -> ProtocolCounters {
-    ProtocolCounters {
-        sent: link.sent,
-        send_errors: link.send_errors,
-        received_valid: link.received_valid,
-        received_invalid: link.received_invalid + link.foreign_source,
-        superseded: link.superseded,
-        recv_bound_hits: link.recv_bound_hits,
-        kernel_drops: link.kernel_drops,
-    }
 }
 
 fn loop_counters(s: &LoopStatus, legs: &[LegSnapshot], dropped: &DropCounters) -> LoopCounters {
@@ -123,32 +97,4 @@ fn nonzero_by_name<'a>(
         .filter(|(_, n)| *n > 0)
         .map(|(r, n)| (r.to_string(), n))
         .collect()
-}
-
-fn leg_snapshot(l: &LegStatus) -> LegSnapshot {
-    let fault_detail = match (l.fault, l.fault_joint) {
-        (leg_loop::FaultReason::None, _) => String::new(),
-        (f, Some(j)) => format!("{} on joint {j}", f.as_str()),
-        (f, None) => f.as_str().to_string(),
-    };
-    LegSnapshot {
-        leg: l.leg,
-        state: l.state,
-        fault_reason: l.fault,
-        fault_detail,
-        controller_mode: l.mode,
-        source: l.source,
-        q: l.q,
-        q_d: l.q_d,
-        tau_cmd: l.tau_cmd,
-        temperature: l.temperature,
-        torque_derating: l.torque_derating,
-        tracking_error: l.tracking_error,
-        estimates: EstimatesSummary {
-            count: l.estimates_count,
-            leading: l.leading_estimates().to_vec(),
-            prediction_error_norm: l.prediction_error_norm,
-            sigma_min: l.sigma_min,
-        },
-    }
 }
