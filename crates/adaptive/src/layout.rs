@@ -162,40 +162,51 @@ impl<const L: usize> Layout<L> {
         }
     }
 
-    /// Momentum regressor Phi_p(q, w) in relative coordinates: Phi_p theta = M(q) w.
-    pub fn phi_p(&self, model: &LegModel, q: &Vec3, w: &Vec3) -> SMatrix<f64, 3, L> {
+    /// A regressor in relative coordinates: the rigid bodies' columns from `rigid`, then,
+    /// with the actuator parameters, joint j's armature, viscous and dry columns from
+    /// `actuator(j)`.
+    #[inline(always)]
+    fn regressor(
+        &self,
+        rigid: impl FnOnce(RigidSet) -> Rigid,
+        actuator: impl Fn(usize) -> [f64; 3],
+    ) -> SMatrix<f64, 3, L> {
         let mut y = SMatrix::<f64, 3, L>::zeros();
-        self.put_rigid(&mut y, |set| match set {
-            RigidSet::Paper7 => Rigid::P7(model.phi_p_paper7(q, w)),
-            RigidSet::Full10 => Rigid::F10(model.phi_p_full10(q, w)),
-        });
+        self.put_rigid(&mut y, rigid);
         if self.actuator {
             let n = self.n_rigid();
             for j in 0..3 {
-                y[(j, n + j)] = w[j];
+                let [armature, viscous, dry] = actuator(j);
+                y[(j, n + j)] = armature;
+                y[(j, n + 3 + j)] = viscous;
+                y[(j, n + 6 + j)] = dry;
             }
         }
         self.scale_columns(&mut y);
         y
     }
 
+    /// Momentum regressor Phi_p(q, w) in relative coordinates: Phi_p theta = M(q) w.
+    pub fn phi_p(&self, model: &LegModel, q: &Vec3, w: &Vec3) -> SMatrix<f64, 3, L> {
+        self.regressor(
+            |set| match set {
+                RigidSet::Paper7 => Rigid::P7(model.phi_p_paper7(q, w)),
+                RigidSet::Full10 => Rigid::F10(model.phi_p_full10(q, w)),
+            },
+            |j| [w[j], 0.0, 0.0],
+        )
+    }
+
     /// Phi_h(q, dq) in relative coordinates: Phi_h theta = dL/dq minus the friction torques
     /// (friction enters the momentum balance as a non-conservative force).
     pub fn phi_h(&self, model: &LegModel, q: &Vec3, dq: &Vec3) -> SMatrix<f64, 3, L> {
-        let mut y = SMatrix::<f64, 3, L>::zeros();
-        self.put_rigid(&mut y, |set| match set {
-            RigidSet::Paper7 => Rigid::P7(model.phi_h_paper7(q, dq)),
-            RigidSet::Full10 => Rigid::F10(model.phi_h_full10(q, dq)),
-        });
-        if self.actuator {
-            let n = self.n_rigid();
-            for j in 0..3 {
-                y[(j, n + 3 + j)] = -dq[j];
-                y[(j, n + 6 + j)] = -smooth_sign(dq[j], self.smoothing);
-            }
-        }
-        self.scale_columns(&mut y);
-        y
+        self.regressor(
+            |set| match set {
+                RigidSet::Paper7 => Rigid::P7(model.phi_h_paper7(q, dq)),
+                RigidSet::Full10 => Rigid::F10(model.phi_h_full10(q, dq)),
+            },
+            |j| [0.0, -dq[j], -smooth_sign(dq[j], self.smoothing)],
+        )
     }
 
     /// Controller regressor Y_c(q, dq, v, a) in relative coordinates:
@@ -208,21 +219,13 @@ impl<const L: usize> Layout<L> {
         v: &Vec3,
         a: &Vec3,
     ) -> SMatrix<f64, 3, L> {
-        let mut y = SMatrix::<f64, 3, L>::zeros();
-        self.put_rigid(&mut y, |set| match set {
-            RigidSet::Paper7 => Rigid::P7(model.y_c_paper7(q, dq, v, a)),
-            RigidSet::Full10 => Rigid::F10(model.y_c_full10(q, dq, v, a)),
-        });
-        if self.actuator {
-            let n = self.n_rigid();
-            for j in 0..3 {
-                y[(j, n + j)] = a[j];
-                y[(j, n + 3 + j)] = v[j];
-                y[(j, n + 6 + j)] = smooth_sign(v[j], self.smoothing);
-            }
-        }
-        self.scale_columns(&mut y);
-        y
+        self.regressor(
+            |set| match set {
+                RigidSet::Paper7 => Rigid::P7(model.y_c_paper7(q, dq, v, a)),
+                RigidSet::Full10 => Rigid::F10(model.y_c_full10(q, dq, v, a)),
+            },
+            |j| [a[j], v[j], smooth_sign(v[j], self.smoothing)],
+        )
     }
 
     /// Which entries of each regressor row (of Phi_p and Phi_h, and so of the filters'

@@ -367,7 +367,7 @@ pub struct TelemetryConsumer {
     pub dropped: Arc<DropCounters>,
 }
 
-/// Telemetry plumbing: the RT producer, the recorder's consumer and a sender for non-RT
+/// Telemetry plumbing: the RT producer, the fan-out's consumer and a sender for non-RT
 /// events. `sample_capacity` samples fit in the ring (4096 = 4 s at 1 kHz).
 pub fn channel(
     sample_capacity: usize,

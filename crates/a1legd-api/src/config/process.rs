@@ -159,7 +159,7 @@ impl Default for RawTelemetry {
     fn default() -> Self {
         Self {
             status_line: true,
-            // 2 s of one leg, 0.5 s of four: the recorder drains it every 5 ms, and each
+            // 2 s of one leg, 0.5 s of four: the fan-out drains it every 5 ms, and each
             // sample is 656 B of locked memory (8192 were 5.1 MiB).
             ring_capacity: 2048,
         }

@@ -51,7 +51,7 @@ pub enum RecordingError {
     },
     #[error("encoding the frame transforms failed: {0}")]
     Transforms(#[source] RobotViewError),
-    #[error("the recorder thread panicked")]
+    #[error("the telemetry fan-out thread panicked")]
     ThreadPanicked,
 }
 
