@@ -185,25 +185,27 @@ impl EstopService {
     }
 
     fn stop(&mut self) {
-        if let Some(thread) = self.thread.take() {
-            self.stop.store(true, Ordering::Release);
-            // Wake the blocking receive: on a shut-down socket it returns at once. (A
-            // datagram sent to wake it would be an e-stop.)
+        let (stop, socket) = (&self.stop, &self.socket);
+        let wake = || {
+            stop.store(true, Ordering::Release);
+            // On a shut-down socket the blocking receive returns at once. (A datagram sent to
+            // wake it would be an e-stop.)
             // SAFETY: shutdown(2) on a descriptor this struct owns; no memory is involved.
             unsafe {
-                libc::shutdown(self.socket.as_raw_fd(), libc::SHUT_RDWR);
+                libc::shutdown(socket.as_raw_fd(), libc::SHUT_RDWR);
             }
-            let _ = thread.join();
-            let _ = std::fs::remove_file(&self.path);
-            let c = self.stats.counters();
-            if c.received > 0 {
-                tracing::info!(
-                    received = c.received,
-                    unlogged = c.unlogged,
-                    answers_dropped = c.answers_dropped,
-                    "e-stop socket closed"
-                );
-            }
+        };
+        if !crate::socket_file::end_serving(self.thread.take(), &self.path, wake) {
+            return;
+        }
+        let c = self.stats.counters();
+        if c.received > 0 {
+            tracing::info!(
+                received = c.received,
+                unlogged = c.unlogged,
+                answers_dropped = c.answers_dropped,
+                "e-stop socket closed"
+            );
         }
     }
 }

@@ -174,21 +174,21 @@ impl SetpointSocket {
     }
 
     fn shut_down(&mut self) {
-        if let Some(thread) = self.thread.take() {
-            self.stopping.store(true, Ordering::Release);
-            let _ = thread.join();
-            let _ = std::fs::remove_file(&self.path);
-            let c = self.stats.counters();
-            if c.received > 0 {
-                tracing::info!(
-                    received = c.received,
-                    accepted = c.accepted,
-                    refused = c.refused,
-                    ring_full = c.ring_full,
-                    sequence_gaps = c.sequence_gaps,
-                    "setpoint socket closed"
-                );
-            }
+        let stopping = &self.stopping;
+        let wake = || stopping.store(true, Ordering::Release);
+        if !crate::socket_file::end_serving(self.thread.take(), &self.path, wake) {
+            return;
+        }
+        let c = self.stats.counters();
+        if c.received > 0 {
+            tracing::info!(
+                received = c.received,
+                accepted = c.accepted,
+                refused = c.refused,
+                ring_full = c.ring_full,
+                sequence_gaps = c.sequence_gaps,
+                "setpoint socket closed"
+            );
         }
     }
 }

@@ -7,6 +7,22 @@ use std::os::unix::fs::{FileTypeExt, PermissionsExt};
 use std::os::unix::net::UnixDatagram;
 use std::path::{Path, PathBuf};
 
+/// Ends a socket's serving thread: `wake` makes it return from its blocking receive, then it
+/// is joined and the socket file removed. False when no thread was serving.
+pub fn end_serving(
+    thread: Option<std::thread::JoinHandle<()>>,
+    path: &Path,
+    wake: impl FnOnce(),
+) -> bool {
+    let Some(thread) = thread else {
+        return false;
+    };
+    wake();
+    let _ = thread.join();
+    let _ = std::fs::remove_file(path);
+    true
+}
+
 /// Why a socket file could not be made; `what` names the socket ("status socket").
 #[derive(Debug, thiserror::Error)]
 pub enum SocketFileError {

@@ -33,6 +33,34 @@ const ARMATURE_SCALE: f64 = 0.01;
 const VISCOUS_SCALE: f64 = 0.1;
 const COULOMB_SCALE: f64 = 0.2;
 
+/// The physical parameters of `model` stacked as a layout of `rigid` (and, with `actuator`,
+/// each joint's armature, viscous and dry friction from `[armature, viscous, coulomb]`).
+fn stacked_params<const L: usize>(
+    rigid: RigidSet,
+    actuator: bool,
+    model: &LegModel,
+    [armature, viscous, coulomb]: [&[f64; 3]; 3],
+) -> SVector<f64, L> {
+    let mut out = SVector::<f64, L>::zeros();
+    match rigid {
+        RigidSet::Paper7 => out
+            .fixed_rows_mut::<{ leg_dynamics::N_PAPER7 }>(0)
+            .copy_from(&model.params_paper7()),
+        RigidSet::Full10 => out
+            .fixed_rows_mut::<{ leg_dynamics::N_FULL10 }>(0)
+            .copy_from(&model.params_full10()),
+    }
+    if actuator {
+        let n = Layout::<L>::rigid_len(rigid);
+        for j in 0..3 {
+            out[n + j] = armature[j];
+            out[n + 3 + j] = viscous[j];
+            out[n + 6 + j] = coulomb[j];
+        }
+    }
+    out
+}
+
 /// Which columns exist and how they are scaled.
 #[derive(Debug, Clone)]
 pub struct Layout<const L: usize> {
@@ -63,7 +91,6 @@ impl<const L: usize> Layout<L> {
                 format!("layout of {expected} parameters built with storage for {L}"),
             ));
         }
-        let mut nominal = SVector::<f64, L>::zeros();
         let mut physical = SVector::<f64, L>::zeros();
         let full = model.params_full10();
         let per_body = n_rigid / 3;
@@ -84,19 +111,11 @@ impl<const L: usize> Layout<L> {
                 };
             }
         }
-        match p.rigid {
-            RigidSet::Paper7 => nominal
-                .fixed_rows_mut::<{ leg_dynamics::N_PAPER7 }>(0)
-                .copy_from(&model.params_paper7()),
-            RigidSet::Full10 => nominal
-                .fixed_rows_mut::<{ leg_dynamics::N_FULL10 }>(0)
-                .copy_from(&full),
-        }
+        let friction = &config.friction;
+        let actuator = [&p.initial_armature, &friction.viscous, &friction.coulomb];
+        let nominal = stacked_params(p.rigid, p.actuator, model, actuator);
         if p.actuator {
             for j in 0..3 {
-                nominal[n_rigid + j] = p.initial_armature[j];
-                nominal[n_rigid + 3 + j] = config.friction.viscous[j];
-                nominal[n_rigid + 6 + j] = config.friction.coulomb[j];
                 physical[n_rigid + j] = ARMATURE_SCALE;
                 physical[n_rigid + 3 + j] = VISCOUS_SCALE;
                 physical[n_rigid + 6 + j] = COULOMB_SCALE;
@@ -357,24 +376,12 @@ impl<const L: usize> Layout<L> {
         viscous: &[f64; 3],
         coulomb: &[f64; 3],
     ) -> SVector<f64, L> {
-        let mut out = SVector::<f64, L>::zeros();
-        match self.rigid {
-            RigidSet::Paper7 => out
-                .fixed_rows_mut::<{ leg_dynamics::N_PAPER7 }>(0)
-                .copy_from(&model.params_paper7()),
-            RigidSet::Full10 => out
-                .fixed_rows_mut::<{ leg_dynamics::N_FULL10 }>(0)
-                .copy_from(&model.params_full10()),
-        }
-        if self.actuator {
-            let n = self.n_rigid();
-            for j in 0..3 {
-                out[n + j] = armature[j];
-                out[n + 3 + j] = viscous[j];
-                out[n + 6 + j] = coulomb[j];
-            }
-        }
-        out
+        stacked_params(
+            self.rigid,
+            self.actuator,
+            model,
+            [armature, viscous, coulomb],
+        )
     }
 
     /// Lower bounds of the physically meaningful entries (masses, diagonal inertias,
