@@ -195,17 +195,8 @@ impl EstopService {
                 libc::shutdown(socket.as_raw_fd(), libc::SHUT_RDWR);
             }
         };
-        if !crate::socket_file::end_serving(self.thread.take(), &self.path, wake) {
-            return;
-        }
-        let c = self.stats.counters();
-        if c.received > 0 {
-            tracing::info!(
-                received = c.received,
-                unlogged = c.unlogged,
-                answers_dropped = c.answers_dropped,
-                "e-stop socket closed"
-            );
+        if crate::socket_file::end_serving(self.thread.take(), &self.path, wake) {
+            tracing::info!(counters = ?self.stats.counters(), "e-stop socket closed");
         }
     }
 }

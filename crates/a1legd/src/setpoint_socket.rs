@@ -176,19 +176,8 @@ impl SetpointSocket {
     fn shut_down(&mut self) {
         let stopping = &self.stopping;
         let wake = || stopping.store(true, Ordering::Release);
-        if !crate::socket_file::end_serving(self.thread.take(), &self.path, wake) {
-            return;
-        }
-        let c = self.stats.counters();
-        if c.received > 0 {
-            tracing::info!(
-                received = c.received,
-                accepted = c.accepted,
-                refused = c.refused,
-                ring_full = c.ring_full,
-                sequence_gaps = c.sequence_gaps,
-                "setpoint socket closed"
-            );
+        if crate::socket_file::end_serving(self.thread.take(), &self.path, wake) {
+            tracing::info!(counters = ?self.stats.counters(), "setpoint socket closed");
         }
     }
 }

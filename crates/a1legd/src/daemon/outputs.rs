@@ -108,16 +108,9 @@ impl Outputs {
             Err(e) => tracing::error!("recording: {e}"),
         }
         if let Some(r) = self.ros2 {
-            let c = r.stats().counters();
+            let counters = r.stats().counters();
             r.stop();
-            tracing::info!(
-                published = c.published,
-                write_refused = c.write_refused,
-                setpoints_accepted = c.setpoints_accepted,
-                setpoints_refused = c.setpoints_refused,
-                dropped = c.dropped,
-                "ROS 2 interface stopped"
-            );
+            tracing::info!(?counters, "ROS 2 interface stopped");
         }
         if let Some(l) = self.live {
             l.stop();
