@@ -12,6 +12,52 @@ use leg_loop::links::{ScriptedLink, leg_state};
 use leg_loop::{Clock, ManualClock, SupervisorState};
 use std::time::Duration;
 
+/// Runs the daemon for 3 s and returns its recording, from a run in which every fresh state
+/// was the robot's next tick. The replay numbers the states one robot tick apart, as the
+/// lockstep emulator sends them; the recording does not carry the robot's tick, so a run in
+/// which a loaded machine made the daemon read two states in one tick (one superseded) or
+/// refuse a late one cannot be replayed exactly, and is run again (at most three times).
+fn replayable_run(dir: &std::path::Path, config: &std::path::Path) -> std::path::PathBuf {
+    for attempt in 1..=3 {
+        let run = dir.join(format!("run{attempt}"));
+        std::fs::create_dir_all(&run).expect("a run directory");
+        let text = std::fs::read_to_string(config).expect("read the config");
+        let config = run.join("a1legd.toml");
+        std::fs::write(
+            &config,
+            text.replace(&dir.display().to_string(), &run.display().to_string()),
+        )
+        .expect("write the run's config");
+        let summary = run.join("summary.json");
+        let summary_arg = summary.display().to_string();
+        let mut daemon = spawn_daemon(
+            &config,
+            &["--duration", "3", "--summary-json", &summary_arg],
+        );
+        assert!(daemon.wait(Duration::from_secs(60)).success());
+        let s: serde_json::Value =
+            serde_json::from_slice(&std::fs::read(&summary).expect("the daemon wrote its summary"))
+                .expect("the summary is JSON");
+        let skipped = num(&s, "protocol.superseded")
+            + num(&s, "loop_counters.late_states")
+            + num(&s, "loop_counters.reordered_states")
+            + num(&s, "loop_counters.duplicate_states");
+        if skipped > 0.0 {
+            eprintln!(
+                "attempt {attempt}: {skipped} states superseded, late or out of order: again"
+            );
+            continue;
+        }
+        return std::fs::read_dir(&run)
+            .expect("list the run directory")
+            .filter_map(Result::ok)
+            .map(|e| e.path())
+            .find(|p| p.extension().is_some_and(|x| x == "mcap"))
+            .expect("the daemon wrote a recording");
+    }
+    panic!("no run in three without a superseded, late or out-of-order state (a loaded machine)");
+}
+
 #[test]
 fn the_experiments_loop_sends_what_the_daemon_sent_for_the_same_states() {
     let dir = tempfile::Builder::new()
@@ -48,15 +94,7 @@ initial_q = [0.0, 0.9, -1.8]
         ),
     )
     .expect("write the config");
-    let mut daemon = spawn_daemon(&config, &["--duration", "3"]);
-    assert!(daemon.wait(Duration::from_secs(60)).success());
-
-    let file = std::fs::read_dir(dir.path())
-        .expect("list the test directory")
-        .filter_map(Result::ok)
-        .map(|e| e.path())
-        .find(|p| p.extension().is_some_and(|x| x == "mcap"))
-        .expect("the daemon wrote a recording");
+    let file = replayable_run(dir.path(), &config);
     let rec = read_recording(&file).expect("read the recording");
     assert_eq!(rec.states.len(), rec.commands.len());
     for (k, (s, c)) in rec.states.iter().zip(&rec.commands).enumerate() {
