@@ -229,6 +229,14 @@ impl RecordingHandle {
         }
     }
 
+    /// Stops `fanout`, which finishes the recording, and returns how it ended.
+    pub fn finish(&self, fanout: FanOut) -> Result<Option<RecordingSummary>, RecordingError> {
+        if !fanout.stop() {
+            return Err(RecordingError::ThreadPanicked);
+        }
+        self.result()
+    }
+
     /// How the recording ended, once the fan-out finished it: the summary (`None` when not
     /// recording, or when a write error had already ended it: the status says which).
     pub fn result(&self) -> Result<Option<RecordingSummary>, RecordingError> {
@@ -277,14 +285,11 @@ impl Recorder {
         time_base: TimeBase,
     ) -> Result<Recorder, RecordingError> {
         let (recording, handle) = Recording::create(config, telemetry.dropped.clone(), time_base)?;
-        let fanout = FanOut::start(
-            telemetry,
-            vec![Box::new(recording)],
-            crate::fanout::POLL_INTERVAL,
-        )
-        .map_err(|source| RecordingError::CreateFile {
-            path: handle.path.clone().unwrap_or_default(),
-            source,
+        let fanout = FanOut::start(telemetry, vec![Box::new(recording)]).map_err(|source| {
+            RecordingError::CreateFile {
+                path: handle.path.clone().unwrap_or_default(),
+                source,
+            }
         })?;
         Ok(Recorder { fanout, handle })
     }
@@ -305,10 +310,7 @@ impl Recorder {
     /// Drains what is left in the rings, finishes the file and joins the thread. Call it
     /// after the RT loop has pushed its last sample.
     pub fn stop(self) -> Result<Option<RecordingSummary>, RecordingError> {
-        if !self.fanout.stop() {
-            return Err(RecordingError::ThreadPanicked);
-        }
-        self.handle.result()
+        self.handle.finish(self.fanout)
     }
 }
 

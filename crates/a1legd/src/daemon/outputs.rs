@@ -66,8 +66,8 @@ impl Outputs {
             tracing::info!(path = %p.display(), "recording");
         }
         sinks.insert(0, Box::new(sink));
-        let fanout = FanOut::start(telemetry, sinks, crate::fanout::POLL_INTERVAL)
-            .context("cannot start the telemetry fan-out")?;
+        let fanout =
+            FanOut::start(telemetry, sinks).context("cannot start the telemetry fan-out")?;
         Ok(Outputs {
             fanout,
             recording,
@@ -92,11 +92,7 @@ impl Outputs {
     /// Finishes the recording (call it once the loop has pushed its last sample), then stops
     /// ROS 2 and the live view; logs what each did.
     pub fn stop(self) {
-        let result = match self.fanout.stop() {
-            true => self.recording.result(),
-            false => Err(a1legd_api::recording::RecordingError::ThreadPanicked),
-        };
-        match result {
+        match self.recording.finish(self.fanout) {
             Ok(Some(summary)) => tracing::info!(
                 path = %summary.path.display(),
                 samples = summary.samples,

@@ -100,16 +100,19 @@ impl ConsumerThread {
         })
     }
 
-    /// Sets the flag and joins the thread.
-    pub fn stop(mut self) {
-        self.stop_and_join();
+    /// The flag, to end the thread from elsewhere (the last gasp, which cannot own this).
+    pub fn stop_flag(&self) -> Arc<AtomicBool> {
+        self.stop.clone()
     }
 
-    fn stop_and_join(&mut self) {
+    /// Sets the flag and joins the thread; `false` if the thread panicked.
+    pub fn stop(mut self) -> bool {
+        self.stop_and_join()
+    }
+
+    fn stop_and_join(&mut self) -> bool {
         self.stop.store(true, Ordering::Release);
-        if let Some(t) = self.thread.take() {
-            let _ = t.join();
-        }
+        self.thread.take().is_none_or(|t| t.join().is_ok())
     }
 }
 

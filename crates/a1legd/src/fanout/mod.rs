@@ -15,7 +15,6 @@ use merge::Drain;
 pub use sink::{Drops, Sink};
 use std::sync::Arc;
 use std::sync::atomic::{AtomicBool, Ordering};
-use std::thread::JoinHandle;
 use std::time::Duration;
 
 /// How often the rings are looked at when they were empty. With 4096 samples of ring at
@@ -25,51 +24,30 @@ pub const POLL_INTERVAL: Duration = Duration::from_millis(5);
 /// The running fan-out thread. Stopping it (or dropping it) drains what is left, finishes
 /// every sink, and joins the thread.
 pub struct FanOut {
-    stop: Arc<AtomicBool>,
-    thread: Option<JoinHandle<()>>,
+    thread: ConsumerThread,
 }
 
 impl FanOut {
     pub fn start(
         telemetry: TelemetryConsumer,
         sinks: Vec<Box<dyn Sink>>,
-        poll_interval: Duration,
     ) -> std::io::Result<FanOut> {
-        let stop = Arc::new(AtomicBool::new(false));
         let mut drain = Drain::new(telemetry);
-        let thread = std::thread::Builder::new()
-            .name("a1legd-fanout".into())
-            .stack_size(crate::rt::SERVICE_THREAD_STACK)
-            .spawn({
-                let stop = stop.clone();
-                move || run(&mut drain, sinks, &stop, poll_interval)
-            })?;
-        Ok(FanOut {
-            stop,
-            thread: Some(thread),
-        })
+        let thread = ConsumerThread::spawn("a1legd-fanout", move |stop| {
+            run(&mut drain, sinks, &stop, POLL_INTERVAL)
+        })?;
+        Ok(FanOut { thread })
     }
 
     /// Set to end the thread from elsewhere (the last gasp, which cannot own this).
     pub fn stop_flag(&self) -> Arc<AtomicBool> {
-        self.stop.clone()
+        self.thread.stop_flag()
     }
 
     /// Drains what is left, finishes the sinks and joins the thread; `false` if the thread
     /// panicked. Call it after the RT loop has pushed its last sample.
-    pub fn stop(mut self) -> bool {
-        self.stop_and_join()
-    }
-
-    fn stop_and_join(&mut self) -> bool {
-        self.stop.store(true, Ordering::Release);
-        self.thread.take().is_none_or(|t| t.join().is_ok())
-    }
-}
-
-impl Drop for FanOut {
-    fn drop(&mut self) {
-        self.stop_and_join();
+    pub fn stop(self) -> bool {
+        self.thread.stop()
     }
 }
 
